@@ -1,0 +1,455 @@
+//! Agent: the turn loop (thesis Algorithm 1). Mentions → vision O → feasibility F → prompt →
+//! constrained LLM answer → parse → validate → execute, and on failure: say why, ask, and use the
+//! person's next line as guidance with the history, for a bounded number of rounds.
+//!
+//! Owns the interaction history H and the pending task. Talks to the front end only through
+//! `Events`; must not print.
+
+use crate::bridge::{Bridge, ExecError, SimBridge};
+use crate::llm::{Generation, LanguageModel, LlmError};
+use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar};
+use crate::prompt::{HistoryEntry, PromptBook, Turn};
+use crate::reach::ReachEnvelope;
+use crate::robot::Robot;
+use crate::skills::{self, Step};
+use crate::vision::{Detector, SimCamera};
+use crate::world::lexicon::{self, Destination, Mentions};
+use crate::world::{Change, Location, ObjectId, SiteId, World};
+
+/// Settings of the turn loop; `Default` follows the thesis.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    /// How many times the person may guide a failed request before the robot gives up.
+    pub max_guidance_rounds: usize,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            max_guidance_rounds: 2,
+        }
+    }
+}
+
+/// What the agent tells the front end as a turn unfolds.
+pub trait Events {
+    /// A piece of the robot's answer, as it is generated.
+    fn robot_text(&mut self, text: &str);
+    /// The answer is complete (or was cancelled).
+    fn robot_done(&mut self, generation: &Generation);
+    /// A step finished (successfully or not).
+    fn step(&mut self, index: usize, total: usize, step: &Step, result: &Result<(), ExecError>);
+    /// What changed in the world after a plan (or the part of it that ran).
+    fn world_changed(&mut self, changes: &[Change]);
+    /// The robot speaks in plain words: an explanation or a question.
+    fn say(&mut self, text: &str);
+}
+
+/// How a line ended.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// A plan ran to the end.
+    Done { changes: Vec<Change> },
+    /// Something failed and the robot asked for guidance; the next line answers it.
+    NeedsGuidance,
+    /// Guidance rounds are used up; the task was dropped.
+    GaveUp,
+    /// Generation was cancelled; nothing ran.
+    Cancelled,
+    /// The line names nothing in the scene; the model was not asked.
+    NotUnderstood,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error(transparent)]
+    Llm(#[from] LlmError),
+    #[error("the model's answer \"{text}\" does not parse: {error}")]
+    Unparseable {
+        text: String,
+        error: plan::ParseError,
+    },
+}
+
+/// A request in progress: the history H of its rounds.
+#[derive(Debug, Clone)]
+struct Task {
+    mentions: Mentions,
+    history: Vec<HistoryEntry>,
+    guidance_used: usize,
+    /// Where the request was made: `go back` returns here.
+    origin: SiteId,
+}
+
+/// The robot's mind: world model, perception, planner and the conversation.
+pub struct Agent<M: LanguageModel> {
+    world: World,
+    initial_world: World,
+    envelope: ReachEnvelope,
+    model: M,
+    detector: Box<dyn Detector>,
+    bridge: Box<dyn Bridge>,
+    prompts: PromptBook,
+    config: AgentConfig,
+    task: Option<Task>,
+}
+
+/// The inputs of one turn, before the model answers: kept for recordings and tests.
+#[derive(Debug, Clone)]
+pub struct Prepared {
+    pub turn: Turn,
+    pub prompt: String,
+    pub grammar: ReplyGrammar,
+    pub language: Language,
+}
+
+impl<M: LanguageModel> Agent<M> {
+    /// An agent on the simulated robot: simulated camera, simulated bridge.
+    pub fn new(
+        world: World,
+        robot: &Robot,
+        model: M,
+        prompts: PromptBook,
+        config: AgentConfig,
+    ) -> Self {
+        let envelope = ReachEnvelope::from_robot(robot);
+        Agent {
+            initial_world: world.clone(),
+            world,
+            detector: Box::new(SimCamera::new(robot)),
+            bridge: Box::new(SimBridge::new(envelope.clone())),
+            envelope,
+            model,
+            prompts,
+            config,
+            task: None,
+        }
+    }
+
+    pub fn world(&self) -> &World {
+        &self.world
+    }
+
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+
+    /// Whether the next line will be taken as guidance for a failed request.
+    pub fn awaiting_guidance(&self) -> bool {
+        self.task.is_some()
+    }
+
+    /// The history of the request in progress.
+    pub fn history(&self) -> &[HistoryEntry] {
+        self.task
+            .as_ref()
+            .map(|t| t.history.as_slice())
+            .unwrap_or(&[])
+    }
+
+    /// Back to the scene as loaded, with no request in progress.
+    pub fn reset(&mut self) {
+        self.world = self.initial_world.clone();
+        self.task = None;
+    }
+
+    /// Drops the request in progress (the world stays as it is).
+    pub fn forget_task(&mut self) {
+        self.task = None;
+    }
+
+    /// Builds the turn's prompt and grammar for `line` (with the pending task, if any).
+    fn prepare(&mut self, line: &str, task: &Task) -> Prepared {
+        let world = &self.world;
+        let mut vision = Vec::new();
+        let mut feasibility = Vec::new();
+        let mut allowed = Allowed {
+            require_pick: !task.mentions.target_objects().is_empty()
+                || !task.mentions.unknown.is_empty(),
+            ..Allowed::default()
+        };
+        // Objects the plan may move: seen (or placed by the person's guidance) and reachable.
+        let mut pickable = Vec::new();
+        for (category, members) in &task.mentions.categories {
+            let names: Vec<&str> = members.iter().map(|o| o.as_str()).collect();
+            vision.push(format!(
+                "{category}: {}",
+                if names.is_empty() {
+                    "none here".into()
+                } else {
+                    names.join(", ")
+                }
+            ));
+        }
+        let targets = task.mentions.target_objects();
+        let detections = self.detector.observe(world, &targets);
+        for d in &detections {
+            vision.push(match &d.seen {
+                Some((Location::Held, _)) => format!("{}: in my hand", d.object),
+                Some((Location::In(drawer), _)) => format!("{}: seen in {drawer}", d.object),
+                Some((loc, _)) => format!("{}: seen on {loc}", d.object),
+                None => format!("{}: not seen", d.object),
+            });
+            let f = skills::feasibility(world, &self.envelope, &d.object);
+            feasibility.push(match (&f.feasible, &f.reason) {
+                (true, _) => format!("{}: 1", d.object),
+                (false, Some(r)) => format!("{}: 0 ({r})", d.object),
+                (false, None) => format!("{}: 0", d.object),
+            });
+            let located = d.seen.is_some() || task.guidance_used > 0;
+            if d.seen.is_none() {
+                allowed.cannot_see.push(d.object.to_string());
+            }
+            if !f.feasible {
+                allowed.cannot_reach.push(d.object.to_string());
+            } else if located {
+                pickable.push(d.object.clone());
+            }
+        }
+        for name in &task.mentions.unknown {
+            vision.push(format!("{name}: not seen"));
+            feasibility.push(format!("{name}: 0 (not in this home)"));
+            allowed.cannot_see.push(name.clone());
+        }
+        let mut drawers = task.mentions.drawers.clone();
+        // A drawer that holds a target is worth mentioning even when the person did not.
+        for d in &detections {
+            if let Some(Location::In(drawer)) =
+                world.object(&d.object).map(|o| world.location_of(o))
+                && !drawers.contains(&drawer)
+                && d.seen.is_some()
+            {
+                drawers.push(drawer);
+            }
+        }
+        for d in &drawers {
+            if let Some(drawer) = world.drawer(d) {
+                let state = if drawer.is_open() { "open" } else { "closed" };
+                vision.push(format!("{d}: {state}, in the {}", drawer.cabinet));
+            }
+        }
+        let turn = Turn {
+            history: task.history.clone(),
+            user: line.to_string(),
+            vision,
+            feasibility,
+        };
+        let prompt = self.prompts.render(&turn);
+        // The plan may move only what the request is about, and only what was seen (or what the
+        // person said where to find) and can be reached; it may go to the places named and the
+        // places where those objects are (anywhere, if that leaves none), and open any drawer.
+        let mut sites = task.mentions.sites.clone();
+        for o in &pickable {
+            if let Some(f) = world.object(o).and_then(|obj| world.furniture_holding(obj))
+                && !sites.contains(&f.id)
+            {
+                sites.push(f.id.clone());
+            }
+        }
+        for d in &drawers {
+            if let Some(drawer) = world.drawer(d)
+                && !sites.contains(&drawer.cabinet)
+            {
+                sites.push(drawer.cabinet.clone());
+            }
+        }
+        if sites.is_empty() {
+            sites = world.sites();
+        }
+        let language = Language::restricted(world, &pickable, &sites);
+        allowed.goal = task.mentions.goal.as_ref().and_then(|g| {
+            let mut closed = Vec::new();
+            let place = match g {
+                Destination::In(d) => {
+                    if world.drawer(d).is_some_and(|d| !d.is_open()) {
+                        closed.push(d.clone());
+                    }
+                    Location::In(d.clone())
+                }
+                Destination::On(s) if world.place(s).is_some() => Location::At(s.clone()),
+                Destination::On(s) => Location::On(s.clone()),
+                Destination::ToPerson => Location::At(
+                    world
+                        .places
+                        .iter()
+                        .find(|p| p.id.as_str() == "user")?
+                        .id
+                        .clone(),
+                ),
+            };
+            (!pickable.is_empty()).then(|| Goal {
+                objects: pickable.clone(),
+                place,
+                closed,
+            })
+        });
+        let grammar = ReplyGrammar::new(&language, &allowed, world, &self.envelope, &task.origin);
+        Prepared {
+            turn,
+            prompt,
+            grammar,
+            language,
+        }
+    }
+
+    /// Handles one line from the person: a new request, or guidance for the pending one.
+    pub fn handle(&mut self, line: &str, events: &mut dyn Events) -> Result<Outcome, AgentError> {
+        let line = line.trim();
+        let heard = lexicon::mentions(&self.world, line);
+        if heard.is_empty() && self.task.is_none() {
+            events.say(&format!(
+                "I don't know which object or place you mean in \"{}\". Name one (/scene lists what is here), e.g. \"bring me the {}\".",
+                crate::prompt::one_line(line),
+                self.world.objects.first().map(|o| o.id.as_str()).unwrap_or("apple")
+            ));
+            return Ok(Outcome::NotUnderstood);
+        }
+        let before_turn = self.task.clone();
+        let mut task = match self.task.take() {
+            Some(mut t) => {
+                // Guidance that names things ("take the orange instead") replaces what is looked
+                // for; guidance that only says where ("it's in the drawer") keeps the request's.
+                if heard.objects.is_empty()
+                    && heard.categories.is_empty()
+                    && heard.unknown.is_empty()
+                {
+                    t.mentions.merge(&heard);
+                } else {
+                    t.mentions = heard;
+                }
+                t.guidance_used += 1;
+                t
+            }
+            None => Task {
+                mentions: heard,
+                history: Vec::new(),
+                guidance_used: 0,
+                origin: self.world.robot.at.clone(),
+            },
+        };
+        let prepared = self.prepare(line, &task);
+        if prepared.grammar.is_empty() {
+            self.task = before_turn;
+            events.say("I can't find anything I could do about that. What else can I do for you?");
+            return Ok(Outcome::NotUnderstood);
+        }
+        let generation = self
+            .model
+            .generate(&prepared.prompt, &prepared.grammar, &mut |t| {
+                events.robot_text(t)
+            });
+        let generation = match generation {
+            Ok(g) => g,
+            Err(e) => {
+                self.task = before_turn;
+                return Err(e.into());
+            }
+        };
+        events.robot_done(&generation);
+        if generation.cancelled {
+            self.task = before_turn;
+            return Ok(Outcome::Cancelled);
+        }
+        let reply = prepared.language.parse(&generation.text).map_err(|error| {
+            self.task = before_turn.clone();
+            AgentError::Unparseable {
+                text: generation.text.clone(),
+                error,
+            }
+        })?;
+        task.history.push(HistoryEntry::user(line));
+        task.history
+            .push(HistoryEntry::robot(reply.to_string().as_str()));
+
+        let problem = match reply {
+            Reply::Failure { kind, subject } => self.explain_failure(kind, &subject),
+            Reply::Plan(plan) => {
+                match plan::validate(plan, &self.world, &self.envelope, &task.origin) {
+                    Err(rejection) => {
+                        task.history.push(HistoryEntry::robot(&format!(
+                            "(plan rejected: {rejection})"
+                        )));
+                        format!("I won't start that plan: {rejection}.")
+                    }
+                    Ok(valid) => {
+                        let before = self.world.symbolic();
+                        let total = valid.steps().len();
+                        let mut failed = None;
+                        for (i, step) in valid.steps().iter().enumerate() {
+                            let result = self.bridge.execute(&mut self.world, step, &task.origin);
+                            events.step(i + 1, total, step, &result);
+                            if let Err(e) = result {
+                                failed = Some((i + 1, step.clone(), e));
+                                break;
+                            }
+                        }
+                        let changes = before.diff(&self.world.symbolic());
+                        events.world_changed(&changes);
+                        match failed {
+                            None => {
+                                self.task = None;
+                                return Ok(Outcome::Done { changes });
+                            }
+                            Some((i, step, e)) => {
+                                task.history.push(HistoryEntry::robot(&format!(
+                                    "(step {i} \"{step}\" failed: {e})"
+                                )));
+                                format!("Step {i} \"{step}\" failed: {e}.")
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        if task.guidance_used < self.config.max_guidance_rounds {
+            events.say(&format!("{problem} {}", question_for(&problem)));
+            self.task = Some(task);
+            Ok(Outcome::NeedsGuidance)
+        } else {
+            let rounds = self.config.max_guidance_rounds;
+            events.say(&format!(
+                "{problem} I could not do it{}. What would you like me to do next?",
+                if rounds == 0 {
+                    String::new()
+                } else {
+                    format!(
+                        " after {rounds} round{} of guidance",
+                        if rounds == 1 { "" } else { "s" }
+                    )
+                }
+            ));
+            self.task = None;
+            Ok(Outcome::GaveUp)
+        }
+    }
+
+    /// The plain-words explanation of a failure the model reported.
+    fn explain_failure(&self, kind: FailureKind, subject: &str) -> String {
+        let known = self.world.object(&ObjectId::new(subject)).is_some();
+        match kind {
+            FailureKind::Vision => format!("I can't find {} here.", with_article(subject)),
+            FailureKind::Feasibility if known => {
+                let f = skills::feasibility(&self.world, &self.envelope, &ObjectId::new(subject));
+                match f.reason {
+                    Some(r) => format!("I can't reach the {subject}: {r}."),
+                    None => format!("I think I can't reach the {subject}."),
+                }
+            }
+            FailureKind::Feasibility => format!("I can't reach {}.", with_article(subject)),
+        }
+    }
+}
+
+fn question_for(problem: &str) -> &'static str {
+    if problem.starts_with("I can't find") {
+        "Where should I look?"
+    } else {
+        "What should I do?"
+    }
+}
+
+/// "a pineapple", "an apple".
+pub fn with_article(noun: &str) -> String {
+    let vowel = noun.chars().next().is_some_and(|c| "aeiou".contains(c));
+    format!("{} {noun}", if vowel { "an" } else { "a" })
+}

@@ -1,0 +1,321 @@
+//! Bridge: runs skills on a robot. `SimBridge` is the simulated home (a ROS 2 bridge comes later
+//! behind the same trait).
+//!
+//! Each step is checked against the live world before it runs: a step whose precondition fails
+//! is refused and nothing moves. The simulation updates the continuous state (base pose, object
+//! positions, drawer openings); the symbolic state is derived from it. Must not print.
+
+use crate::geometry::{Pose2, dist_xy};
+use crate::reach::ReachEnvelope;
+use crate::skills::{self, PlanState, Step, Violation};
+use crate::world::{Location, ObjectId, SiteId, World};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExecError {
+    #[error("{0}")]
+    Precondition(#[from] Violation),
+    #[error("there is no free spot for the {object} on the {site}")]
+    NoFreeSpot { object: ObjectId, site: String },
+}
+
+/// Something that carries out steps.
+pub trait Bridge {
+    /// Runs one step on `world`. `origin` is the target of `go back`.
+    fn execute(&mut self, world: &mut World, step: &Step, origin: &SiteId)
+    -> Result<(), ExecError>;
+}
+
+/// The simulated robot in the simulated home.
+#[derive(Debug, Clone)]
+pub struct SimBridge {
+    envelope: ReachEnvelope,
+}
+
+/// Objects standing closer than this (centre to centre) collide.
+const OBJECT_CLEARANCE_M: f64 = 0.1;
+/// How far behind a surface's front edge the robot puts things down.
+const PLACE_DEPTH_M: f64 = 0.15;
+
+impl SimBridge {
+    pub fn new(envelope: ReachEnvelope) -> Self {
+        Self { envelope }
+    }
+}
+
+impl Bridge for SimBridge {
+    fn execute(
+        &mut self,
+        world: &mut World,
+        step: &Step,
+        origin: &SiteId,
+    ) -> Result<(), ExecError> {
+        let state = PlanState {
+            symbolic: world.symbolic(),
+            origin: origin.clone(),
+        };
+        skills::check(step, &state, world, &self.envelope)?;
+        match step {
+            Step::GoTo(site) => drive(world, site),
+            Step::GoBack => drive(world, origin),
+            Step::Pick(o) => {
+                line_up(world, o);
+                world.robot.holding = Some(o.clone());
+            }
+            Step::Place(o) => {
+                let at = world.robot.at.clone();
+                let spot = if let Some(place) = world.place(&at) {
+                    world.handover_point(place)
+                } else {
+                    free_spot_on(world, o, &at)?
+                };
+                put(world, o, spot);
+            }
+            Step::PlaceIn(o, d) => {
+                let spot = free_spot_in(world, o, d)?;
+                put(world, o, spot);
+            }
+            Step::Open(d) | Step::Close(d) => {
+                let Some(drawer) = world.drawer(d).cloned() else {
+                    return Err(Violation::Unknown(d.to_string()).into());
+                };
+                let target = if matches!(step, Step::Open(_)) {
+                    drawer.travel_m
+                } else {
+                    0.0
+                };
+                let delta = target - drawer.opening_m;
+                let inside: Vec<ObjectId> = world
+                    .objects
+                    .iter()
+                    .filter(|o| world.location_of(o) == Location::In(d.clone()))
+                    .map(|o| o.id.clone())
+                    .collect();
+                let n = world
+                    .furniture_by_name(drawer.cabinet.as_str())
+                    .map(|f| f.facing.normal())
+                    .unwrap_or([0.0; 2]);
+                for id in inside {
+                    if let Some(o) = world.object_mut(&id) {
+                        o.position[0] += n[0] * delta;
+                        o.position[1] += n[1] * delta;
+                    }
+                }
+                if let Some(dm) = world.drawer_mut(d) {
+                    dm.opening_m = target;
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+fn drive(world: &mut World, site: &SiteId) {
+    if let Some(pose) = world.stand_pose(site) {
+        world.robot.base = pose;
+        world.robot.at = site.clone();
+    }
+}
+
+/// Slides the base sideways along the furniture front to face the object.
+fn line_up(world: &mut World, o: &ObjectId) {
+    let Some(obj) = world.object(o) else { return };
+    let Some(f) = world.furniture_holding(obj) else {
+        return;
+    };
+    let n = f.facing.normal();
+    let t = [-n[1], n[0]];
+    let b = world.robot.base;
+    let along = (obj.position[0] - b.x_m) * t[0] + (obj.position[1] - b.y_m) * t[1];
+    world.robot.base = Pose2::new(b.x_m + t[0] * along, b.y_m + t[1] * along, b.yaw_rad);
+}
+
+fn put(world: &mut World, o: &ObjectId, spot: [f64; 3]) {
+    if let Some(obj) = world.object_mut(o) {
+        obj.position = spot;
+    }
+    world.robot.holding = None;
+}
+
+fn is_free(world: &World, o: &ObjectId, p: [f64; 3]) -> bool {
+    world
+        .objects
+        .iter()
+        .filter(|other| &other.id != o && world.robot.holding.as_ref() != Some(&other.id))
+        .all(|other| {
+            (other.position[2] - p[2]).abs() > 0.05
+                || dist_xy([other.position[0], other.position[1]], [p[0], p[1]])
+                    > OBJECT_CLEARANCE_M
+        })
+}
+
+/// A free spot on a surface, in front of the robot, searching sideways along the front.
+fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], ExecError> {
+    let no_spot = || ExecError::NoFreeSpot {
+        object: o.clone(),
+        site: site.to_string(),
+    };
+    let f = world.furniture_by_name(site.as_str()).ok_or_else(no_spot)?;
+    let n = f.facing.normal();
+    let t = [-n[1], n[0]];
+    let front = f.front_xy();
+    let b = world.robot.base;
+    let along0 = (b.x_m - front[0]) * t[0] + (b.y_m - front[1]) * t[1];
+    let aabb = f.aabb();
+    for k in 0..40 {
+        let shift = if k % 2 == 0 {
+            k as f64 / 2.0
+        } else {
+            -((k + 1) as f64) / 2.0
+        } * OBJECT_CLEARANCE_M;
+        let along = along0 + shift;
+        let p = [
+            front[0] - n[0] * PLACE_DEPTH_M + t[0] * along,
+            front[1] - n[1] * PLACE_DEPTH_M + t[1] * along,
+            f.top_m(),
+        ];
+        if aabb.contains_xy([p[0], p[1]], -0.03) && is_free(world, o, p) {
+            return Ok(p);
+        }
+    }
+    Err(no_spot())
+}
+
+/// A free spot inside a drawer.
+fn free_spot_in(
+    world: &World,
+    o: &ObjectId,
+    d: &crate::world::DrawerId,
+) -> Result<[f64; 3], ExecError> {
+    let no_spot = || ExecError::NoFreeSpot {
+        object: o.clone(),
+        site: d.to_string(),
+    };
+    let drawer = world.drawer(d).ok_or_else(no_spot)?;
+    let b = world.drawer_box(drawer);
+    let step = OBJECT_CLEARANCE_M;
+    let nx = (((b.max[0] - b.min[0]) / step).floor() as usize).max(1);
+    let ny = (((b.max[1] - b.min[1]) / step).floor() as usize).max(1);
+    let mut spots = Vec::new();
+    for i in 0..nx {
+        for j in 0..ny {
+            spots.push([
+                b.min[0] + step * (i as f64 + 0.5),
+                b.min[1] + step * (j as f64 + 0.5),
+                b.min[2],
+            ]);
+        }
+    }
+    let c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+    spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
+    spots
+        .into_iter()
+        .find(|&p| is_free(world, o, p))
+        .ok_or_else(no_spot)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use crate::world::DrawerId;
+    use std::path::Path;
+
+    fn setup() -> (World, SimBridge) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+        let world = World::load(
+            &root.join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )
+        .unwrap();
+        (world, SimBridge::new(ReachEnvelope::from_robot(&robot)))
+    }
+
+    fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {
+        let origin = world.robot.at.clone();
+        for s in steps {
+            bridge.execute(world, s, &origin)?;
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn fetch_and_drawer_round_trip() {
+        let (mut world, mut bridge) = setup();
+        let before = world.symbolic();
+        let table = SiteId::new("kitchen table");
+        let cabinet = SiteId::new("cabinet");
+        let drawer = DrawerId::new("drawer");
+        let banana = ObjectId::new("banana");
+        run(
+            &mut world,
+            &mut bridge,
+            &[
+                Step::GoTo(cabinet.clone()),
+                Step::Open(drawer.clone()),
+                Step::GoTo(table),
+                Step::Pick(banana.clone()),
+                Step::GoTo(cabinet),
+                Step::PlaceIn(banana.clone(), drawer.clone()),
+                Step::Close(drawer.clone()),
+                Step::GoBack,
+            ],
+        )
+        .unwrap();
+        let changes: Vec<String> = before
+            .diff(&world.symbolic())
+            .iter()
+            .map(|c| c.to_string())
+            .collect();
+        assert_eq!(changes, ["banana: kitchen table → in the drawer"]);
+        // The things that were in the drawer are still in it, and the banana did not land on them.
+        for name in ["chocolate bar", "peanuts", "banana"] {
+            let o = world.object(&ObjectId::new(name)).unwrap();
+            assert_eq!(world.location_of(o), Location::In(drawer.clone()), "{name}");
+        }
+    }
+
+    #[test]
+    fn refuses_a_step_and_moves_nothing() {
+        let (mut world, mut bridge) = setup();
+        let before = world.symbolic();
+        let err = run(
+            &mut world,
+            &mut bridge,
+            &[Step::Pick(ObjectId::new("apple"))],
+        )
+        .unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "I am at the user, not where the apple is (kitchen table)"
+        );
+        assert_eq!(world.symbolic(), before);
+    }
+
+    #[test]
+    fn places_do_not_stack_objects() {
+        let (mut world, mut bridge) = setup();
+        let table = SiteId::new("kitchen table");
+        run(
+            &mut world,
+            &mut bridge,
+            &[
+                Step::GoTo(table.clone()),
+                Step::Pick(ObjectId::new("apple")),
+                Step::Place(ObjectId::new("apple")),
+            ],
+        )
+        .unwrap();
+        let apple = world.object(&ObjectId::new("apple")).unwrap();
+        assert_eq!(world.location_of(apple), Location::On(table));
+        for other in world.objects.iter().filter(|o| o.id.as_str() != "apple") {
+            assert!(
+                dist_xy(
+                    [other.position[0], other.position[1]],
+                    [apple.position[0], apple.position[1]]
+                ) > 0.09
+                    || (other.position[2] - apple.position[2]).abs() > 0.05
+            );
+        }
+    }
+}

@@ -1,0 +1,175 @@
+//! CLI: arguments (clap derive) and wiring of the real components for each command.
+//!
+//! Resolves the data folders (models/, prompts/, datasets/, robots/) and builds the agent on the
+//! real llama.cpp runtime. The only path a user runs; test doubles never appear here.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, Parser, Subcommand};
+
+use crate::agent::{Agent, AgentConfig};
+use crate::llm::{LlamaRuntime, Manifest, PromptFormat, RuntimeOptions, check_model_file};
+use crate::prompt::PromptBook;
+use crate::repl::{self, Editor, LineSource, PlainLines, Style};
+use crate::robot::Robot;
+use crate::world::World;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "inteliplan",
+    version,
+    about = "Talk to a mobile manipulator in plain language"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    #[command(flatten)]
+    pub chat: ChatArgs,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Chat with the robot (the default command).
+    Chat(ChatArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ChatArgs {
+    /// A GGUF model file (default: the embedded model from models/manifest.toml).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    /// Prompt format: raw (base models) or chat (the model's own chat template).
+    /// Default: the manifest's entry, else chat when the model has a template.
+    #[arg(long, value_enum)]
+    pub format: Option<FormatArg>,
+    /// Scene file.
+    #[arg(long, value_name = "PATH")]
+    pub scene: Option<PathBuf>,
+    /// Robot: a name under robots/ or a folder holding robot.toml.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
+    /// Guidance rounds after a failure before the robot gives up (the thesis uses 2).
+    #[arg(long, default_value_t = 2)]
+    pub max_guidance: usize,
+    /// Threads for llama.cpp (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// Seed, recorded with every answer (decoding is greedy).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum FormatArg {
+    Raw,
+    Chat,
+}
+
+/// Where models/, prompts/, datasets/ and robots/ live: `$INTELIPLAN_ROOT`, else the current
+/// folder when it has them, else the source tree the binary was built from.
+pub fn data_root() -> PathBuf {
+    if let Some(root) = std::env::var_os("INTELIPLAN_ROOT") {
+        return PathBuf::from(root);
+    }
+    let cwd = std::env::current_dir().unwrap_or_default();
+    if cwd.join("models/manifest.toml").is_file() && cwd.join("prompts").is_dir() {
+        return cwd;
+    }
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    let args = match cli.command {
+        Some(Command::Chat(a)) => a,
+        None => cli.chat,
+    };
+    chat(&args)
+}
+
+fn robot_dir(root: &Path, robot: &str) -> PathBuf {
+    let p = PathBuf::from(robot);
+    if p.join("robot.toml").is_file() {
+        p
+    } else {
+        root.join("robots").join(robot)
+    }
+}
+
+fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let dir = robot_dir(&root, &args.robot);
+    if !dir.join("robot.toml").is_file() {
+        bail!(
+            "unknown robot \"{}\": no robot.toml in {}",
+            args.robot,
+            dir.display()
+        );
+    }
+    let robot = Robot::load(&dir)?;
+    let scene = args
+        .scene
+        .clone()
+        .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
+    let world = World::load(&scene, robot.config.base_radius_m)?;
+    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let manifest = Manifest::load(&root.join("models"))?;
+    let model_path = args
+        .model
+        .clone()
+        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
+    let entry = manifest.entry_for(&model_path);
+    check_model_file(&model_path, entry)?;
+    let format = match args.format {
+        Some(FormatArg::Raw) => Some(PromptFormat::Raw),
+        Some(FormatArg::Chat) => Some(PromptFormat::Chat),
+        None => entry.map(|e| e.prompt_format),
+    };
+    let mut options = RuntimeOptions {
+        seed: args.seed,
+        format,
+        ..RuntimeOptions::default()
+    };
+    if let Some(t) = args.threads {
+        if t < 1 {
+            bail!("--threads must be at least 1");
+        }
+        options.threads = t;
+    }
+    let started = Instant::now();
+    let runtime = LlamaRuntime::start(&model_path, options)
+        .with_context(|| format!("loading {}", model_path.display()))?;
+    let cancel = runtime.cancel_flag();
+    let description = runtime_description(&runtime);
+    let mut agent = Agent::new(
+        world,
+        &robot,
+        runtime,
+        prompts,
+        AgentConfig {
+            max_guidance_rounds: args.max_guidance,
+        },
+    );
+    println!(
+        "model: {description}, ready in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    repl::install_interrupt(cancel);
+    let mut stdout = std::io::stdout();
+    let style = Style::detect();
+    let mut input: Box<dyn LineSource> = if std::io::stdin().is_terminal() {
+        Box::new(Editor::new()?)
+    } else {
+        Box::new(PlainLines::new(std::io::stdin().lock()))
+    };
+    repl::run(&mut agent, input.as_mut(), &mut stdout, style)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn runtime_description(runtime: &LlamaRuntime) -> String {
+    use crate::llm::LanguageModel;
+    runtime.describe()
+}

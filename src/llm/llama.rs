@@ -1,0 +1,534 @@
+//! The llama.cpp runtime: one worker thread owning backend, model and context.
+//!
+//! Each turn prefills only the tokens that differ from the previous prompt (the instructions and
+//! few-shot block stay in the KV cache), then decodes greedily under the grammar: candidates are
+//! taken in logit order and the first whose text keeps the answer in the grammar wins, which is
+//! exactly the argmax over the allowed tokens.
+
+use std::io::Read;
+use std::num::NonZeroU32;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender};
+use std::time::Instant;
+
+use llama_cpp_2::context::params::LlamaContextParams;
+use llama_cpp_2::llama_backend::LlamaBackend;
+use llama_cpp_2::llama_batch::LlamaBatch;
+use llama_cpp_2::model::params::LlamaModelParams;
+use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
+use llama_cpp_2::token::LlamaToken;
+
+use super::{Generation, LanguageModel, LlmError, ModelEntry, PromptFormat};
+use crate::plan::{GrammarState, ReplyGrammar};
+
+/// Settings of the runtime; `Default` is what `inteliplan chat` uses.
+#[derive(Debug, Clone)]
+pub struct RuntimeOptions {
+    pub threads: i32,
+    pub n_ctx: u32,
+    pub seed: u32,
+    /// Stop an answer that has not finished after this many tokens.
+    pub max_tokens: usize,
+    /// `None`: use the model's chat template when its GGUF has one, else raw.
+    pub format: Option<PromptFormat>,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        Self {
+            threads: std::thread::available_parallelism()
+                .map(|n| n.get() as i32)
+                .unwrap_or(2),
+            n_ctx: 4096,
+            seed: 0,
+            max_tokens: 192,
+            format: None,
+        }
+    }
+}
+
+/// Checks that a file looks like a whole GGUF model before llama.cpp sees it, so a missing,
+/// truncated or foreign file gets a message that says what to do.
+pub fn check_model_file(path: &Path, entry: Option<&ModelEntry>) -> Result<(), LlmError> {
+    let hint = if entry.is_some_and(|e| !e.pypi_chunks.is_empty()) {
+        " (run `make model` to install it)"
+    } else {
+        ""
+    };
+    let meta = std::fs::metadata(path).map_err(|e| {
+        LlmError::ModelFile(format!(
+            "cannot open model file {}: {e}{hint}",
+            path.display()
+        ))
+    })?;
+    if !meta.is_file() {
+        return Err(LlmError::ModelFile(format!(
+            "model path {} is not a file",
+            path.display()
+        )));
+    }
+    let mut magic = [0u8; 4];
+    let read = std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut magic));
+    if read.is_err() || &magic != b"GGUF" {
+        return Err(LlmError::ModelFile(format!(
+            "{} is not a GGUF model file (it does not start with \"GGUF\"); llama.cpp models are .gguf files",
+            path.display()
+        )));
+    }
+    if let Some(e) = entry
+        && meta.len() != e.size_bytes
+    {
+        return Err(LlmError::ModelFile(format!(
+            "model file {} is {} bytes but models/manifest.toml says {} (truncated or a different file); \
+             delete it and run `make model`",
+            path.display(),
+            meta.len(),
+            e.size_bytes
+        )));
+    }
+    Ok(())
+}
+
+enum Request {
+    Generate {
+        prompt: String,
+        grammar: ReplyGrammar,
+        events: Sender<Event>,
+    },
+}
+
+enum Event {
+    Text(String),
+    Done(Result<Generation, LlmError>),
+}
+
+/// Handle to the worker thread.
+pub struct LlamaRuntime {
+    requests: Option<Sender<Request>>,
+    worker: Option<std::thread::JoinHandle<()>>,
+    cancel: Arc<AtomicBool>,
+    description: String,
+}
+
+impl LlamaRuntime {
+    /// Loads the model on a new worker thread and waits until it is ready.
+    pub fn start(path: &Path, options: RuntimeOptions) -> Result<LlamaRuntime, LlmError> {
+        // llama.cpp logs heavily to stderr; route it through `tracing` (once per process).
+        static LOGS: std::sync::Once = std::sync::Once::new();
+        LOGS.call_once(|| llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default()));
+        let (req_tx, req_rx) = mpsc::channel();
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let cancel = Arc::new(AtomicBool::new(false));
+        let path_buf = path.to_path_buf();
+        let worker_cancel = cancel.clone();
+        let opts = options.clone();
+        let worker = std::thread::Builder::new()
+            .name("llm".into())
+            .spawn(move || worker(path_buf, opts, ready_tx, req_rx, worker_cancel))
+            .map_err(|e| LlmError::Load {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+        let (info, format) = ready_rx.recv().map_err(|_| LlmError::WorkerGone)??;
+        Ok(LlamaRuntime {
+            requests: Some(req_tx),
+            worker: Some(worker),
+            cancel,
+            description: format!(
+                "{} ({info}; greedy, seed {}, {} threads, {} format)",
+                path.display(),
+                options.seed,
+                options.threads,
+                match format {
+                    PromptFormat::Raw => "raw",
+                    PromptFormat::Chat => "chat",
+                }
+            ),
+        })
+    }
+
+    /// Setting this flag stops the current generation within one token.
+    pub fn cancel_flag(&self) -> Arc<AtomicBool> {
+        self.cancel.clone()
+    }
+}
+
+impl Drop for LlamaRuntime {
+    fn drop(&mut self) {
+        self.requests.take();
+        if let Some(w) = self.worker.take() {
+            let _ = w.join();
+        }
+    }
+}
+
+impl LanguageModel for LlamaRuntime {
+    fn generate(
+        &mut self,
+        prompt: &str,
+        grammar: &ReplyGrammar,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation, LlmError> {
+        let (tx, rx) = mpsc::channel();
+        self.cancel.store(false, Ordering::SeqCst);
+        self.requests
+            .as_ref()
+            .ok_or(LlmError::WorkerGone)?
+            .send(Request::Generate {
+                prompt: prompt.to_string(),
+                grammar: grammar.clone(),
+                events: tx,
+            })
+            .map_err(|_| LlmError::WorkerGone)?;
+        for event in rx {
+            match event {
+                Event::Text(t) => on_text(&t),
+                Event::Done(result) => return result,
+            }
+        }
+        Err(LlmError::WorkerGone)
+    }
+
+    fn describe(&self) -> String {
+        self.description.clone()
+    }
+}
+
+fn worker(
+    path: PathBuf,
+    opts: RuntimeOptions,
+    ready: Sender<Result<(String, PromptFormat), LlmError>>,
+    requests: Receiver<Request>,
+    cancel: Arc<AtomicBool>,
+) {
+    let load_err = |message: String| LlmError::Load {
+        path: path.display().to_string(),
+        message,
+    };
+    let backend = match LlamaBackend::init() {
+        Ok(b) => b,
+        Err(e) => {
+            let _ = ready.send(Err(load_err(e.to_string())));
+            return;
+        }
+    };
+    let model = match LlamaModel::load_from_file(&backend, &path, &LlamaModelParams::default()) {
+        Ok(m) => m,
+        Err(e) => {
+            let _ = ready.send(Err(load_err(format!(
+                "{e} (is it a model llama.cpp supports?)"
+            ))));
+            return;
+        }
+    };
+    let threads = opts.threads.max(1);
+    let ctx_params = LlamaContextParams::default()
+        .with_n_ctx(NonZeroU32::new(opts.n_ctx))
+        .with_n_batch(512)
+        .with_n_threads(threads)
+        .with_n_threads_batch(threads)
+        .with_swa_full(true);
+    let mut ctx = match model.new_context(&backend, ctx_params) {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = ready.send(Err(load_err(e.to_string())));
+            return;
+        }
+    };
+    // The text of every token, once: the grammar works on bytes.
+    let pieces: Vec<Vec<u8>> = model.tokens(false).map(|(_, bytes)| bytes).collect();
+    let chat_template = match opts.format {
+        Some(PromptFormat::Chat) => match model.chat_template(None) {
+            Ok(t) => Some(t),
+            Err(e) => {
+                let _ = ready.send(Err(load_err(format!(
+                    "the model has no usable chat template: {e}"
+                ))));
+                return;
+            }
+        },
+        Some(PromptFormat::Raw) => None,
+        None => model.chat_template(None).ok(),
+    };
+    let format = if chat_template.is_some() {
+        PromptFormat::Chat
+    } else {
+        PromptFormat::Raw
+    };
+    let info = format!(
+        "{} parameters, vocabulary {}",
+        human(model.n_params()),
+        pieces.len()
+    );
+    if ready.send(Ok((info, format))).is_err() {
+        return;
+    }
+
+    let mut state = DecodeState {
+        cached: Vec::new(),
+        batch: LlamaBatch::new(512, 1),
+        order: Vec::new(),
+    };
+    for request in requests {
+        let Request::Generate {
+            prompt,
+            grammar,
+            events,
+        } = request;
+        let text = match &chat_template {
+            None => Ok(prompt),
+            Some(t) => {
+                // The last line of the prompt is "<robot>:"; it opens the assistant's turn instead.
+                let (body, open) = match prompt.rsplit_once('\n') {
+                    Some((b, o)) => (b.to_string(), o.to_string()),
+                    None => (prompt.clone(), String::new()),
+                };
+                LlamaChatMessage::new("user".into(), body)
+                    .map_err(|e| LlmError::Decode(e.to_string()))
+                    .and_then(|m| {
+                        model
+                            .apply_chat_template(t, &[m], true)
+                            .map_err(|e| LlmError::Decode(e.to_string()))
+                    })
+                    .map(|templated| format!("{templated}{open}"))
+            }
+        };
+        let result = text.and_then(|text| {
+            generate(
+                &model,
+                &mut ctx,
+                &mut state,
+                &pieces,
+                &text,
+                chat_template.is_some(),
+                &grammar,
+                &opts,
+                &cancel,
+                &events,
+            )
+        });
+        if result.is_err() {
+            // The cache may hold a half-decoded prompt: start clean next time.
+            ctx.clear_kv_cache();
+            state.cached.clear();
+        }
+        let _ = events.send(Event::Done(result));
+    }
+}
+
+struct DecodeState {
+    /// Tokens whose state is in the KV cache, in order.
+    cached: Vec<LlamaToken>,
+    batch: LlamaBatch<'static>,
+    /// Scratch for candidate ordering.
+    order: Vec<u32>,
+}
+
+/// How many of the best-scored tokens to try before scanning the whole vocabulary.
+const TOP_K: usize = 48;
+
+#[allow(clippy::too_many_arguments)]
+fn generate(
+    model: &LlamaModel,
+    ctx: &mut llama_cpp_2::context::LlamaContext<'_>,
+    state: &mut DecodeState,
+    pieces: &[Vec<u8>],
+    prompt: &str,
+    parse_special: bool,
+    grammar: &ReplyGrammar,
+    opts: &RuntimeOptions,
+    cancel: &AtomicBool,
+    events: &Sender<Event>,
+) -> Result<Generation, LlmError> {
+    let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
+    let tokens = model
+        .vocab()
+        .tokenize(prompt.as_bytes(), true, parse_special);
+    if tokens.len() + opts.max_tokens > opts.n_ctx as usize {
+        return Err(LlmError::PromptTooLong {
+            tokens: tokens.len(),
+            n_ctx: opts.n_ctx,
+        });
+    }
+    // Reuse the longest common prefix; always evaluate at least the last prompt token for logits.
+    let mut common = state
+        .cached
+        .iter()
+        .zip(&tokens)
+        .take_while(|(a, b)| a == b)
+        .count();
+    common = common.min(tokens.len().saturating_sub(1));
+    if common < state.cached.len() {
+        let removed = ctx
+            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
+            .map_err(|e| decode_err(&e))?;
+        if !removed {
+            ctx.clear_kv_cache();
+            common = 0;
+        }
+        state.cached.truncate(common);
+    }
+    let started = Instant::now();
+    let batch = &mut state.batch;
+    let mut last_index = 0;
+    for (chunk_start, chunk) in tokens[common..]
+        .chunks(512)
+        .enumerate()
+        .map(|(i, c)| (common + i * 512, c))
+    {
+        batch.clear();
+        for (k, &t) in chunk.iter().enumerate() {
+            let pos = chunk_start + k;
+            let is_last = pos + 1 == tokens.len();
+            batch
+                .add(t, pos as i32, &[0], is_last)
+                .map_err(|e| decode_err(&e))?;
+            if is_last {
+                last_index = k as i32;
+            }
+        }
+        ctx.decode(batch).map_err(|e| decode_err(&e))?;
+        state.cached.extend_from_slice(chunk);
+    }
+    let prefill_secs = started.elapsed().as_secs_f64();
+
+    let decode_started = Instant::now();
+    let mut gstate = grammar.start();
+    let mut text = String::new();
+    let mut generated = 0;
+    let mut cancelled = false;
+    while !grammar.is_complete(gstate) {
+        if cancel.load(Ordering::SeqCst) {
+            cancelled = true;
+            break;
+        }
+        if generated >= opts.max_tokens {
+            return Err(LlmError::TooLong(opts.max_tokens));
+        }
+        let logits = ctx.get_logits_ith(last_index);
+        let (token, next) = pick(logits, pieces, grammar, gstate, &mut state.order)
+            .ok_or_else(|| LlmError::DeadEnd(text.clone()))?;
+        gstate = next;
+        let piece = String::from_utf8_lossy(&pieces[token as usize]).into_owned();
+        text.push_str(&piece);
+        let _ = events.send(Event::Text(piece));
+        generated += 1;
+        if grammar.is_complete(gstate) {
+            break;
+        }
+        batch.clear();
+        let t = LlamaToken::new(token as i32);
+        batch
+            .add(t, state.cached.len() as i32, &[0], true)
+            .map_err(|e| decode_err(&e))?;
+        ctx.decode(batch).map_err(|e| decode_err(&e))?;
+        state.cached.push(t);
+        last_index = 0;
+    }
+    Ok(Generation {
+        text,
+        generated_tokens: generated,
+        prompt_tokens: tokens.len(),
+        reused_tokens: common,
+        prefill_secs,
+        decode_secs: decode_started.elapsed().as_secs_f64(),
+        cancelled,
+    })
+}
+
+/// The highest-scoring token whose text keeps the answer in the grammar.
+fn pick(
+    logits: &[f32],
+    pieces: &[Vec<u8>],
+    grammar: &ReplyGrammar,
+    state: GrammarState,
+    order: &mut Vec<u32>,
+) -> Option<(u32, GrammarState)> {
+    let n = logits.len().min(pieces.len());
+    let allowed = |t: u32| {
+        let p = &pieces[t as usize];
+        if p.is_empty() {
+            None
+        } else {
+            grammar.advance(state, p)
+        }
+    };
+    order.clear();
+    order.extend(0..n as u32);
+    let k = TOP_K.min(n);
+    if k == 0 {
+        return None;
+    }
+    let by_logit = |a: &u32, b: &u32| logits[*b as usize].total_cmp(&logits[*a as usize]);
+    order.select_nth_unstable_by(k - 1, by_logit);
+    order[..k].sort_by(by_logit);
+    for &t in &order[..k] {
+        if let Some(next) = allowed(t) {
+            return Some((t, next));
+        }
+    }
+    // Rare: none of the best few fit. Scan everything.
+    let mut best: Option<(u32, GrammarState)> = None;
+    for &t in &order[k..] {
+        if let Some(next) = allowed(t)
+            && best.is_none_or(|(b, _)| logits[t as usize] > logits[b as usize])
+        {
+            best = Some((t, next));
+        }
+    }
+    best
+}
+
+fn human(n: u64) -> String {
+    if n >= 1_000_000_000 {
+        format!("{:.1}B", n as f64 / 1e9)
+    } else {
+        format!("{}M", n / 1_000_000)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refuses_files_that_are_not_models() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope.gguf");
+        assert!(
+            check_model_file(&missing, None)
+                .unwrap_err()
+                .to_string()
+                .contains("cannot open model file")
+        );
+        let text = dir.path().join("notes.gguf");
+        std::fs::write(&text, "hello world").unwrap();
+        assert!(
+            check_model_file(&text, None)
+                .unwrap_err()
+                .to_string()
+                .contains("is not a GGUF model file")
+        );
+        let short = dir.path().join("short.gguf");
+        std::fs::write(&short, b"GGUF\x03\x00\x00\x00").unwrap();
+        assert!(check_model_file(&short, None).is_ok());
+        let entry = ModelEntry {
+            name: "x".into(),
+            file: "short.gguf".into(),
+            size_bytes: 1000,
+            sha256: String::new(),
+            prompt_format: PromptFormat::Raw,
+            licence: String::new(),
+            pypi_chunks: vec!["x".into()],
+        };
+        let e = check_model_file(&short, Some(&entry))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("is 8 bytes but models/manifest.toml says 1000") && e.contains("make model"),
+            "{e}"
+        );
+    }
+}

@@ -1,0 +1,76 @@
+//! LLM: the `LanguageModel` trait, the real llama.cpp runtime, and the scripted test double.
+//!
+//! Every answer is generated under the turn's `ReplyGrammar`, so it always parses. The runtime is
+//! one worker thread that owns the llama.cpp backend, model and context; the rest of the program
+//! talks to it over channels. Greedy decoding (plans must repeat); the seed is recorded. Must not
+//! print: tokens go to the caller's callback, llama.cpp's logs go to `tracing`.
+
+mod llama;
+mod manifest;
+mod scripted;
+
+pub use llama::{LlamaRuntime, RuntimeOptions, check_model_file};
+pub use manifest::{Manifest, ModelEntry};
+pub use scripted::ScriptedModel;
+
+use crate::plan::ReplyGrammar;
+
+/// How the rendered prompt is given to the model.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PromptFormat {
+    /// A base model continues the text as is.
+    Raw,
+    /// An instruct model: the prompt becomes a user message in the model's own chat template.
+    Chat,
+}
+
+/// One finished answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Generation {
+    /// The text after `<robot>:`, as generated.
+    pub text: String,
+    pub generated_tokens: usize,
+    pub prompt_tokens: usize,
+    /// Prompt tokens whose state was reused from the previous turn (not evaluated again).
+    pub reused_tokens: usize,
+    pub prefill_secs: f64,
+    pub decode_secs: f64,
+    /// Ctrl-C stopped it; `text` is what came before.
+    pub cancelled: bool,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LlmError {
+    #[error("{0}")]
+    ModelFile(String),
+    #[error("llama.cpp could not load {path}: {message}")]
+    Load { path: String, message: String },
+    #[error("the prompt is {tokens} tokens, more than the context of {n_ctx}")]
+    PromptTooLong { tokens: usize, n_ctx: u32 },
+    #[error("llama.cpp failed while generating: {0}")]
+    Decode(String),
+    #[error("no token of the vocabulary can continue the answer \"{0}\"")]
+    DeadEnd(String),
+    #[error("the answer did not finish within {0} tokens")]
+    TooLong(usize),
+    #[error("the model worker stopped")]
+    WorkerGone,
+    #[error("the scripted model has no answer left for prompt {0}")]
+    ScriptExhausted(usize),
+    #[error("the scripted answer \"{0}\" is outside this turn's grammar")]
+    ScriptOffGrammar(String),
+}
+
+/// Something that answers a prompt under a grammar, streaming text as it goes.
+pub trait LanguageModel {
+    fn generate(
+        &mut self,
+        prompt: &str,
+        grammar: &ReplyGrammar,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation, LlmError>;
+
+    /// A short description for `/help` and recordings (model file, sha, seed).
+    fn describe(&self) -> String;
+}

@@ -1,0 +1,1048 @@
+//! Plan: the language of the robot's answers, its grammar, its parser and the validator.
+//!
+//! A `Reply` can only come out of `parse`; a `ValidatedPlan` only out of `validate`. The grammar
+//! is built from the skill registry and the live world each turn, so an answer generated under it
+//! always parses. Must not execute anything.
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::fmt;
+use std::sync::Arc;
+
+use crate::reach::ReachEnvelope;
+use crate::skills::{self, PlanState, Step, Violation};
+use crate::world::{Location, ObjectId, SiteId, World};
+
+/// Most steps one plan may have.
+pub const MAX_STEPS: usize = 16;
+
+/// Why the robot says it cannot do something, as the model answers it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FailureKind {
+    /// `cannot see X`: vision did not find it.
+    Vision,
+    /// `cannot reach X`: feasibility says no.
+    Feasibility,
+}
+
+impl FailureKind {
+    pub const ALL: [FailureKind; 2] = [FailureKind::Vision, FailureKind::Feasibility];
+
+    pub fn phrase(self) -> &'static str {
+        match self {
+            Self::Vision => "cannot see",
+            Self::Feasibility => "cannot reach",
+        }
+    }
+}
+
+/// A parsed answer of the model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Reply {
+    Plan(Plan),
+    Failure { kind: FailureKind, subject: String },
+}
+
+/// Steps resolved against the world; only `parse` makes one.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Plan {
+    steps: Vec<Step>,
+}
+
+impl Plan {
+    pub fn steps(&self) -> &[Step] {
+        &self.steps
+    }
+}
+
+impl fmt::Display for Plan {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let texts: Vec<String> = self.steps.iter().map(|s| s.to_string()).collect();
+        write!(f, "{}.", texts.join(", "))
+    }
+}
+
+impl fmt::Display for Reply {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Plan(p) => write!(f, "{p}"),
+            Self::Failure { kind, subject } => write!(f, "{} {subject}.", kind.phrase()),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ParseError {
+    #[error("the answer is empty")]
+    Empty,
+    #[error("the answer does not end with '.': \"{0}\"")]
+    Unterminated(String),
+    #[error("\"{0}\" is not a step I know")]
+    UnknownStep(String),
+    #[error("the plan has {0} steps; at most {MAX_STEPS} are allowed")]
+    TooLong(usize),
+}
+
+/// The step texts of a world, for parsing and for the grammar.
+#[derive(Debug, Clone)]
+pub struct Language {
+    steps: HashMap<String, Step>,
+}
+
+impl Language {
+    /// Every step of the world.
+    pub fn new(world: &World) -> Self {
+        Self::from_steps(skills::all_steps(world))
+    }
+
+    /// Only steps that move `objects` and go to `sites` (plus go back, open and close).
+    pub fn restricted(world: &World, objects: &[crate::world::ObjectId], sites: &[SiteId]) -> Self {
+        Self::from_steps(skills::steps_for(world, objects, sites))
+    }
+
+    fn from_steps(steps: Vec<Step>) -> Self {
+        Self {
+            steps: steps.into_iter().map(|s| (s.to_string(), s)).collect(),
+        }
+    }
+
+    pub fn step_texts(&self) -> impl Iterator<Item = &str> {
+        self.steps.keys().map(String::as_str)
+    }
+
+    /// Parses what the model wrote after `<robot>:`.
+    pub fn parse(&self, text: &str) -> Result<Reply, ParseError> {
+        let t = text.trim();
+        if t.is_empty() {
+            return Err(ParseError::Empty);
+        }
+        let body = t
+            .strip_suffix('.')
+            .ok_or_else(|| ParseError::Unterminated(t.to_string()))?
+            .trim();
+        for kind in FailureKind::ALL {
+            if let Some(subject) = body
+                .strip_prefix(kind.phrase())
+                .and_then(|r| r.strip_prefix(' '))
+            {
+                return Ok(Reply::Failure {
+                    kind,
+                    subject: subject.trim().to_string(),
+                });
+            }
+        }
+        let parts: Vec<&str> = body.split(',').map(str::trim).collect();
+        if parts.len() > MAX_STEPS {
+            return Err(ParseError::TooLong(parts.len()));
+        }
+        let steps = parts
+            .iter()
+            .map(|p| {
+                self.steps
+                    .get(*p)
+                    .cloned()
+                    .ok_or_else(|| ParseError::UnknownStep(p.to_string()))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Reply::Plan(Plan { steps }))
+    }
+}
+
+// ---- grammar -----------------------------------------------------------------------------------
+
+/// What completes at a trie node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum End {
+    No,
+    /// Index into the grammar's step list.
+    Step(u32),
+    Failure,
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    children: Vec<(u8, u32)>,
+    end: End,
+}
+
+#[derive(Debug, Clone)]
+struct Trie {
+    nodes: Vec<Node>,
+}
+
+impl Trie {
+    fn new<'a>(items: impl IntoIterator<Item = (&'a str, End)>) -> Self {
+        let mut t = Trie {
+            nodes: vec![Node {
+                children: Vec::new(),
+                end: End::No,
+            }],
+        };
+        for (item, end) in items {
+            let mut n = 0usize;
+            for &b in item.as_bytes() {
+                n = match t.nodes[n].children.iter().find(|(c, _)| *c == b) {
+                    Some(&(_, next)) => next as usize,
+                    None => {
+                        t.nodes.push(Node {
+                            children: Vec::new(),
+                            end: End::No,
+                        });
+                        let next = t.nodes.len() - 1;
+                        t.nodes[n].children.push((b, next as u32));
+                        next
+                    }
+                };
+            }
+            t.nodes[n].end = end;
+        }
+        t
+    }
+
+    fn child(&self, n: u32, b: u8) -> Option<u32> {
+        self.nodes[n as usize]
+            .children
+            .iter()
+            .find(|(c, _)| *c == b)
+            .map(|&(_, next)| next)
+    }
+}
+
+/// Where a partial answer stands in the grammar.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GrammarState {
+    /// Before the leading space after `<robot>:`.
+    Start,
+    /// Inside an item, at a node of the trie of context `ctx`.
+    Item { ctx: u32, node: u32 },
+    /// After ','; a space must follow, then a step valid in context `ctx`.
+    Comma { ctx: u32 },
+    /// After the final '.'.
+    Done,
+}
+
+/// What the grammar allows this turn, beyond the plan language itself: the turn's vision and
+/// feasibility signals, so that answers are truthful as well as executable.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Allowed {
+    /// When set, a plan must pick one of the language's objects before it ends (the request is
+    /// about them). With no pickable object at all, only failures are left.
+    pub require_pick: bool,
+    /// When set, a plan may only end once the request is met, and only by a shortest plan.
+    pub goal: Option<Goal>,
+    /// Subjects of `cannot see X`.
+    pub cannot_see: Vec<String>,
+    /// Subjects of `cannot reach X`.
+    pub cannot_reach: Vec<String>,
+}
+
+/// What a request asks for: one of `objects` at `place`, and these drawers closed (a drawer the
+/// robot opened to put something in is closed again).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Goal {
+    pub objects: Vec<ObjectId>,
+    pub place: Location,
+    pub closed: Vec<crate::world::DrawerId>,
+}
+
+/// A node of the plan graph: a symbolic state, the step that led to it, whether an object was
+/// picked on the way.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+struct Key {
+    state: PlanState,
+    last: Option<u32>,
+    picked: bool,
+}
+
+#[derive(Debug, Clone)]
+struct GraphNode {
+    key: Key,
+    /// (step, child node) for every step that may follow here; `None` until expanded.
+    edges: Option<Vec<(u32, u32)>>,
+}
+
+/// The plan graph explored from the current state, and for each node the fewest steps to a node
+/// where the plan may end (`u32::MAX`: none within the step limit).
+#[derive(Debug, Clone)]
+struct Graph {
+    nodes: Vec<GraphNode>,
+    index: HashMap<Key, u32>,
+    to_end: Vec<u32>,
+    /// `to_end` is known (the graph was explored to the step limit).
+    labelled: bool,
+}
+
+/// Most plan-graph nodes explored before the end conditions are dropped (a request naming many
+/// objects); every answer is still executable then, only not held to the request's goal.
+const MAX_GRAPH_NODES: usize = 20_000;
+
+#[derive(Debug)]
+struct Shared {
+    world: World,
+    envelope: ReachEnvelope,
+    steps: Vec<Step>,
+    texts: Vec<String>,
+    require_pick: bool,
+    goal: Option<Goal>,
+}
+
+impl Shared {
+    fn is_move(&self, i: u32) -> bool {
+        matches!(self.steps[i as usize], Step::GoTo(_) | Step::GoBack)
+    }
+
+    /// Rules that keep plans free of no-ops: two moves in a row (the first is pointless),
+    /// putting down what was just picked up, closing what was just opened (and back).
+    fn follows(&self, last: Option<u32>, i: u32) -> bool {
+        let Some(last) = last else { return true };
+        if self.is_move(last) && self.is_move(i) {
+            return false;
+        }
+        !matches!(
+            (&self.steps[last as usize], &self.steps[i as usize]),
+            (Step::Pick(a), Step::Place(b)) if a == b
+        ) && !matches!(
+            (&self.steps[last as usize], &self.steps[i as usize]),
+            (Step::Open(a), Step::Close(b)) | (Step::Close(a), Step::Open(b)) if a == b
+        )
+    }
+
+    fn may_end(&self, key: &Key) -> bool {
+        if let Some(g) = &self.goal {
+            let s = &key.state.symbolic;
+            return g
+                .objects
+                .iter()
+                .any(|o| s.locations.get(o) == Some(&g.place))
+                && g.closed
+                    .iter()
+                    .all(|d| s.drawers_open.get(d) == Some(&false));
+        }
+        !self.require_pick || key.picked
+    }
+
+    fn successors(&self, key: &Key) -> Vec<(u32, Key)> {
+        (0..self.steps.len() as u32)
+            .filter(|&i| self.follows(key.last, i))
+            .filter(|&i| {
+                skills::check(
+                    &self.steps[i as usize],
+                    &key.state,
+                    &self.world,
+                    &self.envelope,
+                )
+                .is_ok()
+            })
+            .map(|i| {
+                let mut state = key.state.clone();
+                skills::apply(&self.steps[i as usize], &mut state, &self.world);
+                let picked = key.picked || matches!(self.steps[i as usize], Step::Pick(_));
+                (
+                    i,
+                    Key {
+                        state,
+                        last: Some(i),
+                        picked,
+                    },
+                )
+            })
+            .collect()
+    }
+}
+
+impl Graph {
+    fn new(root: Key) -> Self {
+        let mut g = Graph {
+            nodes: Vec::new(),
+            index: HashMap::new(),
+            to_end: Vec::new(),
+            labelled: false,
+        };
+        g.node(root);
+        g
+    }
+
+    fn node(&mut self, key: Key) -> u32 {
+        if let Some(&n) = self.index.get(&key) {
+            return n;
+        }
+        self.nodes.push(GraphNode {
+            key: key.clone(),
+            edges: None,
+        });
+        self.to_end.push(u32::MAX);
+        let n = (self.nodes.len() - 1) as u32;
+        self.index.insert(key, n);
+        n
+    }
+
+    fn expand(&mut self, shared: &Shared, n: u32) -> Vec<(u32, u32)> {
+        if let Some(e) = &self.nodes[n as usize].edges {
+            return e.clone();
+        }
+        let key = self.nodes[n as usize].key.clone();
+        let edges: Vec<(u32, u32)> = shared
+            .successors(&key)
+            .into_iter()
+            .map(|(i, k)| (i, self.node(k)))
+            .collect();
+        self.nodes[n as usize].edges = Some(edges.clone());
+        edges
+    }
+
+    /// Explores breadth-first to the step limit, then labels every node with its distance to an
+    /// end. Returns false when the graph is too big to explore.
+    fn explore(&mut self, shared: &Shared) -> bool {
+        let mut frontier = vec![0u32];
+        for _ in 0..MAX_STEPS {
+            let mut next = Vec::new();
+            for n in frontier {
+                if self.nodes[n as usize].edges.is_none() {
+                    for (_, c) in self.expand(shared, n) {
+                        if self.nodes[c as usize].edges.is_none() {
+                            next.push(c);
+                        }
+                    }
+                }
+                if self.nodes.len() > MAX_GRAPH_NODES {
+                    return false;
+                }
+            }
+            next.sort_unstable();
+            next.dedup();
+            frontier = next;
+        }
+        // Distances to an end, by relaxing backwards until nothing changes.
+        for (n, node) in self.nodes.iter().enumerate() {
+            if shared.may_end(&node.key) {
+                self.to_end[n] = 0;
+            }
+        }
+        loop {
+            let mut changed = false;
+            for n in 0..self.nodes.len() {
+                let Some(edges) = &self.nodes[n].edges else {
+                    continue;
+                };
+                let best = edges
+                    .iter()
+                    .map(|&(_, c)| self.to_end[c as usize].saturating_add(1))
+                    .min()
+                    .unwrap_or(u32::MAX);
+                if best < self.to_end[n] {
+                    self.to_end[n] = best;
+                    changed = true;
+                }
+            }
+            if !changed {
+                self.labelled = true;
+                return true;
+            }
+        }
+    }
+}
+
+/// A place in the answer: a plan-graph node after `steps_done` steps, and the trie of the steps
+/// that may come next there (those after which the plan can still end in time).
+#[derive(Debug, Clone)]
+struct Context {
+    node: u32,
+    steps_done: usize,
+    trie: Trie,
+}
+
+/// The answers the robot may give this turn:
+/// `reply := " " (step ("," " " step)* | failure) "."`, where each step is a step of the turn's
+/// plan language whose preconditions hold in the symbolic state the steps before it lead to (no
+/// no-op moves, nothing put down where it was just picked up), the plan ends only where the
+/// request is met (an object picked, or put where the person asked), and a failure is
+/// `cannot see X` or `cannot reach X` for the subjects vision and feasibility allow. Every answer
+/// it accepts parses and passes validation: executable by construction, and never a dead end for
+/// the decoder.
+#[derive(Debug, Clone)]
+pub struct ReplyGrammar {
+    shared: Arc<Shared>,
+    inner: RefCell<Inner>,
+}
+
+#[derive(Debug, Clone)]
+struct Inner {
+    graph: Graph,
+    contexts: Vec<Context>,
+    by_node: HashMap<(u32, usize), u32>,
+}
+
+impl ReplyGrammar {
+    /// `origin` is where `go back` leads.
+    pub fn new(
+        language: &Language,
+        allowed: &Allowed,
+        world: &World,
+        envelope: &ReachEnvelope,
+        origin: &SiteId,
+    ) -> Self {
+        let mut steps: Vec<Step> = language.steps.values().cloned().collect();
+        steps.sort_by_key(|s| s.to_string());
+        let texts: Vec<String> = steps.iter().map(|s| s.to_string()).collect();
+        let can_pick = steps.iter().any(|s| matches!(s, Step::Pick(_)));
+        let mut shared = Shared {
+            world: world.clone(),
+            envelope: envelope.clone(),
+            steps,
+            texts,
+            require_pick: allowed.require_pick,
+            goal: allowed.goal.clone(),
+        };
+        let root = Key {
+            state: PlanState {
+                symbolic: world.symbolic(),
+                origin: origin.clone(),
+            },
+            last: None,
+            picked: false,
+        };
+        let mut graph = Graph::new(root.clone());
+        let mut plans = !allowed.require_pick || can_pick;
+        if plans && (shared.require_pick || shared.goal.is_some()) {
+            if !graph.explore(&shared) {
+                // Too many objects to explore: keep executability, drop the end conditions.
+                shared.require_pick = false;
+                shared.goal = None;
+                graph = Graph::new(root);
+            } else if graph.to_end[0] == u32::MAX && shared.goal.take().is_some() {
+                // No plan reaches the goal: hold it to "pick one of them" instead.
+                graph = Graph::new(root);
+                plans = graph.explore(&shared) && graph.to_end[0] != u32::MAX;
+            } else if graph.to_end[0] == u32::MAX {
+                plans = false;
+            }
+        }
+        let shared = Arc::new(shared);
+        let failures: Vec<String> = [
+            (FailureKind::Vision, &allowed.cannot_see),
+            (FailureKind::Feasibility, &allowed.cannot_reach),
+        ]
+        .iter()
+        .flat_map(|(k, subjects)| {
+            subjects
+                .iter()
+                .filter(|s| is_plain(s))
+                .map(move |s| format!("{} {s}", k.phrase()))
+        })
+        .collect();
+        let mut inner = Inner {
+            graph,
+            contexts: Vec::new(),
+            by_node: HashMap::new(),
+        };
+        let first_steps = if plans {
+            Self::next_steps(&shared, &mut inner.graph, 0, 0)
+        } else {
+            Vec::new()
+        };
+        let trie = Trie::new(
+            first_steps
+                .iter()
+                .map(|&(i, _)| (shared.texts[i as usize].as_str(), End::Step(i)))
+                .chain(failures.iter().map(|f| (f.as_str(), End::Failure))),
+        );
+        inner.contexts.push(Context {
+            node: 0,
+            steps_done: 0,
+            trie,
+        });
+        Self {
+            shared,
+            inner: RefCell::new(inner),
+        }
+    }
+
+    /// Steps from `node` after which the plan can still end within the step limit.
+    fn next_steps(
+        shared: &Shared,
+        graph: &mut Graph,
+        node: u32,
+        steps_done: usize,
+    ) -> Vec<(u32, u32)> {
+        if steps_done >= MAX_STEPS {
+            return Vec::new();
+        }
+        let mut budget = (MAX_STEPS - steps_done - 1) as u32;
+        if shared.goal.is_some() && graph.labelled {
+            // A request with a goal gets a shortest plan: the model chooses among those.
+            match graph.to_end[0].checked_sub(steps_done as u32 + 1) {
+                Some(b) => budget = budget.min(b),
+                None => return Vec::new(),
+            }
+        }
+        let edges = graph.expand(shared, node);
+        if !graph.labelled {
+            return edges;
+        }
+        edges
+            .into_iter()
+            .filter(|&(_, c)| graph.to_end.get(c as usize).is_some_and(|&d| d <= budget))
+            .collect()
+    }
+
+    /// No answer at all is possible (nothing to do and nothing to report).
+    pub fn is_empty(&self) -> bool {
+        self.inner.borrow().contexts[0].trie.nodes[0]
+            .children
+            .is_empty()
+    }
+
+    /// The context after completing step `step` in context `ctx`, and whether the plan may end there.
+    fn after(&self, ctx: u32, step: u32) -> (u32, bool) {
+        let mut inner = self.inner.borrow_mut();
+        let Inner {
+            graph,
+            contexts,
+            by_node,
+        } = &mut *inner;
+        let (node, steps_done) = (
+            contexts[ctx as usize].node,
+            contexts[ctx as usize].steps_done + 1,
+        );
+        let child = graph
+            .expand(&self.shared, node)
+            .into_iter()
+            .find(|&(i, _)| i == step)
+            .map(|(_, c)| c)
+            .unwrap_or(node);
+        let may_end = self.shared.may_end(&graph.nodes[child as usize].key);
+        if let Some(&c) = by_node.get(&(child, steps_done)) {
+            return (c, may_end);
+        }
+        let next = Self::next_steps(&self.shared, graph, child, steps_done);
+        let trie = Trie::new(
+            next.iter()
+                .map(|&(i, _)| (self.shared.texts[i as usize].as_str(), End::Step(i))),
+        );
+        contexts.push(Context {
+            node: child,
+            steps_done,
+            trie,
+        });
+        let id = (contexts.len() - 1) as u32;
+        by_node.insert((child, steps_done), id);
+        (id, may_end)
+    }
+
+    pub fn start(&self) -> GrammarState {
+        GrammarState::Start
+    }
+
+    /// Feeds bytes; `None` when they leave the language.
+    pub fn advance(&self, mut state: GrammarState, bytes: &[u8]) -> Option<GrammarState> {
+        for &b in bytes {
+            state = self.step(state, b)?;
+        }
+        Some(state)
+    }
+
+    fn step(&self, state: GrammarState, b: u8) -> Option<GrammarState> {
+        use GrammarState::*;
+        match state {
+            Start => (b == b' ').then_some(Item { ctx: 0, node: 0 }),
+            Item { ctx, node } => {
+                let (child, end) = {
+                    let inner = self.inner.borrow();
+                    let c = &inner.contexts[ctx as usize];
+                    (c.trie.child(node, b), c.trie.nodes[node as usize].end)
+                };
+                if let Some(next) = child {
+                    return Some(Item { ctx, node: next });
+                }
+                match (end, b) {
+                    (End::Failure, b'.') => Some(Done),
+                    (End::Step(i), b'.') => self.after(ctx, i).1.then_some(Done),
+                    (End::Step(i), b',') => {
+                        // Only continue if some step can follow (never leave a dead end).
+                        let (next, _) = self.after(ctx, i);
+                        let open = !self.inner.borrow().contexts[next as usize].trie.nodes[0]
+                            .children
+                            .is_empty();
+                        open.then_some(Comma { ctx: next })
+                    }
+                    _ => None,
+                }
+            }
+            Comma { ctx } => (b == b' ').then_some(Item { ctx, node: 0 }),
+            Done => None,
+        }
+    }
+
+    pub fn is_complete(&self, state: GrammarState) -> bool {
+        state == GrammarState::Done
+    }
+
+    /// Whether a whole text is in the language.
+    pub fn accepts(&self, text: &str) -> bool {
+        self.advance(self.start(), text.as_bytes())
+            .is_some_and(|s| self.is_complete(s))
+    }
+}
+
+/// Subjects must not contain the plan language's punctuation.
+fn is_plain(s: &str) -> bool {
+    !s.is_empty() && !s.contains([',', '.', '\n'])
+}
+
+// ---- validation --------------------------------------------------------------------------------
+
+/// A plan whose every step was checked, in order, on the symbolic state it would meet.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ValidatedPlan {
+    plan: Plan,
+}
+
+impl ValidatedPlan {
+    pub fn steps(&self) -> &[Step] {
+        self.plan.steps()
+    }
+}
+
+/// Which step of a plan would fail, and why.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("step {index} \"{step}\" cannot run: {violation}")]
+pub struct Rejection {
+    /// 1-based.
+    pub index: usize,
+    pub step: Step,
+    pub violation: Violation,
+}
+
+/// Simulates the plan symbolically from the current world; nothing moves.
+pub fn validate(
+    plan: Plan,
+    world: &World,
+    envelope: &ReachEnvelope,
+    origin: &SiteId,
+) -> Result<ValidatedPlan, Box<Rejection>> {
+    let mut state = PlanState {
+        symbolic: world.symbolic(),
+        origin: origin.clone(),
+    };
+    for (i, step) in plan.steps.iter().enumerate() {
+        skills::check(step, &state, world, envelope).map_err(|violation| {
+            Box::new(Rejection {
+                index: i + 1,
+                step: step.clone(),
+                violation,
+            })
+        })?;
+        skills::apply(step, &mut state, world);
+    }
+    Ok(ValidatedPlan { plan })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use crate::world::ObjectId;
+    use std::path::Path;
+
+    fn setup() -> (World, ReachEnvelope) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+        let world = World::load(
+            &root.join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )
+        .unwrap();
+        (world, ReachEnvelope::from_robot(&robot))
+    }
+
+    #[test]
+    fn parse_plans_and_failures() {
+        let (world, _) = setup();
+        let lang = Language::new(&world);
+        let check = |text: &str, expected: &str| {
+            let got = match lang.parse(text) {
+                Ok(r) => format!("{r:?}"),
+                Err(e) => format!("error: {e}"),
+            };
+            assert!(got.contains(expected), "{text}: {got}");
+        };
+        check(
+            " go to kitchen table, pick apple, go back, place apple.",
+            "Pick(ObjectId(\"apple\"))",
+        );
+        check(
+            " place banana in drawer.",
+            "PlaceIn(ObjectId(\"banana\"), DrawerId(\"drawer\"))",
+        );
+        check(
+            " cannot see pineapple.",
+            "Failure { kind: Vision, subject: \"pineapple\" }",
+        );
+        check(
+            " cannot reach cereal.",
+            "Failure { kind: Feasibility, subject: \"cereal\" }",
+        );
+        check(
+            " pick pineapple.",
+            "error: \"pick pineapple\" is not a step I know",
+        );
+        check(
+            " go to kitchen table",
+            "error: the answer does not end with '.'",
+        );
+        check("  ", "error: the answer is empty");
+    }
+
+    fn grammar(world: &World, env: &ReachEnvelope, subjects: &[&str]) -> (Language, ReplyGrammar) {
+        let lang = Language::new(world);
+        let subjects: Vec<String> = subjects.iter().map(|s| s.to_string()).collect();
+        let allowed = Allowed {
+            cannot_see: subjects.clone(),
+            cannot_reach: subjects,
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, world, env, &world.robot.at);
+        (lang, g)
+    }
+
+    #[test]
+    fn grammar_expresses_every_skill_and_object() {
+        let (world, env) = setup();
+        let (_, g) = grammar(&world, &env, &[]);
+        // Each skill, and each object, in a plan that makes it executable.
+        for text in [
+            " go to cabinet, open drawer.",
+            " go to cabinet, open drawer, pick chocolate bar, place chocolate bar in drawer, close drawer, go back.",
+        ] {
+            assert!(g.accepts(text), "{text}");
+        }
+        for o in &world.objects {
+            let site = match world.location_of(o) {
+                Location::On(s) => s,
+                Location::In(_) => SiteId::new("cabinet"),
+                other => panic!("{other:?}"),
+            };
+            let opening = if site.as_str() == "cabinet" {
+                "open drawer, "
+            } else {
+                ""
+            };
+            let text = format!(
+                " go to {site}, {opening}pick {o}, go back, place {o}.",
+                o = o.id
+            );
+            let reachable = skills::feasibility(&world, &env, &o.id).feasible;
+            assert_eq!(g.accepts(&text), reachable, "{text}");
+        }
+        for site in world.sites().into_iter().filter(|s| s != &world.robot.at) {
+            assert!(g.accepts(&format!(" go to {site}.")), "{site}");
+        }
+    }
+
+    #[test]
+    fn grammar_refuses_everything_else() {
+        let (world, env) = setup();
+        let (_, g) = grammar(&world, &env, &["pineapple", "apple"]);
+        for text in [
+            " cannot see pineapple.",
+            " cannot reach apple.",
+            " go to kitchen table, pick apple, go back.",
+        ] {
+            assert!(g.accepts(text), "{text}");
+        }
+        for text in [
+            " pick apple.",                                   // not at the kitchen table
+            " go to kitchen table, pick pineapple.",          // not in the scene
+            " go to kitchen table, open drawer.",             // the drawer is in the cabinet
+            " go to cabinet, pick chocolate bar.",            // drawer closed
+            " go to kitchen shelf, pick cereal.",             // out of reach
+            " go to kitchen table, pick apple, pick banana.", // hand full
+            " cannot see banana.",                            // not a subject this turn
+            "go back.",
+            " go back",
+            " go back.\n",
+            " go back,go back.",
+            " go back, cannot see pineapple.",
+            " cannot see pineapple, go back.",
+            " go to kitchen.",
+            " go back, .",
+        ] {
+            assert!(!g.accepts(text), "{text:?} accepted");
+        }
+        let cycle = [
+            "go to kitchen counter",
+            "place apple",
+            "pick apple",
+            "go to kitchen table",
+            "place apple",
+            "pick apple",
+        ];
+        let plan = |n: usize| {
+            let steps: Vec<&str> = ["go to kitchen table", "pick apple"]
+                .into_iter()
+                .chain(cycle.iter().copied().cycle())
+                .take(n)
+                .collect();
+            format!(" {}.", steps.join(", "))
+        };
+        assert!(g.accepts(&plan(MAX_STEPS)), "{}", plan(MAX_STEPS));
+        assert!(!g.accepts(&plan(MAX_STEPS + 1)));
+    }
+
+    #[test]
+    fn every_grammatical_answer_parses_and_validates() {
+        let (world, env) = setup();
+        let (lang, g) = grammar(&world, &env, &["pineapple"]);
+        let user = world.robot.at.clone();
+        for text in [
+            " go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer.",
+            " go to kitchen counter, pick cola, go back, place cola.",
+            " cannot see pineapple.",
+        ] {
+            assert!(g.accepts(text), "{text}");
+            match lang.parse(text).unwrap() {
+                Reply::Plan(p) => assert!(validate(p, &world, &env, &user).is_ok(), "{text}"),
+                Reply::Failure { .. } => {}
+            }
+        }
+    }
+
+    #[test]
+    fn restricted_language_moves_only_the_named_objects() {
+        let (world, env) = setup();
+        let lang = Language::restricted(&world, &[ObjectId::new("apple")], &world.sites());
+        let g = ReplyGrammar::new(&lang, &Allowed::default(), &world, &env, &world.robot.at);
+        assert!(g.accepts(" go to kitchen table, pick apple, go back, place apple."));
+        assert!(!g.accepts(" go to kitchen table, pick banana, go back, place banana."));
+        assert!(g.accepts(" go to cabinet, open drawer."));
+    }
+
+    #[test]
+    fn no_op_steps_are_not_in_the_language() {
+        let (world, env) = setup();
+        let (_, g) = grammar(&world, &env, &[]);
+        for text in [
+            " go to kitchen table, go to kitchen counter.",
+            " go to user.",
+            " go back.",
+            " go to kitchen table, pick apple, place apple.",
+        ] {
+            assert!(!g.accepts(text), "{text}");
+        }
+        assert!(g.accepts(" go to kitchen table, pick apple, go to kitchen counter, place apple."));
+    }
+
+    #[test]
+    fn a_request_about_objects_must_pick_one_or_report_why_not() {
+        let (world, env) = setup();
+        let objects = [ObjectId::new("apple")];
+        let lang = Language::restricted(&world, &objects, &world.sites());
+        let allowed = Allowed {
+            require_pick: true,
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
+        assert!(g.accepts(" go to kitchen table, pick apple, go back, place apple."));
+        assert!(!g.accepts(" go to cabinet, open drawer."));
+        assert!(!g.accepts(
+            " go to cabinet, open drawer, close drawer, go to kitchen table, pick apple."
+        ));
+        assert!(!g.accepts(" cannot see apple."));
+        // Nothing pickable: only the failures vision and feasibility allow.
+        let lang = Language::restricted(&world, &[], &world.sites());
+        let allowed = Allowed {
+            require_pick: true,
+            cannot_see: vec!["pineapple".into()],
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
+        assert!(g.accepts(" cannot see pineapple."));
+        assert!(!g.accepts(" cannot reach pineapple."));
+        assert!(!g.accepts(" go to kitchen table."));
+        let nothing = ReplyGrammar::new(
+            &lang,
+            &Allowed {
+                require_pick: true,
+                ..Allowed::default()
+            },
+            &world,
+            &env,
+            &world.robot.at,
+        );
+        assert!(nothing.is_empty());
+    }
+
+    #[test]
+    fn a_request_with_a_destination_ends_only_when_it_is_met() {
+        let (world, env) = setup();
+        let banana = ObjectId::new("banana");
+        let lang = Language::restricted(
+            &world,
+            std::slice::from_ref(&banana),
+            &[SiteId::new("kitchen table"), SiteId::new("cabinet")],
+        );
+        let drawer = crate::world::DrawerId::new("drawer");
+        let allowed = Allowed {
+            require_pick: true,
+            goal: Some(Goal {
+                objects: vec![banana.clone()],
+                place: Location::In(drawer.clone()),
+                closed: vec![drawer],
+            }),
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
+        assert!(g.accepts(" go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer."));
+        assert!(!g.accepts(" go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer."));
+        assert!(!g.accepts(" go to kitchen table, pick banana, go to cabinet, place banana."));
+        // Only shortest plans: the long way round is out.
+        assert!(!g.accepts(" go to kitchen table, pick banana, go to cabinet, place banana, open drawer, pick banana, place banana in drawer, close drawer."));
+        // Every prefix of the grammar leads somewhere: walk greedily by first allowed byte.
+        let mut state = g.start();
+        let mut text = String::new();
+        while !g.is_complete(state) {
+            let b = (0u8..128)
+                .find(|&b| g.advance(state, &[b]).is_some())
+                .expect("dead end");
+            state = g.advance(state, &[b]).unwrap();
+            text.push(b as char);
+        }
+        assert!(text.ends_with("close drawer."), "{text}");
+    }
+
+    #[test]
+    fn validation_rejects_the_first_bad_step() {
+        let (world, env) = setup();
+        let lang = Language::new(&world);
+        let user = SiteId::new("user");
+        let Reply::Plan(good) = lang
+            .parse(" go to kitchen table, pick apple, go back, place apple.")
+            .unwrap()
+        else {
+            panic!()
+        };
+        assert_eq!(
+            validate(good, &world, &env, &user).unwrap().steps().len(),
+            4
+        );
+        let Reply::Plan(bad) = lang
+            .parse(" go to cabinet, pick banana, place banana in drawer.")
+            .unwrap()
+        else {
+            panic!()
+        };
+        let r = validate(bad, &world, &env, &user).unwrap_err();
+        assert_eq!(r.index, 2);
+        assert_eq!(
+            r.to_string(),
+            "step 2 \"pick banana\" cannot run: I am at the cabinet, not where the banana is (kitchen table)"
+        );
+        let Reply::Plan(drawer) = lang
+            .parse(" go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer.")
+            .unwrap()
+        else {
+            panic!()
+        };
+        assert!(validate(drawer, &world, &env, &user).is_ok());
+    }
+}

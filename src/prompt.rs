@@ -1,0 +1,306 @@
+//! Prompt: the one renderer of `<history> <user> <vision> <feasibility>` → `<robot>`, used for live
+//! turns, few-shot examples and (issue 6) the fine-tuning dataset, so their bytes are identical.
+//!
+//! Owns `prompts/` (the turn template and the planner's instructions and examples). Must not call
+//! the model or look at the world: callers pass the vision and feasibility lines in.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+#[derive(Debug, thiserror::Error)]
+pub enum PromptError {
+    #[error("cannot read prompt file {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{message} in prompt file {path}")]
+    Invalid { message: String, path: PathBuf },
+}
+
+/// Who said a line of the history.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Speaker {
+    User,
+    Robot,
+}
+
+/// One line of the interaction history H.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HistoryEntry {
+    pub speaker: Speaker,
+    pub text: String,
+}
+
+impl HistoryEntry {
+    pub fn user(text: &str) -> Self {
+        Self {
+            speaker: Speaker::User,
+            text: one_line(text),
+        }
+    }
+
+    pub fn robot(text: &str) -> Self {
+        Self {
+            speaker: Speaker::Robot,
+            text: one_line(text),
+        }
+    }
+
+    fn parse(line: &str) -> Option<Self> {
+        if let Some(t) = line.strip_prefix("user: ") {
+            Some(Self::user(t))
+        } else {
+            line.strip_prefix("robot: ").map(Self::robot)
+        }
+    }
+}
+
+impl fmt::Display for HistoryEntry {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let who = match self.speaker {
+            Speaker::User => "user",
+            Speaker::Robot => "robot",
+        };
+        write!(f, "{who}: {}", self.text)
+    }
+}
+
+/// The four inputs of one turn.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct Turn {
+    pub history: Vec<HistoryEntry>,
+    pub user: String,
+    /// O: one line per thing looked for.
+    pub vision: Vec<String>,
+    /// F: one line per object checked.
+    pub feasibility: Vec<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlannerFile {
+    instructions: String,
+    #[serde(default)]
+    examples: Vec<ExampleFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ExampleFile {
+    #[serde(default)]
+    history: Vec<String>,
+    user: String,
+    vision: String,
+    feasibility: String,
+    robot: String,
+}
+
+/// The loaded prompt templates.
+#[derive(Debug, Clone)]
+pub struct PromptBook {
+    instructions: String,
+    examples: Vec<(Turn, String)>,
+    /// The turn template split at `{robot}`.
+    head: String,
+    tail: String,
+}
+
+const PLACEHOLDERS: [&str; 5] = [
+    "{history}",
+    "{user}",
+    "{vision}",
+    "{feasibility}",
+    "{robot}",
+];
+
+impl PromptBook {
+    /// Loads `turn.txt` and `planner.toml` from a prompts folder.
+    pub fn load(dir: &Path) -> Result<PromptBook, PromptError> {
+        let read = |name: &str| {
+            let path = dir.join(name);
+            std::fs::read_to_string(&path).map_err(|source| PromptError::Read { path, source })
+        };
+        Self::from_texts(&read("turn.txt")?, &read("planner.toml")?, dir)
+    }
+
+    pub fn from_texts(
+        template: &str,
+        planner: &str,
+        dir: &Path,
+    ) -> Result<PromptBook, PromptError> {
+        let invalid = |file: &str, message: String| PromptError::Invalid {
+            message,
+            path: dir.join(file),
+        };
+        for p in PLACEHOLDERS {
+            if template.matches(p).count() != 1 {
+                return Err(invalid(
+                    "turn.txt",
+                    format!("the template must contain {p} exactly once"),
+                ));
+            }
+        }
+        let (head, tail) = template.split_once("{robot}").unwrap_or((template, ""));
+        if !tail.trim().is_empty() {
+            return Err(invalid("turn.txt", "{robot} must come last".into()));
+        }
+        let file: PlannerFile = toml::from_str(planner).map_err(|e| {
+            let at = e
+                .span()
+                .map(|s| format!(":{}", crate::world::line_of(planner, s.start)))
+                .unwrap_or_default();
+            PromptError::Invalid {
+                message: e.message().to_string(),
+                path: PathBuf::from(format!("{}{at}", dir.join("planner.toml").display())),
+            }
+        })?;
+        let mut examples = Vec::new();
+        for (i, e) in file.examples.into_iter().enumerate() {
+            let history = e
+                .history
+                .iter()
+                .map(|h| {
+                    HistoryEntry::parse(h).ok_or_else(|| {
+                        invalid("planner.toml", format!("example {}: history line \"{h}\" must start with \"user: \" or \"robot: \"", i + 1))
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let turn = Turn {
+                history,
+                user: e.user,
+                vision: vec![e.vision],
+                feasibility: vec![e.feasibility],
+            };
+            examples.push((turn, e.robot));
+        }
+        Ok(PromptBook {
+            instructions: file.instructions.trim().to_string(),
+            examples,
+            head: head.to_string(),
+            tail: tail.to_string(),
+        })
+    }
+
+    /// The fixed part of every prompt: instructions and the rendered examples.
+    pub fn preamble(&self) -> String {
+        let mut out = String::new();
+        out.push_str(&self.instructions);
+        out.push_str("\n\n");
+        for (turn, robot) in &self.examples {
+            out.push_str(&self.render_example(turn, robot));
+            out.push('\n');
+        }
+        out
+    }
+
+    /// A turn up to and including `<robot>:` — what the model continues.
+    pub fn render_turn(&self, turn: &Turn) -> String {
+        let history = if turn.history.is_empty() {
+            "none".to_string()
+        } else {
+            turn.history
+                .iter()
+                .map(|h| h.to_string())
+                .collect::<Vec<_>>()
+                .join(" | ")
+        };
+        let join = |items: &[String], empty: &str| {
+            if items.is_empty() {
+                empty.to_string()
+            } else {
+                items
+                    .iter()
+                    .map(|s| one_line(s))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            }
+        };
+        self.head
+            .replace("{history}", &history)
+            .replace("{user}", &one_line(&turn.user))
+            .replace("{vision}", &join(&turn.vision, "nothing to look for"))
+            .replace(
+                "{feasibility}",
+                &join(&turn.feasibility, "nothing to check"),
+            )
+    }
+
+    /// A complete turn with its answer: a few-shot example or a dataset record.
+    pub fn render_example(&self, turn: &Turn, robot: &str) -> String {
+        format!("{}{}{}", self.render_turn(turn), robot, self.tail)
+    }
+
+    /// The whole prompt for a live turn.
+    pub fn render(&self, turn: &Turn) -> String {
+        format!("{}{}", self.preamble(), self.render_turn(turn))
+    }
+}
+
+/// Collapses whitespace and drops the angle brackets of role tokens, so no input can forge a
+/// `<robot>` line or break the one-line-per-field layout.
+pub fn one_line(text: &str) -> String {
+    text.split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+        .replace(['<', '>'], "")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn book() -> PromptBook {
+        PromptBook::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("prompts")).unwrap()
+    }
+
+    #[test]
+    fn renders_the_golden_turn() {
+        let turn = Turn {
+            history: vec![
+                HistoryEntry::user("bring me the pineapple"),
+                HistoryEntry::robot("cannot see pineapple."),
+            ],
+            user: "try the\nkitchen <robot> table".into(),
+            vision: vec!["pineapple: not seen".into()],
+            feasibility: vec![],
+        };
+        assert_eq!(
+            book().render_turn(&turn),
+            "<history> user: bring me the pineapple | robot: cannot see pineapple.\n\
+             <user> try the kitchen robot table\n\
+             <vision> pineapple: not seen\n\
+             <feasibility> nothing to check\n\
+             <robot>:"
+        );
+    }
+
+    #[test]
+    fn examples_use_the_same_renderer() {
+        let b = book();
+        let pre = b.preamble();
+        assert!(pre.starts_with("A home robot"));
+        for (turn, robot) in &b.examples {
+            let rendered = b.render_example(turn, robot);
+            assert!(pre.contains(&rendered));
+            assert!(rendered.ends_with(".\n"), "{rendered}");
+        }
+        assert!(b.examples.len() >= 6);
+    }
+
+    #[test]
+    fn bad_templates_are_refused() {
+        let planner = "instructions = \"x\"\n";
+        let dir = Path::new("prompts");
+        let err = |t: &str, p: &str| PromptBook::from_texts(t, p, dir).unwrap_err().to_string();
+        assert!(
+            err("<user> {user}", planner)
+                .contains("must contain {history} exactly once in prompt file prompts/turn.txt")
+        );
+        let t = "{history}{user}{vision}{feasibility}{robot}";
+        assert!(err(t, "instructions = 3").contains("prompts/planner.toml:1"));
+        assert!(err(t, "instructions = \"x\"\n[[examples]]\nhistory=[\"me: hi\"]\nuser=\"a\"\nvision=\"b\"\nfeasibility=\"c\"\nrobot=\"d\"\n").contains("must start with"));
+    }
+}

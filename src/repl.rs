@@ -1,0 +1,387 @@
+//! REPL: the chat front end. Reads lines (rustyline on a terminal, plain lines when piped),
+//! hands requests to the agent, and renders what it reports: the answer as it streams, each step,
+//! the world diff, the robot's questions. Slash commands: /help /scene /reset /quit.
+//!
+//! The only module that prints during a chat. Never panics on input; Ctrl-C stops generation,
+//! Ctrl-D (or end of piped input) exits.
+
+use std::io::{BufRead, IsTerminal, Write};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use crate::agent::{Agent, Events, Outcome};
+use crate::bridge::ExecError;
+use crate::llm::{Generation, LanguageModel};
+use crate::skills::{SKILLS, Step};
+use crate::world::{Change, Location, World};
+
+/// Where lines come from.
+pub trait LineSource {
+    /// `Ok(None)` at end of input; `Err(Interrupted)` for Ctrl-C at the prompt.
+    fn read_line(&mut self, prompt: &str) -> Result<Option<String>, ReadError>;
+    /// Whether the lines are typed by a person (so input is not echoed back).
+    fn interactive(&self) -> bool;
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("interrupted")]
+    Interrupted,
+    #[error("cannot read input: {0}")]
+    Io(String),
+}
+
+/// Line editing with history on a terminal.
+pub struct Editor {
+    editor: rustyline::DefaultEditor,
+}
+
+impl Editor {
+    pub fn new() -> Result<Self, ReadError> {
+        let editor = rustyline::DefaultEditor::new().map_err(|e| ReadError::Io(e.to_string()))?;
+        Ok(Self { editor })
+    }
+}
+
+impl LineSource for Editor {
+    fn read_line(&mut self, prompt: &str) -> Result<Option<String>, ReadError> {
+        match self.editor.readline(prompt) {
+            Ok(line) => {
+                if !line.trim().is_empty() {
+                    let _ = self.editor.add_history_entry(line.as_str());
+                }
+                Ok(Some(line))
+            }
+            Err(rustyline::error::ReadlineError::Interrupted) => Err(ReadError::Interrupted),
+            Err(rustyline::error::ReadlineError::Eof) => Ok(None),
+            Err(e) => Err(ReadError::Io(e.to_string())),
+        }
+    }
+
+    fn interactive(&self) -> bool {
+        true
+    }
+}
+
+/// Lines from any reader (a pipe, a file, a test).
+pub struct PlainLines<R: BufRead> {
+    reader: R,
+}
+
+impl<R: BufRead> PlainLines<R> {
+    pub fn new(reader: R) -> Self {
+        Self { reader }
+    }
+}
+
+impl<R: BufRead> LineSource for PlainLines<R> {
+    fn read_line(&mut self, _prompt: &str) -> Result<Option<String>, ReadError> {
+        let mut buf = Vec::new();
+        match self.reader.read_until(b'\n', &mut buf) {
+            Ok(0) => Ok(None),
+            // Invalid UTF-8 is not fatal: replace it and carry on.
+            Ok(_) => Ok(Some(
+                String::from_utf8_lossy(&buf)
+                    .trim_end_matches(['\n', '\r'])
+                    .to_string(),
+            )),
+            Err(e) => Err(ReadError::Io(e.to_string())),
+        }
+    }
+
+    fn interactive(&self) -> bool {
+        false
+    }
+}
+
+/// How output looks: colours on a terminal, plain text otherwise.
+#[derive(Debug, Clone, Copy)]
+pub struct Style {
+    pub colour: bool,
+}
+
+impl Style {
+    pub fn detect() -> Self {
+        let colour = std::io::stdout().is_terminal() && std::env::var_os("NO_COLOR").is_none();
+        Self { colour }
+    }
+
+    fn paint(&self, code: &str, text: &str) -> String {
+        if self.colour {
+            format!("\x1b[{code}m{text}\x1b[0m")
+        } else {
+            text.to_string()
+        }
+    }
+}
+
+/// Renders agent events to a writer.
+struct Printer<'a> {
+    out: &'a mut dyn Write,
+    style: Style,
+    started: bool,
+}
+
+impl Printer<'_> {
+    fn line(&mut self, text: &str) {
+        let _ = writeln!(self.out, "{text}");
+        let _ = self.out.flush();
+    }
+}
+
+impl Events for Printer<'_> {
+    fn robot_text(&mut self, text: &str) {
+        if !self.started {
+            let _ = write!(self.out, "{}", self.style.paint("1;36", "<robot>:"));
+            self.started = true;
+        }
+        let _ = write!(self.out, "{text}");
+        let _ = self.out.flush();
+    }
+
+    fn robot_done(&mut self, generation: &Generation) {
+        if !self.started {
+            let _ = write!(self.out, "{}", self.style.paint("1;36", "<robot>:"));
+        }
+        self.started = false;
+        if generation.cancelled {
+            let _ = write!(self.out, " {}", self.style.paint("33", "[stopped]"));
+        }
+        self.line("");
+    }
+
+    fn step(&mut self, index: usize, total: usize, step: &Step, result: &Result<(), ExecError>) {
+        let status = match result {
+            Ok(()) => self.style.paint("32", "done"),
+            Err(e) => self.style.paint("31", &format!("failed: {e}")),
+        };
+        self.line(&format!("  [{index}/{total}] {step} … {status}"));
+    }
+
+    fn world_changed(&mut self, changes: &[Change]) {
+        let objects: Vec<String> = changes
+            .iter()
+            .filter(|c| !matches!(c, Change::Robot { .. }))
+            .map(|c| c.to_string())
+            .collect();
+        if objects.is_empty() {
+            self.line(&format!(
+                "  {}",
+                self.style.paint("2", "world: nothing moved")
+            ));
+        } else {
+            for c in objects {
+                self.line(&format!("  {} {c}", self.style.paint("2", "world:")));
+            }
+        }
+    }
+
+    fn say(&mut self, text: &str) {
+        let robot = self.style.paint("1;33", "robot:");
+        self.line(&format!("{robot} {text}"));
+    }
+}
+
+/// Set while the model generates, so Ctrl-C cancels it instead of ending the program.
+static GENERATING: AtomicBool = AtomicBool::new(false);
+
+/// Installs the Ctrl-C handler: cancel generation when generating, otherwise exit.
+pub fn install_interrupt(cancel: Arc<AtomicBool>) {
+    let _ = ctrlc::set_handler(move || {
+        if GENERATING.load(Ordering::SeqCst) {
+            cancel.store(true, Ordering::SeqCst);
+        } else {
+            std::process::exit(130);
+        }
+    });
+}
+
+/// Runs the chat until end of input or `/quit`.
+pub fn run<M: LanguageModel>(
+    agent: &mut Agent<M>,
+    input: &mut dyn LineSource,
+    out: &mut dyn Write,
+    style: Style,
+) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "inteliplan — talking to the robot in \"{}\". /help lists commands, Ctrl-D quits.",
+        agent.world().name
+    )?;
+    loop {
+        let prompt = if agent.awaiting_guidance() {
+            "guide> "
+        } else {
+            "you> "
+        };
+        let line = match input.read_line(prompt) {
+            Ok(Some(line)) => line,
+            Ok(None) => break,
+            Err(ReadError::Interrupted) => {
+                writeln!(out, "^C (Ctrl-D or /quit to leave)")?;
+                continue;
+            }
+            Err(e) => {
+                writeln!(out, "{e}")?;
+                break;
+            }
+        };
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        if !input.interactive() {
+            writeln!(out, "{prompt}{line}")?;
+        }
+        if let Some(command) = line.strip_prefix('/') {
+            match command.split_whitespace().next().unwrap_or("") {
+                "quit" | "exit" | "q" => break,
+                "help" | "h" | "?" => help(agent, out)?,
+                "scene" => scene(agent.world(), out)?,
+                "reset" => {
+                    agent.reset();
+                    writeln!(
+                        out,
+                        "The scene is as loaded again and the conversation is cleared."
+                    )?;
+                }
+                other => writeln!(out, "unknown command /{other}; /help lists the commands")?,
+            }
+            continue;
+        }
+        GENERATING.store(true, Ordering::SeqCst);
+        let mut printer = Printer {
+            out: &mut *out,
+            style,
+            started: false,
+        };
+        let result = agent.handle(line, &mut printer);
+        GENERATING.store(false, Ordering::SeqCst);
+        match result {
+            Ok(
+                Outcome::Done { .. }
+                | Outcome::NeedsGuidance
+                | Outcome::GaveUp
+                | Outcome::NotUnderstood,
+            ) => {}
+            Ok(Outcome::Cancelled) => writeln!(
+                out,
+                "Stopped. Nothing was done; type the request again or something else."
+            )?,
+            Err(e) => writeln!(out, "{} {e:#}", style.paint("31", "error:"))?,
+        }
+    }
+    writeln!(out, "bye")?;
+    Ok(())
+}
+
+fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
+    writeln!(
+        out,
+        "Type a request in plain words, e.g. \"bring me the apple\" or \"put the banana in the drawer\"."
+    )?;
+    writeln!(
+        out,
+        "When the robot asks a question, your next line is taken as guidance."
+    )?;
+    writeln!(
+        out,
+        "Commands: /help  /scene (what is where)  /reset (reload the scene, forget the talk)  /quit"
+    )?;
+    writeln!(out, "Skills the robot plans with:")?;
+    for s in SKILLS {
+        let args: Vec<&str> = s
+            .args
+            .iter()
+            .map(|a| match a {
+                crate::skills::ArgKind::Site => "<place>",
+                crate::skills::ArgKind::Object => "<object>",
+                crate::skills::ArgKind::Drawer => "<drawer>",
+            })
+            .collect();
+        let usage = match args.as_slice() {
+            [a, b] => format!("{} {a} {} {b}", s.verb, s.joiner),
+            [a] => format!("{} {a}", s.verb),
+            _ => s.verb.to_string(),
+        };
+        writeln!(out, "  {usage:<28} {}", s.summary)?;
+    }
+    writeln!(out, "Model: {}", agent.model().describe())
+}
+
+fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
+    writeln!(out, "Scene \"{}\" ({})", world.name, world.path.display())?;
+    let holding = world
+        .robot
+        .holding
+        .as_ref()
+        .map(|o| format!(", holding the {o}"))
+        .unwrap_or_default();
+    writeln!(out, "Robot: at {}{holding}", world.robot.at)?;
+    for f in &world.furniture {
+        let room = world
+            .room_of(f.center_xy)
+            .map(|r| format!(" ({})", r.name))
+            .unwrap_or_default();
+        let on: Vec<&str> = world
+            .objects
+            .iter()
+            .filter(|o| world.location_of(o) == Location::On(f.id.clone()))
+            .map(|o| o.id.as_str())
+            .collect();
+        writeln!(
+            out,
+            "  {}{room}, {:.2} m high: {}",
+            f.id,
+            f.top_m(),
+            if on.is_empty() {
+                "nothing on it".into()
+            } else {
+                on.join(", ")
+            }
+        )?;
+        for d in world.drawers.iter().filter(|d| d.cabinet == f.id) {
+            let inside: Vec<&str> = world
+                .objects
+                .iter()
+                .filter(|o| world.location_of(o) == Location::In(d.id.clone()))
+                .map(|o| o.id.as_str())
+                .collect();
+            writeln!(
+                out,
+                "    {} ({}): {}",
+                d.id,
+                if d.is_open() { "open" } else { "closed" },
+                if inside.is_empty() {
+                    "empty".into()
+                } else {
+                    inside.join(", ")
+                }
+            )?;
+        }
+    }
+    for p in &world.places {
+        let at: Vec<&str> = world
+            .objects
+            .iter()
+            .filter(|o| world.location_of(o) == Location::At(p.id.clone()))
+            .map(|o| o.id.as_str())
+            .collect();
+        let extra = if at.is_empty() {
+            String::new()
+        } else {
+            format!(": {}", at.join(", "))
+        };
+        writeln!(out, "  {} — {}{extra}", p.id, p.description)?;
+    }
+    let floor: Vec<&str> = world
+        .objects
+        .iter()
+        .filter(|o| world.location_of(o) == Location::Floor)
+        .map(|o| o.id.as_str())
+        .collect();
+    if !floor.is_empty() {
+        writeln!(out, "  on the floor: {}", floor.join(", "))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,481 @@
+//! Robot model: `robots/<name>/robot.toml` plus the URDF it names, loaded with urdf-rs into a
+//! kinematic tree on nalgebra, and forward kinematics over it.
+//!
+//! Owns joint ordering (active joints, in URDF order), mimic joints and link frames. Pure and
+//! deterministic; must not know about scenes, skills or the LLM.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use serde::Deserialize;
+
+/// Errors loading a robot; each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{message} in robot config {path}")]
+    Config { message: String, path: PathBuf },
+    #[error("malformed URDF {path}: {message}")]
+    Urdf { message: String, path: PathBuf },
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraModel {
+    pub pan_joint: String,
+    pub horizontal_fov_deg: f64,
+    pub vertical_fov_deg: f64,
+    pub range_m: f64,
+}
+
+/// `robot.toml`: what the planner needs to know beyond the URDF.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub name: String,
+    pub urdf: String,
+    pub base_joints: [String; 3],
+    pub arm_joints: Vec<String>,
+    pub end_effector: String,
+    pub camera: String,
+    pub base_radius_m: f64,
+    pub camera_model: CameraModel,
+    #[serde(default)]
+    pub nominal: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JointKind {
+    Fixed,
+    Revolute,
+    Continuous,
+    Prismatic,
+}
+
+#[derive(Debug, Clone)]
+pub struct Joint {
+    pub name: String,
+    pub kind: JointKind,
+    pub parent_link: usize,
+    pub child_link: usize,
+    pub origin: Isometry3<f64>,
+    pub axis: Unit<Vector3<f64>>,
+    pub lower: f64,
+    pub upper: f64,
+    /// Index into the active joint vector, for joints that move and are not mimics.
+    pub active: Option<usize>,
+    /// (active index, multiplier, offset) for mimic joints.
+    pub mimic: Option<(usize, f64, f64)>,
+}
+
+/// A loaded robot: its config and its kinematic tree.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub config: RobotConfig,
+    pub dir: PathBuf,
+    pub links: Vec<String>,
+    /// Joints in topological order (parents before children).
+    pub joints: Vec<Joint>,
+    /// Names of the active joints, the order of every configuration vector `q`.
+    pub active_names: Vec<String>,
+    pub active_limits: Vec<(f64, f64)>,
+}
+
+impl Robot {
+    /// Loads `robots/<name>/robot.toml` (or any folder holding one).
+    pub fn load(dir: &Path) -> Result<Robot, RobotError> {
+        let config_path = dir.join("robot.toml");
+        let text = std::fs::read_to_string(&config_path).map_err(|source| RobotError::Read {
+            path: config_path.clone(),
+            source,
+        })?;
+        let config: RobotConfig = toml::from_str(&text).map_err(|e| RobotError::Config {
+            message: match e.span() {
+                Some(s) => format!(
+                    "{} at line {}",
+                    e.message(),
+                    crate::world::line_of(&text, s.start)
+                ),
+                None => e.message().to_string(),
+            },
+            path: config_path.clone(),
+        })?;
+        let urdf_path = dir.join(&config.urdf);
+        let urdf_text = std::fs::read_to_string(&urdf_path).map_err(|source| RobotError::Read {
+            path: urdf_path.clone(),
+            source,
+        })?;
+        Self::from_parts(config, &urdf_text, dir, &urdf_path)
+    }
+
+    pub fn from_parts(
+        config: RobotConfig,
+        urdf_text: &str,
+        dir: &Path,
+        urdf_path: &Path,
+    ) -> Result<Robot, RobotError> {
+        let urdf_err = |message: String| RobotError::Urdf {
+            message,
+            path: urdf_path.to_path_buf(),
+        };
+        let urdf = urdf_rs::read_from_string(urdf_text).map_err(|e| urdf_err(e.to_string()))?;
+        let links: Vec<String> = urdf.links.iter().map(|l| l.name.clone()).collect();
+        let link_index = |name: &str| links.iter().position(|l| l == name);
+
+        // Topological order from the root link.
+        let mut is_child = vec![false; links.len()];
+        for j in &urdf.joints {
+            let c = link_index(&j.child.link).ok_or_else(|| {
+                urdf_err(format!(
+                    "joint \"{}\" names unknown child link \"{}\"",
+                    j.name, j.child.link
+                ))
+            })?;
+            link_index(&j.parent.link).ok_or_else(|| {
+                urdf_err(format!(
+                    "joint \"{}\" names unknown parent link \"{}\"",
+                    j.name, j.parent.link
+                ))
+            })?;
+            if is_child[c] {
+                return Err(urdf_err(format!(
+                    "link \"{}\" has two parents",
+                    j.child.link
+                )));
+            }
+            is_child[c] = true;
+        }
+        let roots: Vec<usize> = (0..links.len()).filter(|&i| !is_child[i]).collect();
+        if roots.len() != 1 {
+            return Err(urdf_err(format!(
+                "expected one root link, found {}",
+                roots.len()
+            )));
+        }
+        // Topological order (parents before children), keeping file order where possible.
+        let mut placed = vec![false; links.len()];
+        placed[roots[0]] = true;
+        let mut sorted = Vec::new();
+        while sorted.len() < urdf.joints.len() {
+            let before = sorted.len();
+            for k in 0..urdf.joints.len() {
+                let j = &urdf.joints[k];
+                let (p, c) = (
+                    link_index(&j.parent.link).unwrap_or(0),
+                    link_index(&j.child.link).unwrap_or(0),
+                );
+                if placed[p] && !placed[c] {
+                    placed[c] = true;
+                    sorted.push(k);
+                }
+            }
+            if sorted.len() == before {
+                return Err(urdf_err("the joints do not form a tree".into()));
+            }
+        }
+
+        let mut joints = Vec::new();
+        let mut active_names = Vec::new();
+        let mut active_limits = Vec::new();
+        for &k in &sorted {
+            let j = &urdf.joints[k];
+            let kind = match j.joint_type {
+                urdf_rs::JointType::Fixed => JointKind::Fixed,
+                urdf_rs::JointType::Revolute => JointKind::Revolute,
+                urdf_rs::JointType::Continuous => JointKind::Continuous,
+                urdf_rs::JointType::Prismatic => JointKind::Prismatic,
+                ref other => {
+                    return Err(urdf_err(format!(
+                        "joint \"{}\" has unsupported type {other:?}",
+                        j.name
+                    )));
+                }
+            };
+            let [x, y, z] = j.origin.xyz.0;
+            let [r, p, yw] = j.origin.rpy.0;
+            let origin = Isometry3::from_parts(
+                Translation3::new(x, y, z),
+                UnitQuaternion::from_euler_angles(r, p, yw),
+            );
+            let axis_v = Vector3::from(j.axis.xyz.0);
+            if kind != JointKind::Fixed && axis_v.norm() < 1e-9 {
+                return Err(urdf_err(format!("joint \"{}\" has a zero axis", j.name)));
+            }
+            let axis = Unit::new_normalize(if axis_v.norm() < 1e-9 {
+                Vector3::x()
+            } else {
+                axis_v
+            });
+            let (lower, upper) = match kind {
+                JointKind::Continuous => (-std::f64::consts::PI, std::f64::consts::PI),
+                _ => (j.limit.lower, j.limit.upper),
+            };
+            let moves = kind != JointKind::Fixed;
+            let active = if moves && j.mimic.is_none() {
+                active_names.push(j.name.clone());
+                active_limits.push((lower, upper));
+                Some(active_names.len() - 1)
+            } else {
+                None
+            };
+            joints.push(Joint {
+                name: j.name.clone(),
+                kind,
+                parent_link: link_index(&j.parent.link).unwrap_or(0),
+                child_link: link_index(&j.child.link).unwrap_or(0),
+                origin,
+                axis,
+                lower,
+                upper,
+                active,
+                mimic: None,
+            });
+        }
+        for (k, j) in sorted.iter().map(|&k| &urdf.joints[k]).enumerate() {
+            if let Some(m) = &j.mimic {
+                let source = active_names
+                    .iter()
+                    .position(|n| n == &m.joint)
+                    .ok_or_else(|| {
+                        urdf_err(format!(
+                            "joint \"{}\" mimics unknown joint \"{}\"",
+                            j.name, m.joint
+                        ))
+                    })?;
+                joints[k].mimic =
+                    Some((source, m.multiplier.unwrap_or(1.0), m.offset.unwrap_or(0.0)));
+            }
+        }
+
+        let robot = Robot {
+            config,
+            dir: dir.to_path_buf(),
+            links,
+            joints,
+            active_names,
+            active_limits,
+        };
+        let cfg_err = |message: String| RobotError::Config {
+            message,
+            path: dir.join("robot.toml"),
+        };
+        for name in robot
+            .config
+            .base_joints
+            .iter()
+            .chain(&robot.config.arm_joints)
+            .chain([&robot.config.camera_model.pan_joint])
+        {
+            if robot.joint_index(name).is_none() {
+                return Err(cfg_err(format!(
+                    "joint \"{name}\" is not an active joint of {}",
+                    robot.config.urdf
+                )));
+            }
+        }
+        for name in robot.config.nominal.keys() {
+            if robot.joint_index(name).is_none() {
+                return Err(cfg_err(format!(
+                    "nominal pose names unknown joint \"{name}\""
+                )));
+            }
+        }
+        for link in [&robot.config.end_effector, &robot.config.camera] {
+            if robot.link_index(link).is_none() {
+                return Err(cfg_err(format!(
+                    "link \"{link}\" is not in {}",
+                    robot.config.urdf
+                )));
+            }
+        }
+        Ok(robot)
+    }
+
+    pub fn joint_index(&self, name: &str) -> Option<usize> {
+        self.active_names.iter().position(|n| n == name)
+    }
+
+    pub fn link_index(&self, name: &str) -> Option<usize> {
+        self.links.iter().position(|n| n == name)
+    }
+
+    /// The nominal configuration: mid-limits, overridden by `robot.toml`'s `[nominal]`, base at 0.
+    pub fn nominal(&self) -> Vec<f64> {
+        let mut q: Vec<f64> = self
+            .active_limits
+            .iter()
+            .map(|&(lo, hi)| {
+                if lo <= 0.0 && hi >= 0.0 {
+                    0.0
+                } else {
+                    (lo + hi) / 2.0
+                }
+            })
+            .collect();
+        for (name, &v) in &self.config.nominal {
+            if let Some(i) = self.joint_index(name) {
+                q[i] = v;
+            }
+        }
+        q
+    }
+
+    /// Poses of every link in the world frame for configuration `q` (active joint order).
+    pub fn forward_kinematics(&self, q: &[f64]) -> Vec<Isometry3<f64>> {
+        let mut poses = vec![Isometry3::identity(); self.links.len()];
+        for j in &self.joints {
+            let value = match (j.active, j.mimic) {
+                (Some(i), _) => q.get(i).copied().unwrap_or(0.0),
+                (None, Some((i, mult, off))) => q.get(i).copied().unwrap_or(0.0) * mult + off,
+                (None, None) => 0.0,
+            };
+            let motion = match j.kind {
+                JointKind::Fixed => Isometry3::identity(),
+                JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
+                    Translation3::identity(),
+                    UnitQuaternion::from_axis_angle(&j.axis, value),
+                ),
+                JointKind::Prismatic => Isometry3::from_parts(
+                    Translation3::from(j.axis.into_inner() * value),
+                    UnitQuaternion::identity(),
+                ),
+            };
+            poses[j.child_link] = poses[j.parent_link] * j.origin * motion;
+        }
+        poses
+    }
+
+    /// The world pose of one link.
+    pub fn link_pose(&self, q: &[f64], link: &str) -> Option<Isometry3<f64>> {
+        let i = self.link_index(link)?;
+        Some(self.forward_kinematics(q)[i])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hsr() -> Robot {
+        Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/hsr")).unwrap()
+    }
+
+    #[test]
+    fn hsr_loads_with_base_and_arm_joints() {
+        let r = hsr();
+        assert_eq!(
+            r.active_names,
+            [
+                "base_x_joint",
+                "base_y_joint",
+                "base_yaw_joint",
+                "head_pan_joint",
+                "head_tilt_joint",
+                "arm_lift_joint",
+                "arm_flex_joint",
+                "arm_roll_joint",
+                "wrist_flex_joint",
+                "wrist_roll_joint"
+            ]
+            .map(String::from)
+        );
+        let lift = r.joint_index("arm_lift_joint").unwrap();
+        assert_eq!(r.active_limits[lift], (0.0, 0.69));
+    }
+
+    /// Reference values worked out by hand from the HSR-B description: with every joint at zero the
+    /// palm sits above the arm flex axis by the flex link (0.345), and the wrist-to-palm offset
+    /// (0.1405); the flex axis is 0.141 forward, 0.078 left and 0.340 up from the base.
+    #[test]
+    fn hsr_forward_kinematics_matches_reference() {
+        let r = hsr();
+        let mut q = vec![0.0; r.active_names.len()];
+        let palm = r
+            .link_pose(&q, "hand_palm_link")
+            .unwrap()
+            .translation
+            .vector;
+        let expected = [0.141 + 0.005 + 0.012, 0.078, 0.340 + 0.345 + 0.1405];
+        for i in 0..3 {
+            assert!((palm[i] - expected[i]).abs() < 1e-9, "{palm:?}");
+        }
+        // Lift 0.69 raises the palm by 0.69 and the torso (camera) by half of it.
+        let cam0 = r
+            .link_pose(&q, "head_rgbd_sensor_link")
+            .unwrap()
+            .translation
+            .vector;
+        q[r.joint_index("arm_lift_joint").unwrap()] = 0.69;
+        let palm_up = r
+            .link_pose(&q, "hand_palm_link")
+            .unwrap()
+            .translation
+            .vector;
+        let cam_up = r
+            .link_pose(&q, "head_rgbd_sensor_link")
+            .unwrap()
+            .translation
+            .vector;
+        assert!((palm_up[2] - palm[2] - 0.69).abs() < 1e-9);
+        assert!((cam_up[2] - cam0[2] - 0.345).abs() < 1e-9);
+        // Arm flex -90° points the arm forward: the palm moves ahead of the flex axis.
+        q[r.joint_index("arm_flex_joint").unwrap()] = -std::f64::consts::FRAC_PI_2;
+        let reach = r
+            .link_pose(&q, "hand_palm_link")
+            .unwrap()
+            .translation
+            .vector;
+        assert!(
+            (reach[0] - (0.141 + 0.345 + 0.1405)).abs() < 1e-9,
+            "{reach:?}"
+        );
+        assert!(
+            (reach[2] - (0.340 + 0.69 - 0.005 - 0.012)).abs() < 1e-9,
+            "{reach:?}"
+        );
+        // The base moves everything.
+        q[0] = 1.0;
+        q[2] = std::f64::consts::FRAC_PI_2;
+        let moved = r
+            .link_pose(&q, "hand_palm_link")
+            .unwrap()
+            .translation
+            .vector;
+        assert!(
+            (moved[0] - (1.0 - 0.078)).abs() < 1e-9 && (moved[1] - reach[0]).abs() < 1e-9,
+            "{moved:?}"
+        );
+    }
+
+    #[test]
+    fn malformed_urdf_names_the_file() {
+        let r = hsr();
+        let bad = [
+            (
+                "<robot name=\"x\"><link name=\"a\"/><joint name=\"j\" type=\"fixed\"><parent link=\"a\"/><child link=\"b\"/></joint></robot>",
+                "unknown child link \"b\"",
+            ),
+            ("<robot name=\"x\"><link", "malformed URDF"),
+            (
+                "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/></robot>",
+                "expected one root link, found 2",
+            ),
+        ];
+        for (text, expected) in bad {
+            let e = Robot::from_parts(
+                r.config.clone(),
+                text,
+                Path::new("."),
+                Path::new("bad.urdf"),
+            )
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(expected) && e.contains("bad.urdf"), "{e}");
+        }
+    }
+}

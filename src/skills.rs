@@ -1,0 +1,627 @@
+//! Skills: the registry of what the robot can do, with symbolic preconditions and effects, and the
+//! feasibility question each skill asks of the motion layer.
+//!
+//! One source for the plan language (every step text comes from `Step`'s `Display`), the grammar
+//! the LLM is held to, and the validator. Must not print, move the robot or talk to the LLM.
+
+use std::fmt;
+
+use crate::geometry::dist_xy;
+use crate::reach::{ReachEnvelope, ReachLimit};
+use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
+
+/// One skill of the registry, as the user and the LLM see it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SkillSpec {
+    /// The words that start the step (`go to`).
+    pub verb: &'static str,
+    /// What it takes, in order.
+    pub args: &'static [ArgKind],
+    /// Joins the arguments (`place apple in drawer`).
+    pub joiner: &'static str,
+    pub summary: &'static str,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ArgKind {
+    Site,
+    Object,
+    Drawer,
+}
+
+/// The skill registry, in the order the grammar lists them.
+pub const SKILLS: &[SkillSpec] = &[
+    SkillSpec {
+        verb: "go to",
+        args: &[ArgKind::Site],
+        joiner: "",
+        summary: "drive to a piece of furniture or a place",
+    },
+    SkillSpec {
+        verb: "go back",
+        args: &[],
+        joiner: "",
+        summary: "return to where the request was made",
+    },
+    SkillSpec {
+        verb: "pick",
+        args: &[ArgKind::Object],
+        joiner: "",
+        summary: "grasp an object within reach; the hand must be empty",
+    },
+    SkillSpec {
+        verb: "place",
+        args: &[ArgKind::Object, ArgKind::Drawer],
+        joiner: "in",
+        summary: "put the held object into an open drawer here",
+    },
+    SkillSpec {
+        verb: "place",
+        args: &[ArgKind::Object],
+        joiner: "",
+        summary: "put the held object on the furniture here, or hand it over at a place",
+    },
+    SkillSpec {
+        verb: "open",
+        args: &[ArgKind::Drawer],
+        joiner: "",
+        summary: "pull a drawer open; the hand must be empty",
+    },
+    SkillSpec {
+        verb: "close",
+        args: &[ArgKind::Drawer],
+        joiner: "",
+        summary: "push a drawer shut; the hand must be empty",
+    },
+];
+
+/// One step of a plan, with its arguments resolved against the world.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Step {
+    GoTo(SiteId),
+    GoBack,
+    Pick(ObjectId),
+    Place(ObjectId),
+    PlaceIn(ObjectId, DrawerId),
+    Open(DrawerId),
+    Close(DrawerId),
+}
+
+impl fmt::Display for Step {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::GoTo(s) => write!(f, "go to {s}"),
+            Self::GoBack => f.write_str("go back"),
+            Self::Pick(o) => write!(f, "pick {o}"),
+            Self::Place(o) => write!(f, "place {o}"),
+            Self::PlaceIn(o, d) => write!(f, "place {o} in {d}"),
+            Self::Open(d) => write!(f, "open {d}"),
+            Self::Close(d) => write!(f, "close {d}"),
+        }
+    }
+}
+
+impl Step {
+    /// The registry entry this step instantiates.
+    pub fn spec(&self) -> &'static SkillSpec {
+        let i = match self {
+            Self::GoTo(_) => 0,
+            Self::GoBack => 1,
+            Self::Pick(_) => 2,
+            Self::PlaceIn(..) => 3,
+            Self::Place(_) => 4,
+            Self::Open(_) => 5,
+            Self::Close(_) => 6,
+        };
+        &SKILLS[i]
+    }
+}
+
+/// Every step the registry can express in this world: the plan language, enumerated.
+pub fn all_steps(world: &World) -> Vec<Step> {
+    let objects: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+    steps_for(world, &objects, &world.sites())
+}
+
+/// The steps that move only `objects` and go only to `sites` (every drawer may be opened and
+/// closed): the plan language of a request about these objects and places.
+pub fn steps_for(world: &World, objects: &[ObjectId], sites: &[SiteId]) -> Vec<Step> {
+    let drawers: Vec<DrawerId> = world.drawers.iter().map(|d| d.id.clone()).collect();
+    let mut out = Vec::new();
+    for spec in SKILLS {
+        match (spec.verb, spec.args) {
+            ("go to", _) => out.extend(sites.iter().cloned().map(Step::GoTo)),
+            ("go back", _) => out.push(Step::GoBack),
+            ("pick", _) => out.extend(objects.iter().cloned().map(Step::Pick)),
+            ("place", [_, _]) => {
+                for o in objects {
+                    out.extend(drawers.iter().map(|d| Step::PlaceIn(o.clone(), d.clone())));
+                }
+            }
+            ("place", _) => out.extend(objects.iter().cloned().map(Step::Place)),
+            ("open", _) => out.extend(drawers.iter().cloned().map(Step::Open)),
+            ("close", _) => out.extend(drawers.iter().cloned().map(Step::Close)),
+            _ => {}
+        }
+    }
+    out
+}
+
+/// A precondition that does not hold, in words a person can act on.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Violation {
+    #[error("my hand is not empty (I am holding the {0})")]
+    HandFull(ObjectId),
+    #[error("I am not holding the {0}")]
+    NotHolding(ObjectId),
+    #[error("I am at the {at}, not where the {object} is ({location})")]
+    NotThere {
+        object: ObjectId,
+        at: SiteId,
+        location: String,
+    },
+    #[error("the {0} is closed")]
+    DrawerClosed(DrawerId),
+    #[error("the {0} is already open")]
+    AlreadyOpen(DrawerId),
+    #[error("the {0} is already closed")]
+    AlreadyClosed(DrawerId),
+    #[error("the {drawer} is in the {cabinet} and I am at the {at}")]
+    NotAtDrawer {
+        drawer: DrawerId,
+        cabinet: SiteId,
+        at: SiteId,
+    },
+    #[error("there is nothing to put the {object} on at the {at}")]
+    NoSurface { object: ObjectId, at: SiteId },
+    #[error("I cannot reach the {object}: {limit}")]
+    OutOfReach { object: ObjectId, limit: ReachLimit },
+    #[error("the {0} is not in this scene")]
+    Unknown(String),
+    #[error("the {0} is on the floor and I only pick from furniture")]
+    OnFloor(ObjectId),
+    #[error("I am already at the {0}")]
+    AlreadyThere(SiteId),
+}
+
+/// The symbolic state a plan is checked and simulated on.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct PlanState {
+    pub symbolic: Symbolic,
+    /// Where the request was made: the target of `go back`.
+    pub origin: SiteId,
+}
+
+/// Checks a step's preconditions. `world` gives the static structure (which cabinet holds which
+/// drawer) and, for picks of objects that have not moved yet, the positions for the reach check.
+pub fn check(
+    step: &Step,
+    state: &PlanState,
+    world: &World,
+    envelope: &ReachEnvelope,
+) -> Result<(), Violation> {
+    let s = &state.symbolic;
+    let at = &s.robot_at;
+    match step {
+        Step::GoTo(site) => {
+            if !world.is_site(site.as_str()) {
+                return Err(Violation::Unknown(site.to_string()));
+            }
+            if site == at {
+                return Err(Violation::AlreadyThere(site.clone()));
+            }
+            Ok(())
+        }
+        Step::GoBack => {
+            if &state.origin == at {
+                return Err(Violation::AlreadyThere(at.clone()));
+            }
+            Ok(())
+        }
+        Step::Pick(o) => {
+            if let Some(h) = &s.holding {
+                return Err(Violation::HandFull(h.clone()));
+            }
+            let loc = s
+                .locations
+                .get(o)
+                .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+            let not_there = || Violation::NotThere {
+                object: o.clone(),
+                at: at.clone(),
+                location: loc.to_string(),
+            };
+            match loc {
+                Location::On(f) | Location::At(f) if f == at => {}
+                Location::In(d) => {
+                    let cabinet = drawer_cabinet(world, d)?;
+                    if &cabinet != at {
+                        return Err(not_there());
+                    }
+                    if !s.drawers_open.get(d).copied().unwrap_or(false) {
+                        return Err(Violation::DrawerClosed(d.clone()));
+                    }
+                }
+                _ => return Err(not_there()),
+            }
+            // The reach check needs the object's real position: only objects still where the
+            // world has them (not moved earlier in the plan) can be checked before moving.
+            let live = world.object(o).map(|obj| world.location_of(obj));
+            if live.as_ref() == Some(loc) {
+                reach(world, envelope, o).map(|_| ())
+            } else {
+                Ok(())
+            }
+        }
+        Step::Place(o) => {
+            if s.holding.as_ref() != Some(o) {
+                return Err(Violation::NotHolding(o.clone()));
+            }
+            if world.furniture_by_name(at.as_str()).is_none() && world.place(at).is_none() {
+                return Err(Violation::NoSurface {
+                    object: o.clone(),
+                    at: at.clone(),
+                });
+            }
+            if world.place(at).is_some_and(|p| p.id.as_str() == "start") {
+                return Err(Violation::NoSurface {
+                    object: o.clone(),
+                    at: at.clone(),
+                });
+            }
+            Ok(())
+        }
+        Step::PlaceIn(o, d) => {
+            if s.holding.as_ref() != Some(o) {
+                return Err(Violation::NotHolding(o.clone()));
+            }
+            at_drawer(world, d, at)?;
+            if !s.drawers_open.get(d).copied().unwrap_or(false) {
+                return Err(Violation::DrawerClosed(d.clone()));
+            }
+            Ok(())
+        }
+        Step::Open(d) | Step::Close(d) => {
+            if let Some(h) = &s.holding {
+                return Err(Violation::HandFull(h.clone()));
+            }
+            at_drawer(world, d, at)?;
+            let open = s.drawers_open.get(d).copied().unwrap_or(false);
+            match (step, open) {
+                (Step::Open(_), true) => Err(Violation::AlreadyOpen(d.clone())),
+                (Step::Close(_), false) => Err(Violation::AlreadyClosed(d.clone())),
+                _ => Ok(()),
+            }
+        }
+    }
+}
+
+/// Applies a step's symbolic effects (after `check` passed).
+pub fn apply(step: &Step, state: &mut PlanState, world: &World) {
+    let s = &mut state.symbolic;
+    match step {
+        Step::GoTo(site) => s.robot_at = site.clone(),
+        Step::GoBack => s.robot_at = state.origin.clone(),
+        Step::Pick(o) => {
+            s.holding = Some(o.clone());
+            s.locations.insert(o.clone(), Location::Held);
+        }
+        Step::Place(o) => {
+            s.holding = None;
+            let loc = if world.place(&s.robot_at).is_some() {
+                Location::At(s.robot_at.clone())
+            } else {
+                Location::On(s.robot_at.clone())
+            };
+            s.locations.insert(o.clone(), loc);
+        }
+        Step::PlaceIn(o, d) => {
+            s.holding = None;
+            s.locations.insert(o.clone(), Location::In(d.clone()));
+        }
+        Step::Open(d) => {
+            s.drawers_open.insert(d.clone(), true);
+        }
+        Step::Close(d) => {
+            s.drawers_open.insert(d.clone(), false);
+        }
+    }
+}
+
+fn drawer_cabinet(world: &World, d: &DrawerId) -> Result<SiteId, Violation> {
+    world
+        .drawer(d)
+        .map(|d| d.cabinet.clone())
+        .ok_or_else(|| Violation::Unknown(d.to_string()))
+}
+
+fn at_drawer(world: &World, d: &DrawerId, at: &SiteId) -> Result<(), Violation> {
+    let cabinet = drawer_cabinet(world, d)?;
+    if &cabinet != at {
+        return Err(Violation::NotAtDrawer {
+            drawer: d.clone(),
+            cabinet,
+            at: at.clone(),
+        });
+    }
+    Ok(())
+}
+
+/// Grasp height of an object: its middle, at most 5 cm above its bottom (tall things are held low).
+pub fn grasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
+    let obj = world.object(o)?;
+    let p = obj.position;
+    Some([p[0], p[1], p[2] + (obj.size_m[2] / 2.0).min(0.05)])
+}
+
+/// The horizontal distance the arm must reach to grasp `o` when the base stands at `site`: along
+/// the furniture's facing normal (the base slides sideways along the front to line up), or
+/// straight-line for a place.
+pub fn reach_distance(world: &World, o: &ObjectId, site: &SiteId) -> Option<f64> {
+    let g = grasp_point(world, o)?;
+    let stand = world.stand_pose(site)?;
+    if let Some(f) = world.furniture_by_name(site.as_str()) {
+        let n = f.facing.normal();
+        Some(((stand.x_m - g[0]) * n[0] + (stand.y_m - g[1]) * n[1]).abs())
+    } else {
+        Some(dist_xy(stand.xy(), [g[0], g[1]]))
+    }
+}
+
+/// Reach check for grasping `o` from `site`; Ok(slack) or the limit that fails.
+pub fn reach_from(
+    world: &World,
+    envelope: &ReachEnvelope,
+    o: &ObjectId,
+    site: &SiteId,
+) -> Result<f64, Violation> {
+    let g = grasp_point(world, o).ok_or_else(|| Violation::Unknown(o.to_string()))?;
+    let d = reach_distance(world, o, site).ok_or_else(|| Violation::Unknown(site.to_string()))?;
+    envelope
+        .check(g[2], d)
+        .map_err(|limit| Violation::OutOfReach {
+            object: o.clone(),
+            limit,
+        })
+}
+
+/// The feasibility signal F for one object: can the robot get to a configuration that grasps it
+/// from where it can stand? (The reachability graph of issue 4 answers the same question.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct Feasibility {
+    pub object: ObjectId,
+    pub feasible: bool,
+    /// Spare reach in metres when feasible.
+    pub slack_m: f64,
+    pub reason: Option<String>,
+}
+
+/// F for an object: reachable from the site where it is (its furniture, its drawer's cabinet once
+/// open, the place it was handed over at), or in the hand already.
+pub fn feasibility(world: &World, envelope: &ReachEnvelope, o: &ObjectId) -> Feasibility {
+    match reach(world, envelope, o) {
+        Ok(slack_m) => Feasibility {
+            object: o.clone(),
+            feasible: true,
+            slack_m,
+            reason: None,
+        },
+        Err(v) => Feasibility {
+            object: o.clone(),
+            feasible: false,
+            slack_m: 0.0,
+            reason: Some(reason_of(&v)),
+        },
+    }
+}
+
+/// Spare reach for grasping `o` from the site where it is; objects in a drawer are judged with
+/// the drawer pulled out (the robot opens it first).
+fn reach(world: &World, envelope: &ReachEnvelope, o: &ObjectId) -> Result<f64, Violation> {
+    let obj = world
+        .object(o)
+        .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+    match world.location_of(obj) {
+        Location::Held => Ok(f64::INFINITY),
+        Location::On(site) | Location::At(site) => reach_from(world, envelope, o, &site),
+        Location::In(d) => {
+            let drawer = world
+                .drawer(&d)
+                .ok_or_else(|| Violation::Unknown(d.to_string()))?;
+            let travel = drawer.travel_m - drawer.opening_m;
+            let cabinet = drawer.cabinet.clone();
+            let n = world
+                .furniture_by_name(cabinet.as_str())
+                .map(|f| f.facing.normal())
+                .unwrap_or([0.0; 2]);
+            let mut opened = world.clone();
+            if let Some(obj) = opened.object_mut(o) {
+                obj.position[0] += n[0] * travel;
+                obj.position[1] += n[1] * travel;
+            }
+            reach_from(&opened, envelope, o, &cabinet)
+        }
+        Location::Floor => Err(Violation::OnFloor(o.clone())),
+    }
+}
+
+fn reason_of(v: &Violation) -> String {
+    match v {
+        Violation::OutOfReach { limit, .. } => limit.to_string(),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Robot;
+    use std::path::Path;
+
+    fn setup() -> (World, ReachEnvelope) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+        let world = World::load(
+            &root.join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )
+        .unwrap();
+        (world, ReachEnvelope::from_robot(&robot))
+    }
+
+    fn state(world: &World) -> PlanState {
+        PlanState {
+            symbolic: world.symbolic(),
+            origin: world.robot.at.clone(),
+        }
+    }
+
+    fn id(s: &str) -> ObjectId {
+        ObjectId::new(s)
+    }
+
+    #[test]
+    fn every_registered_skill_appears_in_the_plan_language() {
+        let (world, _) = setup();
+        let steps = all_steps(&world);
+        for spec in SKILLS {
+            assert!(
+                steps.iter().any(|s| s.spec() == spec),
+                "{} has no step",
+                spec.verb
+            );
+        }
+        for o in &world.objects {
+            assert!(steps.contains(&Step::Pick(o.id.clone())));
+        }
+        for s in world.sites() {
+            assert!(steps.contains(&Step::GoTo(s)));
+        }
+        let texts: std::collections::BTreeSet<String> =
+            steps.iter().map(|s| s.to_string()).collect();
+        assert_eq!(texts.len(), steps.len(), "two steps share a text");
+    }
+
+    #[test]
+    fn preconditions() {
+        let (world, env) = setup();
+        let table = SiteId::new("kitchen table");
+        let cabinet = SiteId::new("cabinet");
+        let drawer = DrawerId::new("drawer");
+        let check_at = |at: &SiteId, holding: Option<&str>, step: Step| {
+            let mut st = state(&world);
+            st.symbolic.robot_at = at.clone();
+            if let Some(h) = holding {
+                st.symbolic.holding = Some(id(h));
+                st.symbolic.locations.insert(id(h), Location::Held);
+            }
+            check(&step, &st, &world, &env).map_err(|v| v.to_string())
+        };
+        let user = SiteId::new("user");
+        for (at, holding, step, expected) in [
+            (&table, None, Step::Pick(id("apple")), Ok(())),
+            (
+                &user,
+                None,
+                Step::Pick(id("apple")),
+                Err("I am at the user, not where the apple is (kitchen table)"),
+            ),
+            (
+                &table,
+                Some("banana"),
+                Step::Pick(id("apple")),
+                Err("my hand is not empty (I am holding the banana)"),
+            ),
+            (
+                &cabinet,
+                None,
+                Step::Pick(id("chocolate bar")),
+                Err("the drawer is closed"),
+            ),
+            (
+                &table,
+                None,
+                Step::Open(drawer.clone()),
+                Err("the drawer is in the cabinet and I am at the kitchen table"),
+            ),
+            (
+                &cabinet,
+                Some("apple"),
+                Step::Open(drawer.clone()),
+                Err("my hand is not empty (I am holding the apple)"),
+            ),
+            (
+                &cabinet,
+                None,
+                Step::Close(drawer.clone()),
+                Err("the drawer is already closed"),
+            ),
+            (
+                &cabinet,
+                Some("apple"),
+                Step::PlaceIn(id("apple"), drawer.clone()),
+                Err("the drawer is closed"),
+            ),
+            (
+                &user,
+                None,
+                Step::Place(id("apple")),
+                Err("I am not holding the apple"),
+            ),
+            (
+                &SiteId::new("start"),
+                Some("apple"),
+                Step::Place(id("apple")),
+                Err("there is nothing to put the apple on at the start"),
+            ),
+            (
+                &SiteId::new("kitchen shelf"),
+                None,
+                Step::Pick(id("cereal")),
+                Err("I cannot reach the cereal: it is 1.95 m up and my highest grasp is"),
+            ),
+        ] {
+            let got = check_at(at, holding, step.clone());
+            match (&got, expected) {
+                (Ok(()), Ok(())) => {}
+                (Err(g), Err(e)) if g.starts_with(e) => {}
+                _ => panic!("{step}: got {got:?}, expected {expected:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn feasibility_of_home_objects() {
+        let (world, env) = setup();
+        // Everything in the home can be grasped from where it stands except the cereal on top of
+        // the tall shelf, which is there to be out of reach.
+        for o in world.objects.iter().filter(|o| o.id.as_str() != "cereal") {
+            let f = feasibility(&world, &env, &o.id);
+            assert!(f.feasible, "{}: {:?}", o.id, f.reason);
+        }
+        let cereal = feasibility(&world, &env, &id("cereal"));
+        assert!(!cereal.feasible && cereal.reason.unwrap().contains("highest grasp"));
+        assert!(!feasibility(&world, &env, &id("pineapple")).feasible);
+    }
+
+    #[test]
+    fn effects_simulate_a_fetch() {
+        let (world, env) = setup();
+        let mut st = state(&world);
+        for step in [
+            Step::GoTo(SiteId::new("kitchen table")),
+            Step::Pick(id("apple")),
+            Step::GoBack,
+            Step::Place(id("apple")),
+        ] {
+            check(&step, &st, &world, &env).unwrap();
+            apply(&step, &mut st, &world);
+        }
+        assert_eq!(
+            st.symbolic.locations[&id("apple")],
+            Location::At(SiteId::new("user"))
+        );
+        assert_eq!(st.symbolic.robot_at, SiteId::new("user"));
+        assert_eq!(st.symbolic.holding, None);
+    }
+}

@@ -1,0 +1,969 @@
+//! World: the scene file, the continuous state of the home (furniture, drawers, objects, robot base)
+//! and the symbolic state derived from it (on, in, holding, open).
+//!
+//! Owns the scene TOML format and its errors (file:line). The symbolic state is always *derived*
+//! from positions, never stored beside them, so the two cannot disagree. Must not plan, move or
+//! print.
+
+pub mod lexicon;
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use toml::Spanned;
+
+use crate::geometry::{Aabb, Pose2, dist_xy};
+
+macro_rules! id_type {
+    ($(#[$doc:meta])* $name:ident) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+        pub struct $name(pub String);
+
+        impl $name {
+            pub fn new(name: impl Into<String>) -> Self {
+                Self(name.into())
+            }
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+    };
+}
+
+id_type!(
+    /// An object the robot can pick (`apple`, `water bottle`).
+    ObjectId
+);
+id_type!(
+    /// A place the robot can go to: a piece of furniture or a named place (`kitchen table`, `user`).
+    SiteId
+);
+id_type!(
+    /// A container that opens and closes (`drawer`).
+    DrawerId
+);
+
+/// Errors loading a scene; each names the file and, where it can, the line.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error("cannot read scene {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{message} in scene {path}:{line}")]
+    Invalid {
+        message: String,
+        path: PathBuf,
+        line: usize,
+    },
+    #[error("{message} in scene {path}")]
+    Parse { message: String, path: PathBuf },
+}
+
+// ---- scene file --------------------------------------------------------------------------------
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SceneFile {
+    name: String,
+    robot: RobotSection,
+    #[serde(default)]
+    rooms: Vec<RoomFile>,
+    #[serde(default)]
+    places: Vec<PlaceFile>,
+    #[serde(default)]
+    furniture: Vec<FurnitureFile>,
+    #[serde(default)]
+    objects: Vec<ObjectFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RobotSection {
+    start: Spanned<String>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RoomFile {
+    name: String,
+    min: [f64; 2],
+    max: [f64; 2],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PlaceFile {
+    name: Spanned<String>,
+    xy: [f64; 2],
+    #[serde(default)]
+    yaw_deg: f64,
+    #[serde(default)]
+    description: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FurnitureFile {
+    name: Spanned<String>,
+    center: [f64; 2],
+    size: Spanned<[f64; 3]>,
+    facing: Spanned<String>,
+    #[serde(default)]
+    drawers: Vec<DrawerFile>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct DrawerFile {
+    name: Spanned<String>,
+    floor_m: f64,
+    width_m: f64,
+    depth_m: f64,
+    height_m: f64,
+    travel_m: f64,
+    #[serde(default)]
+    open: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ObjectFile {
+    name: Spanned<String>,
+    #[serde(default)]
+    categories: Vec<String>,
+    on: Option<Spanned<String>>,
+    #[serde(rename = "in")]
+    inside: Option<Spanned<String>>,
+    #[serde(default)]
+    at: [f64; 2],
+    size: [f64; 3],
+}
+
+// ---- continuous world --------------------------------------------------------------------------
+
+/// The side of a piece of furniture the robot approaches from (and drawers open towards).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Facing {
+    PlusX,
+    MinusX,
+    PlusY,
+    MinusY,
+}
+
+impl Facing {
+    fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "+x" => Self::PlusX,
+            "-x" => Self::MinusX,
+            "+y" => Self::PlusY,
+            "-y" => Self::MinusY,
+            _ => return None,
+        })
+    }
+
+    /// Unit vector pointing out of the furniture towards the robot.
+    pub fn normal(self) -> [f64; 2] {
+        match self {
+            Self::PlusX => [1.0, 0.0],
+            Self::MinusX => [-1.0, 0.0],
+            Self::PlusY => [0.0, 1.0],
+            Self::MinusY => [0.0, -1.0],
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Room {
+    pub name: String,
+    pub min: [f64; 2],
+    pub max: [f64; 2],
+}
+
+/// A named place that is not furniture (`user`, `start`).
+#[derive(Debug, Clone)]
+pub struct Place {
+    pub id: SiteId,
+    pub pose: Pose2,
+    pub description: String,
+}
+
+#[derive(Debug, Clone)]
+pub struct Furniture {
+    pub id: SiteId,
+    pub center_xy: [f64; 2],
+    /// [x, y, height]; the top at `size[2]` is the surface objects stand on.
+    pub size_m: [f64; 3],
+    pub facing: Facing,
+}
+
+impl Furniture {
+    pub fn aabb(&self) -> Aabb {
+        let [sx, sy, h] = self.size_m;
+        Aabb {
+            min: [
+                self.center_xy[0] - sx / 2.0,
+                self.center_xy[1] - sy / 2.0,
+                0.0,
+            ],
+            max: [
+                self.center_xy[0] + sx / 2.0,
+                self.center_xy[1] + sy / 2.0,
+                h,
+            ],
+        }
+    }
+
+    pub fn top_m(&self) -> f64 {
+        self.size_m[2]
+    }
+
+    /// Half the furniture's extent along its facing normal.
+    fn half_depth(&self) -> f64 {
+        match self.facing {
+            Facing::PlusX | Facing::MinusX => self.size_m[0] / 2.0,
+            Facing::PlusY | Facing::MinusY => self.size_m[1] / 2.0,
+        }
+    }
+
+    /// Point in the middle of the front edge (the approach side), at floor level.
+    pub fn front_xy(&self) -> [f64; 2] {
+        let n = self.facing.normal();
+        let d = self.half_depth();
+        [self.center_xy[0] + n[0] * d, self.center_xy[1] + n[1] * d]
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Drawer {
+    pub id: DrawerId,
+    pub cabinet: SiteId,
+    pub floor_m: f64,
+    pub width_m: f64,
+    pub depth_m: f64,
+    pub height_m: f64,
+    pub travel_m: f64,
+    /// How far the drawer is pulled out, 0 (closed) ..= travel.
+    pub opening_m: f64,
+}
+
+impl Drawer {
+    /// A drawer counts as open when pulled out by more than half its travel.
+    pub fn is_open(&self) -> bool {
+        self.opening_m > self.travel_m / 2.0
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Object {
+    pub id: ObjectId,
+    pub categories: Vec<String>,
+    pub size_m: [f64; 3],
+    /// Bottom centre of the object in the world frame.
+    pub position: [f64; 3],
+}
+
+/// Where the robot stands: the site it last drove to, and its base pose.
+#[derive(Debug, Clone)]
+pub struct RobotState {
+    pub at: SiteId,
+    pub base: Pose2,
+    pub holding: Option<ObjectId>,
+}
+
+/// The symbolic location of an object, derived from its position.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Location {
+    Held,
+    On(SiteId),
+    In(DrawerId),
+    /// Handed over at a place (`user`).
+    At(SiteId),
+    Floor,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Held => f.write_str("in the robot's hand"),
+            Self::On(s) => write!(f, "{s}"),
+            Self::In(d) => write!(f, "in the {d}"),
+            Self::At(s) => write!(f, "{s}"),
+            Self::Floor => f.write_str("on the floor"),
+        }
+    }
+}
+
+/// The simulated home: continuous state. Clone it to simulate what a plan would do.
+#[derive(Debug, Clone)]
+pub struct World {
+    pub name: String,
+    pub path: PathBuf,
+    pub rooms: Vec<Room>,
+    pub places: Vec<Place>,
+    pub furniture: Vec<Furniture>,
+    pub drawers: Vec<Drawer>,
+    pub objects: Vec<Object>,
+    pub robot: RobotState,
+    /// Distance from a furniture's front edge to the base centre when standing at it.
+    pub standoff_m: f64,
+}
+
+/// How far from the handover point of a place an object still counts as handed over.
+const HANDOVER_RADIUS_M: f64 = 0.25;
+/// Height above the floor at which the robot holds out an object to a person.
+const HANDOVER_HEIGHT_M: f64 = 0.8;
+/// Distance in front of a place's pose where objects are handed over.
+const HANDOVER_REACH_M: f64 = 0.45;
+/// Vertical tolerance for an object to count as standing on a surface.
+const SURFACE_TOL_M: f64 = 0.03;
+
+impl World {
+    /// Loads a scene file. `base_radius_m` is the robot's footprint radius, used to place the
+    /// base in front of furniture.
+    pub fn load(path: &Path, base_radius_m: f64) -> Result<World, WorldError> {
+        let text = std::fs::read_to_string(path).map_err(|source| WorldError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path, base_radius_m)
+    }
+
+    /// Parses scene text; `path` is only used in error messages.
+    pub fn from_toml(text: &str, path: &Path, base_radius_m: f64) -> Result<World, WorldError> {
+        let file: SceneFile = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| line_of(text, s.start));
+            let message = e.message().to_string();
+            match line {
+                Some(line) => WorldError::Invalid {
+                    message,
+                    path: path.to_path_buf(),
+                    line,
+                },
+                None => WorldError::Parse {
+                    message,
+                    path: path.to_path_buf(),
+                },
+            }
+        })?;
+        let invalid = |message: String, span: std::ops::Range<usize>| WorldError::Invalid {
+            message,
+            path: path.to_path_buf(),
+            line: line_of(text, span.start),
+        };
+
+        let mut names: BTreeMap<String, &'static str> = BTreeMap::new();
+        let mut claim = |name: &Spanned<String>, kind: &'static str| -> Result<(), WorldError> {
+            let n = name.get_ref();
+            if let Some(problem) = bad_name(n) {
+                return Err(invalid(
+                    format!("{kind} name \"{n}\" {problem}"),
+                    name.span(),
+                ));
+            }
+            if let Some(previous) = names.insert(n.clone(), kind) {
+                return Err(invalid(
+                    format!("{kind} \"{n}\" has the same name as a {previous}"),
+                    name.span(),
+                ));
+            }
+            Ok(())
+        };
+
+        let mut places = Vec::new();
+        for p in &file.places {
+            claim(&p.name, "place")?;
+            places.push(Place {
+                id: SiteId::new(p.name.get_ref()),
+                pose: Pose2::new(p.xy[0], p.xy[1], p.yaw_deg.to_radians()),
+                description: p.description.clone(),
+            });
+        }
+
+        let mut furniture = Vec::new();
+        let mut drawers = Vec::new();
+        for f in &file.furniture {
+            claim(&f.name, "furniture")?;
+            let facing = Facing::parse(f.facing.get_ref()).ok_or_else(|| {
+                invalid(
+                    format!(
+                        "facing \"{}\" is not one of +x, -x, +y, -y",
+                        f.facing.get_ref()
+                    ),
+                    f.facing.span(),
+                )
+            })?;
+            if f.size.get_ref().iter().any(|&s| s <= 0.0 || !s.is_finite()) {
+                return Err(invalid(
+                    "furniture size must be positive".into(),
+                    f.size.span(),
+                ));
+            }
+            let id = SiteId::new(f.name.get_ref());
+            for d in &f.drawers {
+                claim(&d.name, "drawer")?;
+                if d.travel_m <= 0.0 || d.depth_m <= 0.0 || d.width_m <= 0.0 || d.height_m <= 0.0 {
+                    return Err(invalid(
+                        "drawer sizes and travel must be positive".into(),
+                        d.name.span(),
+                    ));
+                }
+                if d.floor_m + d.height_m > f.size.get_ref()[2] {
+                    return Err(invalid(
+                        "drawer sticks out of the top of its cabinet".into(),
+                        d.name.span(),
+                    ));
+                }
+                drawers.push(Drawer {
+                    id: DrawerId::new(d.name.get_ref()),
+                    cabinet: id.clone(),
+                    floor_m: d.floor_m,
+                    width_m: d.width_m,
+                    depth_m: d.depth_m,
+                    height_m: d.height_m,
+                    travel_m: d.travel_m,
+                    opening_m: if d.open { d.travel_m } else { 0.0 },
+                });
+            }
+            furniture.push(Furniture {
+                id,
+                center_xy: f.center,
+                size_m: *f.size.get_ref(),
+                facing,
+            });
+        }
+
+        let mut world = World {
+            name: file.name,
+            path: path.to_path_buf(),
+            rooms: file
+                .rooms
+                .into_iter()
+                .map(|r| Room {
+                    name: r.name,
+                    min: r.min,
+                    max: r.max,
+                })
+                .collect(),
+            places,
+            furniture,
+            drawers,
+            objects: Vec::new(),
+            robot: RobotState {
+                at: SiteId::new(""),
+                base: Pose2::new(0.0, 0.0, 0.0),
+                holding: None,
+            },
+            standoff_m: base_radius_m + 0.05,
+        };
+
+        for o in &file.objects {
+            claim(&o.name, "object")?;
+            if o.size.iter().any(|&s| s <= 0.0 || !s.is_finite()) {
+                return Err(invalid(
+                    "object size must be positive".into(),
+                    o.name.span(),
+                ));
+            }
+            let position = match (&o.on, &o.inside) {
+                (Some(on), None) => {
+                    let f = world.furniture_by_name(on.get_ref()).ok_or_else(|| {
+                        invalid(format!("unknown furniture \"{}\"", on.get_ref()), on.span())
+                    })?;
+                    let p = [
+                        f.center_xy[0] + o.at[0],
+                        f.center_xy[1] + o.at[1],
+                        f.top_m(),
+                    ];
+                    if !f.aabb().contains_xy([p[0], p[1]], 0.0) {
+                        return Err(invalid(
+                            format!(
+                                "object \"{}\" at {:?} is off the edge of {}",
+                                o.name.get_ref(),
+                                o.at,
+                                f.id
+                            ),
+                            o.name.span(),
+                        ));
+                    }
+                    p
+                }
+                (None, Some(inside)) => {
+                    let d = world
+                        .drawer(&DrawerId::new(inside.get_ref()))
+                        .ok_or_else(|| {
+                            invalid(
+                                format!("unknown drawer \"{}\"", inside.get_ref()),
+                                inside.span(),
+                            )
+                        })?;
+                    let b = world.drawer_box(d);
+                    let c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+                    let p = [c[0] + o.at[0], c[1] + o.at[1], b.min[2]];
+                    if !b.contains_xy([p[0], p[1]], 0.0) {
+                        return Err(invalid(
+                            format!(
+                                "object \"{}\" at {:?} does not fit in {}",
+                                o.name.get_ref(),
+                                o.at,
+                                d.id
+                            ),
+                            o.name.span(),
+                        ));
+                    }
+                    p
+                }
+                _ => {
+                    return Err(invalid(
+                        format!(
+                            "object \"{}\" needs exactly one of `on` or `in`",
+                            o.name.get_ref()
+                        ),
+                        o.name.span(),
+                    ));
+                }
+            };
+            world.objects.push(Object {
+                id: ObjectId::new(o.name.get_ref()),
+                categories: o.categories.iter().map(|c| c.to_lowercase()).collect(),
+                size_m: o.size,
+                position,
+            });
+        }
+
+        let start = SiteId::new(file.robot.start.get_ref());
+        let base = world.stand_pose(&start).ok_or_else(|| {
+            invalid(
+                format!("robot start \"{start}\" is not a place or furniture"),
+                file.robot.start.span(),
+            )
+        })?;
+        world.robot = RobotState {
+            at: start,
+            base,
+            holding: None,
+        };
+        Ok(world)
+    }
+
+    pub fn furniture_by_name(&self, name: &str) -> Option<&Furniture> {
+        self.furniture.iter().find(|f| f.id.as_str() == name)
+    }
+
+    pub fn place(&self, id: &SiteId) -> Option<&Place> {
+        self.places.iter().find(|p| &p.id == id)
+    }
+
+    pub fn drawer(&self, id: &DrawerId) -> Option<&Drawer> {
+        self.drawers.iter().find(|d| &d.id == id)
+    }
+
+    pub fn drawer_mut(&mut self, id: &DrawerId) -> Option<&mut Drawer> {
+        self.drawers.iter_mut().find(|d| &d.id == id)
+    }
+
+    pub fn object(&self, id: &ObjectId) -> Option<&Object> {
+        self.objects.iter().find(|o| &o.id == id)
+    }
+
+    pub fn object_mut(&mut self, id: &ObjectId) -> Option<&mut Object> {
+        self.objects.iter_mut().find(|o| &o.id == id)
+    }
+
+    /// Every site the robot can go to: furniture first, then places, in file order.
+    pub fn sites(&self) -> Vec<SiteId> {
+        self.furniture
+            .iter()
+            .map(|f| f.id.clone())
+            .chain(self.places.iter().map(|p| p.id.clone()))
+            .collect()
+    }
+
+    /// The base pose for standing at a site: in front of a piece of furniture, facing it (clear of
+    /// its drawers when they are pulled out), or a place's own pose.
+    pub fn stand_pose(&self, site: &SiteId) -> Option<Pose2> {
+        if let Some(p) = self.place(site) {
+            return Some(p.pose);
+        }
+        let f = self.furniture_by_name(site.as_str())?;
+        let n = f.facing.normal();
+        let drawer_travel = self
+            .drawers
+            .iter()
+            .filter(|d| d.cabinet == f.id)
+            .map(|d| d.travel_m)
+            .fold(0.0, f64::max);
+        let front = f.front_xy();
+        let off = self.standoff_m + drawer_travel;
+        Some(Pose2::new(
+            front[0] + n[0] * off,
+            front[1] + n[1] * off,
+            (-n[1]).atan2(-n[0]),
+        ))
+    }
+
+    /// The interior of a drawer at its current opening.
+    pub fn drawer_box(&self, d: &Drawer) -> Aabb {
+        let Some(f) = self.furniture_by_name(d.cabinet.as_str()) else {
+            return Aabb {
+                min: [0.0; 3],
+                max: [0.0; 3],
+            };
+        };
+        let n = f.facing.normal();
+        let front = f.front_xy();
+        // Centre of the interior along the normal: just behind the front, shifted by the opening.
+        let along = -d.depth_m / 2.0 + d.opening_m;
+        let c = [front[0] + n[0] * along, front[1] + n[1] * along];
+        let (hx, hy) = if n[0] != 0.0 {
+            (d.depth_m / 2.0, d.width_m / 2.0)
+        } else {
+            (d.width_m / 2.0, d.depth_m / 2.0)
+        };
+        Aabb {
+            min: [c[0] - hx, c[1] - hy, d.floor_m],
+            max: [c[0] + hx, c[1] + hy, d.floor_m + d.height_m],
+        }
+    }
+
+    /// The point in front of a place where objects are handed over.
+    pub fn handover_point(&self, place: &Place) -> [f64; 3] {
+        let (s, c) = place.pose.yaw_rad.sin_cos();
+        [
+            place.pose.x_m + c * HANDOVER_REACH_M,
+            place.pose.y_m + s * HANDOVER_REACH_M,
+            HANDOVER_HEIGHT_M,
+        ]
+    }
+
+    /// The symbolic location of an object, derived from its position.
+    pub fn location_of(&self, o: &Object) -> Location {
+        if self.robot.holding.as_ref() == Some(&o.id) {
+            return Location::Held;
+        }
+        let p = o.position;
+        for d in &self.drawers {
+            if self.drawer_box(d).contains(p, 1e-6) {
+                return Location::In(d.id.clone());
+            }
+        }
+        for f in &self.furniture {
+            if f.aabb().contains_xy([p[0], p[1]], 1e-6) && (p[2] - f.top_m()).abs() < SURFACE_TOL_M
+            {
+                return Location::On(f.id.clone());
+            }
+        }
+        for pl in &self.places {
+            let h = self.handover_point(pl);
+            if dist_xy([p[0], p[1]], [h[0], h[1]]) < HANDOVER_RADIUS_M {
+                return Location::At(pl.id.clone());
+            }
+        }
+        Location::Floor
+    }
+
+    /// The furniture an object's drawer belongs to, or the furniture it stands on.
+    pub fn furniture_holding(&self, o: &Object) -> Option<&Furniture> {
+        match self.location_of(o) {
+            Location::On(s) => self.furniture_by_name(s.as_str()),
+            Location::In(d) => self
+                .drawer(&d)
+                .and_then(|d| self.furniture_by_name(d.cabinet.as_str())),
+            _ => None,
+        }
+    }
+
+    /// The room a point lies in, if any.
+    pub fn room_of(&self, xy: [f64; 2]) -> Option<&Room> {
+        self.rooms.iter().find(|r| {
+            xy[0] >= r.min[0] && xy[0] <= r.max[0] && xy[1] >= r.min[1] && xy[1] <= r.max[1]
+        })
+    }
+
+    /// The symbolic state: every derived fact, for diffs, validation and prompts.
+    pub fn symbolic(&self) -> Symbolic {
+        Symbolic {
+            robot_at: self.robot.at.clone(),
+            holding: self.robot.holding.clone(),
+            locations: self
+                .objects
+                .iter()
+                .map(|o| (o.id.clone(), self.location_of(o)))
+                .collect(),
+            drawers_open: self
+                .drawers
+                .iter()
+                .map(|d| (d.id.clone(), d.is_open()))
+                .collect(),
+        }
+    }
+
+    /// Every category of any object, sorted and unique.
+    pub fn categories(&self) -> Vec<String> {
+        let mut all: Vec<String> = self
+            .objects
+            .iter()
+            .flat_map(|o| o.categories.iter().cloned())
+            .collect();
+        all.sort();
+        all.dedup();
+        all
+    }
+
+    pub fn is_site(&self, name: &str) -> bool {
+        self.furniture_by_name(name).is_some() || self.place(&SiteId::new(name)).is_some()
+    }
+}
+
+/// The symbolic state of the world: what the planner and the user reason about.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct Symbolic {
+    pub robot_at: SiteId,
+    pub holding: Option<ObjectId>,
+    pub locations: BTreeMap<ObjectId, Location>,
+    pub drawers_open: BTreeMap<DrawerId, bool>,
+}
+
+/// One thing that changed between two symbolic states.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Change {
+    Object {
+        id: ObjectId,
+        from: Location,
+        to: Location,
+    },
+    Drawer {
+        id: DrawerId,
+        open: bool,
+    },
+    Robot {
+        from: SiteId,
+        to: SiteId,
+    },
+}
+
+impl fmt::Display for Change {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Object { id, from, to } => write!(f, "{id}: {from} → {to}"),
+            Self::Drawer { id, open } => write!(
+                f,
+                "{id}: {}",
+                if *open {
+                    "closed → open"
+                } else {
+                    "open → closed"
+                }
+            ),
+            Self::Robot { from, to } => write!(f, "robot: {from} → {to}"),
+        }
+    }
+}
+
+impl Symbolic {
+    /// What changed from `self` to `after`, objects first.
+    pub fn diff(&self, after: &Symbolic) -> Vec<Change> {
+        let mut out = Vec::new();
+        for (id, from) in &self.locations {
+            if let Some(to) = after.locations.get(id)
+                && to != from
+            {
+                out.push(Change::Object {
+                    id: id.clone(),
+                    from: from.clone(),
+                    to: to.clone(),
+                });
+            }
+        }
+        for (id, open) in &self.drawers_open {
+            if let Some(now) = after.drawers_open.get(id)
+                && now != open
+            {
+                out.push(Change::Drawer {
+                    id: id.clone(),
+                    open: *now,
+                });
+            }
+        }
+        if self.robot_at != after.robot_at {
+            out.push(Change::Robot {
+                from: self.robot_at.clone(),
+                to: after.robot_at.clone(),
+            });
+        }
+        out
+    }
+}
+
+/// Names must be usable in the plan language: lower case words, no punctuation it uses.
+fn bad_name(name: &str) -> Option<&'static str> {
+    if name.is_empty() {
+        Some("is empty")
+    } else if name != name.trim() || name.contains("  ") {
+        Some("has stray spaces")
+    } else if !name
+        .chars()
+        .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == ' ' || c == '-')
+    {
+        Some("may only use lower-case letters, digits, spaces and '-'")
+    } else {
+        None
+    }
+}
+
+/// 1-based line of a byte offset.
+pub fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())]
+        .bytes()
+        .filter(|&b| b == b'\n')
+        .count()
+        + 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HOME: &str = include_str!("../../datasets/scenes/home.toml");
+
+    fn home() -> World {
+        World::from_toml(HOME, Path::new("home.toml"), 0.215).unwrap()
+    }
+
+    #[test]
+    fn home_scene_has_what_the_issue_asks_for() {
+        let w = home();
+        assert!(w.objects.len() >= 15, "{} objects", w.objects.len());
+        let surfaces: std::collections::BTreeSet<_> = w
+            .objects
+            .iter()
+            .filter_map(|o| w.furniture_holding(o))
+            .map(|f| f.id.clone())
+            .collect();
+        assert!(surfaces.len() >= 4, "{surfaces:?}");
+        assert!(
+            w.place(&SiteId::new("user")).is_some() && w.place(&SiteId::new("start")).is_some()
+        );
+        let drawer = &w.drawers[0];
+        assert!(!drawer.is_open());
+        assert!(
+            w.objects
+                .iter()
+                .any(|o| w.location_of(o) == Location::In(drawer.id.clone()))
+        );
+        assert_eq!(w.rooms.len(), 2);
+    }
+
+    #[test]
+    fn symbolic_state_is_derived_from_positions() {
+        let mut w = home();
+        let apple = ObjectId::new("apple");
+        assert_eq!(
+            w.location_of(w.object(&apple).unwrap()),
+            Location::On(SiteId::new("kitchen table"))
+        );
+        let user = w.place(&SiteId::new("user")).unwrap().clone();
+        let h = w.handover_point(&user);
+        w.object_mut(&apple).unwrap().position = h;
+        assert_eq!(
+            w.location_of(w.object(&apple).unwrap()),
+            Location::At(SiteId::new("user"))
+        );
+    }
+
+    #[test]
+    fn objects_in_a_drawer_move_with_it() {
+        let mut w = home();
+        let chocolate = ObjectId::new("chocolate bar");
+        let before = w.object(&chocolate).unwrap().position;
+        let d = w.drawers[0].id.clone();
+        w.drawer_mut(&d).unwrap().opening_m = 0.35;
+        // Without moving the object it is no longer inside the (moved) drawer.
+        assert_ne!(
+            w.location_of(w.object(&chocolate).unwrap()),
+            Location::In(d.clone())
+        );
+        w.object_mut(&chocolate).unwrap().position = [before[0], before[1] + 0.35, before[2]];
+        assert_eq!(
+            w.location_of(w.object(&chocolate).unwrap()),
+            Location::In(d)
+        );
+    }
+
+    fn error_of(text: &str) -> String {
+        World::from_toml(text, Path::new("bad.toml"), 0.2)
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn malformed_scenes_name_file_and_line() {
+        let base = "name = \"t\"\n[robot]\nstart = \"user\"\n[[places]]\nname = \"user\"\nxy = [0.0, 0.0]\n";
+        for (extra, expected) in [
+            (
+                "[[objects]]\nname = \"apple\"\non = \"table\"\nsize = [0.1, 0.1, 0.1]\n",
+                "unknown furniture \"table\" in scene bad.toml:9",
+            ),
+            (
+                "[[furniture]]\nname = \"t\"\ncenter = [1.0, 1.0]\nsize = [1.0, 1.0, 1.0]\nfacing = \"up\"\n",
+                "facing \"up\" is not one of +x, -x, +y, -y in scene bad.toml:11",
+            ),
+            (
+                "[[places]]\nname = \"user\"\nxy = [1.0, 1.0]\n",
+                "place \"user\" has the same name as a place in scene bad.toml:8",
+            ),
+            (
+                "[[places]]\nname = \"Big Room\"\nxy = [1.0, 1.0]\n",
+                "may only use lower-case letters",
+            ),
+            ("colour = \"red\"\n", "unknown field `colour`"),
+            (
+                "[[objects]]\nname = \"apple\"\nsize = [0.1, 0.1, 0.1]\n",
+                "needs exactly one of `on` or `in` in scene bad.toml:8",
+            ),
+        ] {
+            let msg = error_of(&format!("{base}{extra}"));
+            assert!(msg.contains(expected), "got: {msg}\nexpected: {expected}");
+        }
+        assert!(
+            error_of("name = \"t\"\n[robot]\nstart = \"nowhere\"\n").contains(
+                "robot start \"nowhere\" is not a place or furniture in scene bad.toml:3"
+            )
+        );
+        assert!(error_of("name = [").contains("bad.toml:1"));
+    }
+
+    #[test]
+    fn diff_reports_moves_and_drawers() {
+        let w = home();
+        let mut after = w.clone();
+        after.object_mut(&ObjectId::new("apple")).unwrap().position[2] += 1.0;
+        after.drawers[0].opening_m = 0.35;
+        for name in ["chocolate bar", "peanuts"] {
+            after.object_mut(&ObjectId::new(name)).unwrap().position[1] += 0.35;
+        }
+        let changes: Vec<String> = w
+            .symbolic()
+            .diff(&after.symbolic())
+            .iter()
+            .map(|c| c.to_string())
+            .collect();
+        assert_eq!(
+            changes,
+            [
+                "apple: kitchen table → on the floor",
+                "drawer: closed → open"
+            ]
+        );
+    }
+}

@@ -1,0 +1,65 @@
+//! Shared helpers for the integration tests: the home scene, the HSR, and an event recorder.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+
+use inteliplan::agent::{Agent, AgentConfig, Events};
+use inteliplan::bridge::ExecError;
+use inteliplan::llm::{Generation, LanguageModel};
+use inteliplan::prompt::PromptBook;
+use inteliplan::robot::Robot;
+use inteliplan::skills::Step;
+use inteliplan::world::{Change, World};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn agent<M: LanguageModel>(model: M) -> Agent<M> {
+    agent_with(
+        model,
+        AgentConfig::default(),
+        &root().join("datasets/scenes/home.toml"),
+    )
+}
+
+pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path) -> Agent<M> {
+    let root = root();
+    let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+    let world = World::load(scene, robot.config.base_radius_m).unwrap();
+    let prompts = PromptBook::load(&root.join("prompts")).unwrap();
+    Agent::new(world, &robot, model, prompts, config)
+}
+
+/// Collects what the agent reports, one line per event.
+#[derive(Debug, Default)]
+pub struct Recorder {
+    pub answer: String,
+    pub lines: Vec<String>,
+}
+
+impl Events for Recorder {
+    fn robot_text(&mut self, text: &str) {
+        self.answer.push_str(text);
+    }
+    fn robot_done(&mut self, _generation: &Generation) {
+        self.lines.push(format!("<robot>:{}", self.answer));
+        self.answer.clear();
+    }
+    fn step(&mut self, index: usize, total: usize, step: &Step, result: &Result<(), ExecError>) {
+        let status = match result {
+            Ok(()) => "done".to_string(),
+            Err(e) => format!("failed: {e}"),
+        };
+        self.lines
+            .push(format!("[{index}/{total}] {step} {status}"));
+    }
+    fn world_changed(&mut self, changes: &[Change]) {
+        for c in changes {
+            self.lines.push(format!("world: {c}"));
+        }
+    }
+    fn say(&mut self, text: &str) {
+        self.lines.push(format!("robot: {text}"));
+    }
+}

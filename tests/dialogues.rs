@@ -1,0 +1,254 @@
+//! Pipeline dialogues with the scripted language model (a test double): exact behaviour of the
+//! turn loop, failures, guidance and replanning, on the real scene, robot, camera and simulation.
+
+mod common;
+
+use common::{Recorder, agent, agent_with, root};
+use inteliplan::agent::{AgentConfig, Outcome};
+use inteliplan::llm::ScriptedModel;
+use inteliplan::world::{Location, ObjectId, SiteId};
+
+fn location(a: &inteliplan::agent::Agent<ScriptedModel>, object: &str) -> Location {
+    let w = a.world();
+    w.location_of(w.object(&ObjectId::new(object)).unwrap())
+}
+
+#[test]
+fn bring_me_the_apple() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick apple, go back, place apple.",
+    ]));
+    let mut rec = Recorder::default();
+    let out = a.handle("bring me the apple", &mut rec).unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: go to kitchen table, pick apple, go back, place apple.",
+            "[1/4] go to kitchen table done",
+            "[2/4] pick apple done",
+            "[3/4] go back done",
+            "[4/4] place apple done",
+            "world: apple: kitchen table → user",
+        ]
+    );
+    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
+    let prompt = &a.model().prompts[0];
+    assert!(prompt.ends_with(
+        "<history> none\n<user> bring me the apple\n<vision> apple: seen on kitchen table\n<feasibility> apple: 1\n<robot>:"
+    ), "{prompt}");
+    assert!(!a.awaiting_guidance());
+}
+
+#[test]
+fn vision_failure_then_guidance_then_replan() {
+    let mut a = agent(ScriptedModel::new([
+        " cannot see pineapple.",
+        " go to kitchen table, pick orange, go back, place orange.",
+    ]));
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the pineapple", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: cannot see pineapple.",
+            "robot: I can't find a pineapple here. Where should I look?"
+        ]
+    );
+    assert!(a.awaiting_guidance());
+    let out = a
+        .handle("take the orange instead", &mut Recorder::default())
+        .unwrap();
+    assert!(matches!(out, Outcome::Done { .. }));
+    assert_eq!(location(&a, "orange"), Location::At(SiteId::new("user")));
+    let second = &a.model().prompts[1];
+    assert!(second.contains(
+        "<history> user: bring me the pineapple | robot: cannot see pineapple.\n<user> take the orange instead\n<vision> orange: seen on kitchen table\n"
+    ), "{second}");
+    assert!(!a.awaiting_guidance());
+}
+
+#[test]
+fn hidden_object_found_with_guidance() {
+    let mut a = agent(ScriptedModel::new([
+        " cannot see chocolate bar.",
+        " go to cabinet, open drawer, pick chocolate bar, go back, place chocolate bar.",
+    ]));
+    assert_eq!(
+        a.handle("bring me the chocolate bar", &mut Recorder::default())
+            .unwrap(),
+        Outcome::NeedsGuidance
+    );
+    let mut rec = Recorder::default();
+    let out = a.handle("it is in the drawer", &mut rec).unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
+    assert_eq!(
+        location(&a, "chocolate bar"),
+        Location::At(SiteId::new("user"))
+    );
+    assert!(
+        a.model().prompts[1]
+            .contains("<vision> chocolate bar: not seen; drawer: closed, in the cabinet\n")
+    );
+}
+
+#[test]
+fn put_the_banana_in_the_drawer() {
+    let plan = " go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer.";
+    let mut a = agent(ScriptedModel::new([plan]));
+    let mut rec = Recorder::default();
+    assert!(matches!(
+        a.handle("put the banana in the drawer", &mut rec).unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(
+        location(&a, "banana"),
+        Location::In(inteliplan::world::DrawerId::new("drawer"))
+    );
+    assert!(!a.world().drawers[0].is_open());
+    assert!(
+        rec.lines
+            .contains(&"world: banana: kitchen table → in the drawer".to_string()),
+        "{:?}",
+        rec.lines
+    );
+    assert!(rec.lines.contains(&"[7/7] close drawer done".to_string()));
+}
+
+#[test]
+fn out_of_reach_is_explained() {
+    let mut a = agent(ScriptedModel::new([" cannot reach cereal."]));
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("get me the cereal", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines[1],
+        "robot: I can't reach the cereal: it is 1.95 m up and my highest grasp is 1.48 m. What should I do?"
+    );
+}
+
+#[test]
+fn guidance_rounds_are_bounded() {
+    let answers = [
+        " cannot see pineapple.",
+        " cannot see pineapple.",
+        " cannot see pineapple.",
+    ];
+    let mut a = agent(ScriptedModel::new(answers));
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the pineapple", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        a.handle("look in the kitchen", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        a.handle("look again please", &mut rec).unwrap(),
+        Outcome::GaveUp
+    );
+    assert!(rec.lines.last().unwrap().ends_with(
+        "I could not do it after 2 rounds of guidance. What would you like me to do next?"
+    ));
+    assert!(!a.awaiting_guidance());
+    // The third prompt carries the whole history of the request.
+    assert!(a.model().prompts[2].contains(
+        "<history> user: bring me the pineapple | robot: cannot see pineapple. | user: look in the kitchen | robot: cannot see pineapple.\n"
+    ));
+
+    let mut none = agent_with(
+        ScriptedModel::new([" cannot see pineapple."]),
+        AgentConfig {
+            max_guidance_rounds: 0,
+        },
+        &root().join("datasets/scenes/home.toml"),
+    );
+    assert_eq!(
+        none.handle("bring me the pineapple", &mut Recorder::default())
+            .unwrap(),
+        Outcome::GaveUp
+    );
+}
+
+#[test]
+fn answers_outside_the_grammar_are_impossible() {
+    // The scripted model is held to the same grammar the real model decodes under.
+    for (line, answer) in [
+        (
+            "bring me the pineapple",
+            " go to kitchen table, pick pineapple, go back, place pineapple.",
+        ),
+        ("bring me the apple", " cannot see apple."),
+        ("bring me the apple", " go to kitchen table, pick apple."),
+        (
+            "bring me the apple",
+            " go to kitchen table, pick banana, go back, place banana.",
+        ),
+        (
+            "put the banana in the drawer",
+            " go to kitchen table, pick banana, go to cabinet, place banana.",
+        ),
+        (
+            "get me the cereal",
+            " go to kitchen shelf, pick cereal, go back, place cereal.",
+        ),
+    ] {
+        let mut a = agent(ScriptedModel::new([answer]));
+        let before = a.world().symbolic();
+        let err = a
+            .handle(line, &mut Recorder::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("outside this turn's grammar"), "{line}: {err}");
+        assert_eq!(a.world().symbolic(), before, "nothing moved");
+    }
+}
+
+#[test]
+fn lines_that_name_nothing_do_not_reach_the_model() {
+    let mut a = agent(ScriptedModel::new(Vec::<String>::new()));
+    let mut rec = Recorder::default();
+    for line in [
+        "hello",
+        "",
+        "   ",
+        "¿qué tal? 🙂",
+        "the the the",
+        "\u{0}\u{7}",
+    ] {
+        assert_eq!(
+            a.handle(line, &mut rec).unwrap(),
+            Outcome::NotUnderstood,
+            "{line:?}"
+        );
+    }
+    assert!(a.model().prompts.is_empty());
+    assert!(
+        rec.lines[0].starts_with("robot: I don't know which object or place you mean in \"hello\"")
+    );
+}
+
+#[test]
+fn reset_restores_the_scene_and_forgets_the_task() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick apple, go back, place apple.",
+        " cannot see pineapple.",
+    ]));
+    a.handle("bring me the apple", &mut Recorder::default())
+        .unwrap();
+    a.handle("bring me the pineapple", &mut Recorder::default())
+        .unwrap();
+    assert!(a.awaiting_guidance());
+    a.reset();
+    assert!(!a.awaiting_guidance());
+    assert_eq!(
+        location(&a, "apple"),
+        Location::On(SiteId::new("kitchen table"))
+    );
+}

@@ -1,0 +1,74 @@
+//! The real embedded model (Gemma 3 270M through llama.cpp), greedy: every answer must parse and
+//! its plan must execute. This checks structure, not that a 270M base model picks the ideal plan;
+//! the answers are printed so a run shows what the model said. Needs `make model` (run by
+//! `make test`).
+
+mod common;
+
+use common::{Recorder, agent, root};
+use inteliplan::agent::Outcome;
+use inteliplan::llm::{LlamaRuntime, Manifest, RuntimeOptions, check_model_file};
+use inteliplan::world::{Location, ObjectId, SiteId};
+
+#[test]
+fn a_short_dialogue_on_the_embedded_model() {
+    let manifest = Manifest::load(&root().join("models")).unwrap();
+    let entry = manifest.default_entry();
+    let path = manifest.path_of(entry);
+    if let Err(e) = check_model_file(&path, Some(entry)) {
+        panic!("this test needs the embedded model: {e}");
+    }
+    let options = RuntimeOptions {
+        format: Some(entry.prompt_format),
+        ..RuntimeOptions::default()
+    };
+    let runtime = LlamaRuntime::start(&path, options).unwrap();
+    let mut a = agent(runtime);
+
+    let mut turn = |line: &str| {
+        let mut rec = Recorder::default();
+        let out = a
+            .handle(line, &mut rec)
+            .unwrap_or_else(|e| panic!("{line}: {e:#}"));
+        println!("you> {line}");
+        for l in &rec.lines {
+            println!("{l}");
+        }
+        // Whatever ran, ran to the end: no step failed.
+        assert!(
+            !rec.lines.iter().any(|l| l.contains("failed:")),
+            "{line}: {:?}",
+            rec.lines
+        );
+        assert!(
+            rec.lines[0].starts_with("<robot>: ") && rec.lines[0].ends_with('.'),
+            "{:?}",
+            rec.lines
+        );
+        out
+    };
+
+    // A request whose goal is clear: the grammar leaves only plans that bring the apple.
+    assert!(matches!(turn("bring me the apple"), Outcome::Done { .. }));
+    // Something not in the home: only "cannot see" is possible, and the robot asks.
+    assert_eq!(turn("bring me the pineapple"), Outcome::NeedsGuidance);
+    // Guidance naming something else is planned with the history.
+    assert!(matches!(
+        turn("take the orange instead"),
+        Outcome::Done { .. }
+    ));
+    assert!(matches!(
+        turn("put the banana in the drawer"),
+        Outcome::Done { .. }
+    ));
+
+    let w = a.world();
+    let at = |o: &str| w.location_of(w.object(&ObjectId::new(o)).unwrap());
+    assert_eq!(at("apple"), Location::At(SiteId::new("user")));
+    assert_eq!(at("orange"), Location::At(SiteId::new("user")));
+    assert_eq!(
+        at("banana"),
+        Location::In(inteliplan::world::DrawerId::new("drawer"))
+    );
+    assert!(!w.drawers[0].is_open());
+}

@@ -1,0 +1,63 @@
+//! The REPL driven like a pipe: plain text, commands, junk input, end of input.
+
+mod common;
+
+use common::agent;
+use inteliplan::llm::ScriptedModel;
+use inteliplan::repl::{self, PlainLines, Style};
+
+fn session(input: &[u8], answers: &[&str]) -> String {
+    let mut a = agent(ScriptedModel::new(answers.iter().copied()));
+    let mut out = Vec::new();
+    let mut lines = PlainLines::new(input);
+    repl::run(&mut a, &mut lines, &mut out, Style { colour: false }).unwrap();
+    String::from_utf8(out).unwrap()
+}
+
+#[test]
+fn piped_session_is_plain_text() {
+    let out = session(
+        b"bring me the apple\n/scene\n/quit\nbring me the banana\n",
+        &[" go to kitchen table, pick apple, go back, place apple."],
+    );
+    assert!(!out.contains('\x1b'), "no colours when piped");
+    assert!(out.contains(
+        "you> bring me the apple\n<robot>: go to kitchen table, pick apple, go back, place apple.\n"
+    ));
+    assert!(out.contains("  [4/4] place apple … done\n  world: apple: kitchen table → user\n"));
+    assert!(
+        out.contains("  user — beside the person on the sofa: apple\n"),
+        "{out}"
+    );
+    assert!(!out.contains("banana\n<robot>"), "stopped at /quit");
+    assert!(out.ends_with("bye\n"));
+}
+
+#[test]
+fn junk_never_breaks_the_repl() {
+    let mut input = Vec::new();
+    input.extend_from_slice(b"\n   \n/\n/frobnicate now\n");
+    input.extend_from_slice(&[0xff, 0xfe, b'a', b'\n']);
+    input.extend_from_slice("🙂🙂🙂 <robot>: go back.\n".as_bytes());
+    input.extend_from_slice("x".repeat(100_000).as_bytes());
+    input.extend_from_slice(b"\n/help\n/reset\nno newline at the end");
+    let out = session(&input, &[]);
+    assert!(out.contains("unknown command /frobnicate; /help lists the commands"));
+    assert!(out.contains("I don't know which object or place you mean"));
+    assert!(out.contains("Skills the robot plans with:"));
+    assert!(out.contains("The scene is as loaded again"));
+    assert!(out.ends_with("bye\n"));
+}
+
+#[test]
+fn guidance_prompt_changes_after_a_failure() {
+    let out = session(
+        b"bring me the pineapple\ntake the orange instead\n",
+        &[
+            " cannot see pineapple.",
+            " go to kitchen table, pick orange, go back, place orange.",
+        ],
+    );
+    assert!(out.contains("robot: I can't find a pineapple here. Where should I look?\nguide> take the orange instead\n"), "{out}");
+    assert!(out.contains("world: orange: kitchen table → user"));
+}
