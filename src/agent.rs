@@ -126,6 +126,12 @@ impl<M: LanguageModel> Agent<M> {
         }
     }
 
+    /// Lets the model evaluate the fixed part of every prompt now, before the first request.
+    pub fn warm_up(&mut self) {
+        let preamble = self.prompts.preamble();
+        self.model.warm_up(&preamble);
+    }
+
     pub fn world(&self) -> &World {
         &self.world
     }
@@ -187,6 +193,7 @@ impl<M: LanguageModel> Agent<M> {
             vision.push(match &d.seen {
                 Some((Location::Held, _)) => format!("{}: in my hand", d.object),
                 Some((Location::In(drawer), _)) => format!("{}: seen in {drawer}", d.object),
+                Some((Location::At(place), _)) => format!("{}: seen at {place}", d.object),
                 Some((loc, _)) => format!("{}: seen on {loc}", d.object),
                 None => format!("{}: not seen", d.object),
             });
@@ -346,6 +353,14 @@ impl<M: LanguageModel> Agent<M> {
             }
         };
         events.robot_done(&generation);
+        tracing::info!(
+            prompt_tokens = generation.prompt_tokens,
+            reused_tokens = generation.reused_tokens,
+            generated_tokens = generation.generated_tokens,
+            prefill_secs = generation.prefill_secs,
+            decode_secs = generation.decode_secs,
+            "answer generated"
+        );
         if generation.cancelled {
             self.task = before_turn;
             return Ok(Outcome::Cancelled);

@@ -216,19 +216,11 @@ fn free_spot_in(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::Robot;
     use crate::world::DrawerId;
-    use std::path::Path;
 
     fn setup() -> (World, SimBridge) {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
-        let world = World::load(
-            &root.join("datasets/scenes/home.toml"),
-            robot.config.base_radius_m,
-        )
-        .unwrap();
-        (world, SimBridge::new(ReachEnvelope::from_robot(&robot)))
+        let (world, envelope) = crate::testing::home();
+        (world, SimBridge::new(envelope))
     }
 
     fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {

@@ -153,6 +153,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
             max_guidance_rounds: args.max_guidance,
         },
     );
+    agent.warm_up();
     println!(
         "model: {description}, ready in {:.1} s",
         started.elapsed().as_secs_f64()

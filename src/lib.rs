@@ -21,12 +21,35 @@ pub mod world;
 /// Diagnostics to stderr through `tracing`, filtered by `INTELIPLAN_LOG` (default: warnings, and
 /// only errors from llama.cpp, whose logs are routed here instead of cluttering the chat).
 pub fn init_logging() {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_env("INTELIPLAN_LOG")
         .unwrap_or_else(|_| EnvFilter::new("warn,llama_cpp_2=error,llama-cpp-2=error"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .try_init();
-    llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default());
+}
+
+/// Fixtures for the unit tests: the HSR and the home scene from this repository.
+#[cfg(test)]
+pub(crate) mod testing {
+    use std::path::Path;
+
+    use crate::reach::ReachEnvelope;
+    use crate::robot::Robot;
+    use crate::world::World;
+
+    pub fn hsr() -> Robot {
+        Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/hsr")).unwrap()
+    }
+
+    /// The home scene as loaded for the HSR, and the HSR's reach envelope.
+    pub fn home() -> (World, ReachEnvelope) {
+        let robot = hsr();
+        let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/home.toml");
+        let world = World::load(&scene, robot.config.base_radius_m).unwrap();
+        (world, ReachEnvelope::from_robot(&robot))
+    }
 }

@@ -323,12 +323,7 @@ fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
             .room_of(f.center_xy)
             .map(|r| format!(" ({})", r.name))
             .unwrap_or_default();
-        let on: Vec<&str> = world
-            .objects
-            .iter()
-            .filter(|o| world.location_of(o) == Location::On(f.id.clone()))
-            .map(|o| o.id.as_str())
-            .collect();
+        let on = world.objects_at(&Location::On(f.id.clone()));
         writeln!(
             out,
             "  {}{room}, {:.2} m high: {}",
@@ -341,12 +336,7 @@ fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
             }
         )?;
         for d in world.drawers.iter().filter(|d| d.cabinet == f.id) {
-            let inside: Vec<&str> = world
-                .objects
-                .iter()
-                .filter(|o| world.location_of(o) == Location::In(d.id.clone()))
-                .map(|o| o.id.as_str())
-                .collect();
+            let inside = world.objects_at(&Location::In(d.id.clone()));
             writeln!(
                 out,
                 "    {} ({}): {}",
@@ -361,12 +351,7 @@ fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
         }
     }
     for p in &world.places {
-        let at: Vec<&str> = world
-            .objects
-            .iter()
-            .filter(|o| world.location_of(o) == Location::At(p.id.clone()))
-            .map(|o| o.id.as_str())
-            .collect();
+        let at = world.objects_at(&Location::At(p.id.clone()));
         let extra = if at.is_empty() {
             String::new()
         } else {
@@ -374,12 +359,7 @@ fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
         };
         writeln!(out, "  {} — {}{extra}", p.id, p.description)?;
     }
-    let floor: Vec<&str> = world
-        .objects
-        .iter()
-        .filter(|o| world.location_of(o) == Location::Floor)
-        .map(|o| o.id.as_str())
-        .collect();
+    let floor = world.objects_at(&Location::Floor);
     if !floor.is_empty() {
         writeln!(out, "  on the floor: {}", floor.join(", "))?;
     }

@@ -455,18 +455,9 @@ fn reason_of(v: &Violation) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::Robot;
-    use std::path::Path;
 
     fn setup() -> (World, ReachEnvelope) {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
-        let world = World::load(
-            &root.join("datasets/scenes/home.toml"),
-            robot.config.base_radius_m,
-        )
-        .unwrap();
-        (world, ReachEnvelope::from_robot(&robot))
+        crate::testing::home()
     }
 
     fn state(world: &World) -> PlanState {

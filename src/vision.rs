@@ -147,17 +147,12 @@ impl Detector for SimCamera {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::path::Path;
 
     fn setup() -> (World, SimCamera) {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
-        let world = World::load(
-            &root.join("datasets/scenes/home.toml"),
-            robot.config.base_radius_m,
+        (
+            crate::testing::home().0,
+            SimCamera::new(&crate::testing::hsr()),
         )
-        .unwrap();
-        (world, SimCamera::new(&robot))
     }
 
     fn seen(cam: &mut SimCamera, world: &World, name: &str) -> bool {

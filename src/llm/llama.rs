@@ -94,9 +94,11 @@ pub fn check_model_file(path: &Path, entry: Option<&ModelEntry>) -> Result<(), L
 enum Request {
     Generate {
         prompt: String,
-        grammar: ReplyGrammar,
+        grammar: Box<ReplyGrammar>,
         events: Sender<Event>,
     },
+    /// Evaluate a prefix into the cache; nothing is generated.
+    Warm { prefix: String },
 }
 
 enum Event {
@@ -178,7 +180,7 @@ impl LanguageModel for LlamaRuntime {
             .ok_or(LlmError::WorkerGone)?
             .send(Request::Generate {
                 prompt: prompt.to_string(),
-                grammar: grammar.clone(),
+                grammar: Box::new(grammar.clone()),
                 events: tx,
             })
             .map_err(|_| LlmError::WorkerGone)?;
@@ -193,6 +195,14 @@ impl LanguageModel for LlamaRuntime {
 
     fn describe(&self) -> String {
         self.description.clone()
+    }
+
+    fn warm_up(&mut self, prefix: &str) {
+        if let Some(r) = &self.requests {
+            let _ = r.send(Request::Warm {
+                prefix: prefix.to_string(),
+            });
+        }
     }
 }
 
@@ -243,8 +253,9 @@ fn worker(
         Some(PromptFormat::Chat) => match model.chat_template(None) {
             Ok(t) => Some(t),
             Err(e) => {
-                let _ = ready.send(Err(load_err(format!(
-                    "the model has no usable chat template: {e}"
+                let _ = ready.send(Err(LlmError::ModelFile(format!(
+                    "{} has no chat template in its metadata ({e}); use --format raw",
+                    path.display()
                 ))));
                 return;
             }
@@ -272,11 +283,26 @@ fn worker(
         order: Vec::new(),
     };
     for request in requests {
-        let Request::Generate {
-            prompt,
-            grammar,
-            events,
-        } = request;
+        let (prompt, grammar, events) = match request {
+            Request::Generate {
+                prompt,
+                grammar,
+                events,
+            } => (prompt, grammar, events),
+            Request::Warm { prefix } => {
+                // Raw prompts only: a chat template wraps the prefix, so it would not match.
+                if chat_template.is_none()
+                    && let Err(e) =
+                        prefill(&model, &mut ctx, &mut state, &prefix, false, &opts, false)
+                {
+                    tracing::warn!("warming the prompt cache failed: {e}");
+                    ctx.clear_kv_cache();
+                    state.cached.clear();
+                }
+                tracing::debug!(tokens = state.cached.len(), "prompt cache warmed");
+                continue;
+            }
+        };
         let text = match &chat_template {
             None => Ok(prompt),
             Some(t) => {
@@ -343,56 +369,11 @@ fn generate(
     events: &Sender<Event>,
 ) -> Result<Generation, LlmError> {
     let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
-    let tokens = model
-        .vocab()
-        .tokenize(prompt.as_bytes(), true, parse_special);
-    if tokens.len() + opts.max_tokens > opts.n_ctx as usize {
-        return Err(LlmError::PromptTooLong {
-            tokens: tokens.len(),
-            n_ctx: opts.n_ctx,
-        });
-    }
-    // Reuse the longest common prefix; always evaluate at least the last prompt token for logits.
-    let mut common = state
-        .cached
-        .iter()
-        .zip(&tokens)
-        .take_while(|(a, b)| a == b)
-        .count();
-    common = common.min(tokens.len().saturating_sub(1));
-    if common < state.cached.len() {
-        let removed = ctx
-            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
-            .map_err(|e| decode_err(&e))?;
-        if !removed {
-            ctx.clear_kv_cache();
-            common = 0;
-        }
-        state.cached.truncate(common);
-    }
     let started = Instant::now();
-    let batch = &mut state.batch;
-    let mut last_index = 0;
-    for (chunk_start, chunk) in tokens[common..]
-        .chunks(512)
-        .enumerate()
-        .map(|(i, c)| (common + i * 512, c))
-    {
-        batch.clear();
-        for (k, &t) in chunk.iter().enumerate() {
-            let pos = chunk_start + k;
-            let is_last = pos + 1 == tokens.len();
-            batch
-                .add(t, pos as i32, &[0], is_last)
-                .map_err(|e| decode_err(&e))?;
-            if is_last {
-                last_index = k as i32;
-            }
-        }
-        ctx.decode(batch).map_err(|e| decode_err(&e))?;
-        state.cached.extend_from_slice(chunk);
-    }
+    let (prompt_tokens, common, mut last_index) =
+        prefill(model, ctx, state, prompt, parse_special, opts, true)?;
     let prefill_secs = started.elapsed().as_secs_f64();
+    let batch = &mut state.batch;
 
     let decode_started = Instant::now();
     let mut gstate = grammar.start();
@@ -430,12 +411,75 @@ fn generate(
     Ok(Generation {
         text,
         generated_tokens: generated,
-        prompt_tokens: tokens.len(),
+        prompt_tokens,
         reused_tokens: common,
         prefill_secs,
         decode_secs: decode_started.elapsed().as_secs_f64(),
         cancelled,
     })
+}
+
+/// Brings the KV cache to hold `text`'s tokens, evaluating only those after the longest prefix
+/// it already holds. With `logits`, the last token is always evaluated (its logits are needed).
+/// Returns (prompt tokens, reused tokens, batch index of the last token's logits).
+fn prefill(
+    model: &LlamaModel,
+    ctx: &mut llama_cpp_2::context::LlamaContext<'_>,
+    state: &mut DecodeState,
+    text: &str,
+    parse_special: bool,
+    opts: &RuntimeOptions,
+    logits: bool,
+) -> Result<(usize, usize, i32), LlmError> {
+    let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
+    let tokens = model.vocab().tokenize(text.as_bytes(), true, parse_special);
+    if tokens.len() + opts.max_tokens > opts.n_ctx as usize {
+        return Err(LlmError::PromptTooLong {
+            tokens: tokens.len(),
+            n_ctx: opts.n_ctx,
+        });
+    }
+    let mut common = state
+        .cached
+        .iter()
+        .zip(&tokens)
+        .take_while(|(a, b)| a == b)
+        .count();
+    if logits {
+        common = common.min(tokens.len().saturating_sub(1));
+    }
+    if common < state.cached.len() {
+        let removed = ctx
+            .clear_kv_cache_seq(Some(0), Some(common as u32), None)
+            .map_err(|e| decode_err(&e))?;
+        if !removed {
+            ctx.clear_kv_cache();
+            common = 0;
+        }
+        state.cached.truncate(common);
+    }
+    let batch = &mut state.batch;
+    let mut last_index = 0;
+    for (chunk_start, chunk) in tokens[common..]
+        .chunks(512)
+        .enumerate()
+        .map(|(i, c)| (common + i * 512, c))
+    {
+        batch.clear();
+        for (k, &t) in chunk.iter().enumerate() {
+            let pos = chunk_start + k;
+            let is_last = logits && pos + 1 == tokens.len();
+            batch
+                .add(t, pos as i32, &[0], is_last)
+                .map_err(|e| decode_err(&e))?;
+            if is_last {
+                last_index = k as i32;
+            }
+        }
+        ctx.decode(batch).map_err(|e| decode_err(&e))?;
+        state.cached.extend_from_slice(chunk);
+    }
+    Ok((tokens.len(), common, last_index))
 }
 
 /// The highest-scoring token whose text keeps the answer in the grammar.

@@ -73,4 +73,8 @@ pub trait LanguageModel {
 
     /// A short description for `/help` and recordings (model file, sha, seed).
     fn describe(&self) -> String;
+
+    /// Starts evaluating a prompt prefix every turn will share (instructions, few-shot examples)
+    /// so the first answer does not pay for it. Returns at once; a model without a cache ignores it.
+    fn warm_up(&mut self, _prefix: &str) {}
 }

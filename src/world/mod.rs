@@ -672,6 +672,15 @@ impl World {
         Location::Floor
     }
 
+    /// Names of the objects at a symbolic location, in file order.
+    pub fn objects_at(&self, location: &Location) -> Vec<&str> {
+        self.objects
+            .iter()
+            .filter(|o| &self.location_of(o) == location)
+            .map(|o| o.id.as_str())
+            .collect()
+    }
+
     /// The furniture an object's drawer belongs to, or the furniture it stands on.
     pub fn furniture_holding(&self, o: &Object) -> Option<&Furniture> {
         match self.location_of(o) {
