@@ -58,6 +58,8 @@ pub enum Outcome {
     Cancelled,
     /// The line names nothing in the scene; the model was not asked.
     NotUnderstood,
+    /// The person called off the request that was waiting for guidance.
+    Dropped,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -101,6 +103,7 @@ pub struct Prepared {
     pub prompt: String,
     pub grammar: ReplyGrammar,
     pub language: Language,
+    pub allowed: Allowed,
 }
 
 impl<M: LanguageModel> Agent<M> {
@@ -260,10 +263,24 @@ impl<M: LanguageModel> Agent<M> {
                 sites.push(drawer.cabinet.clone());
             }
         }
+        // "bring me ...": the person's place.
+        if task.mentions.goal == Some(Destination::ToPerson)
+            && let Some(user) = world.places.iter().find(|p| p.id.as_str() == "user")
+            && !sites.contains(&user.id)
+        {
+            sites.push(user.id.clone());
+        }
         if sites.is_empty() {
             sites = world.sites();
         }
-        let language = Language::restricted(world, &pickable, &sites);
+        // Whatever is in the hand may always be put down.
+        let mut movable = pickable.clone();
+        if let Some(h) = &world.robot.holding
+            && !movable.contains(h)
+        {
+            movable.push(h.clone());
+        }
+        let language = Language::restricted(world, &movable, &sites);
         allowed.goal = task.mentions.goal.as_ref().and_then(|g| {
             let mut closed = Vec::new();
             let place = match g {
@@ -296,12 +313,18 @@ impl<M: LanguageModel> Agent<M> {
             prompt,
             grammar,
             language,
+            allowed,
         }
     }
 
     /// Handles one line from the person: a new request, or guidance for the pending one.
     pub fn handle(&mut self, line: &str, events: &mut dyn Events) -> Result<Outcome, AgentError> {
         let line = line.trim();
+        if self.task.is_some() && is_dismissal(line) {
+            self.task = None;
+            events.say("OK, I'll leave it. What else can I do for you?");
+            return Ok(Outcome::Dropped);
+        }
         let heard = lexicon::mentions(&self.world, line);
         if heard.is_empty() && self.task.is_none() {
             events.say(&format!(
@@ -335,6 +358,24 @@ impl<M: LanguageModel> Agent<M> {
             },
         };
         let prepared = self.prepare(line, &task);
+        if let Some(goal) = &prepared.allowed.goal {
+            let done = self.world.symbolic();
+            if let Some(o) = goal
+                .objects
+                .iter()
+                .find(|o| done.locations.get(*o) == Some(&goal.place))
+            {
+                let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+                events.say(&format!(
+                    "The {o} {verb} already {}.",
+                    where_is(&goal.place)
+                ));
+                self.task = None;
+                return Ok(Outcome::Done {
+                    changes: Vec::new(),
+                });
+            }
+        }
         if prepared.grammar.is_empty() {
             self.task = before_turn;
             events.say("I can't find anything I could do about that. What else can I do for you?");
@@ -455,6 +496,36 @@ impl<M: LanguageModel> Agent<M> {
     }
 }
 
+/// "never mind", "cancel", "forget it": the person calls off a request.
+fn is_dismissal(line: &str) -> bool {
+    let l = lexicon::normalize(line);
+    [
+        "never mind",
+        "nevermind",
+        "cancel",
+        "forget it",
+        "forget about it",
+        "stop",
+        "nothing",
+        "no thanks",
+        "leave it",
+    ]
+    .iter()
+    .any(|p| l == *p || l.starts_with(&format!("{p} ")) || l.ends_with(&format!(" {p}")))
+}
+
+/// "here with you", "in the drawer", "on the coffee table".
+fn where_is(place: &Location) -> String {
+    match place {
+        Location::At(p) if p.as_str() == "user" => "with you".to_string(),
+        Location::At(p) => format!("at the {p}"),
+        Location::In(d) => format!("in the {d}"),
+        Location::On(f) => format!("on the {f}"),
+        Location::Held => "in my hand".to_string(),
+        Location::Floor => "on the floor".to_string(),
+    }
+}
+
 fn question_for(problem: &str) -> &'static str {
     if problem.starts_with("I can't find") {
         "Where should I look?"
@@ -463,8 +534,16 @@ fn question_for(problem: &str) -> &'static str {
     }
 }
 
-/// "a pineapple", "an apple".
+/// "cookies", "potato chips" (but not "glass").
+fn is_plural(noun: &str) -> bool {
+    noun.ends_with('s') && !noun.ends_with("ss")
+}
+
+/// "a pineapple", "an apple", "any cookies".
 pub fn with_article(noun: &str) -> String {
+    if is_plural(noun) {
+        return format!("any {noun}");
+    }
     let vowel = noun.chars().next().is_some_and(|c| "aeiou".contains(c));
     format!("{} {noun}", if vowel { "an" } else { "a" })
 }

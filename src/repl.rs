@@ -262,7 +262,8 @@ pub fn run<M: LanguageModel>(
                 Outcome::Done { .. }
                 | Outcome::NeedsGuidance
                 | Outcome::GaveUp
-                | Outcome::NotUnderstood,
+                | Outcome::NotUnderstood
+                | Outcome::Dropped,
             ) => {}
             Ok(Outcome::Cancelled) => writeln!(
                 out,

@@ -252,3 +252,70 @@ fn reset_restores_the_scene_and_forgets_the_task() {
         Location::On(SiteId::new("kitchen table"))
     );
 }
+
+#[test]
+fn what_is_already_done_is_said_not_planned() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick apple, go back, place apple.",
+    ]));
+    a.handle("bring me the apple", &mut Recorder::default())
+        .unwrap();
+    let mut rec = Recorder::default();
+    assert!(matches!(
+        a.handle("bring me the apple", &mut rec).unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(rec.lines, ["robot: The apple is already with you."]);
+    let mut rec = Recorder::default();
+    a.handle("put the cookies on the coffee table", &mut rec)
+        .unwrap();
+    assert_eq!(
+        rec.lines,
+        ["robot: The cookies are already on the coffee table."]
+    );
+    assert_eq!(a.model().remaining(), 0);
+}
+
+#[test]
+fn the_person_can_call_a_request_off() {
+    let mut a = agent(ScriptedModel::new([" cannot see pineapple."]));
+    a.handle("bring me the pineapple", &mut Recorder::default())
+        .unwrap();
+    let mut rec = Recorder::default();
+    assert_eq!(a.handle("never mind", &mut rec).unwrap(), Outcome::Dropped);
+    assert!(!a.awaiting_guidance());
+    assert_eq!(
+        rec.lines,
+        ["robot: OK, I'll leave it. What else can I do for you?"]
+    );
+}
+
+#[test]
+fn what_is_in_the_hand_can_always_be_put_down() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick apple.",
+        " go to kitchen counter, place apple, pick cola, go to user, place cola.",
+    ]));
+    assert!(matches!(
+        a.handle("pick up the apple", &mut Recorder::default())
+            .unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(location(&a, "apple"), Location::Held);
+    let mut rec = Recorder::default();
+    assert!(
+        matches!(
+            a.handle("bring me the cola", &mut rec).unwrap(),
+            Outcome::Done { .. }
+        ),
+        "{:?}",
+        rec.lines
+    );
+    assert_eq!(location(&a, "cola"), Location::At(SiteId::new("user")));
+    assert_eq!(
+        location(&a, "apple"),
+        Location::On(SiteId::new("kitchen counter")),
+        "{:?}",
+        rec.lines
+    );
+}
