@@ -79,7 +79,7 @@ struct Task {
     mentions: Mentions,
     history: Vec<HistoryEntry>,
     guidance_used: usize,
-    /// Where the request was made: `go back` returns here.
+    /// Where the person is: `go back` returns here.
     origin: SiteId,
 }
 
@@ -129,6 +129,17 @@ impl<M: LanguageModel> Agent<M> {
         }
     }
 
+    /// Where the person is, which `go back` returns to: the scene's `user` place, or where the
+    /// robot stands when the scene has none.
+    fn person_site(&self) -> SiteId {
+        self.world
+            .places
+            .iter()
+            .find(|p| p.id.as_str() == "user")
+            .map(|p| p.id.clone())
+            .unwrap_or_else(|| self.world.robot.at.clone())
+    }
+
     /// Lets the model evaluate the fixed part of every prompt now, before the first request.
     pub fn warm_up(&mut self) {
         let preamble = self.prompts.preamble();
@@ -141,6 +152,10 @@ impl<M: LanguageModel> Agent<M> {
 
     pub fn model(&self) -> &M {
         &self.model
+    }
+
+    pub fn model_mut(&mut self) -> &mut M {
+        &mut self.model
     }
 
     /// Whether the next line will be taken as guidance for a failed request.
@@ -345,7 +360,12 @@ impl<M: LanguageModel> Agent<M> {
                 {
                     t.mentions.merge(&heard);
                 } else {
+                    // "take the orange instead": new things, same destination as the request.
+                    let goal = t.mentions.goal.take();
                     t.mentions = heard;
+                    if t.mentions.goal.is_none() {
+                        t.mentions.goal = goal;
+                    }
                 }
                 t.guidance_used += 1;
                 t
@@ -354,7 +374,7 @@ impl<M: LanguageModel> Agent<M> {
                 mentions: heard,
                 history: Vec::new(),
                 guidance_used: 0,
-                origin: self.world.robot.at.clone(),
+                origin: self.person_site(),
             },
         };
         let prepared = self.prepare(line, &task);

@@ -35,6 +35,35 @@ pub struct Cli {
 pub enum Command {
     /// Chat with the robot (the default command).
     Chat(ChatArgs),
+    /// Benchmarks: medians, and ratios to anchors measured in the same run.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// LLM runtime: pp512/tg128, constrained vs unconstrained generation, forced-token share,
+    /// planner latency per turn (p50/p95) over a fixed dialogue set.
+    Llm(BenchLlmArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchLlmArgs {
+    /// A GGUF model file (default: the embedded model).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Repetitions of pp512 / tg128 after the warm-up run.
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// Planner turns to time (the dialogue set is repeated to reach it).
+    #[arg(long, default_value_t = 50)]
+    pub turns: usize,
+    /// Threads for llama.cpp (default: the machine's cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -83,11 +112,44 @@ pub fn data_root() -> PathBuf {
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let args = match cli.command {
-        Some(Command::Chat(a)) => a,
-        None => cli.chat,
+    match cli.command {
+        Some(Command::Chat(a)) => chat(&a),
+        Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        None => chat(&cli.chat),
+    }
+}
+
+fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let manifest = Manifest::load(&root.join("models"))?;
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
+    let entry = manifest.entry_for(&model);
+    check_model_file(&model, entry)?;
+    let mut options = RuntimeOptions {
+        format: entry.map(|e| e.prompt_format),
+        ..RuntimeOptions::default()
     };
-    chat(&args)
+    if let Some(t) = args.threads {
+        if t < 1 {
+            bail!("--threads must be at least 1");
+        }
+        options.threads = t;
+    }
+    if args.reps == 0 || args.turns == 0 {
+        bail!("--reps and --turns must be at least 1");
+    }
+    crate::bench::llm(&crate::bench::LlmBenchArgs {
+        model: &model,
+        options,
+        reps: args.reps,
+        turns: args.turns,
+        json: args.json,
+        root: &root,
+    })?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn robot_dir(root: &Path, robot: &str) -> PathBuf {

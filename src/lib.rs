@@ -5,6 +5,7 @@
 //! domain (`skills`, `plan`, `prompt`, `world`) → motion (`robot`, `reach`) → `geometry`.
 
 pub mod agent;
+pub mod bench;
 pub mod bridge;
 pub mod cli;
 pub mod geometry;

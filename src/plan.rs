@@ -673,6 +673,27 @@ impl ReplyGrammar {
         }
     }
 
+    /// The bytes the grammar allows exactly one way to continue from `state` (a name once it is
+    /// unambiguous, ", " between steps), and the state after them.
+    pub fn forced(&self, mut state: GrammarState) -> (Vec<u8>, GrammarState) {
+        let mut out = Vec::new();
+        while !self.is_complete(state) {
+            let mut only = None;
+            for b in 0u8..128 {
+                if let Some(next) = self.step(state, b) {
+                    if only.is_some() {
+                        return (out, state);
+                    }
+                    only = Some((b, next));
+                }
+            }
+            let Some((b, next)) = only else { break };
+            out.push(b);
+            state = next;
+        }
+        (out, state)
+    }
+
     pub fn is_complete(&self, state: GrammarState) -> bool {
         state == GrammarState::Done
     }
@@ -906,6 +927,38 @@ mod tests {
         assert!(g.accepts(" go to kitchen table, pick apple, go back, place apple."));
         assert!(!g.accepts(" go to kitchen table, pick banana, go back, place banana."));
         assert!(g.accepts(" go to cabinet, open drawer."));
+    }
+
+    #[test]
+    fn forced_text_is_the_only_continuation() {
+        let (world, env) = setup();
+        let objects = [ObjectId::new("apple")];
+        let lang = Language::restricted(
+            &world,
+            &objects,
+            &[SiteId::new("kitchen table"), SiteId::new("user")],
+        );
+        let allowed = Allowed {
+            require_pick: true,
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
+        let (bytes, s) = g.forced(g.start());
+        assert_eq!(
+            String::from_utf8(bytes).unwrap(),
+            " go to kitchen table, pick apple"
+        );
+        let s = g.advance(s, b",").unwrap();
+        let (bytes, _) = g.forced(s);
+        assert_eq!(String::from_utf8(bytes).unwrap(), " go ");
+        assert!(
+            g.forced(
+                g.advance(g.start(), b" go to kitchen table, pick apple.")
+                    .unwrap()
+            )
+            .0
+            .is_empty()
+        );
     }
 
     #[test]

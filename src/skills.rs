@@ -41,7 +41,7 @@ pub const SKILLS: &[SkillSpec] = &[
         verb: "go back",
         args: &[],
         joiner: "",
-        summary: "return to where the request was made",
+        summary: "return to the person",
     },
     SkillSpec {
         verb: "pick",

@@ -31,6 +31,8 @@ pub struct RuntimeOptions {
     pub seed: u32,
     /// Stop an answer that has not finished after this many tokens.
     pub max_tokens: usize,
+    /// Append the text the grammar forces without sampling it (decoded in one batch).
+    pub force: bool,
     /// `None`: use the model's chat template when its GGUF has one, else raw.
     pub format: Option<PromptFormat>,
 }
@@ -44,6 +46,7 @@ impl Default for RuntimeOptions {
             n_ctx: 4096,
             seed: 0,
             max_tokens: 192,
+            force: true,
             format: None,
         }
     }
@@ -95,10 +98,30 @@ enum Request {
     Generate {
         prompt: String,
         grammar: Box<ReplyGrammar>,
+        mode: Mode,
         events: Sender<Event>,
     },
     /// Evaluate a prefix into the cache; nothing is generated.
     Warm { prefix: String },
+    /// Measure raw prompt processing and generation speed (llama-bench's pp / tg).
+    Throughput {
+        text: String,
+        pp: usize,
+        tg: usize,
+        reps: usize,
+        reply: Sender<Result<Throughput, LlmError>>,
+    },
+}
+
+/// Raw speed of the runtime, measured the way llama-bench measures: `pp` prompt tokens decoded
+/// as one batch from an empty cache, and `tg` tokens generated one at a time; each repeated after
+/// one warm-up run. Seconds per repetition.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Throughput {
+    pub pp_tokens: usize,
+    pub tg_tokens: usize,
+    pub pp_secs: Vec<f64>,
+    pub tg_secs: Vec<f64>,
 }
 
 enum Event {
@@ -106,8 +129,20 @@ enum Event {
     Done(Result<Generation, LlmError>),
 }
 
+/// How a request decodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Under the grammar; `force`: forced text is appended without sampling.
+    Constrained { force: bool },
+    /// Ignore the grammar and take the argmax of the whole vocabulary for this many tokens: the
+    /// benchmark's unconstrained anchor.
+    Free { tokens: usize },
+}
+
 /// Handle to the worker thread.
 pub struct LlamaRuntime {
+    /// How `generate` decodes (the benchmark switches it).
+    pub mode: Mode,
     requests: Option<Sender<Request>>,
     worker: Option<std::thread::JoinHandle<()>>,
     cancel: Arc<AtomicBool>,
@@ -135,6 +170,9 @@ impl LlamaRuntime {
             })?;
         let (info, format) = ready_rx.recv().map_err(|_| LlmError::WorkerGone)??;
         Ok(LlamaRuntime {
+            mode: Mode::Constrained {
+                force: options.force,
+            },
             requests: Some(req_tx),
             worker: Some(worker),
             cancel,
@@ -149,6 +187,30 @@ impl LlamaRuntime {
                 }
             ),
         })
+    }
+
+    /// Measures raw prompt-processing and generation speed on tokens of `text` (repeated as
+    /// needed). Clears the prompt cache.
+    pub fn throughput(
+        &self,
+        text: &str,
+        pp: usize,
+        tg: usize,
+        reps: usize,
+    ) -> Result<Throughput, LlmError> {
+        let (tx, rx) = mpsc::channel();
+        self.requests
+            .as_ref()
+            .ok_or(LlmError::WorkerGone)?
+            .send(Request::Throughput {
+                text: text.to_string(),
+                pp,
+                tg,
+                reps,
+                reply: tx,
+            })
+            .map_err(|_| LlmError::WorkerGone)?;
+        rx.recv().map_err(|_| LlmError::WorkerGone)?
     }
 
     /// Setting this flag stops the current generation within one token.
@@ -181,6 +243,7 @@ impl LanguageModel for LlamaRuntime {
             .send(Request::Generate {
                 prompt: prompt.to_string(),
                 grammar: Box::new(grammar.clone()),
+                mode: self.mode,
                 events: tx,
             })
             .map_err(|_| LlmError::WorkerGone)?;
@@ -283,12 +346,26 @@ fn worker(
         order: Vec::new(),
     };
     for request in requests {
-        let (prompt, grammar, events) = match request {
+        let (prompt, grammar, mode, events) = match request {
             Request::Generate {
                 prompt,
                 grammar,
+                mode,
                 events,
-            } => (prompt, grammar, events),
+            } => (prompt, grammar, mode, events),
+            Request::Throughput {
+                text,
+                pp,
+                tg,
+                reps,
+                reply,
+            } => {
+                let result = throughput(&model, &mut ctx, &mut state, &text, pp, tg, reps);
+                ctx.clear_kv_cache();
+                state.cached.clear();
+                let _ = reply.send(result);
+                continue;
+            }
             Request::Warm { prefix } => {
                 // Raw prompts only: a chat template wraps the prefix, so it would not match.
                 if chat_template.is_none()
@@ -330,6 +407,7 @@ fn worker(
                 &text,
                 chat_template.is_some(),
                 &grammar,
+                mode,
                 &opts,
                 &cancel,
                 &events,
@@ -364,6 +442,7 @@ fn generate(
     prompt: &str,
     parse_special: bool,
     grammar: &ReplyGrammar,
+    mode: Mode,
     opts: &RuntimeOptions,
     cancel: &AtomicBool,
     events: &Sender<Event>,
@@ -376,11 +455,77 @@ fn generate(
     let batch = &mut state.batch;
 
     let decode_started = Instant::now();
+    let force = match mode {
+        Mode::Constrained { force } => force,
+        Mode::Free { tokens } => {
+            let mut text = String::new();
+            for i in 0..tokens {
+                let logits = ctx.get_logits_ith(last_index);
+                let best = (0..logits.len().min(pieces.len()))
+                    .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+                    .unwrap_or(0);
+                let piece = String::from_utf8_lossy(&pieces[best]).into_owned();
+                text.push_str(&piece);
+                let _ = events.send(Event::Text(piece));
+                if i + 1 == tokens {
+                    break;
+                }
+                let t = LlamaToken::new(best as i32);
+                batch.clear();
+                batch
+                    .add(t, state.cached.len() as i32, &[0], true)
+                    .map_err(|e| decode_err(&e))?;
+                ctx.decode(batch).map_err(|e| decode_err(&e))?;
+                state.cached.push(t);
+                last_index = 0;
+            }
+            return Ok(Generation {
+                text,
+                generated_tokens: tokens,
+                forced_tokens: 0,
+                prompt_tokens,
+                reused_tokens: common,
+                prefill_secs,
+                decode_secs: decode_started.elapsed().as_secs_f64(),
+                cancelled: false,
+            });
+        }
+    };
     let mut gstate = grammar.start();
     let mut text = String::new();
     let mut generated = 0;
+    let mut forced_tokens = 0;
     let mut cancelled = false;
-    while !grammar.is_complete(gstate) {
+    // Tokens appended to the answer but not evaluated yet.
+    let mut to_decode: Vec<LlamaToken> = Vec::new();
+    loop {
+        // Text the grammar leaves no choice about is appended without sampling ...
+        let (forced, after) = forced_continuation(model, pieces, grammar, gstate, force);
+        for &t in &forced {
+            let piece = String::from_utf8_lossy(&pieces[t.0 as usize]).into_owned();
+            text.push_str(&piece);
+            let _ = events.send(Event::Text(piece));
+        }
+        generated += forced.len();
+        forced_tokens += forced.len();
+        gstate = after;
+        to_decode.extend(forced);
+        if grammar.is_complete(gstate) {
+            break;
+        }
+        // ... and evaluated in one batch with the sampled token before it.
+        if !to_decode.is_empty() {
+            batch.clear();
+            for (k, &t) in to_decode.iter().enumerate() {
+                let last = k + 1 == to_decode.len();
+                batch
+                    .add(t, (state.cached.len() + k) as i32, &[0], last)
+                    .map_err(|e| decode_err(&e))?;
+            }
+            ctx.decode(batch).map_err(|e| decode_err(&e))?;
+            state.cached.append(&mut to_decode);
+            last_index = batch.n_tokens() - 1;
+        }
         if cancel.load(Ordering::SeqCst) {
             cancelled = true;
             break;
@@ -391,32 +536,127 @@ fn generate(
         let logits = ctx.get_logits_ith(last_index);
         let (token, next) = pick(logits, pieces, grammar, gstate, &mut state.order)
             .ok_or_else(|| LlmError::DeadEnd(text.clone()))?;
-        gstate = next;
         let piece = String::from_utf8_lossy(&pieces[token as usize]).into_owned();
         text.push_str(&piece);
         let _ = events.send(Event::Text(piece));
         generated += 1;
+        gstate = next;
         if grammar.is_complete(gstate) {
             break;
         }
-        batch.clear();
-        let t = LlamaToken::new(token as i32);
-        batch
-            .add(t, state.cached.len() as i32, &[0], true)
-            .map_err(|e| decode_err(&e))?;
-        ctx.decode(batch).map_err(|e| decode_err(&e))?;
-        state.cached.push(t);
-        last_index = 0;
+        to_decode.push(LlamaToken::new(token as i32));
     }
     Ok(Generation {
         text,
         generated_tokens: generated,
+        forced_tokens,
         prompt_tokens,
         reused_tokens: common,
         prefill_secs,
         decode_secs: decode_started.elapsed().as_secs_f64(),
         cancelled,
     })
+}
+
+fn throughput(
+    model: &LlamaModel,
+    ctx: &mut llama_cpp_2::context::LlamaContext<'_>,
+    state: &mut DecodeState,
+    text: &str,
+    pp: usize,
+    tg: usize,
+    reps: usize,
+) -> Result<Throughput, LlmError> {
+    let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
+    let base = model.vocab().tokenize(text.as_bytes(), false, false);
+    if base.is_empty() {
+        return Err(LlmError::Decode("no tokens to measure with".into()));
+    }
+    let tokens: Vec<LlamaToken> = base.iter().copied().cycle().take(pp.max(tg)).collect();
+    let mut pp_batch = LlamaBatch::new(pp.max(1), 1);
+    let (mut pp_secs, mut tg_secs) = (Vec::new(), Vec::new());
+    for rep in 0..=reps {
+        // Prompt processing: one batch from an empty cache.
+        ctx.clear_kv_cache();
+        pp_batch.clear();
+        for (i, &t) in tokens[..pp].iter().enumerate() {
+            pp_batch
+                .add(t, i as i32, &[0], i + 1 == pp)
+                .map_err(|e| decode_err(&e))?;
+        }
+        let started = Instant::now();
+        ctx.decode(&mut pp_batch).map_err(|e| decode_err(&e))?;
+        let pp_time = started.elapsed().as_secs_f64();
+        // Generation: one token at a time from an empty cache.
+        ctx.clear_kv_cache();
+        let started = Instant::now();
+        for (i, &t) in tokens[..tg].iter().enumerate() {
+            state.batch.clear();
+            state
+                .batch
+                .add(t, i as i32, &[0], true)
+                .map_err(|e| decode_err(&e))?;
+            ctx.decode(&mut state.batch).map_err(|e| decode_err(&e))?;
+        }
+        let tg_time = started.elapsed().as_secs_f64();
+        if rep > 0 {
+            pp_secs.push(pp_time);
+            tg_secs.push(tg_time);
+        }
+    }
+    Ok(Throughput {
+        pp_tokens: pp,
+        tg_tokens: tg,
+        pp_secs,
+        tg_secs,
+    })
+}
+
+/// The tokens of the text the grammar allows exactly one way to continue from `state`, and the
+/// state after them; empty when forcing is off or the text does not tokenize back to itself.
+fn forced_continuation(
+    model: &LlamaModel,
+    pieces: &[Vec<u8>],
+    grammar: &ReplyGrammar,
+    state: GrammarState,
+    enabled: bool,
+) -> (Vec<LlamaToken>, GrammarState) {
+    if !enabled {
+        return (Vec::new(), state);
+    }
+    let (mut bytes, _) = grammar.forced(state);
+    // Stop at the end of the last whole word: a forced piece that ends in a space or in the middle
+    // of a word would split tokens the model writes whole (" go", " table"), and steer it.
+    let separator = |b: u8| matches!(b, b' ' | b',' | b'.');
+    let word_ends_here = |i: usize, bytes: &[u8]| match bytes.get(i) {
+        Some(&next) => separator(next),
+        None => grammar.advance(state, bytes).is_some_and(|after| {
+            (b'a'..=b'z')
+                .chain(b'0'..=b'9')
+                .chain([b'-'])
+                .all(|c| grammar.advance(after, &[c]).is_none())
+        }),
+    };
+    let cut = (1..=bytes.len())
+        .rev()
+        .find(|&i| bytes[i - 1] != b' ' && word_ends_here(i, &bytes))
+        .unwrap_or(0);
+    bytes.truncate(cut);
+    let Some(after) = grammar.advance(state, &bytes) else {
+        return (Vec::new(), state);
+    };
+    if bytes.is_empty() {
+        return (Vec::new(), state);
+    }
+    let tokens = model.vocab().tokenize(&bytes, false, false);
+    let round_trip: Vec<u8> = tokens
+        .iter()
+        .flat_map(|t| pieces[t.0 as usize].iter().copied())
+        .collect();
+    if round_trip != bytes {
+        return (Vec::new(), state);
+    }
+    (tokens, after)
 }
 
 /// Brings the KV cache to hold `text`'s tokens, evaluating only those after the longest prefix

@@ -9,7 +9,7 @@ mod llama;
 mod manifest;
 mod scripted;
 
-pub use llama::{LlamaRuntime, RuntimeOptions, check_model_file};
+pub use llama::{LlamaRuntime, Mode, RuntimeOptions, Throughput, check_model_file};
 pub use manifest::{Manifest, ModelEntry};
 pub use scripted::ScriptedModel;
 
@@ -31,6 +31,8 @@ pub struct Generation {
     /// The text after `<robot>:`, as generated.
     pub text: String,
     pub generated_tokens: usize,
+    /// Of `generated_tokens`, those the grammar forced: appended without sampling.
+    pub forced_tokens: usize,
     pub prompt_tokens: usize,
     /// Prompt tokens whose state was reused from the previous turn (not evaluated again).
     pub reused_tokens: usize,

@@ -52,6 +52,7 @@ impl LanguageModel for ScriptedModel {
         Ok(Generation {
             generated_tokens: answer.split(' ').count(),
             text: answer,
+            forced_tokens: 0,
             prompt_tokens: prompt.split_whitespace().count(),
             reused_tokens: 0,
             prefill_secs: 0.0,
