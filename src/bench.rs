@@ -83,6 +83,10 @@ pub struct LlmBenchArgs<'a> {
     pub turns: usize,
     pub json: bool,
     pub root: &'a Path,
+    /// llama.cpp's llama-bench binary, for the side-by-side anchor.
+    pub vs_llama_bench: Option<&'a Path>,
+    /// A Python with llama-cpp-python installed, for the peer comparison.
+    pub vs_llama_cpp_python: Option<&'a Path>,
 }
 
 fn median(xs: &[f64]) -> f64 {
@@ -160,6 +164,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         "bench llm: planner turns over the dialogue set (≥ {} turns) …",
         args.turns
     );
+    let mut latencies_first_pass = Vec::new();
     while latencies.len() < args.turns {
         for dialogue in DIALOGUES {
             agent.reset();
@@ -169,6 +174,9 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
                     .handle(line, &mut tally)
                     .with_context(|| format!("turn \"{line}\""))?;
                 latencies.push(t.elapsed().as_secs_f64());
+                if latencies.len() <= DIALOGUES.iter().map(|d| d.len()).sum::<usize>() {
+                    latencies_first_pass.push(*latencies.last().unwrap_or(&0.0));
+                }
                 outcomes[match out {
                     Outcome::Done { .. } => 0,
                     Outcome::NeedsGuidance => 1,
@@ -214,46 +222,115 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     let constrained_rate = constrained_tokens as f64 / constrained_secs;
     let free_rate = constrained_tokens as f64 / free_secs;
 
+    let (pp, tg) = (median(&pp_rate), median(&tg_rate));
+    let llama_bench = match args.vs_llama_bench {
+        Some(bin) => {
+            eprintln!("bench llm: llama-bench pp512 / tg128 …");
+            let (lpp, ltg) = run_llama_bench(bin, args.model, threads, args.reps)?;
+            Some(Anchor {
+                pp512_tps: lpp,
+                tg128_tps: ltg,
+                pp_ratio: pp / lpp,
+                tg_ratio: tg / ltg,
+            })
+        }
+        None => None,
+    };
+    let latency_p50 = median(&latencies);
+    let peer = match args.vs_llama_cpp_python {
+        Some(python) => {
+            eprintln!(
+                "bench llm: llama-cpp-python + GBNF on the same {} planner prompts …",
+                distinct.len()
+            );
+            let prompts_only: Vec<(String, ReplyGrammar)> =
+                distinct.iter().map(|t| (*t).clone()).collect();
+            let peer_secs = run_peer(
+                python,
+                args.model,
+                threads,
+                &prompts.preamble(),
+                &prompts_only,
+            )?;
+            // Our latency on exactly these turns: the first pass over the dialogue set.
+            let ours = &latencies_first_pass;
+            Some(Peer {
+                turns: peer_secs.len(),
+                latency_p50_secs: median(&peer_secs),
+                ours_p50_secs: median(ours),
+                ratio: median(ours) / median(&peer_secs),
+            })
+        }
+        None => None,
+    };
     let report = Report {
         threads,
         load_secs,
-        pp_tps: median(&pp_rate),
-        tg_tps: median(&tg_rate),
+        pp512_tps: pp,
+        tg128_tps: tg,
         constrained_tps: constrained_rate,
         unconstrained_tps: free_rate,
+        constrained_ratio: constrained_rate / free_rate,
         forced_share: tally.forced as f64 / tally.generated.max(1) as f64,
+        forced_same_answers: same_answers,
+        compared: distinct.len(),
         turns: latencies.len(),
-        latency_p50: median(&latencies),
-        latency_p95: percentile(&latencies, 95.0),
+        latency_p50_secs: latency_p50,
+        latency_p95_secs: percentile(&latencies, 95.0),
+        latency_ratio_to_inteliplan: latency_p50 / INTELIPLAN_TURN_SECS,
         plans: outcomes[0],
         questions: outcomes[1],
-        same_answers,
-        compared: distinct.len(),
+        llama_bench,
+        llama_cpp_python: peer,
     };
     if args.json {
-        println!("{}", report.json());
+        println!("{}", serde_json::to_string(&report)?);
     } else {
         print!("{}", report.table());
     }
     Ok(())
 }
 
+#[derive(Debug, serde::Serialize)]
 struct Report {
     threads: i32,
     load_secs: f64,
-    pp_tps: f64,
-    tg_tps: f64,
+    pp512_tps: f64,
+    tg128_tps: f64,
     constrained_tps: f64,
     unconstrained_tps: f64,
+    constrained_ratio: f64,
     forced_share: f64,
+    /// Prompts whose answer is the same with forced tokens as with every token sampled.
+    forced_same_answers: usize,
+    compared: usize,
     turns: usize,
-    latency_p50: f64,
-    latency_p95: f64,
+    latency_p50_secs: f64,
+    latency_p95_secs: f64,
+    latency_ratio_to_inteliplan: f64,
     plans: usize,
     questions: usize,
-    /// Prompts whose answer is the same with forced tokens as with every token sampled.
-    same_answers: usize,
-    compared: usize,
+    /// llama.cpp's own llama-bench on the same model and threads, when given.
+    llama_bench: Option<Anchor>,
+    /// llama-cpp-python with GBNF on the same prompts, when given.
+    llama_cpp_python: Option<Peer>,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Peer {
+    turns: usize,
+    latency_p50_secs: f64,
+    /// Our planner latency on the same turns (line → parsed reply).
+    ours_p50_secs: f64,
+    ratio: f64,
+}
+
+#[derive(Debug, serde::Serialize)]
+struct Anchor {
+    pp512_tps: f64,
+    tg128_tps: f64,
+    pp_ratio: f64,
+    tg_ratio: f64,
 }
 
 /// InteLiPlan's planner query on the robot (thesis): 1.5 s per turn for a 7B model.
@@ -261,54 +338,200 @@ const INTELIPLAN_TURN_SECS: f64 = 1.5;
 
 impl Report {
     fn table(&self) -> String {
-        format!(
-            "figure                                   value      anchor / ratio\n\
-             model load                               {:>7.2} s\n\
-             pp512 (prompt processing)                {:>7.1} tok/s\n\
-             tg128 (generation)                       {:>7.1} tok/s\n\
-             constrained generation                   {:>7.1} tok/s  ÷ unconstrained {:.1} tok/s = {:.2}\n\
-             forced tokens (not sampled)              {:>7.1} %      same answer as all-sampled: {} of {}\n\
-             planner latency per turn, p50 ({} turns) {:>7.3} s    ÷ InteLiPlan onboard {INTELIPLAN_TURN_SECS} s = {:.2}\n\
-             planner latency per turn, p95            {:>7.3} s\n\
-             turns: {} plans run, {} questions asked; {} threads\n",
-            self.load_secs,
-            self.pp_tps,
-            self.tg_tps,
-            self.constrained_tps,
-            self.unconstrained_tps,
-            self.constrained_tps / self.unconstrained_tps,
-            self.forced_share * 100.0,
-            self.same_answers,
-            self.compared,
-            self.turns,
-            self.latency_p50,
-            self.latency_p50 / INTELIPLAN_TURN_SECS,
-            self.latency_p95,
-            self.plans,
-            self.questions,
-            self.threads,
-        )
+        let mut out = String::new();
+        let mut row = |name: &str, value: String, anchor: String| {
+            out.push_str(&format!("{name:<44} {value:>14}  {anchor}\n"));
+        };
+        let lb = self.llama_bench.as_ref();
+        row("figure", "value".into(), "anchor (same run) / ratio".into());
+        row(
+            "model load",
+            format!("{:.2} s", self.load_secs),
+            String::new(),
+        );
+        row(
+            "pp512 (prompt processing)",
+            format!("{:.1} tok/s", self.pp512_tps),
+            lb.map(|a| {
+                format!(
+                    "llama-bench {:.1} tok/s, ratio {:.2}",
+                    a.pp512_tps, a.pp_ratio
+                )
+            })
+            .unwrap_or_default(),
+        );
+        row(
+            "tg128 (generation)",
+            format!("{:.1} tok/s", self.tg128_tps),
+            lb.map(|a| {
+                format!(
+                    "llama-bench {:.1} tok/s, ratio {:.2}",
+                    a.tg128_tps, a.tg_ratio
+                )
+            })
+            .unwrap_or_default(),
+        );
+        row(
+            "constrained generation",
+            format!("{:.1} tok/s", self.constrained_tps),
+            format!(
+                "unconstrained {:.1} tok/s, ratio {:.2}",
+                self.unconstrained_tps, self.constrained_ratio
+            ),
+        );
+        row(
+            "forced tokens (not sampled)",
+            format!("{:.1} %", self.forced_share * 100.0),
+            format!(
+                "same answer as all-sampled on {} of {} prompts",
+                self.forced_same_answers, self.compared
+            ),
+        );
+        row(
+            &format!("planner latency per turn, p50 ({} turns)", self.turns),
+            format!("{:.3} s", self.latency_p50_secs),
+            format!(
+                "InteLiPlan onboard {INTELIPLAN_TURN_SECS} s, ratio {:.2}",
+                self.latency_ratio_to_inteliplan
+            ),
+        );
+        row(
+            "planner latency per turn, p95",
+            format!("{:.3} s", self.latency_p95_secs),
+            String::new(),
+        );
+        if let Some(p) = &self.llama_cpp_python {
+            row(
+                &format!("same {} turns: ours p50 vs llama-cpp-python", p.turns),
+                format!("{:.3} s", p.ours_p50_secs),
+                format!(
+                    "llama-cpp-python + GBNF {:.3} s, ratio {:.2}",
+                    p.latency_p50_secs, p.ratio
+                ),
+            );
+        }
+        out.push_str(&format!(
+            "turns: {} plans run, {} questions asked; {} threads\n",
+            self.plans, self.questions, self.threads
+        ));
+        out
     }
+}
 
-    fn json(&self) -> String {
-        format!(
-            "{{\"threads\":{},\"load_secs\":{:.4},\"pp512_tps\":{:.2},\"tg128_tps\":{:.2},\"constrained_tps\":{:.2},\"unconstrained_tps\":{:.2},\"constrained_ratio\":{:.4},\"forced_share\":{:.4},\"turns\":{},\"latency_p50_secs\":{:.4},\"latency_p95_secs\":{:.4},\"latency_ratio_to_inteliplan\":{:.4},\"plans\":{},\"questions\":{},\"forced_same_answers\":{},\"compared\":{}}}",
-            self.threads,
-            self.load_secs,
-            self.pp_tps,
-            self.tg_tps,
-            self.constrained_tps,
-            self.unconstrained_tps,
-            self.constrained_tps / self.unconstrained_tps,
-            self.forced_share,
-            self.turns,
-            self.latency_p50,
-            self.latency_p95,
-            self.latency_p50 / INTELIPLAN_TURN_SECS,
-            self.plans,
-            self.questions,
-            self.same_answers,
-            self.compared,
-        )
+/// The peer a Python user would pick: llama-cpp-python with a GBNF grammar, run by the Python the
+/// user names, on the same model, threads and prompts. Prints one JSON list of seconds per turn.
+const PEER_SCRIPT: &str = r#"
+import json, sys, time
+from llama_cpp import Llama, LlamaGrammar
+cfg = json.load(open(sys.argv[1]))
+llm = Llama(model_path=cfg["model"], n_ctx=4096, n_threads=cfg["threads"], n_threads_batch=cfg["threads"], seed=0, verbose=False)
+llm(cfg["preamble"], max_tokens=1, temperature=0.0)
+secs, texts = [], []
+for turn in cfg["turns"]:
+    start = time.perf_counter()
+    grammar = LlamaGrammar.from_string(turn["gbnf"], verbose=False)
+    out = llm(turn["prompt"], grammar=grammar, max_tokens=192, temperature=0.0)
+    secs.append(time.perf_counter() - start)
+    texts.append(out["choices"][0]["text"])
+print(json.dumps({"secs": secs, "texts": texts}))
+"#;
+
+/// Times the peer on the recorded planner turns; returns seconds per turn.
+fn run_peer(
+    python: &Path,
+    model: &Path,
+    threads: i32,
+    preamble: &str,
+    turns: &[(String, ReplyGrammar)],
+) -> anyhow::Result<Vec<f64>> {
+    let dir = tempfile_dir()?;
+    let cfg = serde_json::json!({
+        "model": model.display().to_string(),
+        "threads": threads,
+        "preamble": preamble,
+        "turns": turns.iter().map(|(p, g)| serde_json::json!({"prompt": p, "gbnf": g.gbnf()})).collect::<Vec<_>>(),
+    });
+    let cfg_path = dir.join("turns.json");
+    std::fs::write(&cfg_path, serde_json::to_vec(&cfg)?)?;
+    let out = std::process::Command::new(python)
+        .args(["-c", PEER_SCRIPT])
+        .arg(&cfg_path)
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    if !out.status.success() {
+        anyhow::bail!(
+            "llama-cpp-python run failed (is it installed for {}?): {}",
+            python.display(),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
     }
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("reading the peer's JSON")?;
+    Ok(v["secs"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default())
+}
+
+fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
+    let dir = std::env::temp_dir().join(format!("inteliplan-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    Ok(dir)
+}
+
+/// Runs llama.cpp's llama-bench (pp512, tg128) and returns the median tok/s of each.
+fn run_llama_bench(
+    bin: &Path,
+    model: &Path,
+    threads: i32,
+    reps: usize,
+) -> anyhow::Result<(f64, f64)> {
+    let out = std::process::Command::new(bin)
+        .args([
+            "-m",
+            &model.display().to_string(),
+            "-p",
+            "512",
+            "-n",
+            "128",
+            "-t",
+            &threads.to_string(),
+        ])
+        .args(["-r", &reps.to_string(), "-o", "json"])
+        .output()
+        .with_context(|| format!("running {}", bin.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "{} failed: {}",
+            bin.display(),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+    }
+    let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("reading the JSON {} printed", bin.display()))?;
+    let rate = |prompt: u64, gen_tokens: u64| -> anyhow::Result<f64> {
+        let row = rows
+            .iter()
+            .find(|r| {
+                r["n_prompt"].as_u64() == Some(prompt) && r["n_gen"].as_u64() == Some(gen_tokens)
+            })
+            .with_context(|| format!("llama-bench printed no row for pp{prompt} tg{gen_tokens}"))?;
+        let samples: Vec<f64> = row["samples_ts"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
+            .unwrap_or_default();
+        if samples.is_empty() {
+            row["avg_ts"].as_f64().context("no avg_ts")
+        } else {
+            Ok(median(&samples))
+        }
+    };
+    Ok((rate(512, 0)?, rate(0, 128)?))
 }

@@ -64,6 +64,13 @@ pub struct BenchLlmArgs {
     /// Threads for llama.cpp (default: the machine's cores).
     #[arg(long)]
     pub threads: Option<i32>,
+    /// llama.cpp's llama-bench binary: measure it on the same model and threads in this run.
+    #[arg(long, value_name = "PATH")]
+    pub vs_llama_bench: Option<PathBuf>,
+    /// Also time llama-cpp-python with a GBNF grammar on the same planner prompts, using this
+    /// Python (which must have llama-cpp-python installed).
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub vs_llama_cpp_python: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -148,6 +155,8 @@ fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
         turns: args.turns,
         json: args.json,
         root: &root,
+        vs_llama_bench: args.vs_llama_bench.as_deref(),
+        vs_llama_cpp_python: args.vs_llama_cpp_python.as_deref(),
     })?;
     Ok(ExitCode::SUCCESS)
 }

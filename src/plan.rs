@@ -284,6 +284,8 @@ struct Shared {
     texts: Vec<String>,
     require_pick: bool,
     goal: Option<Goal>,
+    /// Every failure answer allowed ("cannot see pineapple").
+    failures: Vec<String>,
 }
 
 impl Shared {
@@ -485,6 +487,18 @@ impl ReplyGrammar {
         steps.sort_by_key(|s| s.to_string());
         let texts: Vec<String> = steps.iter().map(|s| s.to_string()).collect();
         let can_pick = steps.iter().any(|s| matches!(s, Step::Pick(_)));
+        let failures: Vec<String> = [
+            (FailureKind::Vision, &allowed.cannot_see),
+            (FailureKind::Feasibility, &allowed.cannot_reach),
+        ]
+        .iter()
+        .flat_map(|(k, subjects)| {
+            subjects
+                .iter()
+                .filter(|s| is_plain(s))
+                .map(move |s| format!("{} {s}", k.phrase()))
+        })
+        .collect();
         let mut shared = Shared {
             world: world.clone(),
             envelope: envelope.clone(),
@@ -492,6 +506,7 @@ impl ReplyGrammar {
             texts,
             require_pick: allowed.require_pick,
             goal: allowed.goal.clone(),
+            failures,
         };
         let root = Key {
             state: PlanState {
@@ -518,18 +533,6 @@ impl ReplyGrammar {
             }
         }
         let shared = Arc::new(shared);
-        let failures: Vec<String> = [
-            (FailureKind::Vision, &allowed.cannot_see),
-            (FailureKind::Feasibility, &allowed.cannot_reach),
-        ]
-        .iter()
-        .flat_map(|(k, subjects)| {
-            subjects
-                .iter()
-                .filter(|s| is_plain(s))
-                .map(move |s| format!("{} {s}", k.phrase()))
-        })
-        .collect();
         let mut inner = Inner {
             graph,
             contexts: Vec::new(),
@@ -544,7 +547,7 @@ impl ReplyGrammar {
             first_steps
                 .iter()
                 .map(|&(i, _)| (shared.texts[i as usize].as_str(), End::Step(i)))
-                .chain(failures.iter().map(|f| (f.as_str(), End::Failure))),
+                .chain(shared.failures.iter().map(|f| (f.as_str(), End::Failure))),
         );
         inner.contexts.push(Context {
             node: 0,
@@ -555,6 +558,27 @@ impl ReplyGrammar {
             shared,
             inner: RefCell::new(inner),
         }
+    }
+
+    /// The turn's plan language as a llama.cpp GBNF grammar, the way a Python user of llama.cpp
+    /// would constrain a model: any sequence of the language's steps, or one of the allowed
+    /// failures. It knows nothing of preconditions or goals; the benchmark's peer uses it.
+    pub fn gbnf(&self) -> String {
+        let quote = |t: &str| format!("\"{t}\"");
+        let mut g = String::new();
+        let mut alternatives = Vec::new();
+        if !self.shared.texts.is_empty() {
+            alternatives.push("plan");
+            g.push_str("plan ::= step (\", \" step)*\n");
+            let steps: Vec<String> = self.shared.texts.iter().map(|t| quote(t)).collect();
+            g.push_str(&format!("step ::= {}\n", steps.join(" | ")));
+        }
+        if !self.shared.failures.is_empty() {
+            alternatives.push("failure");
+            let failures: Vec<String> = self.shared.failures.iter().map(|t| quote(t)).collect();
+            g.push_str(&format!("failure ::= {}\n", failures.join(" | ")));
+        }
+        format!("root ::= \" \" ({}) \".\"\n{g}", alternatives.join(" | "))
     }
 
     /// Steps from `node` after which the plan can still end within the step limit.
@@ -959,6 +983,33 @@ mod tests {
             .0
             .is_empty()
         );
+    }
+
+    #[test]
+    fn the_peer_gbnf_lists_the_same_language() {
+        let (world, env) = setup();
+        let lang = Language::restricted(
+            &world,
+            &[ObjectId::new("apple")],
+            &[SiteId::new("kitchen table")],
+        );
+        let allowed = Allowed {
+            cannot_see: vec!["pineapple".into()],
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
+        let gbnf = g.gbnf();
+        assert!(
+            gbnf.starts_with("root ::= \" \" (plan | failure) \".\"\n"),
+            "{gbnf}"
+        );
+        for t in lang.step_texts().chain(["cannot see pineapple"]) {
+            assert!(
+                gbnf.contains(&format!("\"{t}\"")),
+                "{t} missing from {gbnf}"
+            );
+        }
+        assert!(!gbnf.contains("cannot reach"));
     }
 
     #[test]
