@@ -35,9 +35,23 @@ pub const DIALOGUES: &[&[&str]] = &[
 ];
 
 /// Passes calls through to a model and keeps every prompt and grammar it was given.
-struct Recording<M> {
-    inner: M,
+pub struct Recording<M> {
+    pub inner: M,
     turns: Vec<(String, ReplyGrammar)>,
+}
+
+impl<M> Recording<M> {
+    pub fn new(inner: M) -> Self {
+        Self {
+            inner,
+            turns: Vec::new(),
+        }
+    }
+
+    /// The prompts and grammars recorded so far, oldest first.
+    pub fn take_turns(&mut self) -> Vec<(String, ReplyGrammar)> {
+        std::mem::take(&mut self.turns)
+    }
 }
 
 impl<M: LanguageModel> LanguageModel for Recording<M> {
@@ -188,7 +202,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
 
     // 3. Constrained (grammar-masked, every token sampled) vs unconstrained (argmax over the
     //    whole vocabulary) generation on the same prompts, same token counts.
-    let turns: Vec<(String, ReplyGrammar)> = agent.model_mut().turns.drain(..).collect();
+    let turns = agent.model_mut().take_turns();
     let runtime = &mut agent.model_mut().inner;
     let (mut constrained_tokens, mut constrained_secs, mut free_secs) = (0usize, 0.0, 0.0);
     let mut same_answers = 0;

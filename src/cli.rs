@@ -61,7 +61,7 @@ pub struct BenchLlmArgs {
     /// Planner turns to time (the dialogue set is repeated to reach it).
     #[arg(long, default_value_t = 50)]
     pub turns: usize,
-    /// Threads for llama.cpp (default: the machine's cores).
+    /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
     /// llama.cpp's llama-bench binary: measure it on the same model and threads in this run.
@@ -91,7 +91,7 @@ pub struct ChatArgs {
     /// Guidance rounds after a failure before the robot gives up (the thesis uses 2).
     #[arg(long, default_value_t = 2)]
     pub max_guidance: usize,
-    /// Threads for llama.cpp (default: the machine's cores).
+    /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
     /// Seed, recorded with every answer (decoding is greedy).

@@ -7,7 +7,9 @@ mod common;
 
 use common::{Recorder, agent, root};
 use inteliplan::agent::Outcome;
-use inteliplan::llm::{LlamaRuntime, Manifest, RuntimeOptions, check_model_file};
+use inteliplan::llm::{
+    LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions, check_model_file,
+};
 use inteliplan::world::{Location, ObjectId, SiteId};
 
 #[test]
@@ -71,4 +73,51 @@ fn a_short_dialogue_on_the_embedded_model() {
         Location::In(inteliplan::world::DrawerId::new("drawer"))
     );
     assert!(!w.drawers[0].is_open());
+}
+
+/// Greedy decoding gives the same bytes whether the prompt's prefix came from the cache or was
+/// evaluated from scratch, with forced tokens and with every token sampled. (Forced and sampled
+/// answers may differ from each other: a batch of tokens is not evaluated bit-for-bit like the
+/// same tokens one by one, and near-ties can flip; `bench llm` reports how often they agree.)
+#[test]
+fn cached_and_uncached_answers_are_identical() {
+    let manifest = Manifest::load(&root().join("models")).unwrap();
+    let entry = manifest.default_entry();
+    let path = manifest.path_of(entry);
+    if let Err(e) = check_model_file(&path, Some(entry)) {
+        panic!("this test needs the embedded model: {e}");
+    }
+    let options = RuntimeOptions {
+        format: Some(entry.prompt_format),
+        ..RuntimeOptions::default()
+    };
+    let runtime = LlamaRuntime::start(&path, options).unwrap();
+    let mut a = agent(inteliplan::bench::Recording::new(runtime));
+    for line in [
+        "bring me the apple",
+        "put the banana in the drawer",
+        "bring me something salty",
+    ] {
+        a.reset();
+        a.handle(line, &mut Recorder::default()).unwrap();
+    }
+    let turns = a.model_mut().take_turns();
+    let runtime = &mut a.model_mut().inner;
+    for (prompt, grammar) in &turns {
+        let mut answers = Vec::new();
+        for (clear, mode) in [
+            (false, Mode::Constrained { force: true }),
+            (true, Mode::Constrained { force: true }),
+            (true, Mode::Constrained { force: false }),
+            (false, Mode::Constrained { force: false }),
+        ] {
+            if clear {
+                runtime.clear_cache();
+            }
+            runtime.mode = mode;
+            answers.push(runtime.generate(prompt, grammar, &mut |_| {}).unwrap().text);
+        }
+        assert_eq!(answers[0], answers[1], "forced: cached vs uncached");
+        assert_eq!(answers[2], answers[3], "sampled: uncached vs cached");
+    }
 }

@@ -40,15 +40,44 @@ pub struct RuntimeOptions {
 impl Default for RuntimeOptions {
     fn default() -> Self {
         Self {
-            threads: std::thread::available_parallelism()
-                .map(|n| n.get() as i32)
-                .unwrap_or(2),
+            threads: physical_cores(),
             n_ctx: 4096,
             seed: 0,
             max_tokens: 192,
             force: true,
             format: None,
         }
+    }
+}
+
+/// Physical cores (hyper-threads share a core's arithmetic units, which llama.cpp saturates):
+/// distinct (physical id, core id) pairs in /proc/cpuinfo, else the logical CPU count.
+pub fn physical_cores() -> i32 {
+    let logical = std::thread::available_parallelism()
+        .map(|n| n.get() as i32)
+        .unwrap_or(2);
+    let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") else {
+        return logical;
+    };
+    let mut cores = std::collections::BTreeSet::new();
+    let mut physical = "";
+    for line in info.lines() {
+        let (key, value) = line
+            .split_once(':')
+            .map(|(k, v)| (k.trim(), v.trim()))
+            .unwrap_or(("", ""));
+        match key {
+            "physical id" => physical = value,
+            "core id" => {
+                cores.insert((physical.to_string(), value.to_string()));
+            }
+            _ => {}
+        }
+    }
+    if cores.is_empty() {
+        logical
+    } else {
+        (cores.len() as i32).min(logical)
     }
 }
 
@@ -103,6 +132,8 @@ enum Request {
     },
     /// Evaluate a prefix into the cache; nothing is generated.
     Warm { prefix: String },
+    /// Forget the prompt cache: the next prompt is evaluated from scratch.
+    Clear,
     /// Measure raw prompt processing and generation speed (llama-bench's pp / tg).
     Throughput {
         text: String,
@@ -213,6 +244,13 @@ impl LlamaRuntime {
         rx.recv().map_err(|_| LlmError::WorkerGone)?
     }
 
+    /// Forgets the prompt cache, so the next prompt is evaluated from its first token.
+    pub fn clear_cache(&self) {
+        if let Some(r) = &self.requests {
+            let _ = r.send(Request::Clear);
+        }
+    }
+
     /// Setting this flag stops the current generation within one token.
     pub fn cancel_flag(&self) -> Arc<AtomicBool> {
         self.cancel.clone()
@@ -280,14 +318,14 @@ fn worker(
         path: path.display().to_string(),
         message,
     };
-    let backend = match LlamaBackend::init() {
+    let backend = match backend() {
         Ok(b) => b,
         Err(e) => {
-            let _ = ready.send(Err(load_err(e.to_string())));
+            let _ = ready.send(Err(load_err(e)));
             return;
         }
     };
-    let model = match LlamaModel::load_from_file(&backend, &path, &LlamaModelParams::default()) {
+    let model = match LlamaModel::load_from_file(backend, &path, &LlamaModelParams::default()) {
         Ok(m) => m,
         Err(e) => {
             let _ = ready.send(Err(load_err(format!(
@@ -303,7 +341,7 @@ fn worker(
         .with_n_threads(threads)
         .with_n_threads_batch(threads)
         .with_swa_full(true);
-    let mut ctx = match model.new_context(&backend, ctx_params) {
+    let mut ctx = match model.new_context(backend, ctx_params) {
         Ok(c) => c,
         Err(e) => {
             let _ = ready.send(Err(load_err(e.to_string())));
@@ -366,6 +404,11 @@ fn worker(
                 let _ = reply.send(result);
                 continue;
             }
+            Request::Clear => {
+                ctx.clear_kv_cache();
+                state.cached.clear();
+                continue;
+            }
             Request::Warm { prefix } => {
                 // Raw prompts only: a chat template wraps the prefix, so it would not match.
                 if chat_template.is_none()
@@ -420,6 +463,16 @@ fn worker(
         }
         let _ = events.send(Event::Done(result));
     }
+}
+
+/// The llama.cpp backend, initialised once per process and shared by every runtime (llama.cpp
+/// refuses a second initialisation).
+fn backend() -> Result<&'static LlamaBackend, String> {
+    static BACKEND: std::sync::OnceLock<Result<LlamaBackend, String>> = std::sync::OnceLock::new();
+    BACKEND
+        .get_or_init(|| LlamaBackend::init().map_err(|e| e.to_string()))
+        .as_ref()
+        .map_err(Clone::clone)
 }
 
 struct DecodeState {
