@@ -126,25 +126,41 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
-fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
-    let root = data_root();
+/// The model file to run (`--model`, else the manifest's default), checked, and runtime options
+/// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given.
+fn model_and_options(
+    root: &Path,
+    model: Option<&Path>,
+    format: Option<FormatArg>,
+    threads: Option<i32>,
+) -> anyhow::Result<(PathBuf, RuntimeOptions)> {
     let manifest = Manifest::load(&root.join("models"))?;
-    let model = args
-        .model
-        .clone()
+    let path = model
+        .map(Path::to_path_buf)
         .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
-    let entry = manifest.entry_for(&model);
-    check_model_file(&model, entry)?;
+    let entry = manifest.entry_for(&path);
+    check_model_file(&path, entry)?;
+    let format = match format {
+        Some(FormatArg::Raw) => Some(PromptFormat::Raw),
+        Some(FormatArg::Chat) => Some(PromptFormat::Chat),
+        None => entry.map(|e| e.prompt_format),
+    };
     let mut options = RuntimeOptions {
-        format: entry.map(|e| e.prompt_format),
+        format,
         ..RuntimeOptions::default()
     };
-    if let Some(t) = args.threads {
+    if let Some(t) = threads {
         if t < 1 {
             bail!("--threads must be at least 1");
         }
         options.threads = t;
     }
+    Ok((path, options))
+}
+
+fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let (model, options) = model_and_options(&root, args.model.as_deref(), None, args.threads)?;
     if args.reps == 0 || args.turns == 0 {
         bail!("--reps and --turns must be at least 1");
     }
@@ -187,29 +203,9 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
     let world = World::load(&scene, robot.config.base_radius_m)?;
     let prompts = PromptBook::load(&root.join("prompts"))?;
-    let manifest = Manifest::load(&root.join("models"))?;
-    let model_path = args
-        .model
-        .clone()
-        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
-    let entry = manifest.entry_for(&model_path);
-    check_model_file(&model_path, entry)?;
-    let format = match args.format {
-        Some(FormatArg::Raw) => Some(PromptFormat::Raw),
-        Some(FormatArg::Chat) => Some(PromptFormat::Chat),
-        None => entry.map(|e| e.prompt_format),
-    };
-    let mut options = RuntimeOptions {
-        seed: args.seed,
-        format,
-        ..RuntimeOptions::default()
-    };
-    if let Some(t) = args.threads {
-        if t < 1 {
-            bail!("--threads must be at least 1");
-        }
-        options.threads = t;
-    }
+    let (model_path, mut options) =
+        model_and_options(&root, args.model.as_deref(), args.format, args.threads)?;
+    options.seed = args.seed;
     let started = Instant::now();
     let runtime = LlamaRuntime::start(&model_path, options)
         .with_context(|| format!("loading {}", model_path.display()))?;

@@ -12,8 +12,8 @@ use inteliplan::llm::{
 };
 use inteliplan::world::{Location, ObjectId, SiteId};
 
-#[test]
-fn a_short_dialogue_on_the_embedded_model() {
+/// The embedded model on the real runtime, as `inteliplan chat` starts it.
+fn embedded() -> LlamaRuntime {
     let manifest = Manifest::load(&root().join("models")).unwrap();
     let entry = manifest.default_entry();
     let path = manifest.path_of(entry);
@@ -24,7 +24,12 @@ fn a_short_dialogue_on_the_embedded_model() {
         format: Some(entry.prompt_format),
         ..RuntimeOptions::default()
     };
-    let runtime = LlamaRuntime::start(&path, options).unwrap();
+    LlamaRuntime::start(&path, options).unwrap()
+}
+
+#[test]
+fn a_short_dialogue_on_the_embedded_model() {
+    let runtime = embedded();
     let mut a = agent(runtime);
 
     let mut turn = |line: &str| {
@@ -81,17 +86,7 @@ fn a_short_dialogue_on_the_embedded_model() {
 /// same tokens one by one, and near-ties can flip; `bench llm` reports how often they agree.)
 #[test]
 fn cached_and_uncached_answers_are_identical() {
-    let manifest = Manifest::load(&root().join("models")).unwrap();
-    let entry = manifest.default_entry();
-    let path = manifest.path_of(entry);
-    if let Err(e) = check_model_file(&path, Some(entry)) {
-        panic!("this test needs the embedded model: {e}");
-    }
-    let options = RuntimeOptions {
-        format: Some(entry.prompt_format),
-        ..RuntimeOptions::default()
-    };
-    let runtime = LlamaRuntime::start(&path, options).unwrap();
+    let runtime = embedded();
     let mut a = agent(inteliplan::bench::Recording::new(runtime));
     for line in [
         "bring me the apple",
