@@ -133,9 +133,7 @@ impl<M: LanguageModel> Agent<M> {
     /// robot stands when the scene has none.
     fn person_site(&self) -> SiteId {
         self.world
-            .places
-            .iter()
-            .find(|p| p.id.as_str() == "user")
+            .person_place()
             .map(|p| p.id.clone())
             .unwrap_or_else(|| self.world.robot.at.clone())
     }
@@ -280,7 +278,7 @@ impl<M: LanguageModel> Agent<M> {
         }
         // "bring me ...": the person's place.
         if task.mentions.goal == Some(Destination::ToPerson)
-            && let Some(user) = world.places.iter().find(|p| p.id.as_str() == "user")
+            && let Some(user) = world.person_place()
             && !sites.contains(&user.id)
         {
             sites.push(user.id.clone());
@@ -307,14 +305,7 @@ impl<M: LanguageModel> Agent<M> {
                 }
                 Destination::On(s) if world.place(s).is_some() => Location::At(s.clone()),
                 Destination::On(s) => Location::On(s.clone()),
-                Destination::ToPerson => Location::At(
-                    world
-                        .places
-                        .iter()
-                        .find(|p| p.id.as_str() == "user")?
-                        .id
-                        .clone(),
-                ),
+                Destination::ToPerson => Location::At(world.person_place()?.id.clone()),
             };
             (!pickable.is_empty()).then(|| Goal {
                 objects: pickable.clone(),

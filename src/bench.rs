@@ -179,6 +179,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         args.turns
     );
     let mut latencies_first_pass = Vec::new();
+    let first_pass_turns: usize = DIALOGUES.iter().map(|d| d.len()).sum();
     while latencies.len() < args.turns {
         for dialogue in DIALOGUES {
             agent.reset();
@@ -187,10 +188,11 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
                 let out = agent
                     .handle(line, &mut tally)
                     .with_context(|| format!("turn \"{line}\""))?;
-                latencies.push(t.elapsed().as_secs_f64());
-                if latencies.len() <= DIALOGUES.iter().map(|d| d.len()).sum::<usize>() {
-                    latencies_first_pass.push(*latencies.last().unwrap_or(&0.0));
+                let secs = t.elapsed().as_secs_f64();
+                if latencies.len() < first_pass_turns {
+                    latencies_first_pass.push(secs);
                 }
+                latencies.push(secs);
                 outcomes[match out {
                     Outcome::Done { .. } => 0,
                     Outcome::NeedsGuidance => 1,
@@ -206,10 +208,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     let runtime = &mut agent.model_mut().inner;
     let (mut constrained_tokens, mut constrained_secs, mut free_secs) = (0usize, 0.0, 0.0);
     let mut same_answers = 0;
-    let distinct: Vec<&(String, ReplyGrammar)> = turns
-        .iter()
-        .take(DIALOGUES.iter().map(|d| d.len()).sum())
-        .collect();
+    let distinct: Vec<&(String, ReplyGrammar)> = turns.iter().take(first_pass_turns).collect();
     eprintln!(
         "bench llm: constrained vs unconstrained on {} planner prompts …",
         distinct.len()

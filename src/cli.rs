@@ -12,7 +12,9 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
 
 use crate::agent::{Agent, AgentConfig};
-use crate::llm::{LlamaRuntime, Manifest, PromptFormat, RuntimeOptions, check_model_file};
+use crate::llm::{
+    LanguageModel, LlamaRuntime, Manifest, PromptFormat, RuntimeOptions, check_model_file,
+};
 use crate::prompt::PromptBook;
 use crate::repl::{self, Editor, LineSource, PlainLines, Style};
 use crate::robot::Robot;
@@ -210,7 +212,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     let runtime = LlamaRuntime::start(&model_path, options)
         .with_context(|| format!("loading {}", model_path.display()))?;
     let cancel = runtime.cancel_flag();
-    let description = runtime_description(&runtime);
+    let description = runtime.describe();
     let mut agent = Agent::new(
         world,
         &robot,
@@ -235,9 +237,4 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     };
     repl::run(&mut agent, input.as_mut(), &mut stdout, style)?;
     Ok(ExitCode::SUCCESS)
-}
-
-fn runtime_description(runtime: &LlamaRuntime) -> String {
-    use crate::llm::LanguageModel;
-    runtime.describe()
 }

@@ -517,9 +517,7 @@ fn generate(
                 let best = (0..logits.len().min(pieces.len()))
                     .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
                     .unwrap_or(0);
-                let piece = String::from_utf8_lossy(&pieces[best]).into_owned();
-                text.push_str(&piece);
-                let _ = events.send(Event::Text(piece));
+                emit(&pieces[best], &mut text, events);
                 if i + 1 == tokens {
                     break;
                 }
@@ -555,9 +553,7 @@ fn generate(
         // Text the grammar leaves no choice about is appended without sampling ...
         let (forced, after) = forced_continuation(model, pieces, grammar, gstate, force);
         for &t in &forced {
-            let piece = String::from_utf8_lossy(&pieces[t.0 as usize]).into_owned();
-            text.push_str(&piece);
-            let _ = events.send(Event::Text(piece));
+            emit(&pieces[t.0 as usize], &mut text, events);
         }
         generated += forced.len();
         forced_tokens += forced.len();
@@ -589,9 +585,7 @@ fn generate(
         let logits = ctx.get_logits_ith(last_index);
         let (token, next) = pick(logits, pieces, grammar, gstate, &mut state.order)
             .ok_or_else(|| LlmError::DeadEnd(text.clone()))?;
-        let piece = String::from_utf8_lossy(&pieces[token as usize]).into_owned();
-        text.push_str(&piece);
-        let _ = events.send(Event::Text(piece));
+        emit(&pieces[token as usize], &mut text, events);
         generated += 1;
         gstate = next;
         if grammar.is_complete(gstate) {
@@ -665,6 +659,13 @@ fn throughput(
     })
 }
 
+/// Appends a token's text to the answer and streams it to the caller.
+fn emit(piece: &[u8], text: &mut String, events: &Sender<Event>) {
+    let piece = String::from_utf8_lossy(piece).into_owned();
+    text.push_str(&piece);
+    let _ = events.send(Event::Text(piece));
+}
+
 /// The tokens of the text the grammar allows exactly one way to continue from `state`, and the
 /// state after them; empty when forcing is off or the text does not tokenize back to itself.
 fn forced_continuation(
@@ -677,18 +678,17 @@ fn forced_continuation(
     if !enabled {
         return (Vec::new(), state);
     }
-    let (mut bytes, _) = grammar.forced(state);
+    let (mut bytes, end) = grammar.forced(state);
     // Stop at the end of the last whole word: a forced piece that ends in a space or in the middle
     // of a word would split tokens the model writes whole (" go", " table"), and steer it.
     let separator = |b: u8| matches!(b, b' ' | b',' | b'.');
     let word_ends_here = |i: usize, bytes: &[u8]| match bytes.get(i) {
         Some(&next) => separator(next),
-        None => grammar.advance(state, bytes).is_some_and(|after| {
-            (b'a'..=b'z')
-                .chain(b'0'..=b'9')
-                .chain([b'-'])
-                .all(|c| grammar.advance(after, &[c]).is_none())
-        }),
+        // The end of the whole forced text: a word ends there if no letter may follow.
+        None => (b'a'..=b'z')
+            .chain(b'0'..=b'9')
+            .chain([b'-'])
+            .all(|c| grammar.advance(end, &[c]).is_none()),
     };
     let cut = (1..=bytes.len())
         .rev()

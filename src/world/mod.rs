@@ -564,6 +564,11 @@ impl World {
         self.places.iter().find(|p| &p.id == id)
     }
 
+    /// The place where the person is: the scene's `user` place.
+    pub fn person_place(&self) -> Option<&Place> {
+        self.places.iter().find(|p| p.id.as_str() == "user")
+    }
+
     pub fn drawer(&self, id: &DrawerId) -> Option<&Drawer> {
         self.drawers.iter().find(|d| &d.id == id)
     }
