@@ -326,6 +326,14 @@ impl<M: LanguageModel> Agent<M> {
     /// Handles one line from the person: a new request, or guidance for the pending one.
     pub fn handle(&mut self, line: &str, events: &mut dyn Events) -> Result<Outcome, AgentError> {
         let line = line.trim();
+        let limit = self.prompts.budget.user_bytes;
+        if line.len() > limit {
+            events.say(&format!(
+                "That is too long for me to plan from ({} bytes; at most {limit} in one line). Could you say it more briefly?",
+                line.len()
+            ));
+            return Ok(Outcome::NotUnderstood);
+        }
         if self.task.is_some() && is_dismissal(line) {
             self.task = None;
             events.say("OK, I'll leave it. What else can I do for you?");

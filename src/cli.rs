@@ -13,7 +13,7 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::agent::{Agent, AgentConfig};
 use crate::llm::{
-    LanguageModel, LlamaRuntime, Manifest, PromptFormat, RuntimeOptions, check_model_file,
+    LanguageModel, LlamaRuntime, LoraSpec, Manifest, PromptFormat, RuntimeOptions, check_model_file,
 };
 use crate::prompt::PromptBook;
 use crate::repl::{self, Editor, LineSource, PlainLines, Style};
@@ -49,11 +49,24 @@ pub enum BenchCommand {
     Llm(BenchLlmArgs),
 }
 
+/// Which model runs, and how: shared by every command that loads one.
 #[derive(Debug, Clone, Args)]
-pub struct BenchLlmArgs {
-    /// A GGUF model file (default: the embedded model).
+pub struct ModelArgs {
+    /// A GGUF model file (default: the embedded model from models/manifest.toml).
     #[arg(long, value_name = "PATH")]
     pub model: Option<PathBuf>,
+    /// A llama.cpp LoRA adapter (GGUF) applied at SCALE (default 1); repeat for several.
+    #[arg(long, value_name = "PATH[:SCALE]", value_parser = LoraSpec::parse)]
+    pub lora: Vec<LoraSpec>,
+    /// Threads for llama.cpp (default: the machine's physical cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchLlmArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -63,9 +76,6 @@ pub struct BenchLlmArgs {
     /// Planner turns to time (the dialogue set is repeated to reach it).
     #[arg(long, default_value_t = 50)]
     pub turns: usize,
-    /// Threads for llama.cpp (default: the machine's physical cores).
-    #[arg(long)]
-    pub threads: Option<i32>,
     /// llama.cpp's llama-bench binary: measure it on the same model and threads in this run.
     #[arg(long, value_name = "PATH")]
     pub vs_llama_bench: Option<PathBuf>,
@@ -77,9 +87,8 @@ pub struct BenchLlmArgs {
 
 #[derive(Debug, Clone, Args)]
 pub struct ChatArgs {
-    /// A GGUF model file (default: the embedded model from models/manifest.toml).
-    #[arg(long, value_name = "PATH")]
-    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub model: ModelArgs,
     /// Prompt format: raw (base models) or chat (the model's own chat template).
     /// Default: the manifest's entry, else chat when the model has a template.
     #[arg(long, value_enum)]
@@ -93,9 +102,6 @@ pub struct ChatArgs {
     /// Guidance rounds after a failure before the robot gives up (the thesis uses 2).
     #[arg(long, default_value_t = 2)]
     pub max_guidance: usize,
-    /// Threads for llama.cpp (default: the machine's physical cores).
-    #[arg(long)]
-    pub threads: Option<i32>,
     /// Seed, recorded with every answer (decoding is greedy).
     #[arg(long, default_value_t = 0)]
     pub seed: u32,
@@ -132,13 +138,13 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 /// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given.
 fn model_and_options(
     root: &Path,
-    model: Option<&Path>,
+    args: &ModelArgs,
     format: Option<FormatArg>,
-    threads: Option<i32>,
 ) -> anyhow::Result<(PathBuf, RuntimeOptions)> {
     let manifest = Manifest::load(&root.join("models"))?;
-    let path = model
-        .map(Path::to_path_buf)
+    let path = args
+        .model
+        .clone()
         .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
     let entry = manifest.entry_for(&path);
     check_model_file(&path, entry)?;
@@ -149,9 +155,10 @@ fn model_and_options(
     };
     let mut options = RuntimeOptions {
         format,
+        lora: args.lora.clone(),
         ..RuntimeOptions::default()
     };
-    if let Some(t) = threads {
+    if let Some(t) = args.threads {
         if t < 1 {
             bail!("--threads must be at least 1");
         }
@@ -162,7 +169,7 @@ fn model_and_options(
 
 fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let (model, options) = model_and_options(&root, args.model.as_deref(), None, args.threads)?;
+    let (model, options) = model_and_options(&root, &args.model, None)?;
     if args.reps == 0 || args.turns == 0 {
         bail!("--reps and --turns must be at least 1");
     }
@@ -205,8 +212,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
     let world = World::load(&scene, robot.config.base_radius_m)?;
     let prompts = PromptBook::load(&root.join("prompts"))?;
-    let (model_path, mut options) =
-        model_and_options(&root, args.model.as_deref(), args.format, args.threads)?;
+    let (model_path, mut options) = model_and_options(&root, &args.model, args.format)?;
     options.seed = args.seed;
     let started = Instant::now();
     let runtime = LlamaRuntime::start(&model_path, options)

@@ -84,7 +84,30 @@ pub struct Turn {
 struct PlannerFile {
     instructions: String,
     #[serde(default)]
+    budget: Budget,
+    #[serde(default)]
     examples: Vec<ExampleFile>,
+}
+
+/// How much of a turn goes into the prompt, in bytes of rendered text. Bytes, not tokens, so the
+/// live runtime and the dataset generator (which has no tokenizer) apply the same rule, and so it
+/// holds for any model: a token is at least one byte.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budget {
+    /// The history H keeps the newest rounds that fit (see `PromptBook::history_in_budget`).
+    pub history_bytes: usize,
+    /// A user line longer than this is not planned (the agent says so).
+    pub user_bytes: usize,
+}
+
+impl Default for Budget {
+    fn default() -> Self {
+        Self {
+            history_bytes: 1200,
+            user_bytes: 600,
+        }
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -102,6 +125,7 @@ struct ExampleFile {
 #[derive(Debug, Clone)]
 pub struct PromptBook {
     instructions: String,
+    pub budget: Budget,
     examples: Vec<(Turn, String)>,
     /// The turn template split at `{robot}`.
     head: String,
@@ -178,6 +202,7 @@ impl PromptBook {
         }
         Ok(PromptBook {
             instructions: file.instructions.trim().to_string(),
+            budget: file.budget,
             examples,
             head: head.to_string(),
             tail: tail.to_string(),
@@ -196,13 +221,33 @@ impl PromptBook {
         out
     }
 
-    /// A turn up to and including `<robot>:` — what the model continues.
+    /// The part of a history that goes into the prompt, by one rule shared by live turns and the
+    /// dataset: whole rounds (a user line and the robot lines after it) are dropped, oldest first,
+    /// until the rendered history fits `budget.history_bytes`. Empty when not even the newest
+    /// round fits.
+    pub fn history_in_budget<'h>(&self, history: &'h [HistoryEntry]) -> &'h [HistoryEntry] {
+        let rendered = |h: &[HistoryEntry]| {
+            h.iter().map(|e| e.to_string().len()).sum::<usize>() + 3 * h.len().saturating_sub(1)
+        };
+        let mut start = 0;
+        while start < history.len() && rendered(&history[start..]) > self.budget.history_bytes {
+            // Skip to the next round: past this entry and any robot lines that follow it.
+            start += 1;
+            while start < history.len() && history[start].speaker == Speaker::Robot {
+                start += 1;
+            }
+        }
+        &history[start..]
+    }
+
+    /// A turn up to and including `<robot>:` — what the model continues. The history is cut to
+    /// the budget (`history_in_budget`).
     pub fn render_turn(&self, turn: &Turn) -> String {
-        let history = if turn.history.is_empty() {
+        let kept = self.history_in_budget(&turn.history);
+        let history = if kept.is_empty() {
             "none".to_string()
         } else {
-            turn.history
-                .iter()
+            kept.iter()
                 .map(|h| h.to_string())
                 .collect::<Vec<_>>()
                 .join(" | ")
@@ -288,6 +333,47 @@ mod tests {
             assert!(rendered.ends_with(".\n"), "{rendered}");
         }
         assert!(b.examples.len() >= 6);
+    }
+
+    #[test]
+    fn history_keeps_the_newest_rounds_that_fit() {
+        let mut b = book();
+        let h = vec![
+            HistoryEntry::user("bring me the pineapple"), // 28 bytes rendered
+            HistoryEntry::robot("cannot see pineapple."), // 28
+            HistoryEntry::user("look in the kitchen"),    // 25
+            HistoryEntry::robot("cannot see pineapple."), // 28
+            HistoryEntry::robot("cannot reach pineapple."), // 30
+        ];
+        let total = 28 + 28 + 25 + 28 + 30 + 4 * 3;
+        b.budget.history_bytes = total;
+        assert_eq!(b.history_in_budget(&h).len(), 5);
+        // One byte short: the whole first round goes, never half of it.
+        b.budget.history_bytes = total - 1;
+        assert_eq!(b.history_in_budget(&h), &h[2..]);
+        b.budget.history_bytes = 25 + 28 + 30 + 2 * 3;
+        assert_eq!(b.history_in_budget(&h), &h[2..]);
+        b.budget.history_bytes = 10;
+        assert!(b.history_in_budget(&h).is_empty());
+        let turn = Turn {
+            history: h.clone(),
+            user: "x".into(),
+            ..Turn::default()
+        };
+        assert!(b.render_turn(&turn).starts_with("<history> none\n"));
+        // The rendered history is never longer than the budget.
+        for budget in 0..200 {
+            b.budget.history_bytes = budget;
+            let kept = b.history_in_budget(&h);
+            let len = kept
+                .iter()
+                .map(|e| e.to_string())
+                .collect::<Vec<_>>()
+                .join(" | ")
+                .len();
+            assert!(len <= budget, "{budget}: {len}");
+            assert!(kept.first().is_none_or(|e| e.speaker == Speaker::User));
+        }
     }
 
     #[test]

@@ -319,3 +319,49 @@ fn what_is_in_the_hand_can_always_be_put_down() {
         rec.lines
     );
 }
+
+#[test]
+fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
+    let rounds = 30;
+    let mut a = agent_with(
+        ScriptedModel::new(vec![" cannot see pineapple."; rounds + 1]),
+        AgentConfig {
+            max_guidance_rounds: rounds,
+        },
+        &root().join("datasets/scenes/home.toml"),
+    );
+    let mut rec = Recorder::default();
+    a.handle("bring me the pineapple", &mut rec).unwrap();
+    for i in 0..rounds {
+        a.handle(&format!("look in room number {i}"), &mut rec)
+            .unwrap();
+    }
+    let last = a.model().prompts.last().unwrap();
+    let history = last
+        .rsplit("<history> ")
+        .next()
+        .unwrap()
+        .split('\n')
+        .next()
+        .unwrap();
+    // Cut to the budget at a round boundary, the newest rounds kept.
+    assert!(history.len() <= 1200, "{}", history.len());
+    assert!(
+        history.starts_with("user: look in room number "),
+        "{history}"
+    );
+    assert!(history.ends_with(&format!(
+        "user: look in room number {} | robot: cannot see pineapple.",
+        rounds - 2
+    )));
+
+    // A line over the budget is refused before anything is planned, and the task is kept.
+    let mut b = agent(ScriptedModel::new([" cannot see pineapple."]));
+    b.handle("bring me the pineapple", &mut rec).unwrap();
+    let mut rec = Recorder::default();
+    let long = format!("bring me the apple {}", "please ".repeat(100));
+    assert_eq!(b.handle(&long, &mut rec).unwrap(), Outcome::NotUnderstood);
+    assert!(rec.lines[0].contains("too long"), "{:?}", rec.lines);
+    assert!(b.awaiting_guidance());
+    assert_eq!(b.model().prompts.len(), 1);
+}

@@ -116,3 +116,63 @@ fn cached_and_uncached_answers_are_identical() {
         assert_eq!(answers[2], answers[3], "sampled: uncached vs cached");
     }
 }
+
+/// An instruct model's GGUF carries its chat template; with no `--format` the runtime then wraps
+/// each prompt as a user message in it. The embedded base model has none, so this writes a copy
+/// (a test fixture) with Gemma's turn markers as its template and plans through it.
+#[test]
+fn a_model_with_a_chat_template_is_prompted_through_it() {
+    use inteliplan::llm::gguf::{Gguf, Value};
+    let manifest = Manifest::load(&root().join("models")).unwrap();
+    let mut model = Gguf::read(&manifest.path_of(manifest.default_entry())).unwrap();
+    assert!(model.get("tokenizer.chat_template").is_none());
+    model.metadata.push((
+        "tokenizer.chat_template".into(),
+        Value::Str(
+            "{% for m in messages %}<start_of_turn>{{ m.role }}\n{{ m.content }}<end_of_turn>\n{% endfor %}<start_of_turn>model\n".into(),
+        ),
+    ));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("gemma-with-template.gguf");
+    std::fs::write(&path, model.to_bytes()).unwrap();
+    drop(model);
+
+    let runtime = LlamaRuntime::start(&path, RuntimeOptions::default()).unwrap();
+    assert!(
+        runtime.describe().contains("chat format"),
+        "{}",
+        runtime.describe()
+    );
+    let mut a = agent(inteliplan::bench::Recording::new(runtime));
+    a.warm_up();
+    let mut rec = Recorder::default();
+    let out = a.handle("bring me the apple", &mut rec).unwrap();
+    println!("chat format: {:?}", rec.lines);
+    assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
+    // The warmed instructions and examples were reused under the template too.
+    let g = &rec.generations[0];
+    assert!(
+        g.reused_tokens > 800,
+        "{} of {}",
+        g.reused_tokens,
+        g.prompt_tokens
+    );
+    let (prompt, grammar) = a.model_mut().take_turns().remove(0);
+    // What the model saw: the raw prompt plus the template's markers as single special tokens
+    // (`<start_of_turn>` `user` `\n` … `<end_of_turn>` `\n` `<start_of_turn>` `model` `\n`), not
+    // spelled out as text.
+    let count = |runtime: &mut LlamaRuntime| {
+        runtime.mode = Mode::Free { tokens: 1 };
+        runtime.clear_cache();
+        runtime
+            .generate(&prompt, &grammar, &mut |_| {})
+            .unwrap()
+            .prompt_tokens
+    };
+    let chat = count(&mut a.model_mut().inner);
+    let raw = count(&mut embedded());
+    assert!(
+        (raw + 4..=raw + 10).contains(&chat),
+        "raw {raw}, chat {chat}"
+    );
+}

@@ -20,6 +20,7 @@ use llama_cpp_2::model::params::LlamaModelParams;
 use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
 use llama_cpp_2::token::LlamaToken;
 
+use super::lora::{self, LoraSpec};
 use super::{Generation, LanguageModel, LlmError, ModelEntry, PromptFormat};
 use crate::plan::{GrammarState, ReplyGrammar};
 
@@ -35,6 +36,8 @@ pub struct RuntimeOptions {
     pub force: bool,
     /// `None`: use the model's chat template when its GGUF has one, else raw.
     pub format: Option<PromptFormat>,
+    /// LoRA adapters applied on top of the model (combined into one when several).
+    pub lora: Vec<LoraSpec>,
 }
 
 impl Default for RuntimeOptions {
@@ -46,6 +49,7 @@ impl Default for RuntimeOptions {
             max_tokens: 192,
             force: true,
             format: None,
+            lora: Vec::new(),
         }
     }
 }
@@ -208,13 +212,19 @@ impl LlamaRuntime {
             worker: Some(worker),
             cancel,
             description: format!(
-                "{} ({info}; greedy, seed {}, {} threads, {} format)",
+                "{} ({info}; greedy, seed {}, {} threads, {} format{})",
                 path.display(),
                 options.seed,
                 options.threads,
                 match format {
                     PromptFormat::Raw => "raw",
                     PromptFormat::Chat => "chat",
+                },
+                if options.lora.is_empty() {
+                    String::new()
+                } else {
+                    let l: Vec<String> = options.lora.iter().map(|l| l.to_string()).collect();
+                    format!(", LoRA {}", l.join(" + "))
                 }
             ),
         })
@@ -254,6 +264,15 @@ impl LlamaRuntime {
     /// Setting this flag stops the current generation within one token.
     pub fn cancel_flag(&self) -> Arc<AtomicBool> {
         self.cancel.clone()
+    }
+}
+
+impl std::fmt::Debug for LlamaRuntime {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LlamaRuntime")
+            .field("model", &self.description)
+            .field("mode", &self.mode)
+            .finish()
     }
 }
 
@@ -325,12 +344,19 @@ fn worker(
             return;
         }
     };
-    let model = match LlamaModel::load_from_file(backend, &path, &LlamaModelParams::default()) {
+    let mut model = match LlamaModel::load_from_file(backend, &path, &LlamaModelParams::default()) {
         Ok(m) => m,
         Err(e) => {
             let _ = ready.send(Err(load_err(format!(
                 "{e} (is it a model llama.cpp supports?)"
             ))));
+            return;
+        }
+    };
+    let mut adapter = match load_lora(&mut model, &opts.lora) {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = ready.send(Err(e));
             return;
         }
     };
@@ -348,6 +374,14 @@ fn worker(
             return;
         }
     };
+    if let Some((a, scale)) = adapter.as_mut()
+        && let Err(e) = ctx.lora_adapter_set(a, *scale)
+    {
+        let _ = ready.send(Err(LlmError::ModelFile(format!(
+            "llama.cpp could not apply the LoRA adapter: {e}"
+        ))));
+        return;
+    }
     // The text of every token, once: the grammar works on bytes.
     let pieces: Vec<Vec<u8>> = model.tokens(false).map(|(_, bytes)| bytes).collect();
     let chat_template = match opts.format {
@@ -410,11 +444,20 @@ fn worker(
                 continue;
             }
             Request::Warm { prefix } => {
-                // Raw prompts only: a chat template wraps the prefix, so it would not match.
-                if chat_template.is_none()
-                    && let Err(e) =
-                        prefill(&model, &mut ctx, &mut state, &prefix, false, &opts, false)
-                {
+                // Under a chat template the prefix is wrapped like a prompt: the tokens up to the
+                // end of the prefix are the same, and only those are reused.
+                let text = in_template(&model, chat_template.as_ref(), prefix);
+                if let Err(e) = text.and_then(|text| {
+                    prefill(
+                        &model,
+                        &mut ctx,
+                        &mut state,
+                        &text,
+                        chat_template.is_some(),
+                        &opts,
+                        false,
+                    )
+                }) {
                     tracing::warn!("warming the prompt cache failed: {e}");
                     ctx.clear_kv_cache();
                     state.cached.clear();
@@ -423,24 +466,7 @@ fn worker(
                 continue;
             }
         };
-        let text = match &chat_template {
-            None => Ok(prompt),
-            Some(t) => {
-                // The last line of the prompt is "<robot>:"; it opens the assistant's turn instead.
-                let (body, open) = match prompt.rsplit_once('\n') {
-                    Some((b, o)) => (b.to_string(), o.to_string()),
-                    None => (prompt.clone(), String::new()),
-                };
-                LlamaChatMessage::new("user".into(), body)
-                    .map_err(|e| LlmError::Decode(e.to_string()))
-                    .and_then(|m| {
-                        model
-                            .apply_chat_template(t, &[m], true)
-                            .map_err(|e| LlmError::Decode(e.to_string()))
-                    })
-                    .map(|templated| format!("{templated}{open}"))
-            }
-        };
+        let text = in_template(&model, chat_template.as_ref(), prompt);
         let result = text.and_then(|text| {
             generate(
                 &model,
@@ -463,6 +489,52 @@ fn worker(
         }
         let _ = events.send(Event::Done(result));
     }
+}
+
+/// The text the model is given for a prompt: as it is (raw), or under the model's chat template
+/// as one user message, its last line ("<robot>:") opening the assistant's turn.
+fn in_template(
+    model: &LlamaModel,
+    template: Option<&llama_cpp_2::model::LlamaChatTemplate>,
+    prompt: String,
+) -> Result<String, LlmError> {
+    let Some(t) = template else {
+        return Ok(prompt);
+    };
+    let (body, open) = match prompt.rsplit_once('\n') {
+        Some((b, o)) => (b.to_string(), o.to_string()),
+        None => (prompt.clone(), String::new()),
+    };
+    let message =
+        LlamaChatMessage::new("user".into(), body).map_err(|e| LlmError::Decode(e.to_string()))?;
+    let templated = model
+        .apply_chat_template(t, &[message], true)
+        .map_err(|e| LlmError::Decode(e.to_string()))?;
+    Ok(format!("{templated}{open}"))
+}
+
+/// Checks and loads the `--lora` adapters (several are combined into one first).
+fn load_lora(
+    model: &mut LlamaModel,
+    specs: &[LoraSpec],
+) -> Result<Option<(llama_cpp_2::model::LlamaLoraAdapter, f32)>, LlmError> {
+    if specs.is_empty() {
+        return Ok(None);
+    }
+    let arch = model
+        .meta_val_str("general.architecture")
+        .map_err(|e| LlmError::ModelFile(format!("the model has no general.architecture: {e}")))?;
+    let Some(prepared) = lora::prepare(specs, &arch)? else {
+        return Ok(None);
+    };
+    let names: Vec<String> = specs.iter().map(|s| s.path.display().to_string()).collect();
+    let adapter = model.lora_adapter_init(&prepared.path).map_err(|e| {
+        LlmError::ModelFile(format!(
+            "llama.cpp could not load the LoRA adapter {}: {e} (made for a different base model?)",
+            names.join(" + ")
+        ))
+    })?;
+    Ok(Some((adapter, prepared.scale)))
 }
 
 /// The llama.cpp backend, initialised once per process and shared by every runtime (llama.cpp

@@ -5,11 +5,14 @@
 //! talks to it over channels. Greedy decoding (plans must repeat); the seed is recorded. Must not
 //! print: tokens go to the caller's callback, llama.cpp's logs go to `tracing`.
 
+pub mod gguf;
 mod llama;
+mod lora;
 mod manifest;
 mod scripted;
 
 pub use llama::{LlamaRuntime, Mode, RuntimeOptions, Throughput, check_model_file};
+pub use lora::LoraSpec;
 pub use manifest::{Manifest, ModelEntry};
 pub use scripted::ScriptedModel;
 

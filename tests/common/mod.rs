@@ -36,13 +36,15 @@ pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path)
 pub struct Recorder {
     pub answer: String,
     pub lines: Vec<String>,
+    pub generations: Vec<Generation>,
 }
 
 impl Events for Recorder {
     fn robot_text(&mut self, text: &str) {
         self.answer.push_str(text);
     }
-    fn robot_done(&mut self, _generation: &Generation) {
+    fn robot_done(&mut self, generation: &Generation) {
+        self.generations.push(generation.clone());
         self.lines.push(format!("<robot>:{}", self.answer));
         self.answer.clear();
     }

@@ -1,0 +1,396 @@
+//! LoRA adapters given as `--lora PATH[:SCALE]`, several allowed.
+//!
+//! One adapter goes to llama.cpp as it is. llama.cpp applies a set of adapters per context, but
+//! the binding sets one at a time (each call replaces the set), so several adapters are combined
+//! here into one exact equivalent first: a LoRA update is `s·B·A` with `s = scale·alpha/rank`, and
+//! `Σ sᵢ·Bᵢ·Aᵢ = [s₁B₁ … sₙBₙ]·[A₁; …; Aₙ]` — one adapter of rank `Σ rankᵢ` with the scales folded
+//! into B (and alpha 0, so llama.cpp applies it at scale 1). Combining needs F32/F16/BF16 tensors,
+//! which is what llama.cpp's converter writes by default.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use super::LlmError;
+use super::gguf::{Gguf, Tensor, Value};
+
+/// One `--lora` argument.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoraSpec {
+    pub path: PathBuf,
+    pub scale: f32,
+}
+
+impl LoraSpec {
+    /// `PATH` or `PATH:SCALE` (scale 1 when absent). A path that itself contains `:` works when the
+    /// part after the last `:` is not a number.
+    pub fn parse(arg: &str) -> Result<LoraSpec, String> {
+        if let Some((path, scale)) = arg.rsplit_once(':')
+            && let Ok(s) = scale.parse::<f32>()
+        {
+            if !s.is_finite() {
+                return Err(format!("LoRA scale \"{scale}\" is not a finite number"));
+            }
+            if path.is_empty() {
+                return Err("--lora needs a file before the scale (PATH:SCALE)".into());
+            }
+            return Ok(LoraSpec {
+                path: PathBuf::from(path),
+                scale: s,
+            });
+        }
+        if arg.is_empty() {
+            return Err("--lora needs a file (PATH or PATH:SCALE)".into());
+        }
+        Ok(LoraSpec {
+            path: PathBuf::from(arg),
+            scale: 1.0,
+        })
+    }
+}
+
+impl std::fmt::Display for LoraSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let name = self
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy())
+            .unwrap_or_else(|| self.path.to_string_lossy());
+        write!(f, "{name}×{}", self.scale)
+    }
+}
+
+/// What llama.cpp loads: one adapter file and its scale.
+#[derive(Debug)]
+pub struct PreparedLora {
+    pub path: PathBuf,
+    pub scale: f32,
+    /// A combined adapter written for this run, deleted once loaded.
+    pub temporary: bool,
+}
+
+impl Drop for PreparedLora {
+    fn drop(&mut self) {
+        if self.temporary {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+fn bad(path: &Path, message: &str) -> LlmError {
+    LlmError::ModelFile(format!("LoRA adapter {}: {message}", path.display()))
+}
+
+/// Reads an adapter and checks it is a LoRA for a model of architecture `arch`.
+fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
+    let g = Gguf::read(path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))?;
+    match g.get_str("general.type") {
+        Some("adapter") => {}
+        Some(other) => {
+            return Err(bad(
+                path,
+                &format!(
+                    "general.type is \"{other}\", not \"adapter\" (is it a model file? pass models with --model)"
+                ),
+            ));
+        }
+        None => return Err(bad(path, "has no general.type; not a llama.cpp adapter")),
+    }
+    match g.get_str("adapter.type") {
+        Some("lora") => {}
+        other => {
+            return Err(bad(
+                path,
+                &format!(
+                    "adapter.type is {other:?}, not \"lora\" (control vectors are not LoRA adapters)"
+                ),
+            ));
+        }
+    }
+    match g.get_str("general.architecture") {
+        Some(a) if a == arch => {}
+        other => {
+            return Err(bad(
+                path,
+                &format!(
+                    "is for architecture {}, but the model is {arch}",
+                    other.unwrap_or("(none)")
+                ),
+            ));
+        }
+    }
+    Ok(g)
+}
+
+/// Checks the adapters against the model's architecture and gives llama.cpp one file.
+pub fn prepare(specs: &[LoraSpec], arch: &str) -> Result<Option<PreparedLora>, LlmError> {
+    match specs {
+        [] => Ok(None),
+        [one] => {
+            read_adapter(&one.path, arch)?;
+            Ok(Some(PreparedLora {
+                path: one.path.clone(),
+                scale: one.scale,
+                temporary: false,
+            }))
+        }
+        many => {
+            let adapters = many
+                .iter()
+                .map(|s| read_adapter(&s.path, arch).map(|g| (s, g)))
+                .collect::<Result<Vec<_>, _>>()?;
+            let merged = combine(&adapters, arch)?;
+            static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+            let path = std::env::temp_dir().join(format!(
+                "inteliplan-lora-{}-{}.gguf",
+                std::process::id(),
+                N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+            ));
+            std::fs::write(&path, merged.to_bytes()).map_err(|e| {
+                LlmError::ModelFile(format!(
+                    "cannot write the combined LoRA adapter {}: {e}",
+                    path.display()
+                ))
+            })?;
+            Ok(Some(PreparedLora {
+                path,
+                scale: 1.0,
+                temporary: true,
+            }))
+        }
+    }
+}
+
+/// One adapter of rank `Σ rankᵢ` equal to the scaled sum of the given ones.
+pub fn combine(adapters: &[(&LoraSpec, Gguf)], arch: &str) -> Result<Gguf, LlmError> {
+    // base tensor name → per adapter: (A, B, factor)
+    let mut pairs: BTreeMap<String, Vec<(&Tensor, &Tensor, f32, &Path)>> = BTreeMap::new();
+    for (spec, g) in adapters {
+        let path = spec.path.as_path();
+        if g.get("adapter.alora.invocation_tokens").is_some() {
+            return Err(bad(
+                path,
+                "is an activated LoRA (aLoRA); it can only be used on its own",
+            ));
+        }
+        let alpha = g
+            .get("adapter.lora.alpha")
+            .and_then(Value::as_f32)
+            .unwrap_or(0.0);
+        for a in &g.tensors {
+            let Some(base) = a.name.strip_suffix(".lora_a") else {
+                continue;
+            };
+            let b_name = format!("{base}.lora_b");
+            let b = g
+                .tensors
+                .iter()
+                .find(|t| t.name == b_name)
+                .ok_or_else(|| bad(path, &format!("{} has no matching {b_name}", a.name)))?;
+            if a.dims.len() != 2 || b.dims.len() != 2 {
+                return Err(bad(path, &format!("{base}: LoRA tensors must be matrices")));
+            }
+            let rank = b.dims[0] as f32;
+            let factor = if alpha != 0.0 {
+                spec.scale * alpha / rank
+            } else {
+                spec.scale
+            };
+            pairs
+                .entry(base.to_string())
+                .or_default()
+                .push((a, b, factor, path));
+        }
+    }
+    let mut tensors = Vec::new();
+    for (base, parts) in &pairs {
+        // token_embd is stored flipped: A is [rank, vocab], B is [rank, embd] (see llama.cpp's
+        // adapter loader); every other weight has A [in, rank], B [rank, out].
+        let flipped = base == "token_embd.weight";
+        let values = |t: &Tensor, path: &Path| {
+            t.to_f32().ok_or_else(|| {
+                bad(
+                    path,
+                    &format!(
+                        "{} has ggml type {}; combining adapters needs F32, F16 or BF16 tensors (convert with --outtype f16)",
+                        t.name, t.ty
+                    ),
+                )
+            })
+        };
+        let (a0, b0, _, p0) = parts[0];
+        let mut a_parts = Vec::new();
+        let mut b_parts = Vec::new();
+        for &(a, b, factor, path) in parts {
+            let same = if flipped {
+                a.dims[1] == a0.dims[1] && b.dims[1] == b0.dims[1] && a.dims[0] == b.dims[0]
+            } else {
+                a.dims[0] == a0.dims[0] && b.dims[1] == b0.dims[1] && a.dims[1] == b.dims[0]
+            };
+            if !same {
+                return Err(bad(
+                    path,
+                    &format!(
+                        "{base}: shapes A {:?} B {:?} do not match {} (A {:?} B {:?})",
+                        a.dims,
+                        b.dims,
+                        p0.display(),
+                        a0.dims,
+                        b0.dims
+                    ),
+                ));
+            }
+            let rank = b.dims[0] as usize;
+            let av = values(a, path)?;
+            let mut bv = values(b, path)?;
+            bv.iter_mut().for_each(|v| *v *= factor);
+            a_parts.push((av, rank));
+            b_parts.push((bv, rank));
+        }
+        let total: usize = b_parts.iter().map(|p| p.1).sum();
+        let (a, a_dims) = if flipped {
+            (join_rows(&a_parts), vec![total as u64, a0.dims[1]])
+        } else {
+            (
+                a_parts.iter().flat_map(|p| p.0.iter().copied()).collect(),
+                vec![a0.dims[0], total as u64],
+            )
+        };
+        let b = join_rows(&b_parts);
+        tensors.push(Tensor::from_f32(&format!("{base}.lora_a"), a_dims, &a));
+        tensors.push(Tensor::from_f32(
+            &format!("{base}.lora_b"),
+            vec![total as u64, b0.dims[1]],
+            &b,
+        ));
+    }
+    let names: Vec<String> = adapters.iter().map(|(s, _)| s.to_string()).collect();
+    Ok(Gguf {
+        metadata: vec![
+            ("general.architecture".into(), Value::Str(arch.into())),
+            ("general.type".into(), Value::Str("adapter".into())),
+            (
+                "general.name".into(),
+                Value::Str(format!("combined {}", names.join(" + "))),
+            ),
+            ("adapter.type".into(), Value::Str("lora".into())),
+        ],
+        tensors,
+    })
+}
+
+/// Matrices with rows of width `rankᵢ` (and the same number of rows), joined side by side.
+fn join_rows(parts: &[(Vec<f32>, usize)]) -> Vec<f32> {
+    let rows = parts.first().map_or(0, |(v, r)| v.len() / (*r).max(1));
+    let mut out = Vec::with_capacity(parts.iter().map(|p| p.0.len()).sum());
+    for j in 0..rows {
+        for (v, r) in parts {
+            out.extend_from_slice(&v[j * r..(j + 1) * r]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn adapter(alpha: f32, tensors: Vec<Tensor>) -> Gguf {
+        Gguf {
+            metadata: vec![
+                ("general.architecture".into(), Value::Str("gemma3".into())),
+                ("general.type".into(), Value::Str("adapter".into())),
+                ("adapter.type".into(), Value::Str("lora".into())),
+                ("adapter.lora.alpha".into(), Value::F32(alpha)),
+            ],
+            tensors,
+        }
+    }
+
+    /// Dense `B·A` of a normal (non-embedding) LoRA pair: [out][in].
+    fn product(a: &Tensor, b: &Tensor) -> Vec<Vec<f32>> {
+        let (n_in, r) = (a.dims[0] as usize, a.dims[1] as usize);
+        let n_out = b.dims[1] as usize;
+        let (av, bv) = (a.to_f32().unwrap(), b.to_f32().unwrap());
+        (0..n_out)
+            .map(|o| {
+                (0..n_in)
+                    .map(|i| (0..r).map(|k| bv[o * r + k] * av[k * n_in + i]).sum())
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn parses_lora_arguments() {
+        let p = |s: &str| LoraSpec::parse(s);
+        assert_eq!(p("a.gguf").unwrap().scale, 1.0);
+        assert_eq!(p("a.gguf:0.5").unwrap().scale, 0.5);
+        assert_eq!(p("c:/x/a.gguf").unwrap().path, PathBuf::from("c:/x/a.gguf"));
+        assert!(p(":2").is_err());
+        assert!(p("a.gguf:inf").is_err());
+        assert!(p("").is_err());
+    }
+
+    #[test]
+    fn combined_adapter_equals_the_scaled_sum() {
+        // Weight 3 in → 2 out. Adapter 1: rank 1, alpha 2 (factor scale·2/1); adapter 2: rank 2,
+        // alpha 0 (factor = scale).
+        let a1 = Tensor::from_f32("blk.0.attn_q.weight.lora_a", vec![3, 1], &[1.0, 2.0, 3.0]);
+        let b1 = Tensor::from_f32("blk.0.attn_q.weight.lora_b", vec![1, 2], &[0.5, -1.0]);
+        let a2 = Tensor::from_f32(
+            "blk.0.attn_q.weight.lora_a",
+            vec![3, 2],
+            &[0.0, 1.0, 0.0, 1.0, 0.0, 1.0],
+        );
+        let b2 = Tensor::from_f32(
+            "blk.0.attn_q.weight.lora_b",
+            vec![2, 2],
+            &[1.0, 2.0, 3.0, 4.0],
+        );
+        let s1 = LoraSpec::parse("one.gguf:0.5").unwrap();
+        let s2 = LoraSpec::parse("two.gguf:3").unwrap();
+        let g1 = adapter(2.0, vec![a1.clone(), b1.clone()]);
+        let g2 = adapter(0.0, vec![a2.clone(), b2.clone()]);
+        let merged = combine(&[(&s1, g1), (&s2, g2)], "gemma3").unwrap();
+        assert_eq!(merged.get("adapter.lora.alpha"), None);
+        let ma = &merged.tensors[0];
+        let mb = &merged.tensors[1];
+        assert_eq!((ma.dims.clone(), mb.dims.clone()), (vec![3, 3], vec![3, 2]));
+        let got = product(ma, mb);
+        let (p1, p2) = (product(&a1, &b1), product(&a2, &b2));
+        for o in 0..2 {
+            for i in 0..3 {
+                let want = 0.5 * 2.0 * p1[o][i] + 3.0 * p2[o][i];
+                assert!(
+                    (got[o][i] - want).abs() < 1e-6,
+                    "{o},{i}: {} vs {want}",
+                    got[o][i]
+                );
+            }
+        }
+        // Through the file format and back, unchanged.
+        assert_eq!(Gguf::parse(&merged.to_bytes(), "m").unwrap(), merged);
+    }
+
+    #[test]
+    fn mismatched_adapters_are_refused() {
+        let a = Tensor::from_f32("w.lora_a", vec![3, 1], &[1.0; 3]);
+        let b = Tensor::from_f32("w.lora_b", vec![1, 2], &[1.0; 2]);
+        let a_other = Tensor::from_f32("w.lora_a", vec![4, 1], &[1.0; 4]);
+        let s1 = LoraSpec::parse("one.gguf").unwrap();
+        let s2 = LoraSpec::parse("two.gguf").unwrap();
+        let err = combine(
+            &[
+                (&s1, adapter(0.0, vec![a, b.clone()])),
+                (&s2, adapter(0.0, vec![a_other, b])),
+            ],
+            "gemma3",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("two.gguf") && err.contains("do not match"),
+            "{err}"
+        );
+    }
+}
