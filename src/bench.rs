@@ -1,10 +1,12 @@
-//! Benchmarks: `inteliplan bench llm`. Prints medians and, where an anchor is measured in the same
+//! Benchmarks: `inteliplan bench llm` (here) and the motion benchmarks (`motion`). Prints medians and, where an anchor is measured in the same
 //! run, the ratio to it. Never asserts times; tests do not call it.
 //!
 //! Figures: raw prompt processing and generation (llama-bench's pp512 / tg128 protocol: one
 //! warm-up, then repetitions), constrained ÷ unconstrained generation speed on the planner's own
 //! turns, the share of answer tokens that were forced (appended without sampling), and the
 //! planner latency per turn (user line → parsed, checked reply) over a fixed dialogue set.
+
+pub mod motion;
 
 use std::path::Path;
 use std::time::Instant;

@@ -47,6 +47,24 @@ pub enum BenchCommand {
     /// LLM runtime: pp512/tg128, constrained vs unconstrained generation, forced-token share,
     /// planner latency per turn (p50/p95) over a fixed dialogue set.
     Llm(BenchLlmArgs),
+    /// Whole-body IK, TRAC-IK protocol: success rate and time per target on HSR and PR2.
+    Ik(BenchIkArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchIkArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Random reachable targets per chain.
+    #[arg(long, default_value_t = 1000)]
+    pub samples: usize,
+    /// Seed of the targets and of the solver's restarts.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Also solve the same targets with TRAC-IK, using this Python (which must have pytracik).
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub vs_trac_ik: Option<PathBuf>,
 }
 
 /// Which model runs, and how: shared by every command that loads one.
@@ -130,6 +148,19 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        Some(Command::Bench(BenchCommand::Ik(a))) => {
+            if a.samples == 0 {
+                bail!("--samples must be at least 1");
+            }
+            crate::bench::motion::ik(&crate::bench::motion::IkBenchArgs {
+                root: &data_root(),
+                samples: a.samples,
+                seed: a.seed,
+                json: a.json,
+                vs_trac_ik: a.vs_trac_ik.as_deref(),
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         None => chat(&cli.chat),
     }
 }

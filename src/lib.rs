@@ -2,7 +2,7 @@
 //!
 //! Layers, top to bottom (a module imports only its own layer or lower ones; see ARCHITECTURE.md):
 //! front ends (`cli`, `repl`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
-//! domain (`skills`, `plan`, `prompt`, `world`) → motion (`robot`, `reach`) → `geometry`.
+//! domain (`skills`, `plan`, `prompt`, `world`) → motion (`robot`, `motion`, `reach`) → `geometry`.
 
 pub mod agent;
 pub mod bench;
@@ -10,6 +10,7 @@ pub mod bridge;
 pub mod cli;
 pub mod geometry;
 pub mod llm;
+pub mod motion;
 pub mod plan;
 pub mod prompt;
 pub mod reach;

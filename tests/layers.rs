@@ -8,7 +8,7 @@ fn layer(module: &str) -> Option<usize> {
         "agent" => 4,
         "llm" | "vision" | "bridge" => 3,
         "skills" | "plan" | "prompt" | "world" => 2,
-        "robot" | "reach" => 1,
+        "robot" | "motion" | "reach" => 1,
         "geometry" => 0,
         _ => return None,
     })

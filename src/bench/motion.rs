@@ -1,0 +1,259 @@
+//! Motion benchmarks: `inteliplan bench ik`.
+//!
+//! IK follows the TRAC-IK protocol: random reachable targets (the tip pose of a random
+//! configuration within the joint limits), each solved from the mid-limits seed, tolerance 1e-5,
+//! a 5 ms budget per target; success rate and time per target. With `--vs-trac-ik`, TRAC-IK
+//! (pytracik) solves the same targets on the same URDF in the same run.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use nalgebra::Isometry3;
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+use serde::Serialize;
+
+use super::{median, percentile, tempfile_dir};
+use crate::motion::ik::{IkOptions, IkSolver, IkTarget};
+use crate::motion::kin::Chain;
+use crate::robot::Robot;
+
+pub struct IkBenchArgs<'a> {
+    pub root: &'a Path,
+    pub samples: usize,
+    pub seed: u64,
+    pub json: bool,
+    pub vs_trac_ik: Option<&'a Path>,
+}
+
+/// One benchmarked chain.
+struct Case {
+    name: &'static str,
+    robot: &'static str,
+    base: Option<&'static str>,
+    tip: &'static str,
+    /// Anchor from the issue, measured with TRAC-IK on this machine: (success %, mean ms).
+    anchor: (f64, f64),
+}
+
+const CASES: &[Case] = &[
+    Case {
+        name: "HSR whole body 6-D (8 DoF)",
+        robot: "hsr",
+        base: None,
+        tip: "hand_palm_link",
+        anchor: (100.0, 0.44),
+    },
+    Case {
+        name: "PR2 right arm 6-D (7 DoF)",
+        robot: "pr2",
+        base: Some("torso_lift_link"),
+        tip: "r_wrist_roll_link",
+        anchor: (100.0, 0.25),
+    },
+];
+
+/// Base x and y are sampled within ±5 m (the reference descriptions' virtual-base limits).
+const BASE_RANGE_M: f64 = 5.0;
+const TOLERANCE: f64 = 1e-5;
+const BUDGET: Duration = Duration::from_millis(5);
+
+#[derive(Debug, Serialize)]
+struct Figures {
+    success_pct: f64,
+    mean_ms: f64,
+    median_ms: f64,
+    p95_ms: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Row {
+    chain: String,
+    dof: usize,
+    samples: usize,
+    ours: Figures,
+    mean_iterations: f64,
+    trac_ik: Option<Figures>,
+    /// Our mean time ÷ TRAC-IK's, when it ran.
+    ratio: Option<f64>,
+    issue_anchor_trac_ik_mean_ms: f64,
+}
+
+fn figures(times_s: &[f64], solved: usize) -> Figures {
+    let ms: Vec<f64> = times_s.iter().map(|t| t * 1e3).collect();
+    Figures {
+        success_pct: 100.0 * solved as f64 / ms.len().max(1) as f64,
+        mean_ms: ms.iter().sum::<f64>() / ms.len().max(1) as f64,
+        median_ms: median(&ms),
+        p95_ms: percentile(&ms, 95.0),
+    }
+}
+
+fn targets(chain: &Chain, samples: usize, seed: u64) -> Vec<Isometry3<f64>> {
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    let mut scratch = chain.scratch();
+    (0..samples)
+        .map(|_| {
+            let x: Vec<f64> = chain
+                .limits
+                .iter()
+                .map(|&(lo, hi)| rng.random_range(lo.max(-BASE_RANGE_M)..=hi.min(BASE_RANGE_M)))
+                .collect();
+            chain.fk(&x, &mut scratch)
+        })
+        .collect()
+}
+
+pub fn ik(args: &IkBenchArgs<'_>) -> anyhow::Result<()> {
+    let mut rows = Vec::new();
+    for case in CASES {
+        let dir = args.root.join("robots").join(case.robot);
+        let robot = Robot::load(&dir)?;
+        let chain = Chain::between(&robot, case.base, case.tip)
+            .with_context(|| format!("{}: no chain to {}", case.robot, case.tip))?;
+        let goals = targets(&chain, args.samples, args.seed);
+        let mid: Vec<f64> = chain
+            .limits
+            .iter()
+            .zip(&chain.wraps)
+            .map(|(&(lo, hi), &w)| if w { 0.0 } else { (lo + hi) / 2.0 })
+            .collect();
+        let mut solver = IkSolver::new(chain.clone());
+        let mut times = Vec::with_capacity(goals.len());
+        let mut solved = 0;
+        let mut iterations = 0;
+        for (k, goal) in goals.iter().enumerate() {
+            let options = IkOptions {
+                tolerance: TOLERANCE,
+                budget: BUDGET,
+                seed: args.seed ^ k as u64,
+                ..IkOptions::default()
+            };
+            let started = Instant::now();
+            let sol = solver.solve(&IkTarget::Pose(*goal), &mid, &options, &mut |_| true);
+            times.push(started.elapsed().as_secs_f64());
+            solved += usize::from(sol.converged);
+            iterations += sol.iterations;
+        }
+        let ours = figures(&times, solved);
+        let trac_ik = match args.vs_trac_ik {
+            Some(python) => {
+                let urdf = dir.join(&robot.config.urdf);
+                let base = case.base.unwrap_or(&robot.links[0]);
+                let (t, s) = run_trac_ik(python, &urdf, base, case.tip, &mid, &goals)?;
+                Some(figures(&t, s))
+            }
+            None => None,
+        };
+        rows.push(Row {
+            chain: case.name.to_string(),
+            dof: chain.dof(),
+            samples: goals.len(),
+            ratio: trac_ik.as_ref().map(|t| ours.mean_ms / t.mean_ms),
+            ours,
+            mean_iterations: iterations as f64 / goals.len().max(1) as f64,
+            trac_ik,
+            issue_anchor_trac_ik_mean_ms: case.anchor.1,
+        });
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "IK, TRAC-IK protocol: {} random reachable poses per chain, seed at mid-limits, tol {TOLERANCE:e}, {} ms budget",
+        args.samples,
+        BUDGET.as_millis()
+    );
+    for r in &rows {
+        println!(
+            "{}: ours {:.2} % solved, mean {:.3} ms, median {:.3} ms, p95 {:.3} ms, {:.1} iterations",
+            r.chain,
+            r.ours.success_pct,
+            r.ours.mean_ms,
+            r.ours.median_ms,
+            r.ours.p95_ms,
+            r.mean_iterations
+        );
+        match (&r.trac_ik, r.ratio) {
+            (Some(t), Some(ratio)) => println!(
+                "  TRAC-IK (same targets, same run): {:.2} % solved, mean {:.3} ms, median {:.3} ms; ours ÷ TRAC-IK mean time {ratio:.2}",
+                t.success_pct, t.mean_ms, t.median_ms
+            ),
+            _ => println!(
+                "  (TRAC-IK not run here; the issue's anchor on this machine: mean {:.2} ms — pass --vs-trac-ik)",
+                r.issue_anchor_trac_ik_mean_ms
+            ),
+        }
+    }
+    Ok(())
+}
+
+/// Runs TRAC-IK (the `pytracik` package) on the given targets. Prints one JSON object.
+const TRAC_IK_SCRIPT: &str = r#"
+import json, sys, time
+import pytracik
+cfg = json.load(open(sys.argv[1]))
+solver = pytracik.TRAC_IK(cfg["base"], cfg["tip"], open(cfg["urdf"]).read(), cfg["timeout"], cfg["eps"], pytracik.SolveType.Speed)
+seed = cfg["seed"]
+secs, solved = [], 0
+for (x, y, z, qx, qy, qz, qw) in cfg["targets"]:
+    start = time.perf_counter()
+    r = pytracik.ik(solver, seed, x, y, z, qx, qy, qz, qw)
+    secs.append(time.perf_counter() - start)
+    solved += int(r[0] > 0)
+print(json.dumps({"secs": secs, "solved": solved}))
+"#;
+
+fn run_trac_ik(
+    python: &Path,
+    urdf: &Path,
+    base: &str,
+    tip: &str,
+    seed: &[f64],
+    goals: &[Isometry3<f64>],
+) -> anyhow::Result<(Vec<f64>, usize)> {
+    let dir: PathBuf = tempfile_dir()?;
+    let targets: Vec<[f64; 7]> = goals
+        .iter()
+        .map(|g| {
+            let (t, q) = (g.translation.vector, g.rotation);
+            [t.x, t.y, t.z, q.i, q.j, q.k, q.w]
+        })
+        .collect();
+    let cfg = serde_json::json!({
+        "urdf": urdf.display().to_string(),
+        "base": base,
+        "tip": tip,
+        "timeout": BUDGET.as_secs_f64(),
+        "eps": TOLERANCE,
+        "seed": seed,
+        "targets": targets,
+    });
+    let cfg_path = dir.join("ik.json");
+    std::fs::write(&cfg_path, serde_json::to_vec(&cfg)?)?;
+    let out = std::process::Command::new(python)
+        .args(["-c", TRAC_IK_SCRIPT])
+        .arg(&cfg_path)
+        .output()
+        .with_context(|| format!("running {}", python.display()))?;
+    let _ = std::fs::remove_dir_all(&dir);
+    if !out.status.success() {
+        anyhow::bail!(
+            "TRAC-IK run failed (is pytracik installed for {}?): {}",
+            python.display(),
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        );
+    }
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).context("reading TRAC-IK's JSON")?;
+    let secs = v["secs"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default();
+    Ok((secs, v["solved"].as_u64().unwrap_or(0) as usize))
+}
