@@ -49,6 +49,20 @@ pub enum BenchCommand {
     Llm(BenchLlmArgs),
     /// Whole-body IK, TRAC-IK protocol: success rate and time per target on HSR and PR2.
     Ik(BenchIkArgs),
+    /// Collision checks per configuration in the home scene, ours against parry's generic queries.
+    Collision(BenchCollisionArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchCollisionArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Random configurations per robot.
+    #[arg(long, default_value_t = 2000)]
+    pub configurations: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -148,6 +162,18 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        Some(Command::Bench(BenchCommand::Collision(a))) => {
+            if a.configurations == 0 {
+                bail!("--configurations must be at least 1");
+            }
+            crate::bench::motion::collision(&crate::bench::motion::CollisionBenchArgs {
+                root: &data_root(),
+                configurations: a.configurations,
+                seed: a.seed,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Bench(BenchCommand::Ik(a))) => {
             if a.samples == 0 {
                 bail!("--samples must be at least 1");

@@ -47,6 +47,10 @@ pub struct RobotConfig {
     pub camera_model: CameraModel,
     #[serde(default)]
     pub nominal: BTreeMap<String, f64>,
+    /// Link pairs never checked against each other for self-collision (parts that slide on each
+    /// other by design, or that only meet because primitives are coarser than the real links).
+    #[serde(default)]
+    pub allowed_collisions: Vec<[String; 2]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -73,6 +77,23 @@ pub struct Joint {
     pub mimic: Option<(usize, f64, f64)>,
 }
 
+/// A collision primitive of a link, in the link's frame (cylinders and capsules along local z,
+/// `length` between the end caps' centres for capsules, overall for cylinders).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Geometry {
+    Sphere { radius: f64 },
+    Capsule { radius: f64, length: f64 },
+    Cylinder { radius: f64, length: f64 },
+    Box { size: [f64; 3] },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkShape {
+    pub link: usize,
+    pub origin: Isometry3<f64>,
+    pub geometry: Geometry,
+}
+
 /// A loaded robot: its config and its kinematic tree.
 #[derive(Debug, Clone)]
 pub struct Robot {
@@ -84,6 +105,8 @@ pub struct Robot {
     /// Names of the active joints, the order of every configuration vector `q`.
     pub active_names: Vec<String>,
     pub active_limits: Vec<(f64, f64)>,
+    /// Collision primitives of every link.
+    pub shapes: Vec<LinkShape>,
 }
 
 impl Robot {
@@ -252,6 +275,54 @@ impl Robot {
             }
         }
 
+        let mut shapes = Vec::new();
+        for (li, link) in urdf.links.iter().enumerate() {
+            for c in &link.collision {
+                let positive = |v: f64| v.is_finite() && v > 0.0;
+                let geometry = match &c.geometry {
+                    urdf_rs::Geometry::Sphere { radius } => Geometry::Sphere { radius: *radius },
+                    urdf_rs::Geometry::Capsule { radius, length } => Geometry::Capsule {
+                        radius: *radius,
+                        length: *length,
+                    },
+                    urdf_rs::Geometry::Cylinder { radius, length } => Geometry::Cylinder {
+                        radius: *radius,
+                        length: *length,
+                    },
+                    urdf_rs::Geometry::Box { size } => Geometry::Box { size: size.0 },
+                    other => {
+                        return Err(urdf_err(format!(
+                            "link \"{}\": collision geometry {other:?} is not supported; use box, cylinder, sphere or capsule",
+                            link.name
+                        )));
+                    }
+                };
+                let ok = match geometry {
+                    Geometry::Sphere { radius } => positive(radius),
+                    Geometry::Capsule { radius, length }
+                    | Geometry::Cylinder { radius, length } => {
+                        positive(radius) && length.is_finite() && length >= 0.0
+                    }
+                    Geometry::Box { size } => size.iter().all(|&v| positive(v)),
+                };
+                if !ok {
+                    return Err(urdf_err(format!(
+                        "link \"{}\": collision geometry {geometry:?} needs positive sizes",
+                        link.name
+                    )));
+                }
+                let [x, y, z] = c.origin.xyz.0;
+                let [r, p, yw] = c.origin.rpy.0;
+                shapes.push(LinkShape {
+                    link: li,
+                    origin: Isometry3::from_parts(
+                        Translation3::new(x, y, z),
+                        UnitQuaternion::from_euler_angles(r, p, yw),
+                    ),
+                    geometry,
+                });
+            }
+        }
         let robot = Robot {
             config,
             dir: dir.to_path_buf(),
@@ -259,6 +330,7 @@ impl Robot {
             joints,
             active_names,
             active_limits,
+            shapes,
         };
         let cfg_err = |message: String| RobotError::Config {
             message,
@@ -285,7 +357,13 @@ impl Robot {
                 )));
             }
         }
-        for link in [&robot.config.end_effector, &robot.config.camera] {
+        for link in robot
+            .config
+            .allowed_collisions
+            .iter()
+            .flatten()
+            .chain([&robot.config.end_effector, &robot.config.camera])
+        {
             if robot.link_index(link).is_none() {
                 return Err(cfg_err(format!(
                     "link \"{link}\" is not in {}",
@@ -328,6 +406,16 @@ impl Robot {
     /// Poses of every link in the world frame for configuration `q` (active joint order).
     pub fn forward_kinematics(&self, q: &[f64]) -> Vec<Isometry3<f64>> {
         let mut poses = vec![Isometry3::identity(); self.links.len()];
+        self.forward_kinematics_into(q, &mut poses);
+        poses
+    }
+
+    /// `forward_kinematics` into a buffer of one pose per link (no allocation).
+    pub fn forward_kinematics_into(&self, q: &[f64], poses: &mut [Isometry3<f64>]) {
+        if let Some(first) = self.joints.first() {
+            // Joints are in topological order: the first one's parent is the root.
+            poses[first.parent_link] = Isometry3::identity();
+        }
         for j in &self.joints {
             let value = match (j.active, j.mimic) {
                 (Some(i), _) => q.get(i).copied().unwrap_or(0.0),
@@ -347,7 +435,6 @@ impl Robot {
             };
             poses[j.child_link] = poses[j.parent_link] * j.origin * motion;
         }
-        poses
     }
 
     /// The world pose of one link.

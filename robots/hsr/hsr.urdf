@@ -30,8 +30,8 @@
 
   <link name="base_link">
     <collision>
-      <origin xyz="0 0 0.18" rpy="0 0 0"/>
-      <geometry><cylinder radius="0.215" length="0.36"/></geometry>
+      <origin xyz="0 0 0.14" rpy="0 0 0"/>
+      <geometry><cylinder radius="0.215" length="0.28"/></geometry>
     </collision>
   </link>
 

@@ -52,11 +52,11 @@
     <axis xyz="0 0 1"/>
     <limit lower="0.0115" upper="0.305" effort="10000" velocity="0.013"/>
   </joint>
-  <!-- the spine column and shoulder block -->
+  <!-- the spine column behind the shoulders -->
   <link name="torso_lift_link">
     <collision>
-      <origin xyz="-0.05 0 -0.30" rpy="0 0 0"/>
-      <geometry><box size="0.30 0.34 0.80"/></geometry>
+      <origin xyz="-0.14 0 -0.30" rpy="0 0 0"/>
+      <geometry><box size="0.26 0.34 0.80"/></geometry>
     </collision>
   </link>
 
@@ -121,7 +121,7 @@
   <link name="r_upper_arm_link">
     <collision>
       <origin xyz="0.22 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.08" length="0.30"/></geometry>
+      <geometry><capsule radius="0.07" length="0.30"/></geometry>
     </collision>
   </link>
   <joint name="r_elbow_flex_joint" type="revolute">
@@ -142,7 +142,7 @@
   <link name="r_forearm_link">
     <collision>
       <origin xyz="0.17 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.06" length="0.24"/></geometry>
+      <geometry><capsule radius="0.05" length="0.24"/></geometry>
     </collision>
   </link>
   <joint name="r_wrist_flex_joint" type="revolute">
@@ -163,7 +163,7 @@
   <link name="r_wrist_roll_link">
     <collision>
       <origin xyz="0.09 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.045" length="0.10"/></geometry>
+      <geometry><capsule radius="0.04" length="0.10"/></geometry>
     </collision>
   </link>
   <joint name="r_gripper_tool_joint" type="fixed">
@@ -199,7 +199,7 @@
   <link name="l_upper_arm_link">
     <collision>
       <origin xyz="0.22 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.08" length="0.30"/></geometry>
+      <geometry><capsule radius="0.07" length="0.30"/></geometry>
     </collision>
   </link>
   <joint name="l_elbow_flex_joint" type="fixed">
@@ -216,7 +216,7 @@
   <link name="l_forearm_link">
     <collision>
       <origin xyz="0.17 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.06" length="0.24"/></geometry>
+      <geometry><capsule radius="0.05" length="0.24"/></geometry>
     </collision>
   </link>
   <joint name="l_wrist_flex_joint" type="fixed">
@@ -227,7 +227,7 @@
   <link name="l_wrist_flex_link">
     <collision>
       <origin xyz="0.09 0 0" rpy="0 1.5707963268 0"/>
-      <geometry><capsule radius="0.045" length="0.10"/></geometry>
+      <geometry><capsule radius="0.035" length="0.10"/></geometry>
     </collision>
   </link>
 </robot>

@@ -257,3 +257,182 @@ fn run_trac_ik(
         .unwrap_or_default();
     Ok((secs, v["solved"].as_u64().unwrap_or(0) as usize))
 }
+
+pub struct CollisionBenchArgs<'a> {
+    pub root: &'a Path,
+    pub configurations: usize,
+    pub seed: u64,
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct CollisionRow {
+    robot: String,
+    parts: usize,
+    self_pairs: usize,
+    obstacles: usize,
+    configurations: usize,
+    colliding_pct: f64,
+    /// Mean µs per configuration (median over batches): forward kinematics, placing the parts
+    /// and the check, ours.
+    ours_with_fk_us: f64,
+    /// The check alone on placed parts, ours and parry's generic queries (same bounding boxes).
+    ours_check_us: f64,
+    parry_check_us: f64,
+    ratio_to_parry: f64,
+    /// The same on the collision-free configurations only (every pair is looked at).
+    ours_free_us: f64,
+    parry_free_us: f64,
+    disagreements: usize,
+}
+
+/// Collision checks on random configurations in the home scene: the base anywhere in the house,
+/// every other joint uniform within its limits.
+pub fn collision(args: &CollisionBenchArgs<'_>) -> anyhow::Result<()> {
+    use crate::motion::collision::Body;
+    let scene = args.root.join("datasets/scenes/home.toml");
+    let mut rows = Vec::new();
+    for name in ["hsr", "pr2"] {
+        let robot = Robot::load(&args.root.join("robots").join(name))?;
+        let world = crate::world::World::load(&scene, robot.config.base_radius_m)?;
+        let obstacles: Vec<crate::geometry::Aabb> =
+            world.obstacles().into_iter().map(|(_, b)| b).collect();
+        let body = Body::new(&robot);
+        let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
+        let (lo_xy, hi_xy) = world.rooms.iter().fold(
+            ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+            |(lo, hi), r| {
+                (
+                    [lo[0].min(r.min[0]), lo[1].min(r.min[1])],
+                    [hi[0].max(r.max[0]), hi[1].max(r.max[1])],
+                )
+            },
+        );
+        let base = &robot.config.base_joints;
+        let configs: Vec<Vec<f64>> = (0..args.configurations)
+            .map(|_| {
+                let mut q: Vec<f64> = robot
+                    .active_limits
+                    .iter()
+                    .map(|&(lo, hi)| rng.random_range(lo..=hi))
+                    .collect();
+                for (k, range) in [(0, (lo_xy[0], hi_xy[0])), (1, (lo_xy[1], hi_xy[1]))] {
+                    if let Some(i) = robot.joint_index(&base[k]) {
+                        q[i] = rng.random_range(range.0..=range.1);
+                    }
+                }
+                q
+            })
+            .collect();
+        let mut at = body.placement();
+        let placements: Vec<_> = configs
+            .iter()
+            .map(|q| {
+                body.place(&robot, q, &mut at);
+                at.clone()
+            })
+            .collect();
+        let ours: Vec<bool> = placements
+            .iter()
+            .map(|p| body.collides(p, &obstacles, 0.0))
+            .collect();
+        let disagreements = placements
+            .iter()
+            .zip(&ours)
+            .filter(|(p, o)| body.collides_parry(p, &obstacles) != **o)
+            .count();
+        let batches = 7;
+        let per_check_us = |f: &mut dyn FnMut() -> usize| -> f64 {
+            let mut means = Vec::new();
+            for _ in 0..batches {
+                let started = Instant::now();
+                let hits = f();
+                std::hint::black_box(hits);
+                means.push(started.elapsed().as_secs_f64() * 1e6 / args.configurations as f64);
+            }
+            median(&means)
+        };
+        let with_fk = per_check_us(&mut || {
+            configs
+                .iter()
+                .filter(|q| {
+                    body.place(&robot, q, &mut at);
+                    body.collides(&at, &obstacles, 0.0)
+                })
+                .count()
+        });
+        let check = per_check_us(&mut || {
+            placements
+                .iter()
+                .filter(|p| body.collides(p, &obstacles, 0.0))
+                .count()
+        });
+        let parry = per_check_us(&mut || {
+            placements
+                .iter()
+                .filter(|p| body.collides_parry(p, &obstacles))
+                .count()
+        });
+        let free: Vec<_> = placements
+            .iter()
+            .zip(&ours)
+            .filter(|(_, c)| !**c)
+            .map(|(p, _)| p)
+            .collect();
+        let scale = args.configurations as f64 / free.len().max(1) as f64;
+        let ours_free = scale
+            * per_check_us(&mut || {
+                free.iter()
+                    .filter(|p| body.collides(p, &obstacles, 0.0))
+                    .count()
+            });
+        let parry_free = scale
+            * per_check_us(&mut || {
+                free.iter()
+                    .filter(|p| body.collides_parry(p, &obstacles))
+                    .count()
+            });
+        rows.push(CollisionRow {
+            ours_free_us: ours_free,
+            parry_free_us: parry_free,
+            robot: name.to_string(),
+            parts: body.parts(),
+            self_pairs: body.self_pairs.len(),
+            obstacles: obstacles.len(),
+            configurations: args.configurations,
+            colliding_pct: 100.0 * ours.iter().filter(|c| **c).count() as f64
+                / args.configurations as f64,
+            ours_with_fk_us: with_fk,
+            ours_check_us: check,
+            parry_check_us: parry,
+            ratio_to_parry: check / parry,
+            disagreements,
+        });
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "collision, home scene, {} random configurations per robot (mean per check, median of 7 batches)",
+        args.configurations
+    );
+    for r in &rows {
+        println!(
+            "{}: {} parts, {} self pairs vs {} boxes, {:.0} % colliding: ours {:.2} µs (with FK {:.2} µs), parry generic {:.2} µs, ratio {:.2}; collision-free only: ours {:.2} µs, parry {:.2} µs; {} disagreements",
+            r.robot,
+            r.parts,
+            r.self_pairs,
+            r.obstacles,
+            r.colliding_pct,
+            r.ours_check_us,
+            r.ours_with_fk_us,
+            r.parry_check_us,
+            r.ratio_to_parry,
+            r.ours_free_us,
+            r.parry_free_us,
+            r.disagreements
+        );
+    }
+    Ok(())
+}

@@ -4,5 +4,6 @@
 //! Pure and deterministic (every random choice comes from a seed); allocation-free in the inner
 //! loops once their scratch buffers exist. Must not know about skills, prompts or the LLM.
 
+pub mod collision;
 pub mod ik;
 pub mod kin;

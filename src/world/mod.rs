@@ -325,6 +325,8 @@ const HANDOVER_RADIUS_M: f64 = 0.25;
 const HANDOVER_HEIGHT_M: f64 = 0.8;
 /// Distance in front of a place's pose where objects are handed over.
 const HANDOVER_REACH_M: f64 = 0.45;
+/// Thickness of a drawer's floor and walls, as obstacles.
+const DRAWER_WALL_M: f64 = 0.015;
 /// Vertical tolerance for an object to count as standing on a surface.
 const SURFACE_TOL_M: f64 = 0.03;
 
@@ -617,6 +619,72 @@ impl World {
         ))
     }
 
+    /// Everything solid the robot must not touch, as boxes: furniture (solid to the floor), the
+    /// part of each drawer pulled out of its cabinet (a floor and three walls, so the hand can
+    /// reach in from above), and every object not in the hand.
+    pub fn obstacles(&self) -> Vec<(String, Aabb)> {
+        let mut out: Vec<(String, Aabb)> = self
+            .furniture
+            .iter()
+            .map(|f| (f.id.as_str().to_string(), f.aabb()))
+            .collect();
+        for d in self.drawers.iter().filter(|d| d.opening_m > 0.0) {
+            let Some(f) = self.furniture_by_name(d.cabinet.as_str()) else {
+                continue;
+            };
+            let inner = self.drawer_box(d);
+            let cab = f.aabb();
+            // Only what sticks out of the cabinet is new; the rest is inside its box already.
+            let mut outside = inner;
+            let n = f.facing.normal();
+            for (i, &ni) in n.iter().enumerate() {
+                if ni > 0.0 {
+                    outside.min[i] = outside.min[i].max(cab.max[i]);
+                } else if ni < 0.0 {
+                    outside.max[i] = outside.max[i].min(cab.min[i]);
+                }
+            }
+            if (0..2).any(|i| outside.max[i] <= outside.min[i]) {
+                continue;
+            }
+            let w = DRAWER_WALL_M;
+            let [x0, y0, z0] = outside.min;
+            let [x1, y1, z1] = outside.max;
+            let name = d.id.as_str();
+            let slab = |tag: &str, min: [f64; 3], max: [f64; 3]| {
+                (format!("{name} {tag}"), Aabb { min, max })
+            };
+            out.push(slab("floor", [x0, y0, z0 - w], [x1, y1, z0]));
+            // Three walls: the side against the cabinet is the cabinet's own (solid) box.
+            let walls = [
+                ("wall -x", [-1.0, 0.0], [x0 - w, y0, z0], [x0, y1, z1]),
+                ("wall +x", [1.0, 0.0], [x1, y0, z0], [x1 + w, y1, z1]),
+                ("wall -y", [0.0, -1.0], [x0, y0 - w, z0], [x1, y0, z1]),
+                ("wall +y", [0.0, 1.0], [x0, y1, z0], [x1, y1 + w, z1]),
+            ];
+            for (tag, outward, min, max) in walls {
+                if outward[0] * n[0] + outward[1] * n[1] >= -0.5 {
+                    out.push(slab(tag, min, max));
+                }
+            }
+        }
+        for o in &self.objects {
+            if self.robot.holding.as_ref() == Some(&o.id) {
+                continue;
+            }
+            let [x, y, z] = o.position;
+            let [sx, sy, sz] = o.size_m;
+            out.push((
+                o.id.as_str().to_string(),
+                Aabb {
+                    min: [x - sx / 2.0, y - sy / 2.0, z],
+                    max: [x + sx / 2.0, y + sy / 2.0, z + sz],
+                },
+            ));
+        }
+        out
+    }
+
     /// The interior of a drawer at its current opening.
     pub fn drawer_box(&self, d: &Drawer) -> Aabb {
         let Some(f) = self.furniture_by_name(d.cabinet.as_str()) else {
@@ -852,6 +920,32 @@ mod tests {
 
     fn home() -> World {
         World::from_toml(HOME, Path::new("home.toml"), 0.215).unwrap()
+    }
+
+    #[test]
+    fn obstacles_are_furniture_objects_and_open_drawers() {
+        let mut w = home();
+        let closed = w.obstacles();
+        assert_eq!(closed.len(), w.furniture.len() + w.objects.len());
+        // An open drawer adds a floor and three walls outside its cabinet, open at the top.
+        let d = w.drawers[0].clone();
+        w.drawer_mut(&d.id).unwrap().opening_m = d.travel_m;
+        let open = w.obstacles();
+        assert_eq!(open.len(), closed.len() + 4);
+        let cabinet = w.furniture_by_name(d.cabinet.as_str()).unwrap().aabb();
+        let inner = w.drawer_box(w.drawer(&d.id).unwrap());
+        let top = inner.max[2];
+        for (name, b) in &open[closed.len() - w.objects.len()..][..4] {
+            assert!(name.starts_with("drawer "), "{name}");
+            assert!(b.max[2] <= top + 1e-12, "{name}: nothing covers the drawer");
+            assert!(
+                !(0..2).all(|i| b.min[i] >= cabinet.min[i] && b.max[i] <= cabinet.max[i]),
+                "{name} is inside the cabinet"
+            );
+        }
+        // A held object is not an obstacle.
+        w.robot.holding = Some(w.objects[0].id.clone());
+        assert_eq!(w.obstacles().len(), open.len() - 1);
     }
 
     #[test]
