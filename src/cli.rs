@@ -51,6 +51,21 @@ pub enum BenchCommand {
     Ik(BenchIkArgs),
     /// Collision checks per configuration in the home scene, ours against parry's generic queries.
     Collision(BenchCollisionArgs),
+    /// Reachability graph: build, query and solution-library times in the home scene.
+    Graph(BenchGraphArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchGraphArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Robot: a name under robots/.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
+    /// Builds to time.
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -162,6 +177,15 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        Some(Command::Bench(BenchCommand::Graph(a))) => {
+            crate::bench::motion::graph(&crate::bench::motion::GraphBenchArgs {
+                root: &data_root(),
+                robot: &a.robot,
+                reps: a.reps,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Bench(BenchCommand::Collision(a))) => {
             if a.configurations == 0 {
                 bail!("--configurations must be at least 1");

@@ -354,6 +354,18 @@ pub fn grasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
     Some([p[0], p[1], p[2] + (obj.size_m[2] / 2.0).min(0.05)])
 }
 
+/// Height of the pre-grasp point above an object's top: the hand comes here first (any
+/// orientation), then closes in. Feasibility asks the motion planner for this point, so the hand
+/// and wrist clear the surface the object stands on.
+pub const PREGRASP_CLEARANCE_M: f64 = 0.08;
+
+/// Where the gripper must get to for a grasp of `o`: above the middle of its top.
+pub fn pregrasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
+    let obj = world.object(o)?;
+    let p = obj.position;
+    Some([p[0], p[1], p[2] + obj.size_m[2] + PREGRASP_CLEARANCE_M])
+}
+
 /// The horizontal distance the arm must reach to grasp `o` when the base stands at `site`: along
 /// the furniture's facing normal (the base slides sideways along the front to line up), or
 /// straight-line for a place.

@@ -436,3 +436,145 @@ pub fn collision(args: &CollisionBenchArgs<'_>) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+pub struct GraphBenchArgs<'a> {
+    pub root: &'a Path,
+    pub robot: &'a str,
+    pub reps: usize,
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct GraphReport {
+    robot: String,
+    nodes: usize,
+    edges: usize,
+    build_median_s: f64,
+    /// The R-LGP paper's build time for 200 nodes (published, not measured here).
+    paper_build_s: f64,
+    queries: usize,
+    solved: usize,
+    query_median_ms: f64,
+    query_p95_ms: f64,
+    library_hit_median_us: f64,
+}
+
+/// The home scene's workspace for the graph: the rooms, from just above the floor to 1.5 m.
+pub fn home_workspace(world: &crate::world::World) -> crate::geometry::Aabb {
+    let (lo, hi) = world.rooms.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(lo, hi), r| {
+            (
+                [lo[0].min(r.min[0]), lo[1].min(r.min[1])],
+                [hi[0].max(r.max[0]), hi[1].max(r.max[1])],
+            )
+        },
+    );
+    crate::geometry::Aabb {
+        min: [lo[0], lo[1], 0.05],
+        max: [hi[0], hi[1], 1.5],
+    }
+}
+
+/// Reachability graph: build time, first-time query time from every place and furniture stand
+/// pose to every object's pre-grasp point, and the solution library's answer to the same queries.
+pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
+    use crate::motion::graph::{Endpoint, Graph, GraphConfig};
+    let robot = Robot::load(&args.root.join("robots").join(args.robot))?;
+    let world = crate::world::World::load(
+        &args.root.join("datasets/scenes/home.toml"),
+        robot.config.base_radius_m,
+    )?;
+    let statics: Vec<crate::geometry::Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+    let workspace = home_workspace(&world);
+    let mut builds = Vec::new();
+    let mut graph = None;
+    for _ in 0..args.reps.max(1) {
+        let started = Instant::now();
+        let g = Graph::build(&robot, &statics, workspace, GraphConfig::default());
+        builds.push(started.elapsed().as_secs_f64());
+        graph = Some(g);
+    }
+    let mut g = graph.context("no graph built")?;
+    let (nodes, edges) = (g.nodes.len(), g.edge_count());
+    let mut starts = Vec::new();
+    for site in world.sites() {
+        if let Some(p) = world.stand_pose(&site) {
+            let mut x = vec![0.0; g.chain().dof()];
+            g.chain().vars_of(&robot.nominal(), &mut x);
+            x[0] = p.x_m;
+            x[1] = p.y_m;
+            x[2] = p.yaw_rad;
+            starts.push(x);
+        }
+    }
+    let movable: Vec<(String, crate::geometry::Aabb)> = world
+        .obstacles()
+        .into_iter()
+        .filter(|(n, _)| world.furniture_by_name(n).is_none())
+        .collect();
+    let mut first = Vec::new();
+    let mut hits = Vec::new();
+    let mut solved = 0;
+    let mut asked = Vec::new();
+    for start in &starts {
+        for o in &world.objects {
+            let goal = crate::skills::pregrasp_point(&world, &o.id).context("object vanished")?;
+            let extra: Vec<crate::geometry::Aabb> = movable
+                .iter()
+                .filter(|(n, _)| n != o.id.as_str())
+                .map(|(_, b)| *b)
+                .collect();
+            let (s, e) = (Endpoint::Config(start.clone()), Endpoint::Position(goal));
+            let started = Instant::now();
+            let result = g.query(&s, &e, &extra);
+            first.push(started.elapsed().as_secs_f64() * 1e3);
+            if result.is_ok() {
+                solved += 1;
+                asked.push((s, e, extra));
+            }
+        }
+    }
+    for (s, e, extra) in &asked {
+        let started = Instant::now();
+        let r = g.query(s, e, extra);
+        hits.push(started.elapsed().as_secs_f64() * 1e6);
+        std::hint::black_box(r.is_ok());
+    }
+    let report = GraphReport {
+        robot: args.robot.to_string(),
+        nodes,
+        edges,
+        build_median_s: median(&builds),
+        paper_build_s: 14.2,
+        queries: first.len(),
+        solved,
+        query_median_ms: median(&first),
+        query_p95_ms: percentile(&first, 95.0),
+        library_hit_median_us: median(&hits),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!(
+        "reachability graph, {} in the home scene: {} nodes, {} edges",
+        report.robot, report.nodes, report.edges
+    );
+    println!(
+        "build: median {:.3} s over {} builds (R-LGP paper: {:.1} s for 200 nodes; ratio {:.4})",
+        report.build_median_s,
+        builds.len(),
+        report.paper_build_s,
+        report.build_median_s / report.paper_build_s
+    );
+    println!(
+        "query (first time, {} queries from every stand pose to every object, {} solved): median {:.2} ms, p95 {:.2} ms",
+        report.queries, report.solved, report.query_median_ms, report.query_p95_ms
+    );
+    println!(
+        "solution library (the same queries again): median {:.2} µs",
+        report.library_hit_median_us
+    );
+    Ok(())
+}

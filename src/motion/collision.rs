@@ -264,8 +264,8 @@ impl Body {
         };
     }
 
-    /// Whether any part is within `margin` of an obstacle or of another part it is checked
-    /// against.
+    /// Whether any part is within `margin` of an obstacle, or touches another part it is checked
+    /// against (self-collision has no margin: the primitives are fitted to the links already).
     pub fn collides(&self, at: &Placement, obstacles: &[Aabb], margin: f64) -> bool {
         for ob in obstacles {
             if !overlaps(&at.whole, ob, margin) {
@@ -279,8 +279,8 @@ impl Body {
             }
         }
         self.self_pairs.iter().any(|&(i, j)| {
-            overlaps(&at.boxes[i], &at.boxes[j], margin)
-                && pair_within(&at.placed[i], &at.placed[j], margin)
+            overlaps(&at.boxes[i], &at.boxes[j], 0.0)
+                && pair_within(&at.placed[i], &at.placed[j], 0.0)
         })
     }
 

@@ -34,6 +34,8 @@ pub struct IkOptions {
     pub max_tries: usize,
     /// Pull towards this pose (chain variables) with this weight, in the null space of the task.
     pub nominal: Option<(Vec<f64>, f64)>,
+    /// Keep the first this many variables where they start (the base, to solve the arm alone).
+    pub fixed_prefix: usize,
     pub seed: u64,
 }
 
@@ -45,6 +47,7 @@ impl Default for IkOptions {
             iterations_per_try: 60,
             max_tries: 1000,
             nominal: None,
+            fixed_prefix: 0,
             seed: 0,
         }
     }
@@ -113,8 +116,8 @@ impl IkSolver {
         }
     }
 
-    fn random_start(&mut self) {
-        for (i, v) in self.x.iter_mut().enumerate() {
+    fn random_start(&mut self, fixed: usize) {
+        for (i, v) in self.x.iter_mut().enumerate().skip(fixed) {
             let (lo, hi) = self.chain.limits[i];
             *v = self.rng.random_range(lo..=hi);
         }
@@ -226,7 +229,7 @@ impl IkSolver {
                 if started.elapsed() > options.budget {
                     break;
                 }
-                self.random_start();
+                self.random_start(options.fixed_prefix);
             }
             best.tries = attempt + 1;
             let tip = self
@@ -240,7 +243,9 @@ impl IkSolver {
                     break;
                 }
                 iterations += 1;
-                self.free.iter_mut().for_each(|f| *f = true);
+                for (c, f) in self.free.iter_mut().enumerate() {
+                    *f = c >= options.fixed_prefix;
+                }
                 // Up to two passes: joints the step would push past a limit they sit on are
                 // frozen and the step solved again without them.
                 for _ in 0..2 {

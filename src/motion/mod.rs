@@ -5,5 +5,6 @@
 //! loops once their scratch buffers exist. Must not know about skills, prompts or the LLM.
 
 pub mod collision;
+pub mod graph;
 pub mod ik;
 pub mod kin;
