@@ -6,12 +6,12 @@
 //! `Events`; must not print.
 
 use crate::bridge::{Bridge, ExecError, SimBridge};
+use crate::feasibility::MotionPlanner;
 use crate::llm::{Generation, LanguageModel, LlmError};
 use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar};
 use crate::prompt::{HistoryEntry, PromptBook, Turn};
-use crate::reach::ReachEnvelope;
 use crate::robot::Robot;
-use crate::skills::{self, Step};
+use crate::skills::{self, ReachTable, Step};
 use crate::vision::{Detector, SimCamera};
 use crate::world::lexicon::{self, Destination, Mentions};
 use crate::world::{Change, Location, ObjectId, SiteId, World};
@@ -87,7 +87,10 @@ struct Task {
 pub struct Agent<M: LanguageModel> {
     world: World,
     initial_world: World,
-    envelope: ReachEnvelope,
+    /// F: the reachability graph of this robot in this scene.
+    planner: MotionPlanner,
+    /// The planner's answers for the objects at the start of the current turn.
+    reach: ReachTable,
     model: M,
     detector: Box<dyn Detector>,
     bridge: Box<dyn Bridge>,
@@ -115,13 +118,14 @@ impl<M: LanguageModel> Agent<M> {
         prompts: PromptBook,
         config: AgentConfig,
     ) -> Self {
-        let envelope = ReachEnvelope::from_robot(robot);
+        let planner = MotionPlanner::new(robot, &world, crate::feasibility::cache_dir().as_deref());
         Agent {
             initial_world: world.clone(),
             world,
             detector: Box::new(SimCamera::new(robot)),
-            bridge: Box::new(SimBridge::new(envelope.clone())),
-            envelope,
+            bridge: Box::new(SimBridge),
+            planner,
+            reach: ReachTable::default(),
             model,
             prompts,
             config,
@@ -146,6 +150,11 @@ impl<M: LanguageModel> Agent<M> {
 
     pub fn world(&self) -> &World {
         &self.world
+    }
+
+    /// The motion planner behind F.
+    pub fn planner(&self) -> &MotionPlanner {
+        &self.planner
     }
 
     pub fn model(&self) -> &M {
@@ -182,6 +191,7 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Builds the turn's prompt and grammar for `line` (with the pending task, if any).
     fn prepare(&mut self, line: &str, task: &Task) -> Prepared {
+        self.reach = self.planner.table(&self.world);
         let world = &self.world;
         let mut vision = Vec::new();
         let mut feasibility = Vec::new();
@@ -213,7 +223,7 @@ impl<M: LanguageModel> Agent<M> {
                 Some((loc, _)) => format!("{}: seen on {loc}", d.object),
                 None => format!("{}: not seen", d.object),
             });
-            let f = skills::feasibility(world, &self.envelope, &d.object);
+            let f = skills::feasibility(&self.reach, &d.object);
             feasibility.push(match (&f.feasible, &f.reason) {
                 (true, _) => format!("{}: 1", d.object),
                 (false, Some(r)) => format!("{}: 0 ({r})", d.object),
@@ -313,7 +323,7 @@ impl<M: LanguageModel> Agent<M> {
                 closed,
             })
         });
-        let grammar = ReplyGrammar::new(&language, &allowed, world, &self.envelope, &task.origin);
+        let grammar = ReplyGrammar::new(&language, &allowed, world, &self.reach, &task.origin);
         Prepared {
             turn,
             prompt,
@@ -439,7 +449,7 @@ impl<M: LanguageModel> Agent<M> {
         let problem = match reply {
             Reply::Failure { kind, subject } => self.explain_failure(kind, &subject),
             Reply::Plan(plan) => {
-                match plan::validate(plan, &self.world, &self.envelope, &task.origin) {
+                match plan::validate(plan, &self.world, &self.reach, &task.origin) {
                     Err(rejection) => {
                         task.history.push(HistoryEntry::robot(&format!(
                             "(plan rejected: {rejection})"
@@ -451,7 +461,12 @@ impl<M: LanguageModel> Agent<M> {
                         let total = valid.steps().len();
                         let mut failed = None;
                         for (i, step) in valid.steps().iter().enumerate() {
-                            let result = self.bridge.execute(&mut self.world, step, &task.origin);
+                            let result = self.bridge.execute(
+                                &mut self.world,
+                                step,
+                                &task.origin,
+                                &self.reach,
+                            );
                             events.step(i + 1, total, step, &result);
                             if let Err(e) = result {
                                 failed = Some((i + 1, step.clone(), e));
@@ -504,7 +519,7 @@ impl<M: LanguageModel> Agent<M> {
         match kind {
             FailureKind::Vision => format!("I can't find {} here.", with_article(subject)),
             FailureKind::Feasibility if known => {
-                let f = skills::feasibility(&self.world, &self.envelope, &ObjectId::new(subject));
+                let f = skills::feasibility(&self.reach, &ObjectId::new(subject));
                 match f.reason {
                     Some(r) => format!("I can't reach the {subject}: {r}."),
                     None => format!("I think I can't reach the {subject}."),

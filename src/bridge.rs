@@ -6,8 +6,7 @@
 //! positions, drawer openings); the symbolic state is derived from it. Must not print.
 
 use crate::geometry::{Pose2, dist_xy};
-use crate::reach::ReachEnvelope;
-use crate::skills::{self, PlanState, Step, Violation};
+use crate::skills::{self, PlanState, ReachTable, Step, Violation};
 use crate::world::{Location, ObjectId, SiteId, World};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -20,27 +19,25 @@ pub enum ExecError {
 
 /// Something that carries out steps.
 pub trait Bridge {
-    /// Runs one step on `world`. `origin` is the target of `go back`.
-    fn execute(&mut self, world: &mut World, step: &Step, origin: &SiteId)
-    -> Result<(), ExecError>;
+    /// Runs one step on `world`. `origin` is the target of `go back`; `reach` is the motion
+    /// planner's answer for the objects as they were when the plan was made.
+    fn execute(
+        &mut self,
+        world: &mut World,
+        step: &Step,
+        origin: &SiteId,
+        reach: &ReachTable,
+    ) -> Result<(), ExecError>;
 }
 
 /// The simulated robot in the simulated home.
-#[derive(Debug, Clone)]
-pub struct SimBridge {
-    envelope: ReachEnvelope,
-}
+#[derive(Debug, Clone, Default)]
+pub struct SimBridge;
 
 /// Objects standing closer than this (centre to centre) collide.
 const OBJECT_CLEARANCE_M: f64 = 0.1;
 /// How far behind a surface's front edge the robot puts things down.
 const PLACE_DEPTH_M: f64 = 0.15;
-
-impl SimBridge {
-    pub fn new(envelope: ReachEnvelope) -> Self {
-        Self { envelope }
-    }
-}
 
 impl Bridge for SimBridge {
     fn execute(
@@ -48,12 +45,13 @@ impl Bridge for SimBridge {
         world: &mut World,
         step: &Step,
         origin: &SiteId,
+        reach: &ReachTable,
     ) -> Result<(), ExecError> {
         let state = PlanState {
             symbolic: world.symbolic(),
             origin: origin.clone(),
         };
-        skills::check(step, &state, world, &self.envelope)?;
+        skills::check(step, &state, world, reach)?;
         match step {
             Step::GoTo(site) => drive(world, site),
             Step::GoBack => drive(world, origin),
@@ -219,14 +217,14 @@ mod tests {
     use crate::world::DrawerId;
 
     fn setup() -> (World, SimBridge) {
-        let (world, envelope) = crate::testing::home();
-        (world, SimBridge::new(envelope))
+        (crate::testing::home().0, SimBridge)
     }
 
     fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {
         let origin = world.robot.at.clone();
+        let reach = crate::testing::home().1;
         for s in steps {
-            bridge.execute(world, s, &origin)?;
+            bridge.execute(world, s, &origin, &reach)?;
         }
         Ok(())
     }

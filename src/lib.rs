@@ -2,12 +2,13 @@
 //!
 //! Layers, top to bottom (a module imports only its own layer or lower ones; see ARCHITECTURE.md):
 //! front ends (`cli`, `repl`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
-//! domain (`skills`, `plan`, `prompt`, `world`) → motion (`robot`, `motion`, `reach`) → `geometry`.
+//! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`.
 
 pub mod agent;
 pub mod bench;
 pub mod bridge;
 pub mod cli;
+pub mod feasibility;
 pub mod geometry;
 pub mod llm;
 pub mod motion;
@@ -39,19 +40,21 @@ pub fn init_logging() {
 pub(crate) mod testing {
     use std::path::Path;
 
-    use crate::reach::ReachEnvelope;
+    use crate::feasibility::MotionPlanner;
     use crate::robot::Robot;
+    use crate::skills::ReachTable;
     use crate::world::World;
 
     pub fn hsr() -> Robot {
         Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/hsr")).unwrap()
     }
 
-    /// The home scene as loaded for the HSR, and the HSR's reach envelope.
-    pub fn home() -> (World, ReachEnvelope) {
+    /// The home scene as loaded for the HSR, and the motion planner's reach table for it.
+    pub fn home() -> (World, ReachTable) {
         let robot = hsr();
         let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/home.toml");
         let world = World::load(&scene, robot.config.base_radius_m).unwrap();
-        (world, ReachEnvelope::from_robot(&robot))
+        let table = MotionPlanner::new(&robot, &world, None).table(&world);
+        (world, table)
     }
 }

@@ -9,8 +9,7 @@ use std::collections::HashMap;
 use std::fmt;
 use std::sync::Arc;
 
-use crate::reach::ReachEnvelope;
-use crate::skills::{self, PlanState, Step, Violation};
+use crate::skills::{self, PlanState, ReachTable, Step, Violation};
 use crate::world::{Location, ObjectId, SiteId, World};
 
 /// Most steps one plan may have.
@@ -279,7 +278,7 @@ const MAX_GRAPH_NODES: usize = 20_000;
 #[derive(Debug)]
 struct Shared {
     world: World,
-    envelope: ReachEnvelope,
+    reach: ReachTable,
     steps: Vec<Step>,
     texts: Vec<String>,
     require_pick: bool,
@@ -331,7 +330,7 @@ impl Shared {
                     &self.steps[i as usize],
                     &key.state,
                     &self.world,
-                    &self.envelope,
+                    &self.reach,
                 )
                 .is_ok()
             })
@@ -480,7 +479,7 @@ impl ReplyGrammar {
         language: &Language,
         allowed: &Allowed,
         world: &World,
-        envelope: &ReachEnvelope,
+        reach: &ReachTable,
         origin: &SiteId,
     ) -> Self {
         let mut steps: Vec<Step> = language.steps.values().cloned().collect();
@@ -501,7 +500,7 @@ impl ReplyGrammar {
         .collect();
         let mut shared = Shared {
             world: world.clone(),
-            envelope: envelope.clone(),
+            reach: reach.clone(),
             steps,
             texts,
             require_pick: allowed.require_pick,
@@ -762,7 +761,7 @@ pub struct Rejection {
 pub fn validate(
     plan: Plan,
     world: &World,
-    envelope: &ReachEnvelope,
+    reach: &ReachTable,
     origin: &SiteId,
 ) -> Result<ValidatedPlan, Box<Rejection>> {
     let mut state = PlanState {
@@ -770,7 +769,7 @@ pub fn validate(
         origin: origin.clone(),
     };
     for (i, step) in plan.steps.iter().enumerate() {
-        skills::check(step, &state, world, envelope).map_err(|violation| {
+        skills::check(step, &state, world, reach).map_err(|violation| {
             Box::new(Rejection {
                 index: i + 1,
                 step: step.clone(),
@@ -787,7 +786,7 @@ mod tests {
     use super::*;
     use crate::world::ObjectId;
 
-    fn setup() -> (World, ReachEnvelope) {
+    fn setup() -> (World, ReachTable) {
         crate::testing::home()
     }
 
@@ -829,7 +828,7 @@ mod tests {
         check("  ", "error: the answer is empty");
     }
 
-    fn grammar(world: &World, env: &ReachEnvelope, subjects: &[&str]) -> (Language, ReplyGrammar) {
+    fn grammar(world: &World, env: &ReachTable, subjects: &[&str]) -> (Language, ReplyGrammar) {
         let lang = Language::new(world);
         let subjects: Vec<String> = subjects.iter().map(|s| s.to_string()).collect();
         let allowed = Allowed {
@@ -867,7 +866,7 @@ mod tests {
                 " go to {site}, {opening}pick {o}, go back, place {o}.",
                 o = o.id
             );
-            let reachable = skills::feasibility(&world, &env, &o.id).feasible;
+            let reachable = skills::feasibility(&env, &o.id).feasible;
             assert_eq!(g.accepts(&text), reachable, "{text}");
         }
         for site in world.sites().into_iter().filter(|s| s != &world.robot.at) {

@@ -4,10 +4,10 @@
 //! One source for the plan language (every step text comes from `Step`'s `Display`), the grammar
 //! the LLM is held to, and the validator. Must not print, move the robot or talk to the LLM.
 
+use std::collections::BTreeMap;
 use std::fmt;
 
-use crate::geometry::dist_xy;
-use crate::reach::{ReachEnvelope, ReachLimit};
+use crate::reach::ReachLimit;
 use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
 
 /// One skill of the registry, as the user and the LLM see it.
@@ -176,6 +176,9 @@ pub enum Violation {
     NoSurface { object: ObjectId, at: SiteId },
     #[error("I cannot reach the {object}: {limit}")]
     OutOfReach { object: ObjectId, limit: ReachLimit },
+    /// The motion planner's answer when it is not a plain reach limit.
+    #[error("I cannot reach the {object}: {why}")]
+    Unreachable { object: ObjectId, why: String },
     #[error("the {0} is not in this scene")]
     Unknown(String),
     #[error("the {0} is on the floor and I only pick from furniture")]
@@ -198,7 +201,7 @@ pub fn check(
     step: &Step,
     state: &PlanState,
     world: &World,
-    envelope: &ReachEnvelope,
+    reach: &ReachTable,
 ) -> Result<(), Violation> {
     let s = &state.symbolic;
     let at = &s.robot_at;
@@ -248,7 +251,7 @@ pub fn check(
             // world has them (not moved earlier in the plan) can be checked before moving.
             let live = world.object(o).map(|obj| world.location_of(obj));
             if live.as_ref() == Some(loc) {
-                reach(world, envelope, o).map(|_| ())
+                reach.get(o).map(|_| ())
             } else {
                 Ok(())
             }
@@ -347,17 +350,10 @@ fn at_drawer(world: &World, d: &DrawerId, at: &SiteId) -> Result<(), Violation> 
     Ok(())
 }
 
-/// Grasp height of an object: its middle, at most 5 cm above its bottom (tall things are held low).
-pub fn grasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
-    let obj = world.object(o)?;
-    let p = obj.position;
-    Some([p[0], p[1], p[2] + (obj.size_m[2] / 2.0).min(0.05)])
-}
-
 /// Height of the pre-grasp point above an object's top: the hand comes here first (any
 /// orientation), then closes in. Feasibility asks the motion planner for this point, so the hand
 /// and wrist clear the surface the object stands on.
-pub const PREGRASP_CLEARANCE_M: f64 = 0.08;
+pub const PREGRASP_CLEARANCE_M: f64 = 0.12;
 
 /// Where the gripper must get to for a grasp of `o`: above the middle of its top.
 pub fn pregrasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
@@ -366,100 +362,56 @@ pub fn pregrasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
     Some([p[0], p[1], p[2] + obj.size_m[2] + PREGRASP_CLEARANCE_M])
 }
 
-/// The horizontal distance the arm must reach to grasp `o` when the base stands at `site`: along
-/// the furniture's facing normal (the base slides sideways along the front to line up), or
-/// straight-line for a place.
-pub fn reach_distance(world: &World, o: &ObjectId, site: &SiteId) -> Option<f64> {
-    let g = grasp_point(world, o)?;
-    let stand = world.stand_pose(site)?;
-    if let Some(f) = world.furniture_by_name(site.as_str()) {
-        let n = f.facing.normal();
-        Some(((stand.x_m - g[0]) * n[0] + (stand.y_m - g[1]) * n[1]).abs())
-    } else {
-        Some(dist_xy(stand.xy(), [g[0], g[1]]))
+/// The motion planner's answers for the objects of one world state: for each object, the cost of
+/// the whole-body path to its pre-grasp point, or why there is none. F is read from it, and so is
+/// the reach precondition of `pick`; a value, so the reply grammar can carry it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReachTable {
+    pub entries: BTreeMap<ObjectId, Result<f64, Violation>>,
+}
+
+impl ReachTable {
+    pub fn get(&self, o: &ObjectId) -> Result<f64, Violation> {
+        self.entries
+            .get(o)
+            .cloned()
+            .unwrap_or_else(|| Err(Violation::Unknown(o.to_string())))
     }
 }
 
-/// Reach check for grasping `o` from `site`; Ok(slack) or the limit that fails.
-pub fn reach_from(
-    world: &World,
-    envelope: &ReachEnvelope,
-    o: &ObjectId,
-    site: &SiteId,
-) -> Result<f64, Violation> {
-    let g = grasp_point(world, o).ok_or_else(|| Violation::Unknown(o.to_string()))?;
-    let d = reach_distance(world, o, site).ok_or_else(|| Violation::Unknown(site.to_string()))?;
-    envelope
-        .check(g[2], d)
-        .map_err(|limit| Violation::OutOfReach {
-            object: o.clone(),
-            limit,
-        })
-}
-
 /// The feasibility signal F for one object: can the robot get to a configuration that grasps it
-/// from where it can stand? (The reachability graph of issue 4 answers the same question.)
+/// from where it stands?
 #[derive(Debug, Clone, PartialEq)]
 pub struct Feasibility {
     pub object: ObjectId,
     pub feasible: bool,
-    /// Spare reach in metres when feasible.
-    pub slack_m: f64,
+    /// Cost of the path (the graph's edge costs) when feasible.
+    pub cost: f64,
     pub reason: Option<String>,
 }
 
-/// F for an object: reachable from the site where it is (its furniture, its drawer's cabinet once
-/// open, the place it was handed over at), or in the hand already.
-pub fn feasibility(world: &World, envelope: &ReachEnvelope, o: &ObjectId) -> Feasibility {
-    match reach(world, envelope, o) {
-        Ok(slack_m) => Feasibility {
+/// F for an object, read from the turn's reach table.
+pub fn feasibility(reach: &ReachTable, o: &ObjectId) -> Feasibility {
+    match reach.get(o) {
+        Ok(cost) => Feasibility {
             object: o.clone(),
             feasible: true,
-            slack_m,
+            cost,
             reason: None,
         },
         Err(v) => Feasibility {
             object: o.clone(),
             feasible: false,
-            slack_m: 0.0,
+            cost: 0.0,
             reason: Some(reason_of(&v)),
         },
-    }
-}
-
-/// Spare reach for grasping `o` from the site where it is; objects in a drawer are judged with
-/// the drawer pulled out (the robot opens it first).
-fn reach(world: &World, envelope: &ReachEnvelope, o: &ObjectId) -> Result<f64, Violation> {
-    let obj = world
-        .object(o)
-        .ok_or_else(|| Violation::Unknown(o.to_string()))?;
-    match world.location_of(obj) {
-        Location::Held => Ok(f64::INFINITY),
-        Location::On(site) | Location::At(site) => reach_from(world, envelope, o, &site),
-        Location::In(d) => {
-            let drawer = world
-                .drawer(&d)
-                .ok_or_else(|| Violation::Unknown(d.to_string()))?;
-            let travel = drawer.travel_m - drawer.opening_m;
-            let cabinet = drawer.cabinet.clone();
-            let n = world
-                .furniture_by_name(cabinet.as_str())
-                .map(|f| f.facing.normal())
-                .unwrap_or([0.0; 2]);
-            let mut opened = world.clone();
-            if let Some(obj) = opened.object_mut(o) {
-                obj.position[0] += n[0] * travel;
-                obj.position[1] += n[1] * travel;
-            }
-            reach_from(&opened, envelope, o, &cabinet)
-        }
-        Location::Floor => Err(Violation::OnFloor(o.clone())),
     }
 }
 
 fn reason_of(v: &Violation) -> String {
     match v {
         Violation::OutOfReach { limit, .. } => limit.to_string(),
+        Violation::Unreachable { why, .. } => why.clone(),
         other => other.to_string(),
     }
 }
@@ -468,7 +420,7 @@ fn reason_of(v: &Violation) -> String {
 mod tests {
     use super::*;
 
-    fn setup() -> (World, ReachEnvelope) {
+    fn setup() -> (World, ReachTable) {
         crate::testing::home()
     }
 
@@ -599,12 +551,12 @@ mod tests {
         // Everything in the home can be grasped from where it stands except the cereal on top of
         // the tall shelf, which is there to be out of reach.
         for o in world.objects.iter().filter(|o| o.id.as_str() != "cereal") {
-            let f = feasibility(&world, &env, &o.id);
+            let f = feasibility(&env, &o.id);
             assert!(f.feasible, "{}: {:?}", o.id, f.reason);
         }
-        let cereal = feasibility(&world, &env, &id("cereal"));
+        let cereal = feasibility(&env, &id("cereal"));
         assert!(!cereal.feasible && cereal.reason.unwrap().contains("highest grasp"));
-        assert!(!feasibility(&world, &env, &id("pineapple")).feasible);
+        assert!(!feasibility(&env, &id("pineapple")).feasible);
     }
 
     #[test]

@@ -5,10 +5,10 @@
 
 use std::path::Path;
 
+use inteliplan::feasibility::MotionPlanner;
 use inteliplan::plan::{self, Allowed, Language, MAX_STEPS, Reply, ReplyGrammar};
-use inteliplan::reach::ReachEnvelope;
 use inteliplan::robot::Robot;
-use inteliplan::skills::{self, PlanState, Step};
+use inteliplan::skills::{self, PlanState, ReachTable, Step};
 use inteliplan::world::{Location, World};
 
 /// xorshift64*: a tiny deterministic generator, enough for picking cases.
@@ -31,7 +31,7 @@ fn is_move(s: &Step) -> bool {
 }
 
 /// The oracle: executable step by step from the world's state, and free of no-ops.
-fn executable(steps: &[Step], world: &World, env: &ReachEnvelope) -> bool {
+fn executable(steps: &[Step], world: &World, env: &ReachTable) -> bool {
     if steps.is_empty() || steps.len() > MAX_STEPS {
         return false;
     }
@@ -100,16 +100,17 @@ fn random_world(base: &World, rng: &mut Rng) -> World {
 fn grammar_accepts_exactly_the_executable_plans() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let robot = Robot::load(&root.join("robots/hsr")).unwrap();
-    let env = ReachEnvelope::from_robot(&robot);
     let base = World::load(
         &root.join("datasets/scenes/home.toml"),
         robot.config.base_radius_m,
     )
     .unwrap();
+    let mut planner = MotionPlanner::new(&robot, &base, None);
     let mut rng = Rng(0x1e1_1b1a);
     let (mut accepted, mut refused) = (0, 0);
     for _ in 0..40 {
         let world = random_world(&base, &mut rng);
+        let env = planner.table(&world);
         let language = Language::new(&world);
         let grammar = ReplyGrammar::new(
             &language,

@@ -7,7 +7,7 @@ fn layer(module: &str) -> Option<usize> {
         "cli" | "repl" | "bench" => 5,
         "agent" => 4,
         "llm" | "vision" | "bridge" => 3,
-        "skills" | "plan" | "prompt" | "world" => 2,
+        "skills" | "plan" | "prompt" | "world" | "feasibility" => 2,
         "robot" | "motion" | "reach" => 1,
         "geometry" => 0,
         _ => return None,

@@ -459,23 +459,6 @@ struct GraphReport {
     library_hit_median_us: f64,
 }
 
-/// The home scene's workspace for the graph: the rooms, from just above the floor to 1.5 m.
-pub fn home_workspace(world: &crate::world::World) -> crate::geometry::Aabb {
-    let (lo, hi) = world.rooms.iter().fold(
-        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
-        |(lo, hi), r| {
-            (
-                [lo[0].min(r.min[0]), lo[1].min(r.min[1])],
-                [hi[0].max(r.max[0]), hi[1].max(r.max[1])],
-            )
-        },
-    );
-    crate::geometry::Aabb {
-        min: [lo[0], lo[1], 0.05],
-        max: [hi[0], hi[1], 1.5],
-    }
-}
-
 /// Reachability graph: build time, first-time query time from every place and furniture stand
 /// pose to every object's pre-grasp point, and the solution library's answer to the same queries.
 pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
@@ -486,7 +469,7 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
         robot.config.base_radius_m,
     )?;
     let statics: Vec<crate::geometry::Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
-    let workspace = home_workspace(&world);
+    let workspace = crate::feasibility::workspace(&world);
     let mut builds = Vec::new();
     let mut graph = None;
     for _ in 0..args.reps.max(1) {

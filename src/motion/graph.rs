@@ -349,6 +349,14 @@ impl Graph {
                 start[2] = yaw;
                 let mut parked = self.nominal.clone();
                 parked[..3].copy_from_slice(&start[..3]);
+                // The base stands inside the workspace (the rooms): there are no walls to stop
+                // it from planning behind a counter otherwise.
+                let inside = (0..2).all(|d| {
+                    start[d] >= self.workspace.min[d] && start[d] <= self.workspace.max[d]
+                });
+                if !inside {
+                    continue;
+                }
                 parked_in_collision = self.in_collision(&parked, extra);
                 if parked_in_collision && converged_any {
                     continue;
@@ -419,11 +427,15 @@ impl Graph {
 
     /// Joins node `i` to its k nearest nodes (by end-effector position).
     fn connect_nearest(&mut self, i: usize) {
+        self.connect_k(i, self.config.k);
+    }
+
+    fn connect_k(&mut self, i: usize, k: usize) {
         let mut near: Vec<(f64, usize)> = (0..self.nodes.len())
             .filter(|&j| j != i)
             .map(|j| (dist3(&self.nodes[i].x, &self.nodes[j].x), j))
             .collect();
-        let k = self.config.k.min(near.len());
+        let k = k.min(near.len());
         if k == 0 {
             return;
         }
@@ -604,7 +616,8 @@ impl Graph {
                 }
             }
             Endpoint::Position(p) => {
-                // Seeds: the nearest nodes' configurations, then a fresh one facing the target.
+                // Seeds: the nearest nodes' configurations, then the nominal pose (with base
+                // placements all round the target).
                 let mut near: Vec<(f64, usize)> = self
                     .nodes
                     .iter()
@@ -633,12 +646,31 @@ impl Graph {
                 found.ok_or(worst)?
             }
         };
-        Ok(self.push_node(node))
+        // Query endpoints join three times as many neighbours as built nodes do: they are where
+        // the free space is tightest (next to furniture).
+        let i = self.push_node(node);
+        self.connect_k(i, 3 * self.config.k);
+        Ok(i)
     }
 
     /// Gaussian enhancement around node `i`: new nodes near its end-effector position, each
     /// kept if it joins `i` by a free edge; covariance shrinks every round.
     fn enhance(&mut self, i: usize, extra: &[Aabb]) -> bool {
+        // First straight up: the way out of a drawer or from over a table is usually above.
+        for dz in [0.12, 0.25, 0.4] {
+            let c = self.nodes[i].x;
+            let p = [c[0], c[1], (c[2] + dz).min(self.workspace.max[2])];
+            let seed = self.nodes[i].q.clone();
+            let Ok(node) = self.validate(&p, &seed, extra, 6_000_000 + (dz * 100.0) as u64) else {
+                continue;
+            };
+            let j = self.push_node(node);
+            self.connect_k(j, 3 * self.config.k);
+            self.add_edge(i, j);
+            if self.edge_free(i, j, extra) {
+                return true;
+            }
+        }
         let mut sigma = self.config.enhance_sigma_m;
         for round in 0..self.config.enhance_rounds {
             let normal = Normal::new(0.0, sigma).unwrap_or_else(|_| Normal::new(0.0, 0.1).unwrap());
@@ -721,6 +753,19 @@ impl Graph {
         self.library.insert((b, a), (dyn_key, Arc::new(backward)));
     }
 
+    /// Forgets every node added after the build (by queries and enhancement), and the library.
+    pub fn reset_to_built(&mut self) {
+        let n = self.built_nodes;
+        self.nodes.truncate(n);
+        self.edges.truncate(n);
+        for e in &mut self.edges {
+            e.retain(|(m, _)| *m < n);
+        }
+        self.static_state.retain(|(a, b), _| *a < n && *b < n);
+        self.dynamic_state.clear();
+        self.library.clear();
+    }
+
     fn drop_last_nodes(&mut self, count: usize) {
         for _ in 0..count {
             let Some(i) = self.nodes.len().checked_sub(1) else {
@@ -751,8 +796,21 @@ impl Graph {
                 return None;
             }
         }
+        let mut second_chance = true;
         for _ in 0..10_000 {
-            let (path, cost) = self.dijkstra(s, g, !extra.is_empty())?;
+            let Some((path, cost)) = self.dijkstra(s, g, !extra.is_empty()) else {
+                // Cut off: grow the graph around both ends once more before giving up.
+                if !second_chance {
+                    return None;
+                }
+                second_chance = false;
+                let grew_g = self.enhance(g, extra);
+                let grew_s = self.enhance(s, extra);
+                if !grew_g && !grew_s {
+                    return None;
+                }
+                continue;
+            };
             let mut blocked = None;
             for w in path.windows(2) {
                 if !self.edge_free(w[0], w[1], extra) {

@@ -1,0 +1,222 @@
+//! Feasibility F from the motion planner: for every object of a world state, whether a
+//! collision-free whole-body path leads from the robot's current configuration to the object's
+//! pre-grasp point (the reachability graph, `motion::graph`), its cost and waypoints — or why not.
+//!
+//! Owns the graph of one (robot, scene): built from the furniture once (cached on disk by content),
+//! queried with the movable obstacles of the moment (objects, open drawers). Objects in a drawer
+//! are judged with the drawer pulled out, as the robot opens it first. The reach envelope only
+//! words the answer when a target is simply too high or too low.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::geometry::Aabb;
+use crate::motion::graph::{Endpoint, Graph, GraphConfig, Infeasible, PathPlan};
+use crate::reach::{ReachEnvelope, ReachLimit};
+use crate::robot::Robot;
+use crate::skills::{self, ReachTable, Violation};
+use crate::world::{Location, ObjectId, World};
+
+/// The graph's workspace for a scene: its rooms, from just above the floor to 1.5 m.
+pub fn workspace(world: &World) -> Aabb {
+    let (lo, hi) = world.rooms.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(lo, hi), r| {
+            (
+                [lo[0].min(r.min[0]), lo[1].min(r.min[1])],
+                [hi[0].max(r.max[0]), hi[1].max(r.max[1])],
+            )
+        },
+    );
+    Aabb {
+        min: [lo[0], lo[1], 0.05],
+        max: [hi[0], hi[1], 1.5],
+    }
+}
+
+/// Where graphs are cached: `$INTELIPLAN_CACHE`, else `$XDG_CACHE_HOME/inteliplan`, else
+/// `~/.cache/inteliplan`.
+pub fn cache_dir() -> Option<PathBuf> {
+    if let Some(d) = std::env::var_os("INTELIPLAN_CACHE") {
+        return Some(PathBuf::from(d));
+    }
+    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
+        return Some(PathBuf::from(d).join("inteliplan"));
+    }
+    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/inteliplan"))
+}
+
+/// A reached object: the path's cost and its whole-body waypoints.
+#[derive(Debug, Clone)]
+pub struct Reached {
+    pub cost: f64,
+    pub path: Arc<PathPlan>,
+}
+
+pub struct MotionPlanner {
+    envelope: ReachEnvelope,
+    graph: Graph,
+    nominal: Vec<f64>,
+    /// Whether the graph came from the disk cache.
+    pub from_cache: bool,
+}
+
+/// After this many nodes added by queries, the graph goes back to what was built (long sessions
+/// must not grow it without bound).
+const MAX_QUERY_NODES: usize = 600;
+
+impl MotionPlanner {
+    /// The planner for `robot` among `world`'s furniture; `cache` holds built graphs.
+    pub fn new(robot: &Robot, world: &World, cache: Option<&Path>) -> MotionPlanner {
+        let statics: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        let (graph, from_cache) = Graph::load_or_build(
+            robot,
+            &statics,
+            workspace(world),
+            GraphConfig::default(),
+            cache,
+        );
+        let mut nominal = vec![0.0; graph.chain().dof()];
+        graph.chain().vars_of(&robot.nominal(), &mut nominal);
+        MotionPlanner {
+            envelope: ReachEnvelope::from_robot(robot),
+            graph,
+            nominal,
+            from_cache,
+        }
+    }
+
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    pub fn graph_mut(&mut self) -> &mut Graph {
+        &mut self.graph
+    }
+
+    /// The robot's configuration now: its base pose, the arm in the nominal pose.
+    pub fn current(&self, world: &World) -> Vec<f64> {
+        let mut x = self.nominal.clone();
+        let b = world.robot.base;
+        x[0] = b.x_m;
+        x[1] = b.y_m;
+        x[2] = b.yaw_rad;
+        x
+    }
+
+    /// The movable obstacles of `world` (not furniture), without `except`.
+    fn movable(world: &World, except: &ObjectId) -> Vec<Aabb> {
+        world
+            .obstacles()
+            .into_iter()
+            .filter(|(n, _)| world.furniture_by_name(n).is_none() && n != except.as_str())
+            .map(|(_, b)| b)
+            .collect()
+    }
+
+    /// F for one object.
+    pub fn reach(&mut self, world: &World, o: &ObjectId) -> Result<Reached, Violation> {
+        let obj = world
+            .object(o)
+            .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+        let judged: std::borrow::Cow<'_, World> = match world.location_of(obj) {
+            Location::Held => {
+                return Ok(Reached {
+                    cost: 0.0,
+                    path: Arc::new(PathPlan {
+                        nodes: Vec::new(),
+                        waypoints: vec![self.current(world)],
+                        cost: 0.0,
+                        from_library: false,
+                    }),
+                });
+            }
+            Location::On(_) | Location::At(_) => std::borrow::Cow::Borrowed(world),
+            Location::In(d) => {
+                let drawer = world
+                    .drawer(&d)
+                    .ok_or_else(|| Violation::Unknown(d.to_string()))?;
+                let travel = drawer.travel_m - drawer.opening_m;
+                let n = world
+                    .furniture_by_name(drawer.cabinet.as_str())
+                    .map(|f| f.facing.normal())
+                    .unwrap_or([0.0; 2]);
+                let inside: Vec<ObjectId> = world
+                    .objects
+                    .iter()
+                    .filter(|x| world.location_of(x) == Location::In(d.clone()))
+                    .map(|x| x.id.clone())
+                    .collect();
+                let mut opened = world.clone();
+                if let Some(dm) = opened.drawer_mut(&d) {
+                    dm.opening_m = dm.travel_m;
+                }
+                for id in &inside {
+                    if let Some(x) = opened.object_mut(id) {
+                        x.position[0] += n[0] * travel;
+                        x.position[1] += n[1] * travel;
+                    }
+                }
+                std::borrow::Cow::Owned(opened)
+            }
+            Location::Floor => return Err(Violation::OnFloor(o.clone())),
+        };
+        let goal =
+            skills::pregrasp_point(&judged, o).ok_or_else(|| Violation::Unknown(o.to_string()))?;
+        if self.graph.nodes.len() > self.graph.built_nodes + MAX_QUERY_NODES {
+            self.graph.reset_to_built();
+        }
+        let extra = Self::movable(&judged, o);
+        let start = Endpoint::Config(self.current(world));
+        match self.graph.query(&start, &Endpoint::Position(goal), &extra) {
+            Ok(path) => Ok(Reached {
+                cost: path.cost,
+                path,
+            }),
+            Err(why) => Err(self.explain(&judged, o, why)),
+        }
+    }
+
+    fn explain(&self, world: &World, o: &ObjectId, why: Infeasible) -> Violation {
+        let height = world
+            .object(o)
+            .map(|obj| obj.position[2] + (obj.size_m[2] / 2.0).min(0.05))
+            .unwrap_or(0.0);
+        if why == Infeasible::OutOfWorkspace
+            && let Err(limit @ (ReachLimit::TooHigh { .. } | ReachLimit::TooLow { .. })) =
+                self.envelope.check(height, 0.0)
+        {
+            return Violation::OutOfReach {
+                object: o.clone(),
+                limit,
+            };
+        }
+        let why = match why {
+            Infeasible::OutOfWorkspace => "it is out of my arm's workspace".to_string(),
+            Infeasible::InCollision => {
+                "every way my arm could reach it collides with something".to_string()
+            }
+            Infeasible::NoPath => "I found no collision-free way to get my hand there".to_string(),
+        };
+        Violation::Unreachable {
+            object: o.clone(),
+            why,
+        }
+    }
+
+    /// F for every object of `world`.
+    pub fn table(&mut self, world: &World) -> ReachTable {
+        let mut entries = BTreeMap::new();
+        for o in world
+            .objects
+            .iter()
+            .map(|o| o.id.clone())
+            .collect::<Vec<_>>()
+        {
+            let r = self.reach(world, &o).map(|r| r.cost);
+            entries.insert(o, r);
+        }
+        ReachTable { entries }
+    }
+}
