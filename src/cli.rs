@@ -40,6 +40,44 @@ pub enum Command {
     /// Benchmarks: medians, and ratios to anchors measured in the same run.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// The reachability graph of a robot in a scene: build it, query it, draw it (SVG).
+    #[command(subcommand)]
+    Graph(GraphCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum GraphCommand {
+    /// Build the graph (ignoring the cache, then writing it) and draw it.
+    Build(GraphArgs),
+    /// Plan a path to an object's pre-grasp point and draw it with the graph.
+    Query(GraphQueryArgs),
+    /// Describe the graph (from the cache when there) and draw it.
+    Show(GraphArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct GraphArgs {
+    /// Robot: a name under robots/ or a folder holding robot.toml.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
+    /// Scene file (default: datasets/scenes/home.toml).
+    #[arg(long, value_name = "PATH")]
+    pub scene: Option<PathBuf>,
+    /// Where to write the picture.
+    #[arg(long, value_name = "FILE.svg", default_value = "graph.svg")]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct GraphQueryArgs {
+    #[command(flatten)]
+    pub graph: GraphArgs,
+    /// The object to reach.
+    #[arg(long)]
+    pub to: String,
+    /// Start from this site's stand pose (default: where the scene puts the robot).
+    #[arg(long)]
+    pub from: Option<String>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -177,6 +215,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Bench(BenchCommand::Graph(a))) => {
             crate::bench::motion::graph(&crate::bench::motion::GraphBenchArgs {
                 root: &data_root(),
@@ -267,6 +306,111 @@ fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
+    use crate::feasibility::MotionPlanner;
+    let args = match command {
+        GraphCommand::Build(a) | GraphCommand::Show(a) => a,
+        GraphCommand::Query(q) => &q.graph,
+    };
+    let root = data_root();
+    let robot = load_robot(&root, &args.robot)?;
+    let scene = args
+        .scene
+        .clone()
+        .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
+    let mut world = World::load(&scene, robot.config.base_radius_m)?;
+    let cache = crate::feasibility::cache_dir();
+    if matches!(command, GraphCommand::Build(_))
+        && let Some(dir) = &cache
+    {
+        // Build means build: drop this graph's cache entry first.
+        let statics: Vec<crate::geometry::Aabb> =
+            world.furniture.iter().map(|f| f.aabb()).collect();
+        let key = crate::motion::graph::Graph::content_key(
+            &robot,
+            &statics,
+            &crate::feasibility::workspace(&world),
+            &crate::motion::graph::GraphConfig::default(),
+        );
+        let _ = std::fs::remove_file(dir.join(format!("graph-{key}.json")));
+    }
+    let started = Instant::now();
+    let mut planner = MotionPlanner::new(&robot, &world, cache.as_deref());
+    let secs = started.elapsed().as_secs_f64();
+    let g = planner.graph();
+    println!(
+        "{} in {}: {} nodes, {} edges ({} in {:.3} s)",
+        robot.config.name,
+        world.name,
+        g.nodes.len(),
+        g.edge_count(),
+        if planner.from_cache {
+            "from the cache"
+        } else {
+            "built"
+        },
+        secs
+    );
+    let mut path = None;
+    let mut title = format!(
+        "{}: reachability graph in {}",
+        robot.config.name, world.name
+    );
+    if let GraphCommand::Query(q) = command {
+        if let Some(site) = &q.from {
+            let id = crate::world::SiteId::new(site.as_str());
+            let pose = world.stand_pose(&id).with_context(|| {
+                format!(
+                    "no place or furniture called \"{site}\" in {}",
+                    scene.display()
+                )
+            })?;
+            world.robot.base = pose;
+            world.robot.at = id;
+        }
+        let object = crate::world::ObjectId::new(q.to.as_str());
+        if world.object(&object).is_none() {
+            bail!("no object called \"{}\" in {}", q.to, scene.display());
+        }
+        let started = Instant::now();
+        let result = planner.reach(&world, &object);
+        let ms = started.elapsed().as_secs_f64() * 1e3;
+        match result {
+            Ok(r) => {
+                println!(
+                    "path to the {} from the {}: cost {:.2}, {} graph nodes, {} waypoints ({ms:.2} ms)",
+                    q.to,
+                    world.robot.at,
+                    r.cost,
+                    r.path.nodes.len(),
+                    r.path.waypoints.len()
+                );
+                title = format!("{title}: {} → {}", world.robot.at, q.to);
+                path = Some(r.path);
+            }
+            Err(v) => {
+                println!("no path to the {} ({ms:.2} ms): {v}", q.to);
+                title = format!("{title}: {} → {} (no path: {v})", world.robot.at, q.to);
+            }
+        }
+    }
+    let svg = crate::picture::render(&world, planner.graph(), path.as_deref(), &title);
+    std::fs::write(&args.out, svg).with_context(|| format!("writing {}", args.out.display()))?;
+    println!("wrote {}", args.out.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn load_robot(root: &Path, name: &str) -> anyhow::Result<Robot> {
+    let dir = robot_dir(root, name);
+    if !dir.join("robot.toml").is_file() {
+        bail!(
+            "unknown robot \"{name}\": no robot.toml in {}",
+            dir.display()
+        );
+    }
+    Ok(Robot::load(&dir)?)
+}
+
 fn robot_dir(root: &Path, robot: &str) -> PathBuf {
     let p = PathBuf::from(robot);
     if p.join("robot.toml").is_file() {
@@ -278,15 +422,7 @@ fn robot_dir(root: &Path, robot: &str) -> PathBuf {
 
 fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let dir = robot_dir(&root, &args.robot);
-    if !dir.join("robot.toml").is_file() {
-        bail!(
-            "unknown robot \"{}\": no robot.toml in {}",
-            args.robot,
-            dir.display()
-        );
-    }
-    let robot = Robot::load(&dir)?;
+    let robot = load_robot(&root, &args.robot)?;
     let scene = args
         .scene
         .clone()

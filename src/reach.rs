@@ -1,13 +1,18 @@
 //! Reach envelope: the honest stand-in for the reachability graph (issue 4) behind the same
 //! feasibility question "can the gripper get to this point from where the base can stand?".
 //!
-//! The envelope is computed from the robot's own forward kinematics: the arm joints are swept over
-//! their limits with the base fixed, and for every height band we keep the farthest horizontal
+//! The envelope is computed from the robot's own forward kinematics: the arm joints are sampled
+//! over their limits with the base fixed, and for every height band we keep the farthest horizontal
 //! distance at which the palm can hold a graspable orientation (approach within 35° of horizontal,
 //! or pointing down). Pure and deterministic; knows nothing of scenes.
 
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
 use crate::robot::Robot;
 
+/// Arm configurations sampled.
+const SAMPLES: usize = 60_000;
 /// Height bands of the envelope.
 const BAND_M: f64 = 0.02;
 /// Approach directions within this angle of horizontal count as side grasps.
@@ -55,7 +60,7 @@ impl std::fmt::Display for ReachLimit {
 }
 
 impl ReachEnvelope {
-    /// Sweeps the arm joints named in `robot.toml` over their limits.
+    /// Samples the arm joints named in `robot.toml` over their limits.
     pub fn from_robot(robot: &Robot) -> ReachEnvelope {
         let q0 = robot.nominal();
         let base = &robot.config.base_joints;
@@ -72,33 +77,32 @@ impl ReachEnvelope {
             .filter_map(|n| robot.joint_index(n))
             .collect();
         // Prismatic joints and flex joints matter for reach; roll joints are kept at their nominal
-        // value (rolling does not change the reachable distance of a planar arm).
-        let swept: Vec<(usize, Vec<f64>)> = arm
+        // value (rolling does not change the reachable distance of a planar arm). The joints are
+        // sampled (seeded), a fifth of the time at a limit so the extremes are in; a grid would
+        // grow exponentially with the PR2's arm.
+        let swept: Vec<usize> = arm
             .iter()
-            .filter(|&&i| !robot.active_names[i].contains("roll"))
-            .map(|&i| {
-                let (lo, hi) = robot.active_limits[i];
-                let n = if robot.active_names[i].contains("lift") {
-                    24
-                } else {
-                    48
-                };
-                (
-                    i,
-                    (0..=n)
-                        .map(|k| lo + (hi - lo) * k as f64 / n as f64)
-                        .collect(),
-                )
-            })
+            .copied()
+            .filter(|&i| !robot.active_names[i].contains("roll"))
             .collect();
         let ee = robot.link_index(&robot.config.end_effector).unwrap_or(0);
         let mut samples: Vec<(f64, f64)> = Vec::new();
-        let mut idx = vec![0usize; swept.len()];
-        loop {
-            for (k, (joint, values)) in swept.iter().enumerate() {
-                q[*joint] = values[idx[k]];
+        let mut rng = Pcg64Mcg::seed_from_u64(0x5eed);
+        let mut poses = robot.forward_kinematics(&q);
+        for _ in 0..SAMPLES {
+            for &joint in &swept {
+                let (lo, hi) = robot.active_limits[joint];
+                let u: f64 = rng.random();
+                q[joint] = if u < 0.1 {
+                    lo
+                } else if u < 0.2 {
+                    hi
+                } else {
+                    rng.random_range(lo..=hi)
+                };
             }
-            let pose = robot.forward_kinematics(&q)[ee];
+            robot.forward_kinematics_into(&q, &mut poses);
+            let pose = poses[ee];
             let p = pose.translation.vector;
             let approach = pose.rotation * nalgebra::Vector3::z();
             let tilt = approach.z.asin(); // + up, - down
@@ -108,20 +112,8 @@ impl ReachEnvelope {
             if side || top {
                 samples.push((p.z, p.x.hypot(p.y)));
             }
-            // Odometer increment over the swept joints.
-            let mut k = 0;
-            loop {
-                if k == idx.len() {
-                    return Self::from_samples(&samples);
-                }
-                idx[k] += 1;
-                if idx[k] < swept[k].1.len() {
-                    break;
-                }
-                idx[k] = 0;
-                k += 1;
-            }
         }
+        Self::from_samples(&samples)
     }
 
     fn from_samples(samples: &[(f64, f64)]) -> ReachEnvelope {
