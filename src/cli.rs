@@ -91,6 +91,20 @@ pub enum BenchCommand {
     Collision(BenchCollisionArgs),
     /// Reachability graph: build, query and solution-library times in the home scene.
     Graph(BenchGraphArgs),
+    /// Trajectory optimisation on random reach tasks among the furniture and objects.
+    Traj(BenchTrajArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchTrajArgs {
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Reach tasks per robot.
+    #[arg(long, default_value_t = 100)]
+    pub tasks: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -216,6 +230,15 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
         Some(Command::Graph(g)) => graph_command(&g),
+        Some(Command::Bench(BenchCommand::Traj(a))) => {
+            crate::bench::motion::traj(&crate::bench::motion::TrajBenchArgs {
+                root: &data_root(),
+                tasks: a.tasks.max(1),
+                seed: a.seed,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Bench(BenchCommand::Graph(a))) => {
             crate::bench::motion::graph(&crate::bench::motion::GraphBenchArgs {
                 root: &data_root(),

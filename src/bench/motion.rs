@@ -561,3 +561,144 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+pub struct TrajBenchArgs<'a> {
+    pub root: &'a Path,
+    pub tasks: usize,
+    pub seed: u64,
+    pub json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct TrajRow {
+    robot: String,
+    dof: usize,
+    steps: usize,
+    tasks: usize,
+    feasible_pct: f64,
+    median_ms: f64,
+    p95_ms: f64,
+    mean_iterations: f64,
+    /// KOMO on this machine, from the issue: 17 ms (7 DoF), 75 ms (10 DoF mobile).
+    komo_anchor_ms: f64,
+}
+
+/// Resamples a waypoint path to `steps` configurations after its first.
+fn resample(path: &[Vec<f64>], steps: usize) -> Vec<Vec<f64>> {
+    (1..=steps)
+        .map(|k| {
+            let u = k as f64 / steps as f64 * (path.len() - 1) as f64;
+            let i = (u.floor() as usize).min(path.len() - 2);
+            let f = u - i as f64;
+            path[i]
+                .iter()
+                .zip(&path[i + 1])
+                .map(|(a, b)| a + (b - a) * f)
+                .collect()
+        })
+        .collect()
+}
+
+/// Trajectory optimisation on random reach tasks in the home scene: from a random reachability
+/// graph node to the end-effector position of another within 1.5 m, among the furniture and the
+/// objects; initialised from the graph's path between them, resampled to the step count.
+pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
+    use crate::motion::graph::{Endpoint, Graph, GraphConfig};
+    use crate::motion::traj::{TrajOptimizer, TrajOptions};
+    let mut rows = Vec::new();
+    for (name, anchor) in [("hsr", 75.0), ("pr2", 75.0)] {
+        let robot = Robot::load(&args.root.join("robots").join(name))?;
+        let world = crate::world::World::load(
+            &args.root.join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )?;
+        let obstacles: Vec<crate::geometry::Aabb> =
+            world.obstacles().into_iter().map(|(_, b)| b).collect();
+        let statics: Vec<crate::geometry::Aabb> =
+            world.furniture.iter().map(|f| f.aabb()).collect();
+        let movable: Vec<crate::geometry::Aabb> = world
+            .obstacles()
+            .into_iter()
+            .filter(|(n, _)| world.furniture_by_name(n).is_none())
+            .map(|(_, b)| b)
+            .collect();
+        let mut graph = Graph::build(
+            &robot,
+            &statics,
+            crate::feasibility::workspace(&world),
+            GraphConfig::default(),
+        );
+        let mut opt = TrajOptimizer::new(&robot);
+        let options = TrajOptions::default();
+        let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
+        let built = graph.nodes.len();
+        let mut times = Vec::new();
+        let mut feasible = 0;
+        let mut iterations = 0;
+        let mut attempts = 0;
+        while times.len() < args.tasks && attempts < args.tasks * 20 {
+            attempts += 1;
+            let a = rng.random_range(0..built);
+            let b = rng.random_range(0..built);
+            let (na, nb) = (graph.nodes[a].clone(), graph.nodes[b].clone());
+            let d = ((na.x[0] - nb.x[0]).powi(2)
+                + (na.x[1] - nb.x[1]).powi(2)
+                + (na.x[2] - nb.x[2]).powi(2))
+            .sqrt();
+            if a == b || d > 1.5 {
+                continue;
+            }
+            let Ok(path) = graph.query(
+                &Endpoint::Config(na.q.clone()),
+                &Endpoint::Position(nb.x),
+                &movable,
+            ) else {
+                continue;
+            };
+            if path.waypoints.len() < 2 {
+                continue;
+            }
+            let init = resample(&path.waypoints, options.steps);
+            let goal = nalgebra::Vector3::from(nb.x);
+            let started = Instant::now();
+            let t = opt.optimize(&na.q, &goal, &init, &obstacles, &options);
+            times.push(started.elapsed().as_secs_f64() * 1e3);
+            feasible += usize::from(t.feasible);
+            iterations += t.iterations;
+        }
+        rows.push(TrajRow {
+            robot: name.to_string(),
+            dof: opt.chain().dof(),
+            steps: options.steps,
+            tasks: times.len(),
+            feasible_pct: 100.0 * feasible as f64 / times.len().max(1) as f64,
+            median_ms: median(&times),
+            p95_ms: percentile(&times, 95.0),
+            mean_iterations: iterations as f64 / times.len().max(1) as f64,
+            komo_anchor_ms: anchor,
+        });
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&rows)?);
+        return Ok(());
+    }
+    println!(
+        "trajectory optimisation, home scene: random reach tasks within 1.5 m among furniture and objects, initialised from the graph's path"
+    );
+    for r in &rows {
+        println!(
+            "{}: {} DoF × {} steps, {} tasks: {:.1} % feasible, median {:.2} ms, p95 {:.2} ms, {:.1} Gauss–Newton steps (KOMO here, from the issue: {:.0} ms for 10-DoF mobile; ratio {:.2})",
+            r.robot,
+            r.dof,
+            r.steps,
+            r.tasks,
+            r.feasible_pct,
+            r.median_ms,
+            r.p95_ms,
+            r.mean_iterations,
+            r.komo_anchor_ms,
+            r.median_ms / r.komo_anchor_ms
+        );
+    }
+    Ok(())
+}

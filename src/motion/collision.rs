@@ -194,6 +194,11 @@ impl Body {
         &self.link_names[self.parts[part].link]
     }
 
+    /// The index (into the robot's links) of the link a part belongs to.
+    pub fn link_index_of(&self, part: usize) -> usize {
+        self.parts[part].link
+    }
+
     pub fn placement(&self) -> Placement {
         let empty = Aabb {
             min: [0.0; 3],

@@ -8,3 +8,4 @@ pub mod collision;
 pub mod graph;
 pub mod ik;
 pub mod kin;
+pub mod traj;
