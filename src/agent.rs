@@ -118,12 +118,16 @@ impl<M: LanguageModel> Agent<M> {
         prompts: PromptBook,
         config: AgentConfig,
     ) -> Self {
-        let planner = MotionPlanner::new(robot, &world, crate::feasibility::cache_dir().as_deref());
+        // One planner answers F for the turn; the simulated robot has its own for the motions it
+        // runs (both read the same cached graph).
+        let cache = crate::feasibility::cache_dir();
+        let planner = MotionPlanner::new(robot, &world, cache.as_deref());
+        let motion = MotionPlanner::new(robot, &world, cache.as_deref());
         Agent {
             initial_world: world.clone(),
             world,
             detector: Box::new(SimCamera::new(robot)),
-            bridge: Box::new(SimBridge),
+            bridge: Box::new(SimBridge::new(motion)),
             planner,
             reach: ReachTable::default(),
             model,

@@ -5,7 +5,11 @@
 //! is refused and nothing moves. The simulation updates the continuous state (base pose, object
 //! positions, drawer openings); the symbolic state is derived from it. Must not print.
 
+use std::sync::Arc;
+
+use crate::feasibility::MotionPlanner;
 use crate::geometry::{Pose2, dist_xy};
+use crate::motion::graph::PathPlan;
 use crate::skills::{self, PlanState, ReachTable, Step, Violation};
 use crate::world::{Location, ObjectId, SiteId, World};
 
@@ -30,9 +34,23 @@ pub trait Bridge {
     ) -> Result<(), ExecError>;
 }
 
-/// The simulated robot in the simulated home.
-#[derive(Debug, Clone, Default)]
-pub struct SimBridge;
+/// The simulated robot in the simulated home. A pick runs the motion planner from where the robot
+/// stands: the base ends where the planned whole-body path puts it, and a pick with no
+/// collision-free path fails (nothing moves).
+pub struct SimBridge {
+    planner: MotionPlanner,
+    /// Waypoints of the last planned motion (for progress reports and recordings).
+    pub last_motion: Option<Arc<PathPlan>>,
+}
+
+impl SimBridge {
+    pub fn new(planner: MotionPlanner) -> Self {
+        Self {
+            planner,
+            last_motion: None,
+        }
+    }
+}
 
 /// Objects standing closer than this (centre to centre) collide.
 const OBJECT_CLEARANCE_M: f64 = 0.1;
@@ -56,7 +74,14 @@ impl Bridge for SimBridge {
             Step::GoTo(site) => drive(world, site),
             Step::GoBack => drive(world, origin),
             Step::Pick(o) => {
-                line_up(world, o);
+                // From where the robot stands now: the whole-body path to the pre-grasp point.
+                let reached = self.planner.reach(world, o)?;
+                if let Some(end) = reached.path.waypoints.last() {
+                    world.robot.base = Pose2::new(end[0], end[1], end[2]);
+                } else {
+                    line_up(world, o);
+                }
+                self.last_motion = Some(reached.path);
                 world.robot.holding = Some(o.clone());
             }
             Step::Place(o) => {
@@ -217,7 +242,9 @@ mod tests {
     use crate::world::DrawerId;
 
     fn setup() -> (World, SimBridge) {
-        (crate::testing::home().0, SimBridge)
+        let world = crate::testing::home().0;
+        let planner = MotionPlanner::new(&crate::testing::hsr(), &world, None);
+        (world, SimBridge::new(planner))
     }
 
     fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {
@@ -280,6 +307,31 @@ mod tests {
             "I am at the user, not where the apple is (kitchen table)"
         );
         assert_eq!(world.symbolic(), before);
+    }
+
+    #[test]
+    fn a_pick_runs_the_planned_path() {
+        let (mut world, mut bridge) = setup();
+        run(
+            &mut world,
+            &mut bridge,
+            &[Step::GoTo(SiteId::new("kitchen table"))],
+        )
+        .unwrap();
+        let stand = world.robot.base;
+        run(
+            &mut world,
+            &mut bridge,
+            &[Step::Pick(ObjectId::new("apple"))],
+        )
+        .unwrap();
+        let motion = bridge.last_motion.clone().expect("a planned motion");
+        let (first, last) = (&motion.waypoints[0], motion.waypoints.last().unwrap());
+        // From where the robot stood to where the path ends, which is where the base now is.
+        assert!((first[0] - stand.x_m).abs() < 1e-9 && (first[1] - stand.y_m).abs() < 1e-9);
+        let b = world.robot.base;
+        assert!((last[0] - b.x_m).abs() < 1e-12 && (last[1] - b.y_m).abs() < 1e-12);
+        assert_eq!(world.robot.holding, Some(ObjectId::new("apple")));
     }
 
     #[test]
