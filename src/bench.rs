@@ -459,24 +459,40 @@ fn run_peer(
     preamble: &str,
     turns: &[(String, ReplyGrammar)],
 ) -> anyhow::Result<Vec<f64>> {
-    let dir = tempfile_dir()?;
     let cfg = serde_json::json!({
         "model": model.display().to_string(),
         "threads": threads,
         "preamble": preamble,
         "turns": turns.iter().map(|(p, g)| serde_json::json!({"prompt": p, "gbnf": g.gbnf()})).collect::<Vec<_>>(),
     });
-    let cfg_path = dir.join("turns.json");
-    std::fs::write(&cfg_path, serde_json::to_vec(&cfg)?)?;
+    let v = run_python_json(python, PEER_SCRIPT, &cfg, "llama-cpp-python")?;
+    Ok(v["secs"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+        .unwrap_or_default())
+}
+
+/// Runs `script` with `python -c`, giving it `cfg` as a JSON file (its first argument), and reads
+/// the one JSON object it prints. `what` names the peer in errors.
+fn run_python_json(
+    python: &Path,
+    script: &str,
+    cfg: &serde_json::Value,
+    what: &str,
+) -> anyhow::Result<serde_json::Value> {
+    let dir = tempfile_dir()?;
+    let cfg_path = dir.join("input.json");
+    std::fs::write(&cfg_path, serde_json::to_vec(cfg)?)?;
     let out = std::process::Command::new(python)
-        .args(["-c", PEER_SCRIPT])
+        .args(["-c", script])
         .arg(&cfg_path)
         .output()
-        .with_context(|| format!("running {}", python.display()))?;
+        .with_context(|| format!("running {}", python.display()));
     let _ = std::fs::remove_dir_all(&dir);
+    let out = out?;
     if !out.status.success() {
         anyhow::bail!(
-            "llama-cpp-python run failed (is it installed for {}?): {}",
+            "{what} run failed (is it installed for {}?): {}",
             python.display(),
             String::from_utf8_lossy(&out.stderr)
                 .lines()
@@ -484,12 +500,7 @@ fn run_peer(
                 .unwrap_or("")
         );
     }
-    let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).context("reading the peer's JSON")?;
-    Ok(v["secs"]
-        .as_array()
-        .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
-        .unwrap_or_default())
+    serde_json::from_slice(&out.stdout).with_context(|| format!("reading the JSON {what} printed"))
 }
 
 fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {

@@ -22,12 +22,7 @@ fn round_trip(robot: &str, base: Option<&str>, tip: &str, position_only: bool) {
     let mut scratch = chain.scratch();
     let mut solver = IkSolver::new(chain.clone());
     let mut rng = Pcg64Mcg::seed_from_u64(2024);
-    let mid: Vec<f64> = chain
-        .limits
-        .iter()
-        .zip(&chain.wraps)
-        .map(|(&(lo, hi), &w)| if w { 0.0 } else { (lo + hi) / 2.0 })
-        .collect();
+    let mid = chain.mid_limits();
     let samples = 2000;
     let mut solved = 0;
     for k in 0..samples {

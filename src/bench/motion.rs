@@ -5,7 +5,7 @@
 //! a 5 ms budget per target; success rate and time per target. With `--vs-trac-ik`, TRAC-IK
 //! (pytracik) solves the same targets on the same URDF in the same run.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 use serde::Serialize;
 
-use super::{median, percentile, tempfile_dir};
+use super::{median, percentile};
 use crate::motion::ik::{IkOptions, IkSolver, IkTarget};
 use crate::motion::kin::Chain;
 use crate::robot::Robot;
@@ -113,12 +113,7 @@ pub fn ik(args: &IkBenchArgs<'_>) -> anyhow::Result<()> {
         let chain = Chain::between(&robot, case.base, case.tip)
             .with_context(|| format!("{}: no chain to {}", case.robot, case.tip))?;
         let goals = targets(&chain, args.samples, args.seed);
-        let mid: Vec<f64> = chain
-            .limits
-            .iter()
-            .zip(&chain.wraps)
-            .map(|(&(lo, hi), &w)| if w { 0.0 } else { (lo + hi) / 2.0 })
-            .collect();
+        let mid = chain.mid_limits();
         let mut solver = IkSolver::new(chain.clone());
         let mut times = Vec::with_capacity(goals.len());
         let mut solved = 0;
@@ -214,7 +209,6 @@ fn run_trac_ik(
     seed: &[f64],
     goals: &[Isometry3<f64>],
 ) -> anyhow::Result<(Vec<f64>, usize)> {
-    let dir: PathBuf = tempfile_dir()?;
     let targets: Vec<[f64; 7]> = goals
         .iter()
         .map(|g| {
@@ -231,26 +225,7 @@ fn run_trac_ik(
         "seed": seed,
         "targets": targets,
     });
-    let cfg_path = dir.join("ik.json");
-    std::fs::write(&cfg_path, serde_json::to_vec(&cfg)?)?;
-    let out = std::process::Command::new(python)
-        .args(["-c", TRAC_IK_SCRIPT])
-        .arg(&cfg_path)
-        .output()
-        .with_context(|| format!("running {}", python.display()))?;
-    let _ = std::fs::remove_dir_all(&dir);
-    if !out.status.success() {
-        anyhow::bail!(
-            "TRAC-IK run failed (is pytracik installed for {}?): {}",
-            python.display(),
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
-        );
-    }
-    let v: serde_json::Value =
-        serde_json::from_slice(&out.stdout).context("reading TRAC-IK's JSON")?;
+    let v = super::run_python_json(python, TRAC_IK_SCRIPT, &cfg, "TRAC-IK (pytracik)")?;
     let secs = v["secs"]
         .as_array()
         .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
@@ -456,6 +431,11 @@ struct GraphReport {
     solved: usize,
     query_median_ms: f64,
     query_p95_ms: f64,
+    /// The same split by outcome: found paths, and answers that there is none.
+    solved_median_ms: f64,
+    solved_p95_ms: f64,
+    failed_median_ms: f64,
+    failed_p95_ms: f64,
     library_hit_median_us: f64,
 }
 
@@ -497,6 +477,7 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
         .filter(|(n, _)| world.furniture_by_name(n).is_none())
         .collect();
     let mut first = Vec::new();
+    let (mut solved_ms, mut failed_ms) = (Vec::new(), Vec::new());
     let mut hits = Vec::new();
     let mut solved = 0;
     let mut asked = Vec::new();
@@ -511,10 +492,14 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
             let (s, e) = (Endpoint::Config(start.clone()), Endpoint::Position(goal));
             let started = Instant::now();
             let result = g.query(&s, &e, &extra);
-            first.push(started.elapsed().as_secs_f64() * 1e3);
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            first.push(ms);
             if result.is_ok() {
                 solved += 1;
+                solved_ms.push(ms);
                 asked.push((s, e, extra));
+            } else {
+                failed_ms.push(ms);
             }
         }
     }
@@ -534,6 +519,10 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
         solved,
         query_median_ms: median(&first),
         query_p95_ms: percentile(&first, 95.0),
+        solved_median_ms: median(&solved_ms),
+        solved_p95_ms: percentile(&solved_ms, 95.0),
+        failed_median_ms: median(&failed_ms),
+        failed_p95_ms: percentile(&failed_ms, 95.0),
         library_hit_median_us: median(&hits),
     };
     if args.json {
@@ -554,6 +543,13 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
     println!(
         "query (first time, {} queries from every stand pose to every object, {} solved): median {:.2} ms, p95 {:.2} ms",
         report.queries, report.solved, report.query_median_ms, report.query_p95_ms
+    );
+    println!(
+        "  paths found: median {:.2} ms, p95 {:.2} ms; no path (out of reach, in collision): median {:.2} ms, p95 {:.2} ms",
+        report.solved_median_ms,
+        report.solved_p95_ms,
+        report.failed_median_ms,
+        report.failed_p95_ms
     );
     println!(
         "solution library (the same queries again): median {:.2} µs",

@@ -127,6 +127,15 @@ impl Chain {
         self.vars.len()
     }
 
+    /// The middle of every variable's range (0 for angles that wrap): TRAC-IK's seed.
+    pub fn mid_limits(&self) -> Vec<f64> {
+        self.limits
+            .iter()
+            .zip(&self.wraps)
+            .map(|(&(lo, hi), &w)| if w { 0.0 } else { (lo + hi) / 2.0 })
+            .collect()
+    }
+
     pub fn scratch(&self) -> ChainScratch {
         ChainScratch {
             frames: vec![Isometry3::identity(); self.joints.len()],
