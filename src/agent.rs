@@ -195,7 +195,11 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Builds the turn's prompt and grammar for `line` (with the pending task, if any).
     fn prepare(&mut self, line: &str, task: &Task) -> Prepared {
-        self.reach = self.planner.table(&self.world);
+        // F for what the request is about (and what is in the hand): the only objects a plan of
+        // this turn may pick.
+        let mut about: Vec<ObjectId> = task.mentions.target_objects();
+        about.extend(self.world.robot.holding.iter().cloned());
+        self.reach = self.planner.table_for(&self.world, &about);
         let world = &self.world;
         let mut vision = Vec::new();
         let mut feasibility = Vec::new();

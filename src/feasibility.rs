@@ -207,15 +207,18 @@ impl MotionPlanner {
 
     /// F for every object of `world`.
     pub fn table(&mut self, world: &World) -> ReachTable {
+        let all: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+        self.table_for(world, &all)
+    }
+
+    /// F for the given objects (the others are absent from the table: not reachable this turn).
+    pub fn table_for(&mut self, world: &World, objects: &[ObjectId]) -> ReachTable {
         let mut entries = BTreeMap::new();
-        for o in world
-            .objects
-            .iter()
-            .map(|o| o.id.clone())
-            .collect::<Vec<_>>()
-        {
-            let r = self.reach(world, &o).map(|r| r.cost);
-            entries.insert(o, r);
+        for o in objects {
+            if !entries.contains_key(o) {
+                let r = self.reach(world, o).map(|r| r.cost);
+                entries.insert(o.clone(), r);
+            }
         }
         ReachTable { entries }
     }

@@ -372,10 +372,12 @@ pub struct ReachTable {
 
 impl ReachTable {
     pub fn get(&self, o: &ObjectId) -> Result<f64, Violation> {
-        self.entries
-            .get(o)
-            .cloned()
-            .unwrap_or_else(|| Err(Violation::Unknown(o.to_string())))
+        self.entries.get(o).cloned().unwrap_or_else(|| {
+            Err(Violation::Unreachable {
+                object: o.clone(),
+                why: "this request is not about it, so I have not planned a motion to it".into(),
+            })
+        })
     }
 }
 
