@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{Recorder, agent, agent_with, root};
+use common::{Recorder, agent, agent_with, robot_agent, root};
 use inteliplan::agent::{AgentConfig, Outcome};
 use inteliplan::llm::ScriptedModel;
 use inteliplan::world::{Location, ObjectId, SiteId};
@@ -364,4 +364,38 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
     assert!(rec.lines[0].contains("too long"), "{:?}", rec.lines);
     assert!(b.awaiting_guidance());
     assert_eq!(b.model().prompts.len(), 1);
+}
+
+#[test]
+fn the_pr2_fetches_and_reports_what_it_cannot_reach() {
+    let mut a = robot_agent(
+        ScriptedModel::new([
+            " go to kitchen table, pick apple, go back, place apple.",
+            " cannot reach cereal.",
+        ]),
+        AgentConfig::default(),
+        &root().join("datasets/scenes/home.toml"),
+        "pr2",
+    );
+    let mut rec = Recorder::default();
+    let out = a.handle("bring me the apple", &mut rec).unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
+    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
+    // F came from the PR2's own reachability graph: the feasibility line says 1 for the apple.
+    assert!(
+        a.model().prompts[0].contains("<feasibility> apple: 1\n"),
+        "{}",
+        a.model().prompts[0]
+    );
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("get me the cereal", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert!(
+        rec.lines[1]
+            .contains("I can't reach the cereal: it is 1.95 m up and my highest grasp is 1.40 m"),
+        "{:?}",
+        rec.lines
+    );
 }

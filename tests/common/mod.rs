@@ -1,4 +1,4 @@
-//! Shared helpers for the integration tests: the home scene, the HSR, and an event recorder.
+//! Shared helpers for the integration tests: the home scene, the robots, and an event recorder.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
@@ -24,8 +24,18 @@ pub fn agent<M: LanguageModel>(model: M) -> Agent<M> {
 }
 
 pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path) -> Agent<M> {
+    robot_agent(model, config, scene, "hsr")
+}
+
+/// An agent on one of the repository's robots (`hsr`, `pr2`).
+pub fn robot_agent<M: LanguageModel>(
+    model: M,
+    config: AgentConfig,
+    scene: &Path,
+    robot: &str,
+) -> Agent<M> {
     let root = root();
-    let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+    let robot = Robot::load(&root.join("robots").join(robot)).unwrap();
     let world = World::load(scene, robot.config.base_radius_m).unwrap();
     let prompts = PromptBook::load(&root.join("prompts")).unwrap();
     Agent::new(world, &robot, model, prompts, config)
