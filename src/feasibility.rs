@@ -18,17 +18,37 @@ use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Violation};
 use crate::world::{Location, ObjectId, World};
 
-/// The graph's workspace for a scene: its rooms, from just above the floor to 1.5 m.
+/// The graph's workspace for a scene: its rooms, from just above the floor to 1.5 m. A scene
+/// without rooms gets the box around its furniture, places and objects, 1 m larger all round.
 pub fn workspace(world: &World) -> Aabb {
-    let (lo, hi) = world.rooms.iter().fold(
-        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
-        |(lo, hi), r| {
-            (
-                [lo[0].min(r.min[0]), lo[1].min(r.min[1])],
-                [hi[0].max(r.max[0]), hi[1].max(r.max[1])],
-            )
-        },
-    );
+    let mut lo = [f64::INFINITY; 2];
+    let mut hi = [f64::NEG_INFINITY; 2];
+    let mut add = |x: f64, y: f64| {
+        lo = [lo[0].min(x), lo[1].min(y)];
+        hi = [hi[0].max(x), hi[1].max(y)];
+    };
+    for r in &world.rooms {
+        add(r.min[0], r.min[1]);
+        add(r.max[0], r.max[1]);
+    }
+    if world.rooms.is_empty() {
+        for f in &world.furniture {
+            let b = f.aabb();
+            add(b.min[0] - 1.0, b.min[1] - 1.0);
+            add(b.max[0] + 1.0, b.max[1] + 1.0);
+        }
+        for p in &world.places {
+            add(p.pose.x_m - 1.0, p.pose.y_m - 1.0);
+            add(p.pose.x_m + 1.0, p.pose.y_m + 1.0);
+        }
+        for o in &world.objects {
+            add(o.position[0] - 1.0, o.position[1] - 1.0);
+            add(o.position[0] + 1.0, o.position[1] + 1.0);
+        }
+        let b = world.robot.base;
+        add(b.x_m - 1.0, b.y_m - 1.0);
+        add(b.x_m + 1.0, b.y_m + 1.0);
+    }
     Aabb {
         min: [lo[0], lo[1], 0.05],
         max: [hi[0], hi[1], 1.5],
@@ -221,5 +241,24 @@ impl MotionPlanner {
             }
         }
         ReachTable { entries }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scene_without_rooms_still_has_a_workspace() {
+        let (mut world, _) = crate::testing::home();
+        let with_rooms = workspace(&world);
+        assert_eq!((with_rooms.min[0], with_rooms.max[0]), (0.0, 8.0));
+        world.rooms.clear();
+        let w = workspace(&world);
+        assert!(w.min[0].is_finite() && w.max[0] > w.min[0] && w.max[1] > w.min[1]);
+        assert!(w.min[0] <= -0.5 && w.max[1] >= 5.5, "{w:?}");
+        let robot = crate::testing::hsr();
+        let mut planner = MotionPlanner::new(&robot, &world, None);
+        assert!(planner.reach(&world, &ObjectId::new("apple")).is_ok());
     }
 }

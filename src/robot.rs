@@ -238,6 +238,12 @@ impl Robot {
                 JointKind::Continuous => (-std::f64::consts::PI, std::f64::consts::PI),
                 _ => (j.limit.lower, j.limit.upper),
             };
+            if !(lower.is_finite() && upper.is_finite() && lower <= upper) {
+                return Err(urdf_err(format!(
+                    "joint \"{}\" has limits lower {lower} > upper {upper} (or not finite)",
+                    j.name
+                )));
+            }
             let moves = kind != JointKind::Fixed;
             let active = if moves && j.mimic.is_none() {
                 active_names.push(j.name.clone());
@@ -551,6 +557,10 @@ mod tests {
             (
                 "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/></robot>",
                 "expected one root link, found 2",
+            ),
+            (
+                "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/><joint name=\"j\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/><axis xyz=\"0 0 1\"/><limit lower=\"1\" upper=\"-1\" effort=\"1\" velocity=\"1\"/></joint></robot>",
+                "joint \"j\" has limits lower 1 > upper -1",
             ),
         ];
         for (text, expected) in bad {
