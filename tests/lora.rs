@@ -7,22 +7,14 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{Recorder, agent, root};
+use common::{Recorder, agent};
 use inteliplan::bench::Recording;
 use inteliplan::llm::gguf::{Gguf, Tensor, Value};
-use inteliplan::llm::{
-    LanguageModel, LlamaRuntime, LoraSpec, Manifest, Mode, RuntimeOptions, check_model_file,
-};
+use inteliplan::llm::{LanguageModel, LlamaRuntime, LoraSpec, Mode, RuntimeOptions};
 use inteliplan::plan::ReplyGrammar;
 
 fn model_path() -> PathBuf {
-    let manifest = Manifest::load(&root().join("models")).unwrap();
-    let entry = manifest.default_entry();
-    let path = manifest.path_of(entry);
-    if let Err(e) = check_model_file(&path, Some(entry)) {
-        panic!("this test needs the embedded model: {e}");
-    }
-    path
+    common::embedded_model().0
 }
 
 fn start(lora: &[(&Path, f32)]) -> Result<LlamaRuntime, String> {

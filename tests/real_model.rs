@@ -7,19 +7,12 @@ mod common;
 
 use common::{Recorder, agent, root};
 use inteliplan::agent::Outcome;
-use inteliplan::llm::{
-    LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions, check_model_file,
-};
+use inteliplan::llm::{LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions};
 use inteliplan::world::{Location, ObjectId, SiteId};
 
 /// The embedded model on the real runtime, as `inteliplan chat` starts it.
 fn embedded() -> LlamaRuntime {
-    let manifest = Manifest::load(&root().join("models")).unwrap();
-    let entry = manifest.default_entry();
-    let path = manifest.path_of(entry);
-    if let Err(e) = check_model_file(&path, Some(entry)) {
-        panic!("this test needs the embedded model: {e}");
-    }
+    let (path, entry) = common::embedded_model();
     let options = RuntimeOptions {
         format: Some(entry.prompt_format),
         ..RuntimeOptions::default()

@@ -71,6 +71,21 @@ pub struct TrajOptimizer {
     contacts: Vec<Contact>,
 }
 
+/// The augmented Lagrangian's multipliers: task equalities, then per step and variable the two
+/// limit and two velocity inequalities, then one per step for the worst collision; and ρ.
+struct Multipliers {
+    mu: [f64; 3],
+    lambda: Vec<f64>,
+    col: Vec<f64>,
+    rho: f64,
+}
+
+/// Buffers of one evaluation: residual rows and the contacts of a step.
+struct Work {
+    rows: Vec<Row>,
+    coll: Vec<(f64, Vec<(usize, f64)>)>,
+}
+
 /// A residual row: value and its nonzero Jacobian entries (global variable index, value).
 struct Row {
     r: f64,
@@ -329,23 +344,21 @@ impl TrajOptimizer {
         // Multipliers: task (3), then per step: limits (2n), velocity (2n); collision terms are
         // re-identified every evaluation, so they use the penalty with a per-step multiplier on
         // the worst contact.
-        let mut mu = [0.0f64; 3];
-        let mut lambda = vec![0.0f64; t_steps * 4 * n];
-        let mut lambda_col = vec![0.0f64; t_steps];
-        let mut rho = 10.0;
+        let mut m = Multipliers {
+            mu: [0.0; 3],
+            lambda: vec![0.0; t_steps * 4 * n],
+            col: vec![0.0; t_steps],
+            rho: 10.0,
+        };
         let mut iterations = 0;
-        let mut rows: Vec<Row> = Vec::new();
-        let mut coll: Vec<(f64, Vec<(usize, f64)>)> = Vec::new();
+        let mut work = Work {
+            rows: Vec::new(),
+            coll: Vec::new(),
+        };
         let within = options.margin_m + 0.05;
-        let merit_of = |opt: &mut TrajOptimizer,
-                        x: &[f64],
-                        rho: f64,
-                        mu: &[f64; 3],
-                        lambda: &[f64],
-                        lambda_col: &[f64],
-                        rows: &mut Vec<Row>,
-                        coll: &mut Vec<(f64, Vec<(usize, f64)>)>|
-         -> f64 {
+        let merit_of = |opt: &mut TrajOptimizer, x: &[f64], m: &Multipliers, w: &mut Work| -> f64 {
+            let (rho, mu, lambda, lambda_col) = (m.rho, &m.mu, &m.lambda, &m.col);
+            let (rows, coll) = (&mut w.rows, &mut w.coll);
             rows.clear();
             opt.smoothness_rows(start, x, t_steps, options.w_acc, rows);
             let sr = rho.sqrt();
@@ -422,21 +435,12 @@ impl TrajOptimizer {
         let mut grad = vec![0.0; total];
         for _outer in 0..options.outer_iterations {
             let mut damping = 1e-3;
-            let mut merit = merit_of(
-                self,
-                &x,
-                rho,
-                &mu,
-                &lambda,
-                &lambda_col,
-                &mut rows,
-                &mut coll,
-            );
+            let mut merit = merit_of(self, &x, &m, &mut work);
             for _inner in 0..options.inner_iterations {
                 iterations += 1;
                 band.a.iter_mut().for_each(|v| *v = 0.0);
                 grad.iter_mut().for_each(|v| *v = 0.0);
-                for row in &rows {
+                for row in &work.rows {
                     for &(i, gi) in &row.cols {
                         grad[i] += gi * row.r;
                         for &(j, gj) in &row.cols {
@@ -475,41 +479,19 @@ impl TrajOptimizer {
                             }
                         })
                         .collect();
-                    let m = merit_of(
-                        self,
-                        &trial,
-                        rho,
-                        &mu,
-                        &lambda,
-                        &lambda_col,
-                        &mut rows,
-                        &mut coll,
-                    );
-                    if m < merit {
-                        let small = step.iter().map(|s| s.abs()).fold(0.0, f64::max) < 1e-7;
+                    let trial_merit = merit_of(self, &trial, &m, &mut work);
+                    if trial_merit < merit {
                         x = trial;
-                        merit = m;
+                        merit = trial_merit;
                         damping = (damping * 0.3).max(1e-6);
                         accepted = true;
-                        if small {
-                            break;
-                        }
                         break;
                     }
                     damping *= 10.0;
                 }
                 if !accepted {
                     // Restore the rows of the current point.
-                    merit_of(
-                        self,
-                        &x,
-                        rho,
-                        &mu,
-                        &lambda,
-                        &lambda_col,
-                        &mut rows,
-                        &mut coll,
-                    );
+                    merit_of(self, &x, &m, &mut work);
                     break;
                 }
             }
@@ -518,7 +500,7 @@ impl TrajOptimizer {
             let last = &x[(t_steps - 1) * n..];
             let tip = self.chain.fk(last, &mut self.scratch).translation.vector;
             for d in 0..3 {
-                mu[d] += rho * (tip[d] - goal[d]);
+                m.mu[d] += m.rho * (tip[d] - goal[d]);
             }
             for t in 0..t_steps {
                 for v in 0..n {
@@ -537,25 +519,26 @@ impl TrajOptimizer {
                         if k < 2 && self.chain.wraps[v] {
                             continue;
                         }
-                        lambda[base + k] = (lambda[base + k] + rho * g).max(0.0);
+                        m.lambda[base + k] = (m.lambda[base + k] + m.rho * g).max(0.0);
                     }
                 }
                 let xt = x[t * n..(t + 1) * n].to_vec();
-                self.collision_terms(&xt, obstacles, within, &mut coll);
-                let worst = coll
+                self.collision_terms(&xt, obstacles, within, &mut work.coll);
+                let worst = work
+                    .coll
                     .iter()
                     .map(|(d, _)| options.margin_m - d)
                     .fold(f64::NEG_INFINITY, f64::max);
                 if worst.is_finite() {
-                    lambda_col[t] = (lambda_col[t] + rho * worst).max(0.0);
+                    m.col[t] = (m.col[t] + m.rho * worst).max(0.0);
                 } else {
-                    lambda_col[t] = 0.0;
+                    m.col[t] = 0.0;
                 }
             }
             if violation <= options.tolerance {
                 break;
             }
-            rho = (rho * 4.0).min(1e7);
+            m.rho = (m.rho * 4.0).min(1e7);
         }
         let violation = self.violation(start, &x, goal, obstacles, options);
         let mut acc_rows = Vec::new();

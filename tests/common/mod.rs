@@ -15,6 +15,17 @@ pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// The embedded model's file and its manifest entry; panics with the install hint when missing.
+pub fn embedded_model() -> (PathBuf, inteliplan::llm::ModelEntry) {
+    let manifest = inteliplan::llm::Manifest::load(&root().join("models")).unwrap();
+    let entry = manifest.default_entry().clone();
+    let path = manifest.path_of(&entry);
+    if let Err(e) = inteliplan::llm::check_model_file(&path, Some(&entry)) {
+        panic!("this test needs the embedded model: {e}");
+    }
+    (path, entry)
+}
+
 pub fn agent<M: LanguageModel>(model: M) -> Agent<M> {
     agent_with(
         model,
