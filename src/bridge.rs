@@ -11,7 +11,7 @@ use crate::feasibility::MotionPlanner;
 use crate::geometry::{Pose2, dist_xy};
 use crate::motion::graph::PathPlan;
 use crate::skills::{self, PlanState, ReachTable, Step, Violation};
-use crate::world::{Location, ObjectId, SiteId, World};
+use crate::world::{ObjectId, SiteId, World};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExecError {
@@ -98,33 +98,10 @@ impl Bridge for SimBridge {
                 put(world, o, spot);
             }
             Step::Open(d) | Step::Close(d) => {
-                let Some(drawer) = world.drawer(d).cloned() else {
+                let open = matches!(step, Step::Open(_));
+                let travel = world.drawer(d).map_or(0.0, |dr| dr.travel_m);
+                if !world.slide_drawer(d, if open { travel } else { 0.0 }) {
                     return Err(Violation::Unknown(d.to_string()).into());
-                };
-                let target = if matches!(step, Step::Open(_)) {
-                    drawer.travel_m
-                } else {
-                    0.0
-                };
-                let delta = target - drawer.opening_m;
-                let inside: Vec<ObjectId> = world
-                    .objects
-                    .iter()
-                    .filter(|o| world.location_of(o) == Location::In(d.clone()))
-                    .map(|o| o.id.clone())
-                    .collect();
-                let n = world
-                    .furniture_by_name(drawer.cabinet.as_str())
-                    .map(|f| f.facing.normal())
-                    .unwrap_or([0.0; 2]);
-                for id in inside {
-                    if let Some(o) = world.object_mut(&id) {
-                        o.position[0] += n[0] * delta;
-                        o.position[1] += n[1] * delta;
-                    }
-                }
-                if let Some(dm) = world.drawer_mut(d) {
-                    dm.opening_m = target;
                 }
             }
         }
@@ -239,7 +216,7 @@ fn free_spot_in(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::DrawerId;
+    use crate::world::{DrawerId, Location};
 
     fn setup() -> (World, SimBridge) {
         let world = crate::testing::home().0;

@@ -347,8 +347,7 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
         && let Some(dir) = &cache
     {
         // Build means build: drop this graph's cache entry first.
-        let statics: Vec<crate::geometry::Aabb> =
-            world.furniture.iter().map(|f| f.aabb()).collect();
+        let statics = world.static_obstacles();
         let key = crate::motion::graph::Graph::content_key(
             &robot,
             &statics,

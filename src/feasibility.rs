@@ -89,7 +89,7 @@ const MAX_QUERY_NODES: usize = 600;
 impl MotionPlanner {
     /// The planner for `robot` among `world`'s furniture; `cache` holds built graphs.
     pub fn new(robot: &Robot, world: &World, cache: Option<&Path>) -> MotionPlanner {
-        let statics: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        let statics = world.static_obstacles();
         let (graph, from_cache) = Graph::load_or_build(
             robot,
             &statics,
@@ -125,12 +125,12 @@ impl MotionPlanner {
         x
     }
 
-    /// The movable obstacles of `world` (not furniture), without `except`.
+    /// The movable obstacles of `world` without `except` (the object being reached).
     fn movable(world: &World, except: &ObjectId) -> Vec<Aabb> {
         world
-            .obstacles()
+            .movable_obstacles()
             .into_iter()
-            .filter(|(n, _)| world.furniture_by_name(n).is_none() && n != except.as_str())
+            .filter(|(n, _)| n != except.as_str())
             .map(|(_, b)| b)
             .collect()
     }
@@ -154,29 +154,10 @@ impl MotionPlanner {
             }
             Location::On(_) | Location::At(_) => std::borrow::Cow::Borrowed(world),
             Location::In(d) => {
-                let drawer = world
-                    .drawer(&d)
-                    .ok_or_else(|| Violation::Unknown(d.to_string()))?;
-                let travel = drawer.travel_m - drawer.opening_m;
-                let n = world
-                    .furniture_by_name(drawer.cabinet.as_str())
-                    .map(|f| f.facing.normal())
-                    .unwrap_or([0.0; 2]);
-                let inside: Vec<ObjectId> = world
-                    .objects
-                    .iter()
-                    .filter(|x| world.location_of(x) == Location::In(d.clone()))
-                    .map(|x| x.id.clone())
-                    .collect();
                 let mut opened = world.clone();
-                if let Some(dm) = opened.drawer_mut(&d) {
-                    dm.opening_m = dm.travel_m;
-                }
-                for id in &inside {
-                    if let Some(x) = opened.object_mut(id) {
-                        x.position[0] += n[0] * travel;
-                        x.position[1] += n[1] * travel;
-                    }
+                let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);
+                if !opened.slide_drawer(&d, travel) {
+                    return Err(Violation::Unknown(d.to_string()));
                 }
                 std::borrow::Cow::Owned(opened)
             }

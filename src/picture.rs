@@ -87,10 +87,7 @@ pub fn render(world: &World, graph: &Graph, path: Option<&PathPlan>, title: &str
             b.max[2]
         );
     }
-    for (name, b) in world.obstacles() {
-        if world.furniture_by_name(&name).is_some() {
-            continue;
-        }
+    for (name, b) in world.movable_obstacles() {
         let _ = writeln!(
             s,
             r##"<rect x="{:.1}" y="{:.1}" width="{:.1}" height="{:.1}" fill="#c9a227" stroke="#7a5f00"><title>{}</title></rect>"##,

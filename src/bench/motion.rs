@@ -448,7 +448,7 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
         &args.root.join("datasets/scenes/home.toml"),
         robot.config.base_radius_m,
     )?;
-    let statics: Vec<crate::geometry::Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+    let statics = world.static_obstacles();
     let workspace = crate::feasibility::workspace(&world);
     let mut builds = Vec::new();
     let mut graph = None;
@@ -471,11 +471,7 @@ pub fn graph(args: &GraphBenchArgs<'_>) -> anyhow::Result<()> {
             starts.push(x);
         }
     }
-    let movable: Vec<(String, crate::geometry::Aabb)> = world
-        .obstacles()
-        .into_iter()
-        .filter(|(n, _)| world.furniture_by_name(n).is_none())
-        .collect();
+    let movable = world.movable_obstacles();
     let mut first = Vec::new();
     let (mut solved_ms, mut failed_ms) = (Vec::new(), Vec::new());
     let mut hits = Vec::new();
@@ -610,12 +606,10 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
         )?;
         let obstacles: Vec<crate::geometry::Aabb> =
             world.obstacles().into_iter().map(|(_, b)| b).collect();
-        let statics: Vec<crate::geometry::Aabb> =
-            world.furniture.iter().map(|f| f.aabb()).collect();
+        let statics = world.static_obstacles();
         let movable: Vec<crate::geometry::Aabb> = world
-            .obstacles()
+            .movable_obstacles()
             .into_iter()
-            .filter(|(n, _)| world.furniture_by_name(n).is_none())
             .map(|(_, b)| b)
             .collect();
         let mut graph = Graph::build(

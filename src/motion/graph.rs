@@ -932,7 +932,7 @@ mod tests {
     fn setup(seed: u64) -> (Graph, Vec<Aabb>) {
         let robot = crate::testing::hsr();
         let (world, _) = crate::testing::home();
-        let statics: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        let statics = world.static_obstacles();
         let workspace = Aabb {
             min: [0.0, 0.0, 0.05],
             max: [8.0, 5.0, 1.4],
@@ -997,7 +997,7 @@ mod tests {
     fn the_disk_cache_gives_back_the_same_graph() {
         let robot = crate::testing::hsr();
         let (world, _) = crate::testing::home();
-        let statics: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        let statics = world.static_obstacles();
         let ws = Aabb {
             min: [0.0, 0.0, 0.05],
             max: [8.0, 5.0, 1.4],

@@ -628,6 +628,18 @@ impl World {
             .iter()
             .map(|f| (f.id.as_str().to_string(), f.aabb()))
             .collect();
+        out.extend(self.movable_obstacles());
+        out
+    }
+
+    /// The furniture's boxes: what never moves (the motion planner's static obstacles).
+    pub fn static_obstacles(&self) -> Vec<Aabb> {
+        self.furniture.iter().map(|f| f.aabb()).collect()
+    }
+
+    /// The obstacles that come and go: open drawers and objects not in the hand.
+    pub fn movable_obstacles(&self) -> Vec<(String, Aabb)> {
+        let mut out = Vec::new();
         for d in self.drawers.iter().filter(|d| d.opening_m > 0.0) {
             let Some(f) = self.furniture_by_name(d.cabinet.as_str()) else {
                 continue;
@@ -683,6 +695,36 @@ impl World {
             ));
         }
         out
+    }
+
+    /// Slides a drawer to `opening_m` (clamped to its travel), carrying what is in it. Returns
+    /// false when there is no such drawer.
+    pub fn slide_drawer(&mut self, d: &DrawerId, opening_m: f64) -> bool {
+        let Some(drawer) = self.drawer(d).cloned() else {
+            return false;
+        };
+        let target = opening_m.clamp(0.0, drawer.travel_m);
+        let delta = target - drawer.opening_m;
+        let inside: Vec<ObjectId> = self
+            .objects
+            .iter()
+            .filter(|o| self.location_of(o) == Location::In(d.clone()))
+            .map(|o| o.id.clone())
+            .collect();
+        let n = self
+            .furniture_by_name(drawer.cabinet.as_str())
+            .map(|f| f.facing.normal())
+            .unwrap_or([0.0; 2]);
+        for id in inside {
+            if let Some(o) = self.object_mut(&id) {
+                o.position[0] += n[0] * delta;
+                o.position[1] += n[1] * delta;
+            }
+        }
+        if let Some(dm) = self.drawer_mut(d) {
+            dm.opening_m = target;
+        }
+        true
     }
 
     /// The interior of a drawer at its current opening.
