@@ -618,8 +618,9 @@ impl Graph {
             Endpoint::Position(p) => {
                 // Seeds: the nearest nodes' configurations, then the nominal pose (with base
                 // placements all round the target).
-                let mut near: Vec<(f64, usize)> = self
-                    .nodes
+                // Only built nodes seed it, so the answer for a position does not depend on what
+                // earlier queries added to the graph.
+                let mut near: Vec<(f64, usize)> = self.nodes[..self.built_nodes]
                     .iter()
                     .enumerate()
                     .map(|(i, n)| (dist3(&n.x, p), i))
