@@ -6,6 +6,9 @@
 //! `Events`; must not print.
 
 use crate::bridge::{Bridge, ExecError, SimBridge};
+use std::cell::RefCell;
+use std::rc::Rc;
+
 use crate::feasibility::MotionPlanner;
 use crate::llm::{Generation, LanguageModel, LlmError};
 use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar};
@@ -88,7 +91,8 @@ pub struct Agent<M: LanguageModel> {
     world: World,
     initial_world: World,
     /// F: the reachability graph of this robot in this scene.
-    planner: MotionPlanner,
+    /// Shared with the simulated robot, which plans the motions it runs on the same graph.
+    planner: Rc<RefCell<MotionPlanner>>,
     /// The planner's answers for the objects at the start of the current turn.
     reach: ReachTable,
     model: M,
@@ -118,16 +122,16 @@ impl<M: LanguageModel> Agent<M> {
         prompts: PromptBook,
         config: AgentConfig,
     ) -> Self {
-        // One planner answers F for the turn; the simulated robot has its own for the motions it
-        // runs (both read the same cached graph).
-        let cache = crate::feasibility::cache_dir();
-        let planner = MotionPlanner::new(robot, &world, cache.as_deref());
-        let motion = MotionPlanner::new(robot, &world, cache.as_deref());
+        let planner = Rc::new(RefCell::new(MotionPlanner::new(
+            robot,
+            &world,
+            crate::feasibility::cache_dir().as_deref(),
+        )));
         Agent {
             initial_world: world.clone(),
             world,
             detector: Box::new(SimCamera::new(robot)),
-            bridge: Box::new(SimBridge::new(motion)),
+            bridge: Box::new(SimBridge::new(planner.clone())),
             planner,
             reach: ReachTable::default(),
             model,
@@ -157,8 +161,8 @@ impl<M: LanguageModel> Agent<M> {
     }
 
     /// The motion planner behind F.
-    pub fn planner(&self) -> &MotionPlanner {
-        &self.planner
+    pub fn planner(&self) -> std::cell::Ref<'_, MotionPlanner> {
+        self.planner.borrow()
     }
 
     pub fn model(&self) -> &M {
@@ -199,7 +203,7 @@ impl<M: LanguageModel> Agent<M> {
         // this turn may pick.
         let mut about: Vec<ObjectId> = task.mentions.target_objects();
         about.extend(self.world.robot.holding.iter().cloned());
-        self.reach = self.planner.table_for(&self.world, &about);
+        self.reach = self.planner.borrow_mut().table_for(&self.world, &about);
         let world = &self.world;
         let mut vision = Vec::new();
         let mut feasibility = Vec::new();

@@ -5,6 +5,8 @@
 //! is refused and nothing moves. The simulation updates the continuous state (base pose, object
 //! positions, drawer openings); the symbolic state is derived from it. Must not print.
 
+use std::cell::RefCell;
+use std::rc::Rc;
 use std::sync::Arc;
 
 use crate::feasibility::MotionPlanner;
@@ -38,13 +40,13 @@ pub trait Bridge {
 /// stands: the base ends where the planned whole-body path puts it, and a pick with no
 /// collision-free path fails (nothing moves).
 pub struct SimBridge {
-    planner: MotionPlanner,
+    planner: Rc<RefCell<MotionPlanner>>,
     /// Waypoints of the last planned motion (for progress reports and recordings).
     pub last_motion: Option<Arc<PathPlan>>,
 }
 
 impl SimBridge {
-    pub fn new(planner: MotionPlanner) -> Self {
+    pub fn new(planner: Rc<RefCell<MotionPlanner>>) -> Self {
         Self {
             planner,
             last_motion: None,
@@ -75,7 +77,7 @@ impl Bridge for SimBridge {
             Step::GoBack => drive(world, origin),
             Step::Pick(o) => {
                 // From where the robot stands now: the whole-body path to the pre-grasp point.
-                let reached = self.planner.reach(world, o)?;
+                let reached = self.planner.borrow_mut().reach(world, o)?;
                 if let Some(end) = reached.path.waypoints.last() {
                     world.robot.base = Pose2::new(end[0], end[1], end[2]);
                 } else {
@@ -221,7 +223,7 @@ mod tests {
     fn setup() -> (World, SimBridge) {
         let world = crate::testing::home().0;
         let planner = MotionPlanner::new(&crate::testing::hsr(), &world, None);
-        (world, SimBridge::new(planner))
+        (world, SimBridge::new(Rc::new(RefCell::new(planner))))
     }
 
     fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {

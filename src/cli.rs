@@ -468,21 +468,23 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         },
     );
     agent.warm_up();
-    let graph = agent.planner().graph();
     println!(
         "model: {description}, ready in {:.1} s",
         started.elapsed().as_secs_f64()
     );
-    println!(
-        "motion: reachability graph of {} nodes, {} edges ({})",
-        graph.nodes.len(),
-        graph.edge_count(),
-        if agent.planner().from_cache {
-            "from the cache"
-        } else {
-            "built now"
-        }
-    );
+    {
+        let planner = agent.planner();
+        println!(
+            "motion: reachability graph of {} nodes, {} edges ({})",
+            planner.graph().nodes.len(),
+            planner.graph().edge_count(),
+            if planner.from_cache {
+                "from the cache"
+            } else {
+                "built now"
+            }
+        );
+    }
     repl::install_interrupt(cancel);
     let mut stdout = std::io::stdout();
     let style = Style::detect();
