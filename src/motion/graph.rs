@@ -171,7 +171,8 @@ pub struct Graph {
     robot: Robot,
     chain: Chain,
     body: Body,
-    solver: IkSolver,
+    /// Taken out while it solves (its acceptance test needs the rest of the graph).
+    solver: Option<IkSolver>,
     placement: Placement,
     q_full: Vec<f64>,
     nominal: Vec<f64>,
@@ -225,7 +226,7 @@ impl Graph {
             library: HashMap::new(),
             built_nodes: 0,
             statics: statics.to_vec(),
-            solver: IkSolver::new(chain.clone()),
+            solver: Some(IkSolver::new(chain.clone())),
             placement: body.placement(),
             q_full: robot.nominal(),
             robot: robot.clone(),
@@ -330,7 +331,10 @@ impl Graph {
         let mut rng = Pcg64Mcg::seed_from_u64(self.config.seed ^ salt.wrapping_mul(0x9e37_79b9));
         let target = IkTarget::Position(Vector3::from(*p));
         let mut converged_any = false;
-        let mut solver = std::mem::replace(&mut self.solver, IkSolver::new(self.chain.clone()));
+        let mut solver = self
+            .solver
+            .take()
+            .unwrap_or_else(|| IkSolver::new(self.chain.clone()));
         let mut found = None;
         for attempt in 0..self.config.base_tries {
             let mut start = seed.to_vec();
@@ -380,7 +384,7 @@ impl Graph {
                 break;
             }
         }
-        self.solver = solver;
+        self.solver = Some(solver);
         match found {
             Some(x) => Ok(Node {
                 x: *p,
@@ -467,7 +471,7 @@ impl Graph {
             .iter()
             .enumerate()
             .map(|(i, d)| {
-                let res = if i < 2 || self.is_prismatic(i) {
+                let res = if self.chain.prismatic[i] {
                     self.config.step_m
                 } else {
                     self.config.step_rad
@@ -492,14 +496,6 @@ impl Graph {
         }
     }
 
-    fn is_prismatic(&self, var: usize) -> bool {
-        let active = self.chain.vars[var];
-        self.robot
-            .joints
-            .iter()
-            .any(|j| j.active == Some(active) && j.kind == crate::robot::JointKind::Prismatic)
-    }
-
     /// Whether the straight configuration-space segment between two nodes is collision-free.
     fn edge_free(&mut self, i: usize, j: usize, extra: &[Aabb]) -> bool {
         let key = (i.min(j), i.max(j));
@@ -516,8 +512,7 @@ impl Graph {
             return true;
         }
         let mut points = Vec::new();
-        let (a, b) = (self.nodes[i].q.clone(), self.nodes[j].q.clone());
-        self.interpolate(&a, &b, &mut points);
+        self.interpolate(&self.nodes[i].q, &self.nodes[j].q, &mut points);
         let mut static_hit = false;
         let mut dynamic_hit = false;
         for p in &points {
@@ -824,8 +819,7 @@ impl Graph {
                     let mut waypoints = Vec::new();
                     for w in path.windows(2) {
                         let mut seg = Vec::new();
-                        let (a, b) = (self.nodes[w[0]].q.clone(), self.nodes[w[1]].q.clone());
-                        self.interpolate(&a, &b, &mut seg);
+                        self.interpolate(&self.nodes[w[0]].q, &self.nodes[w[1]].q, &mut seg);
                         if !waypoints.is_empty() {
                             seg.remove(0);
                         }

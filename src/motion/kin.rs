@@ -34,6 +34,8 @@ pub struct Chain {
     pub limits: Vec<(f64, f64)>,
     /// Whether each variable is an angle that wraps (continuous joints).
     pub wraps: Vec<bool>,
+    /// Whether each variable is a length (prismatic joints), not an angle.
+    pub prismatic: Vec<bool>,
     pub tip_link: String,
 }
 
@@ -113,12 +115,22 @@ impl Chain {
                     .any(|j| j.active == Some(a) && j.kind == JointKind::Continuous)
             })
             .collect();
+        let prismatic = vars
+            .iter()
+            .map(|&a| {
+                robot
+                    .joints
+                    .iter()
+                    .any(|j| j.active == Some(a) && j.kind == JointKind::Prismatic)
+            })
+            .collect();
         Some(Chain {
             joints,
             tip: pending,
             vars,
             limits,
             wraps,
+            prismatic,
             tip_link: link.to_string(),
         })
     }

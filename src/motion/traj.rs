@@ -64,8 +64,8 @@ pub struct TrajOptimizer {
     scratch: ChainScratch,
     body: Body,
     placement: Placement,
-    /// Per link: its chain and, for each of that chain's variables, the optimiser's variable.
-    link_chains: Vec<Option<(Chain, Vec<Option<usize>>)>>,
+    /// Per link with collision parts: its chain and buffers, for the closest points' Jacobians.
+    link_chains: Vec<Option<LinkChain>>,
     q_full: Vec<f64>,
     jac: Vec<f64>,
     contacts: Vec<Contact>,
@@ -84,6 +84,15 @@ struct Multipliers {
 struct Work {
     rows: Vec<Row>,
     coll: Vec<(f64, Vec<(usize, f64)>)>,
+}
+
+/// A link's own chain, which of its variables are the optimiser's (by index), and buffers.
+#[derive(Clone)]
+struct LinkChain {
+    chain: Chain,
+    map: Vec<Option<usize>>,
+    scratch: ChainScratch,
+    x: Vec<f64>,
 }
 
 /// A residual row: value and its nonzero Jacobian entries (global variable index, value).
@@ -157,8 +166,7 @@ impl TrajOptimizer {
         let chain = Chain::new(robot, &robot.config.end_effector)
             .unwrap_or_else(|| panic!("the robot has no link {}", robot.config.end_effector));
         let body = Body::new(robot);
-        let mut link_chains: Vec<Option<(Chain, Vec<Option<usize>>)>> =
-            vec![None; robot.links.len()];
+        let mut link_chains: Vec<Option<LinkChain>> = vec![None; robot.links.len()];
         for part in 0..body.parts() {
             let l = body.link_index_of(part);
             if link_chains[l].is_none()
@@ -169,7 +177,12 @@ impl TrajOptimizer {
                     .iter()
                     .map(|a| chain.vars.iter().position(|b| b == a))
                     .collect();
-                link_chains[l] = Some((c, map));
+                link_chains[l] = Some(LinkChain {
+                    scratch: c.scratch(),
+                    x: vec![0.0; c.dof()],
+                    chain: c,
+                    map,
+                });
             }
         }
         TrajOptimizer {
@@ -300,18 +313,16 @@ impl TrajOptimizer {
         sign: f64,
         grad: &mut [f64],
     ) {
-        let Some((chain, map)) = &self.link_chains[link] else {
+        let Some(lc) = &mut self.link_chains[link] else {
             return;
         };
-        let mut x = vec![0.0; chain.dof()];
-        chain.vars_of(&self.q_full, &mut x);
-        let mut scratch = chain.scratch();
-        if self.jac.len() < 6 * chain.dof() {
-            self.jac.resize(6 * chain.dof(), 0.0);
+        lc.chain.vars_of(&self.q_full, &mut lc.x);
+        if self.jac.len() < 6 * lc.chain.dof() {
+            self.jac.resize(6 * lc.chain.dof(), 0.0);
         }
-        let tip = chain.fk_jacobian(&x, &mut scratch, &mut self.jac);
+        let tip = lc.chain.fk_jacobian(&lc.x, &mut lc.scratch, &mut self.jac);
         let r = p - tip.translation.vector;
-        for (c, m) in map.iter().enumerate() {
+        for (c, m) in lc.map.iter().enumerate() {
             let Some(v) = m else { continue };
             let col = &self.jac[6 * c..6 * c + 6];
             let lin = Vector3::new(col[0], col[1], col[2]);
