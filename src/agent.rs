@@ -5,9 +5,18 @@
 //! Owns the interaction history H and the pending task. Talks to the front end only through
 //! `Events`; must not print.
 
-use crate::bridge::{Bridge, ExecError, SimBridge};
 use std::cell::RefCell;
+use std::path::{Path, PathBuf};
 use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+use crate::bridge::{Bridge, ExecError, SimBridge};
+use crate::recording::{
+    AnswerRecord, FaultRecord, FeasibilityRecord, RecordingError, SessionInfo, SessionWriter,
+    StepRecord, Timings, TurnRecord, Validation,
+};
 
 use crate::feasibility::MotionPlanner;
 use crate::llm::{Generation, LanguageModel, LlmError};
@@ -15,7 +24,7 @@ use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGramma
 use crate::prompt::{HistoryEntry, PromptBook, Turn};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Step};
-use crate::vision::{Detector, SimCamera};
+use crate::vision::{Detection, Detector, Faults, SimCamera};
 use crate::world::lexicon::{self, Destination, Mentions};
 use crate::world::{Change, Location, ObjectId, SiteId, World};
 
@@ -24,12 +33,15 @@ use crate::world::{Change, Location, ObjectId, SiteId, World};
 pub struct AgentConfig {
     /// How many times the person may guide a failed request before the robot gives up.
     pub max_guidance_rounds: usize,
+    /// Seeds the simulated camera's noise (and anything else random in the simulation).
+    pub seed: u64,
 }
 
 impl Default for AgentConfig {
     fn default() -> Self {
         Self {
             max_guidance_rounds: 2,
+            seed: 0,
         }
     }
 }
@@ -57,12 +69,27 @@ pub enum Outcome {
     NeedsGuidance,
     /// Guidance rounds are used up; the task was dropped.
     GaveUp,
-    /// Generation was cancelled; nothing ran.
+    /// Ctrl-C stopped the answer (nothing ran) or the plan between two steps (the world is as
+    /// the finished steps left it).
     Cancelled,
     /// The line names nothing in the scene; the model was not asked.
     NotUnderstood,
     /// The person called off the request that was waiting for guidance.
     Dropped,
+}
+
+impl Outcome {
+    /// A short name for recordings and reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Done { .. } => "done",
+            Self::NeedsGuidance => "needs guidance",
+            Self::GaveUp => "gave up",
+            Self::Cancelled => "cancelled",
+            Self::NotUnderstood => "not understood",
+            Self::Dropped => "dropped",
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -101,6 +128,48 @@ pub struct Agent<M: LanguageModel> {
     prompts: PromptBook,
     config: AgentConfig,
     task: Option<Task>,
+    /// The turn being handled, then the last one handled.
+    record: TurnRecord,
+    /// Where the time of every turn so far went.
+    timings: Vec<Timings>,
+    recorder: Option<SessionWriter>,
+    /// What the session was started with (kept to start a new recording file).
+    session: Option<SessionInfo>,
+    /// The last problem writing the recording (the session goes on without it).
+    recording_problem: Option<String>,
+    /// Set from outside (Ctrl-C) to stop a plan between steps.
+    cancel: Option<Arc<AtomicBool>>,
+}
+
+/// Passes events on to the front end and keeps what the recording needs.
+struct Tee<'a> {
+    inner: &'a mut dyn Events,
+    said: Vec<String>,
+    pieces: Vec<(f64, String)>,
+    generation_started: Instant,
+}
+
+impl Events for Tee<'_> {
+    fn robot_text(&mut self, text: &str) {
+        self.pieces.push((
+            self.generation_started.elapsed().as_secs_f64(),
+            text.to_string(),
+        ));
+        self.inner.robot_text(text);
+    }
+    fn robot_done(&mut self, generation: &Generation) {
+        self.inner.robot_done(generation);
+    }
+    fn step(&mut self, index: usize, total: usize, step: &Step, result: &Result<(), ExecError>) {
+        self.inner.step(index, total, step, result);
+    }
+    fn world_changed(&mut self, changes: &[Change]) {
+        self.inner.world_changed(changes);
+    }
+    fn say(&mut self, text: &str) {
+        self.said.push(text.to_string());
+        self.inner.say(text);
+    }
 }
 
 /// The inputs of one turn, before the model answers: kept for recordings and tests.
@@ -111,6 +180,7 @@ pub struct Prepared {
     pub grammar: ReplyGrammar,
     pub language: Language,
     pub allowed: Allowed,
+    pub detections: Vec<Detection>,
 }
 
 impl<M: LanguageModel> Agent<M> {
@@ -130,7 +200,7 @@ impl<M: LanguageModel> Agent<M> {
         Agent {
             initial_world: world.clone(),
             world,
-            detector: Box::new(SimCamera::new(robot)),
+            detector: Box::new(SimCamera::new(robot, config.seed)),
             bridge: Box::new(SimBridge::new(planner.clone())),
             planner,
             reach: ReachTable::default(),
@@ -138,7 +208,92 @@ impl<M: LanguageModel> Agent<M> {
             prompts,
             config,
             task: None,
+            record: TurnRecord::default(),
+            timings: Vec::new(),
+            recorder: None,
+            session: None,
+            recording_problem: None,
+            cancel: None,
         }
+    }
+
+    /// The flag that stops a running plan before its next step (the model's own cancel flag, so
+    /// one Ctrl-C stops whichever is running).
+    pub fn set_cancel_flag(&mut self, cancel: Arc<AtomicBool>) {
+        self.cancel = Some(cancel);
+    }
+
+    /// Starts writing the session to `path` (MCAP).
+    pub fn record_to(&mut self, path: &Path, info: &SessionInfo) -> Result<(), RecordingError> {
+        let writer = {
+            let planner = self.planner.borrow();
+            let graph = planner.graph();
+            SessionWriter::create(path, info, graph.robot(), graph.chain(), &self.world)?
+        };
+        if let Some(old) = self.recorder.replace(writer) {
+            let _ = old.finish();
+        }
+        self.session = Some(info.clone());
+        Ok(())
+    }
+
+    /// What the session was started with, once a recording was started.
+    pub fn session_info(&self) -> Option<&SessionInfo> {
+        self.session.as_ref()
+    }
+
+    /// Closes the recording, if one is being written; returns its file.
+    pub fn stop_recording(&mut self) -> Option<Result<PathBuf, RecordingError>> {
+        self.recorder.take().map(SessionWriter::finish)
+    }
+
+    /// The file the session is being recorded to.
+    pub fn recording_path(&self) -> Option<&Path> {
+        self.recorder.as_ref().map(|r| r.path())
+    }
+
+    /// Why the recording stopped, once (the REPL tells the person).
+    pub fn take_recording_problem(&mut self) -> Option<String> {
+        self.recording_problem.take()
+    }
+
+    fn recorded(&mut self, result: Result<(), RecordingError>) {
+        if let Err(e) = result {
+            self.recorder = None;
+            self.recording_problem = Some(format!("{e}; recording stopped"));
+        }
+    }
+
+    /// The camera's injected faults, if the camera is simulated.
+    pub fn faults(&mut self) -> Option<&Faults> {
+        self.detector.faults_mut().map(|f| &*f)
+    }
+
+    /// Applies a fault command (`hide apple`, `lighting`, `clear`; see `Faults::apply`) to the
+    /// camera and records it.
+    pub fn fault(&mut self, command: &str) -> Result<String, String> {
+        let result = match self.detector.faults_mut() {
+            Some(f) => f.apply(command, &self.world),
+            None => Err("this camera is not simulated; faults cannot be injected".into()),
+        };
+        if let Some(r) = self.recorder.as_mut() {
+            let written = r.fault(&FaultRecord {
+                command: command.to_string(),
+                result: result.clone(),
+            });
+            self.recorded(written);
+        }
+        result
+    }
+
+    /// The record of the last line handled.
+    pub fn last_turn(&self) -> &TurnRecord {
+        &self.record
+    }
+
+    /// Where the time of each turn went, in order.
+    pub fn timings(&self) -> &[Timings] {
+        &self.timings
     }
 
     /// Where the person is, which `go back` returns to: the scene's `user` place, or where the
@@ -186,10 +341,14 @@ impl<M: LanguageModel> Agent<M> {
             .unwrap_or(&[])
     }
 
-    /// Back to the scene as loaded, with no request in progress.
+    /// Back to the scene as loaded, with no request in progress (faults stay).
     pub fn reset(&mut self) {
         self.world = self.initial_world.clone();
         self.task = None;
+        if let Some(r) = self.recorder.as_mut() {
+            let written = r.reset(&self.world);
+            self.recorded(written);
+        }
     }
 
     /// Drops the request in progress (the world stays as it is).
@@ -203,7 +362,21 @@ impl<M: LanguageModel> Agent<M> {
         // this turn may pick.
         let mut about: Vec<ObjectId> = task.mentions.target_objects();
         about.extend(self.world.robot.holding.iter().cloned());
+        let started = Instant::now();
         self.reach = self.planner.borrow_mut().table_for(&self.world, &about);
+        self.record.timings.feasibility_s = started.elapsed().as_secs_f64();
+        self.record.feasibility = about
+            .iter()
+            .map(|o| {
+                let f = skills::feasibility(&self.reach, o);
+                FeasibilityRecord {
+                    object: o.to_string(),
+                    feasible: f.feasible,
+                    cost: f.cost,
+                    reason: f.reason,
+                }
+            })
+            .collect();
         let world = &self.world;
         let mut vision = Vec::new();
         let mut feasibility = Vec::new();
@@ -226,7 +399,9 @@ impl<M: LanguageModel> Agent<M> {
             ));
         }
         let targets = task.mentions.target_objects();
+        let started = Instant::now();
         let detections = self.detector.observe(world, &targets);
+        self.record.timings.vision_s = started.elapsed().as_secs_f64();
         for d in &detections {
             vision.push(match &d.seen {
                 Some((Location::Held, _)) => format!("{}: in my hand", d.object),
@@ -342,11 +517,42 @@ impl<M: LanguageModel> Agent<M> {
             grammar,
             language,
             allowed,
+            detections,
         }
     }
 
-    /// Handles one line from the person: a new request, or guidance for the pending one.
+    /// Handles one line from the person: a new request, or guidance for the pending one. What
+    /// happened is kept (`last_turn`) and recorded.
     pub fn handle(&mut self, line: &str, events: &mut dyn Events) -> Result<Outcome, AgentError> {
+        self.record = TurnRecord {
+            line: line.trim().to_string(),
+            guidance: self.task.is_some(),
+            ..TurnRecord::default()
+        };
+        let mut tee = Tee {
+            inner: events,
+            said: Vec::new(),
+            pieces: Vec::new(),
+            generation_started: Instant::now(),
+        };
+        let result = self.turn(line, &mut tee);
+        self.record.said = tee.said;
+        if let Some(a) = self.record.answer.as_mut() {
+            a.pieces = tee.pieces;
+        }
+        self.record.outcome = match &result {
+            Ok(o) => o.name().to_string(),
+            Err(e) => format!("error: {e}"),
+        };
+        self.timings.push(self.record.timings.clone());
+        if let Some(r) = self.recorder.as_mut() {
+            let written = r.turn(&self.record, &self.world);
+            self.recorded(written);
+        }
+        result
+    }
+
+    fn turn(&mut self, line: &str, events: &mut Tee<'_>) -> Result<Outcome, AgentError> {
         let line = line.trim();
         let limit = self.prompts.budget.user_bytes;
         if line.len() > limit {
@@ -399,6 +605,9 @@ impl<M: LanguageModel> Agent<M> {
             },
         };
         let prepared = self.prepare(line, &task);
+        self.record.prompt = Some(prepared.prompt.clone());
+        self.record.grammar = Some(prepared.grammar.gbnf());
+        self.record.detections = prepared.detections.clone();
         if let Some(goal) = &prepared.allowed.goal {
             let done = self.world.symbolic();
             if let Some(o) = goal
@@ -422,11 +631,14 @@ impl<M: LanguageModel> Agent<M> {
             events.say("I can't find anything I could do about that. What else can I do for you?");
             return Ok(Outcome::NotUnderstood);
         }
+        let started = Instant::now();
+        events.generation_started = started;
         let generation = self
             .model
             .generate(&prepared.prompt, &prepared.grammar, &mut |t| {
                 events.robot_text(t)
             });
+        self.record.timings.planner_s = started.elapsed().as_secs_f64();
         let generation = match generation {
             Ok(g) => g,
             Err(e) => {
@@ -435,6 +647,17 @@ impl<M: LanguageModel> Agent<M> {
             }
         };
         events.robot_done(&generation);
+        self.record.answer = Some(AnswerRecord {
+            text: generation.text.clone(),
+            pieces: Vec::new(),
+            prompt_tokens: generation.prompt_tokens,
+            reused_tokens: generation.reused_tokens,
+            generated_tokens: generation.generated_tokens,
+            forced_tokens: generation.forced_tokens,
+            prefill_s: generation.prefill_secs,
+            decode_s: generation.decode_secs,
+            cancelled: generation.cancelled,
+        });
         tracing::info!(
             prompt_tokens = generation.prompt_tokens,
             reused_tokens = generation.reused_tokens,
@@ -457,11 +680,21 @@ impl<M: LanguageModel> Agent<M> {
         task.history.push(HistoryEntry::user(line));
         task.history
             .push(HistoryEntry::robot(reply.to_string().as_str()));
+        self.record.reply = Some(reply.to_string());
 
         let problem = match reply {
             Reply::Failure { kind, subject } => self.explain_failure(kind, &subject),
             Reply::Plan(plan) => {
-                match plan::validate(plan, &self.world, &self.reach, &task.origin) {
+                let started = Instant::now();
+                let validated = plan::validate(plan, &self.world, &self.reach, &task.origin);
+                self.record.timings.validation_s = started.elapsed().as_secs_f64();
+                self.record.validation = Some(match &validated {
+                    Ok(_) => Validation::Passed,
+                    Err(r) => Validation::Rejected {
+                        reason: r.to_string(),
+                    },
+                });
+                match validated {
                     Err(rejection) => {
                         task.history.push(HistoryEntry::robot(&format!(
                             "(plan rejected: {rejection})"
@@ -472,21 +705,53 @@ impl<M: LanguageModel> Agent<M> {
                         let before = self.world.symbolic();
                         let total = valid.steps().len();
                         let mut failed = None;
+                        let mut stopped = false;
+                        let started = Instant::now();
+                        if let Some(c) = &self.cancel {
+                            c.store(false, Ordering::SeqCst);
+                        }
                         for (i, step) in valid.steps().iter().enumerate() {
+                            if self
+                                .cancel
+                                .as_ref()
+                                .is_some_and(|c| c.swap(false, Ordering::SeqCst))
+                            {
+                                stopped = true;
+                                events.say(&format!(
+                                    "Stopped before step {} \"{step}\", as you asked.",
+                                    i + 1
+                                ));
+                                break;
+                            }
                             let result = self.bridge.execute(
                                 &mut self.world,
                                 step,
                                 &task.origin,
                                 &self.reach,
                             );
-                            events.step(i + 1, total, step, &result);
-                            if let Err(e) = result {
+                            let (shown, motion) = match result {
+                                Ok(m) => (Ok(()), m),
+                                Err(e) => (Err(e), Vec::new()),
+                            };
+                            events.step(i + 1, total, step, &shown);
+                            self.record.steps.push(StepRecord {
+                                step: step.to_string(),
+                                error: shown.as_ref().err().map(|e| e.to_string()),
+                                trajectory: motion,
+                            });
+                            if let Err(e) = shown {
                                 failed = Some((i + 1, step.clone(), e));
                                 break;
                             }
                         }
+                        self.record.timings.execution_s = started.elapsed().as_secs_f64();
                         let changes = before.diff(&self.world.symbolic());
+                        self.record.changes = changes.iter().map(|c| c.to_string()).collect();
                         events.world_changed(&changes);
+                        if stopped {
+                            self.task = None;
+                            return Ok(Outcome::Cancelled);
+                        }
                         match failed {
                             None => {
                                 self.task = None;

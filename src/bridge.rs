@@ -23,6 +23,10 @@ pub enum ExecError {
     NoFreeSpot { object: ObjectId, site: String },
 }
 
+/// The configurations of the motion chain a step moved through, in order (empty for a step
+/// that moves nothing the simulation models).
+pub type Motion = Vec<Vec<f64>>;
+
 /// Something that carries out steps.
 pub trait Bridge {
     /// Runs one step on `world`. `origin` is the target of `go back`; `reach` is the motion
@@ -33,7 +37,7 @@ pub trait Bridge {
         step: &Step,
         origin: &SiteId,
         reach: &ReachTable,
-    ) -> Result<(), ExecError>;
+    ) -> Result<Motion, ExecError>;
 }
 
 /// The simulated robot in the simulated home. A pick runs the motion planner from where the robot
@@ -66,12 +70,14 @@ impl Bridge for SimBridge {
         step: &Step,
         origin: &SiteId,
         reach: &ReachTable,
-    ) -> Result<(), ExecError> {
+    ) -> Result<Motion, ExecError> {
         let state = PlanState {
             symbolic: world.symbolic(),
             origin: origin.clone(),
         };
         skills::check(step, &state, world, reach)?;
+        let start = self.planner.borrow().current(world);
+        let mut motion = Motion::new();
         match step {
             Step::GoTo(site) => drive(world, site),
             Step::GoBack => drive(world, origin),
@@ -83,6 +89,7 @@ impl Bridge for SimBridge {
                 } else {
                     line_up(world, o);
                 }
+                motion = reached.path.waypoints.clone();
                 self.last_motion = Some(reached.path);
                 world.robot.holding = Some(o.clone());
             }
@@ -107,7 +114,13 @@ impl Bridge for SimBridge {
                 }
             }
         }
-        Ok(())
+        if motion.is_empty() {
+            let end = self.planner.borrow().current(world);
+            if end != start {
+                motion = vec![start, end];
+            }
+        }
+        Ok(motion)
     }
 }
 
@@ -226,13 +239,14 @@ mod tests {
         (world, SimBridge::new(Rc::new(RefCell::new(planner))))
     }
 
-    fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<(), ExecError> {
+    fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<Motion, ExecError> {
         let origin = world.robot.at.clone();
         let reach = crate::testing::home().1;
+        let mut motion = Motion::new();
         for s in steps {
-            bridge.execute(world, s, &origin, &reach)?;
+            motion = bridge.execute(world, s, &origin, &reach)?;
         }
-        Ok(())
+        Ok(motion)
     }
 
     #[test]

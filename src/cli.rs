@@ -16,6 +16,7 @@ use crate::llm::{
     LanguageModel, LlamaRuntime, LoraSpec, Manifest, PromptFormat, RuntimeOptions, check_model_file,
 };
 use crate::prompt::PromptBook;
+use crate::recording::SessionInfo;
 use crate::repl::{self, Editor, LineSource, PlainLines, Style};
 use crate::robot::Robot;
 use crate::world::World;
@@ -43,6 +44,20 @@ pub enum Command {
     /// The reachability graph of a robot in a scene: build it, query it, draw it (SVG).
     #[command(subcommand)]
     Graph(GraphCommand),
+    /// Re-run a recorded session on this build and report every decision that differs.
+    Replay(ReplayArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ReplayArgs {
+    /// The recording (.mcap) written by `chat`.
+    pub file: PathBuf,
+    /// Run this model instead of the recorded one (decisions may then differ).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    /// Threads for llama.cpp (default: the machine's physical cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -201,9 +216,16 @@ pub struct ChatArgs {
     /// Guidance rounds after a failure before the robot gives up (the thesis uses 2).
     #[arg(long, default_value_t = 2)]
     pub max_guidance: usize,
-    /// Seed, recorded with every answer (decoding is greedy).
+    /// Seed of the model's sampler (decoding is greedy) and of the simulated camera's noise; recorded.
     #[arg(long, default_value_t = 0)]
     pub seed: u32,
+    /// Record the session to this MCAP file (default: a new file in the sessions folder,
+    /// $INTELIPLAN_SESSIONS or ~/.local/state/inteliplan/sessions).
+    #[arg(long, value_name = "FILE.mcap", conflicts_with = "no_record")]
+    pub record: Option<PathBuf>,
+    /// Do not record the session.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -230,6 +252,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
         Some(Command::Graph(g)) => graph_command(&g),
+        Some(Command::Replay(a)) => replay(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::bench::motion::traj(&crate::bench::motion::TrajBenchArgs {
                 root: &data_root(),
@@ -451,22 +474,39 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
     let world = World::load(&scene, robot.config.base_radius_m)?;
     let prompts = PromptBook::load(&root.join("prompts"))?;
+    let scene_toml =
+        std::fs::read_to_string(&scene).with_context(|| format!("reading {}", scene.display()))?;
     let (model_path, mut options) = model_and_options(&root, &args.model, args.format)?;
     options.seed = args.seed;
     let started = Instant::now();
+    // The model's sha256 goes into the recording; hash it while llama.cpp loads it.
+    let hashing = {
+        let p = model_path.clone();
+        std::thread::spawn(move || sha256_file(&p))
+    };
     let runtime = LlamaRuntime::start(&model_path, options)
         .with_context(|| format!("loading {}", model_path.display()))?;
     let cancel = runtime.cancel_flag();
     let description = runtime.describe();
-    let mut agent = Agent::new(
-        world,
-        &robot,
-        runtime,
-        prompts,
-        AgentConfig {
-            max_guidance_rounds: args.max_guidance,
-        },
-    );
+    let config = AgentConfig {
+        max_guidance_rounds: args.max_guidance,
+        seed: u64::from(args.seed),
+    };
+    let info = SessionInfo {
+        version: crate::recording::VERSION,
+        program: format!("inteliplan {}", env!("CARGO_PKG_VERSION")),
+        scene_path: scene.display().to_string(),
+        scene_toml,
+        robot: args.robot.clone(),
+        model: description.clone(),
+        model_path: Some(model_path.display().to_string()),
+        model_sha256: hashing.join().ok().flatten(),
+        seed: config.seed,
+        max_guidance_rounds: config.max_guidance_rounds,
+        autonomous_retries: false,
+    };
+    let mut agent = Agent::new(world, &robot, runtime, prompts, config);
+    agent.set_cancel_flag(cancel.clone());
     agent.warm_up();
     println!(
         "model: {description}, ready in {:.1} s",
@@ -485,14 +525,142 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
             }
         );
     }
+    let record = if args.no_record {
+        None
+    } else if let Some(p) = &args.record {
+        Some(p.clone())
+    } else {
+        crate::recording::sessions_dir().map(|d| crate::recording::new_session_path(&d))
+    };
+    if let Some(path) = record {
+        match agent.record_to(&path, &info) {
+            Ok(()) => println!("recording: {} (--no-record turns it off)", path.display()),
+            // Not being able to record is worth saying, not worth refusing to chat.
+            Err(e) => println!("recording: off ({e})"),
+        }
+    }
     repl::install_interrupt(cancel);
     let mut stdout = std::io::stdout();
     let style = Style::detect();
     let mut input: Box<dyn LineSource> = if std::io::stdin().is_terminal() {
-        Box::new(Editor::new()?)
+        Box::new(Editor::new(repl::history_path().as_deref())?)
     } else {
         Box::new(PlainLines::new(std::io::stdin().lock()))
     };
     repl::run(&mut agent, input.as_mut(), &mut stdout, style)?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The sha256 of a file, hex; `None` when it cannot be read.
+fn sha256_file(path: &Path) -> Option<String> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut hasher = sha2::Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf).ok()?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Some(
+        hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect(),
+    )
+}
+
+fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let recording = crate::recording::read(&args.file)?;
+    let info = &recording.info;
+    if recording.truncated {
+        println!(
+            "note: {} ends without its summary (the session was killed); replaying what it holds",
+            args.file.display()
+        );
+    }
+    let robot = load_robot(&root, &info.robot)?;
+    let world = World::from_toml(
+        &info.scene_toml,
+        Path::new(&info.scene_path),
+        robot.config.base_radius_m,
+    )?;
+    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let model_args = ModelArgs {
+        model: Some(
+            args.model
+                .clone()
+                .or_else(|| info.model_path.as_ref().map(PathBuf::from))
+                .context("the recording names no model file; give one with --model")?,
+        ),
+        lora: Vec::new(),
+        threads: args.threads,
+    };
+    let (model_path, mut options) = model_and_options(&root, &model_args, None)?;
+    options.seed = u32::try_from(info.seed).unwrap_or(0);
+    let sha = sha256_file(&model_path);
+    if info.model_sha256.is_some() && sha != info.model_sha256 {
+        println!(
+            "note: {} is not the recorded model (sha256 {} vs {}); decisions may differ",
+            model_path.display(),
+            sha.as_deref().unwrap_or("unreadable"),
+            info.model_sha256.as_deref().unwrap_or("?")
+        );
+    }
+    let runtime = LlamaRuntime::start(&model_path, options)
+        .with_context(|| format!("loading {}", model_path.display()))?;
+    let mut agent = Agent::new(
+        world,
+        &robot,
+        runtime,
+        prompts,
+        AgentConfig {
+            max_guidance_rounds: info.max_guidance_rounds,
+            seed: info.seed,
+        },
+    );
+    agent.warm_up();
+    println!(
+        "replaying {} ({} events; scene {}, robot {}, seed {})",
+        args.file.display(),
+        recording.events.len(),
+        info.scene_path,
+        info.robot,
+        info.seed
+    );
+    let report = crate::replay::replay(&recording, &mut agent, &mut |n, turn, diffs| {
+        let mark = if diffs.is_empty() { "same" } else { "DIFFERS" };
+        println!("  turn {n}: {} … {mark}", turn.line);
+        for d in diffs {
+            println!(
+                "    {}: recorded {}\n    {:width$}  now      {}",
+                d.what,
+                d.recorded,
+                "",
+                d.now,
+                width = d.what.len()
+            );
+        }
+    });
+    println!(
+        "{} turns, {} faults, {} resets replayed: {}",
+        report.turns,
+        report.faults,
+        report.resets,
+        if report.differences.is_empty() {
+            "every decision is the same".to_string()
+        } else {
+            format!("{} decisions differ", report.differences.len())
+        }
+    );
+    Ok(if report.differences.is_empty() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }

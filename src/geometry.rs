@@ -47,6 +47,31 @@ impl Aabb {
         (0..2).all(|i| p[i] >= self.min[i] - tol_m && p[i] <= self.max[i] + tol_m)
     }
 
+    /// Where the segment a→b first enters the box, as a fraction of its length in (0, 1), if it
+    /// passes through the interior (slab method). Touching a face or an end inside does not count.
+    pub fn segment_entry(&self, a: [f64; 3], b: [f64; 3]) -> Option<f64> {
+        let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
+        for i in 0..3 {
+            let d = b[i] - a[i];
+            if d.abs() < 1e-12 {
+                if a[i] <= self.min[i] || a[i] >= self.max[i] {
+                    return None;
+                }
+                continue;
+            }
+            let (mut lo, mut hi) = ((self.min[i] - a[i]) / d, (self.max[i] - a[i]) / d);
+            if lo > hi {
+                std::mem::swap(&mut lo, &mut hi);
+            }
+            t0 = t0.max(lo);
+            t1 = t1.min(hi);
+            if t0 >= t1 {
+                return None;
+            }
+        }
+        (t1 - t0 > 1e-9 && t0 < 1.0).then_some(t0)
+    }
+
     /// Horizontal distance from a point to the box footprint (0 inside).
     pub fn distance_xy(&self, p: [f64; 2]) -> f64 {
         let dx = (self.min[0] - p[0]).max(p[0] - self.max[0]).max(0.0);
@@ -85,6 +110,41 @@ mod tests {
         ] {
             assert!((wrap_angle(input) - expected).abs() < 1e-12, "{input}");
         }
+    }
+
+    #[test]
+    fn segments_through_boxes() {
+        let b = Aabb {
+            min: [0.0, 0.0, 0.0],
+            max: [1.0, 1.0, 1.0],
+        };
+        let t = b.segment_entry([-1.0, 0.5, 0.5], [2.0, 0.5, 0.5]).unwrap();
+        assert!((t - 1.0 / 3.0).abs() < 1e-12);
+        assert_eq!(
+            b.segment_entry([-1.0, 0.5, 1.5], [2.0, 0.5, 1.5]),
+            None,
+            "above"
+        );
+        assert_eq!(
+            b.segment_entry([-1.0, 0.5, 1.0], [2.0, 0.5, 1.0]),
+            None,
+            "along the top face"
+        );
+        assert_eq!(
+            b.segment_entry([-1.0, 0.5, 0.5], [-0.1, 0.5, 0.5]),
+            None,
+            "stops short"
+        );
+        assert_eq!(
+            b.segment_entry([0.5, 0.5, 0.5], [3.0, 3.0, 3.0]),
+            Some(0.0),
+            "starts inside"
+        );
+        assert_eq!(
+            b.segment_entry([0.5, 0.5, 2.0], [0.5, 0.5, 1.0]),
+            None,
+            "ends on the top"
+        );
     }
 
     #[test]

@@ -4,8 +4,8 @@
 //! is built from the skill registry and the live world each turn, so an answer generated under it
 //! always parses. Must not execute anything.
 
+use rustc_hash::FxHashMap as HashMap;
 use std::cell::RefCell;
-use std::collections::HashMap;
 use std::fmt;
 use std::sync::Arc;
 
@@ -355,7 +355,7 @@ impl Graph {
     fn new(root: Key) -> Self {
         let mut g = Graph {
             nodes: Vec::new(),
-            index: HashMap::new(),
+            index: HashMap::default(),
             to_end: Vec::new(),
             labelled: false,
         };
@@ -507,9 +507,21 @@ impl ReplyGrammar {
             goal: allowed.goal.clone(),
             failures,
         };
+        // Preconditions and effects read only the locations of the objects a step names, so
+        // the plan graph keeps only the objects this language can move (fewer, smaller states).
+        let mut symbolic = world.symbolic();
+        let movable: std::collections::BTreeSet<&ObjectId> = shared
+            .steps
+            .iter()
+            .filter_map(|s| match s {
+                Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) => Some(o),
+                _ => None,
+            })
+            .collect();
+        symbolic.locations.retain(|o, _| movable.contains(o));
         let root = Key {
             state: PlanState {
-                symbolic: world.symbolic(),
+                symbolic,
                 origin: origin.clone(),
             },
             last: None,
@@ -535,7 +547,7 @@ impl ReplyGrammar {
         let mut inner = Inner {
             graph,
             contexts: Vec::new(),
-            by_node: HashMap::new(),
+            by_node: HashMap::default(),
         };
         let first_steps = if plans {
             Self::next_steps(&shared, &mut inner.graph, 0, 0)

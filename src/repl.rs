@@ -1,11 +1,13 @@
-//! REPL: the chat front end. Reads lines (rustyline on a terminal, plain lines when piped),
-//! hands requests to the agent, and renders what it reports: the answer as it streams, each step,
-//! the world diff, the robot's questions. Slash commands: /help /scene /reset /quit.
+//! REPL: the chat front end. Reads lines (rustyline on a terminal with a persistent history,
+//! plain lines when piped), hands requests to the agent, and renders what it reports: the answer
+//! as it streams, each step, the world diff, the robot's questions. Slash commands: /help /scene
+//! /robot /history /reset /fault /record /stats /quit.
 //!
 //! The only module that prints during a chat. Never panics on input; Ctrl-C stops generation,
 //! Ctrl-D (or end of piped input) exits.
 
 use std::io::{BufRead, IsTerminal, Write};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -31,15 +33,36 @@ pub enum ReadError {
     Io(String),
 }
 
+/// Where the line history is kept between sessions: `$INTELIPLAN_HISTORY`, else
+/// `$XDG_STATE_HOME/inteliplan/history`, else `~/.local/state/inteliplan/history`.
+pub fn history_path() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("INTELIPLAN_HISTORY") {
+        return Some(PathBuf::from(p));
+    }
+    if let Some(d) = std::env::var_os("XDG_STATE_HOME") {
+        return Some(PathBuf::from(d).join("inteliplan/history"));
+    }
+    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state/inteliplan/history"))
+}
+
 /// Line editing with history on a terminal.
 pub struct Editor {
     editor: rustyline::DefaultEditor,
+    history: Option<PathBuf>,
 }
 
 impl Editor {
-    pub fn new() -> Result<Self, ReadError> {
-        let editor = rustyline::DefaultEditor::new().map_err(|e| ReadError::Io(e.to_string()))?;
-        Ok(Self { editor })
+    /// An editor whose history is read from and saved to `history` (if given and readable).
+    pub fn new(history: Option<&Path>) -> Result<Self, ReadError> {
+        let mut editor =
+            rustyline::DefaultEditor::new().map_err(|e| ReadError::Io(e.to_string()))?;
+        if let Some(p) = history {
+            let _ = editor.load_history(p);
+        }
+        Ok(Self {
+            editor,
+            history: history.map(Path::to_path_buf),
+        })
     }
 }
 
@@ -49,6 +72,13 @@ impl LineSource for Editor {
             Ok(line) => {
                 if !line.trim().is_empty() {
                     let _ = self.editor.add_history_entry(line.as_str());
+                    if let Some(p) = &self.history {
+                        if let Some(dir) = p.parent() {
+                            let _ = std::fs::create_dir_all(dir);
+                        }
+                        // A history that cannot be saved is not worth stopping the chat for.
+                        let _ = self.editor.save_history(p);
+                    }
                 }
                 Ok(Some(line))
             }
@@ -234,18 +264,8 @@ pub fn run<M: LanguageModel>(
             writeln!(out, "{prompt}{line}")?;
         }
         if let Some(command) = line.strip_prefix('/') {
-            match command.split_whitespace().next().unwrap_or("") {
-                "quit" | "exit" | "q" => break,
-                "help" | "h" | "?" => help(agent, out)?,
-                "scene" => scene(agent.world(), out)?,
-                "reset" => {
-                    agent.reset();
-                    writeln!(
-                        out,
-                        "The scene is as loaded again and the conversation is cleared."
-                    )?;
-                }
-                other => writeln!(out, "unknown command /{other}; /help lists the commands")?,
+            if !slash_command(agent, command, out, style)? {
+                break;
             }
             continue;
         }
@@ -257,6 +277,9 @@ pub fn run<M: LanguageModel>(
         };
         let result = agent.handle(line, &mut printer);
         GENERATING.store(false, Ordering::SeqCst);
+        if let Some(problem) = agent.take_recording_problem() {
+            writeln!(out, "{} {problem}", style.paint("31", "recording:"))?;
+        }
         match result {
             Ok(
                 Outcome::Done { .. }
@@ -267,13 +290,177 @@ pub fn run<M: LanguageModel>(
             ) => {}
             Ok(Outcome::Cancelled) => writeln!(
                 out,
-                "Stopped. Nothing was done; type the request again or something else."
+                "Stopped. What ran is done, nothing else moved; type the request again or something else."
             )?,
             Err(e) => writeln!(out, "{} {e:#}", style.paint("31", "error:"))?,
         }
     }
+    if let Some(result) = agent.stop_recording() {
+        match result {
+            Ok(path) => writeln!(out, "session recorded to {}", path.display())?,
+            Err(e) => writeln!(out, "{} {e}", style.paint("31", "recording:"))?,
+        }
+    }
     writeln!(out, "bye")?;
     Ok(())
+}
+
+/// Runs one slash command; `false` means quit.
+fn slash_command<M: LanguageModel>(
+    agent: &mut Agent<M>,
+    command: &str,
+    out: &mut dyn Write,
+    style: Style,
+) -> std::io::Result<bool> {
+    let (name, rest) = match command.trim().split_once(char::is_whitespace) {
+        Some((n, r)) => (n, r.trim()),
+        None => (command.trim(), ""),
+    };
+    match name {
+        "quit" | "exit" | "q" => return Ok(false),
+        "help" | "h" | "?" => help(agent, out)?,
+        "scene" => scene(agent.world(), out)?,
+        "robot" => robot(agent, out)?,
+        "history" => history(agent, out)?,
+        "stats" => stats(agent, out)?,
+        "reset" => {
+            agent.reset();
+            writeln!(
+                out,
+                "The scene is as loaded again and the conversation is cleared (faults stay; /fault clear removes them)."
+            )?;
+        }
+        "fault" | "faults" => {
+            if rest.is_empty() {
+                match agent.faults() {
+                    Some(f) => writeln!(out, "camera faults: {f}")?,
+                    None => writeln!(out, "this camera is not simulated; it has no faults to set")?,
+                }
+                writeln!(
+                    out,
+                    "usage: /fault hide OBJECT | show OBJECT | lighting [on|off] | clear"
+                )?;
+            } else {
+                match agent.fault(rest) {
+                    Ok(done) => writeln!(out, "fault: {done}")?,
+                    Err(why) => writeln!(out, "{} {why}", style.paint("31", "fault:"))?,
+                }
+            }
+        }
+        "record" => record(agent, rest, out)?,
+        other => writeln!(out, "unknown command /{other}; /help lists the commands")?,
+    }
+    Ok(true)
+}
+
+fn robot<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
+    let world = agent.world();
+    let planner = agent.planner();
+    let graph = planner.graph();
+    let b = world.robot.base;
+    writeln!(
+        out,
+        "Robot: {} ({} joints planned: {}), at the {} (x {:.2} m, y {:.2} m, heading {:.0}°), {}",
+        graph.robot().config.name,
+        graph.chain().dof(),
+        graph.robot().config.arm_joints.join(", "),
+        world.robot.at,
+        b.x_m,
+        b.y_m,
+        b.yaw_rad.to_degrees(),
+        match &world.robot.holding {
+            Some(o) => format!("holding the {o}"),
+            None => "hand empty".to_string(),
+        }
+    )?;
+    writeln!(
+        out,
+        "Reachability graph: {} nodes ({} built), {} edges",
+        graph.nodes.len(),
+        graph.built_nodes,
+        graph.edge_count()
+    )?;
+    writeln!(out, "Model: {}", agent.model().describe())
+}
+
+fn history<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
+    let h = agent.history();
+    if h.is_empty() {
+        return writeln!(
+            out,
+            "No request is waiting for guidance, so the history H is empty."
+        );
+    }
+    writeln!(
+        out,
+        "History H of the request in progress (what the model sees):"
+    )?;
+    for e in h {
+        writeln!(out, "  {e}")?;
+    }
+    Ok(())
+}
+
+fn stats<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
+    let t = agent.timings();
+    if t.is_empty() {
+        return writeln!(out, "No turns yet.");
+    }
+    let median = |f: &dyn Fn(&crate::recording::Timings) -> f64| {
+        let mut v: Vec<f64> = t.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    writeln!(out, "{} turns; median per turn:", t.len())?;
+    let ms = |s: f64| format!("{:>9.3} ms", s * 1e3);
+    writeln!(out, "  vision      {}", ms(median(&|x| x.vision_s)))?;
+    writeln!(out, "  feasibility {}", ms(median(&|x| x.feasibility_s)))?;
+    writeln!(out, "  planner     {}", ms(median(&|x| x.planner_s)))?;
+    writeln!(out, "  validation  {}", ms(median(&|x| x.validation_s)))?;
+    writeln!(out, "  execution   {}", ms(median(&|x| x.execution_s)))?;
+    if let Some(a) = &agent.last_turn().answer {
+        writeln!(
+            out,
+            "Last answer: {} prompt tokens ({} reused), {} generated ({} forced), prefill {:.3} s, decode {:.3} s",
+            a.prompt_tokens,
+            a.reused_tokens,
+            a.generated_tokens,
+            a.forced_tokens,
+            a.prefill_s,
+            a.decode_s
+        )?;
+    }
+    Ok(())
+}
+
+fn record<M: LanguageModel>(
+    agent: &mut Agent<M>,
+    rest: &str,
+    out: &mut dyn Write,
+) -> std::io::Result<()> {
+    match rest {
+        "" => match agent.recording_path() {
+            Some(p) => writeln!(out, "recording to {}", p.display()),
+            None => writeln!(out, "not recording; /record FILE.mcap starts"),
+        },
+        "off" | "stop" => match agent.stop_recording() {
+            Some(Ok(p)) => writeln!(out, "recording closed: {}", p.display()),
+            Some(Err(e)) => writeln!(out, "{e}"),
+            None => writeln!(out, "not recording"),
+        },
+        file => {
+            let Some(info) = agent.session_info().cloned() else {
+                return writeln!(
+                    out,
+                    "this session was started without recording details; start it with --record FILE"
+                );
+            };
+            match agent.record_to(Path::new(file), &info) {
+                Ok(()) => writeln!(out, "recording to {file} (from the world as it is now)"),
+                Err(e) => writeln!(out, "{e}"),
+            }
+        }
+    }
 }
 
 fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
@@ -287,7 +474,11 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
     )?;
     writeln!(
         out,
-        "Commands: /help  /scene (what is where)  /reset (reload the scene, forget the talk)  /quit"
+        "Commands: /help  /scene (what is where)  /robot  /history (what the model is told)  /stats (timings)"
+    )?;
+    writeln!(
+        out,
+        "          /fault hide OBJECT | lighting | clear  /record [FILE|off]  /reset (reload the scene)  /quit"
     )?;
     writeln!(out, "Skills the robot plans with:")?;
     for s in SKILLS {

@@ -2,36 +2,159 @@
 //!
 //! The simulated camera sees an object when it is within the camera's range, inside the field of
 //! view that the head can sweep (pan over its joint limits, the lens's horizontal and vertical
-//! field of view), and not inside a closed drawer. Faults can hide an object or lose the whole
-//! frame. Recorded and live detections (later issues) come through the same trait. Must not print.
+//! field of view), not inside a closed drawer and not behind furniture (a ray from the lens to the
+//! object's centre must not pass through any piece of furniture but the one it stands on). What it
+//! reports carries seeded position noise. Faults can hide an object or lose the whole frame.
+//! Recorded and live detections (later issues) come through the same trait. Must not print.
 
 use std::collections::BTreeSet;
+use std::fmt;
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use rand_pcg::Pcg64Mcg;
 
 use crate::geometry::wrap_angle;
 use crate::robot::Robot;
-use crate::world::{Location, ObjectId, World};
+use crate::world::{DrawerId, Location, ObjectId, SiteId, World};
 
 /// What the camera reports about one object it was asked to look for.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Detection {
     pub object: ObjectId,
-    /// Where it was seen: its symbolic location and position; `None` when not seen.
+    /// Where it was seen: its symbolic location and the measured position (with the camera's
+    /// noise); `None` when not seen.
     pub seen: Option<(Location, [f64; 3])>,
+    /// Why it was not seen (for recordings and explanations; the model is only told "not seen").
+    pub unseen: Option<Unseen>,
+}
+
+/// Why the camera did not see an object.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub enum Unseen {
+    /// A lighting fault: the frame was lost.
+    Dark,
+    /// An injected fault hides this object.
+    Hidden,
+    InClosedDrawer(DrawerId),
+    OutOfRange {
+        distance_m: f64,
+    },
+    /// The head cannot turn or tilt far enough.
+    OutOfView,
+    /// Behind a piece of furniture.
+    Occluded(SiteId),
+    /// Not in this scene.
+    NotHere,
+}
+
+impl fmt::Display for Unseen {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Dark => f.write_str("the image is too dark (lighting fault)"),
+            Self::Hidden => f.write_str("hidden (injected fault)"),
+            Self::InClosedDrawer(d) => write!(f, "inside the closed {d}"),
+            Self::OutOfRange { distance_m } => write!(f, "{distance_m:.1} m away, out of range"),
+            Self::OutOfView => f.write_str("outside what the head can turn to"),
+            Self::Occluded(s) => write!(f, "behind the {s}"),
+            Self::NotHere => f.write_str("not in this scene"),
+        }
+    }
 }
 
 /// Anything that can tell which objects are in view.
 pub trait Detector {
     fn observe(&mut self, world: &World, targets: &[ObjectId]) -> Vec<Detection>;
+    /// The faults this detector can be given, if it is a simulation.
+    fn faults_mut(&mut self) -> Option<&mut Faults> {
+        None
+    }
 }
 
 /// Faults injected into the simulated camera.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Faults {
     /// Objects the camera will not report.
     pub hidden: BTreeSet<ObjectId>,
     /// Bad lighting: the whole frame is lost.
     pub lighting: bool,
 }
+
+impl Faults {
+    /// Applies a fault command: `hide OBJECT`, `show OBJECT`, `lighting [on|off]`, `clear`.
+    /// Returns what now holds, in words, or why the command was not understood.
+    pub fn apply(&mut self, command: &str, world: &World) -> Result<String, String> {
+        let words: Vec<&str> = command.split_whitespace().collect();
+        let object = |rest: &[&str]| -> Result<ObjectId, String> {
+            let name = rest.join(" ").to_lowercase();
+            let name = name.trim_start_matches("the ").to_string();
+            if name.is_empty() {
+                return Err("name an object, e.g. \"hide apple\"".into());
+            }
+            world
+                .objects
+                .iter()
+                .find(|o| o.id.as_str() == name)
+                .map(|o| o.id.clone())
+                .ok_or_else(|| {
+                    format!("there is no \"{name}\" in this scene (/scene lists the objects)")
+                })
+        };
+        match words.as_slice() {
+            ["hide", rest @ ..] => {
+                let o = object(rest)?;
+                self.hidden.insert(o.clone());
+                Ok(format!("the camera will not report the {o}"))
+            }
+            ["show" | "unhide", rest @ ..] => {
+                let o = object(rest)?;
+                if self.hidden.remove(&o) {
+                    Ok(format!("the camera reports the {o} again"))
+                } else {
+                    Err(format!("the {o} was not hidden"))
+                }
+            }
+            ["lighting"] | ["lighting", "on"] | ["dark"] => {
+                self.lighting = true;
+                Ok("bad lighting: every frame is lost until \"lighting off\"".into())
+            }
+            ["lighting", "off"] => {
+                self.lighting = false;
+                Ok("lighting is normal again".into())
+            }
+            ["clear"] | ["none"] => {
+                *self = Faults::default();
+                Ok("no faults".into())
+            }
+            _ => Err(format!(
+                "unknown fault \"{command}\"; try: hide OBJECT, show OBJECT, lighting [on|off], clear"
+            )),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.hidden.is_empty() && !self.lighting
+    }
+}
+
+impl fmt::Display for Faults {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.is_empty() {
+            return f.write_str("none");
+        }
+        let mut parts = Vec::new();
+        if self.lighting {
+            parts.push("bad lighting".to_string());
+        }
+        for o in &self.hidden {
+            parts.push(format!("{o} hidden"));
+        }
+        f.write_str(&parts.join(", "))
+    }
+}
+
+/// Standard deviation of the simulated camera's position error, per axis.
+pub const POSITION_NOISE_M: f64 = 0.01;
 
 /// The simulated head camera of a robot.
 #[derive(Debug, Clone)]
@@ -45,11 +168,14 @@ pub struct SimCamera {
     q_nominal: Vec<f64>,
     base_joints: [usize; 3],
     robot: Robot,
+    rng: Pcg64Mcg,
+    noise: Normal<f64>,
     pub faults: Faults,
 }
 
 impl SimCamera {
-    pub fn new(robot: &Robot) -> SimCamera {
+    /// A camera on `robot` whose position noise is drawn from `seed`.
+    pub fn new(robot: &Robot, seed: u64) -> SimCamera {
         let cm = &robot.config.camera_model;
         let pan = robot
             .joint_index(&cm.pan_joint)
@@ -72,12 +198,14 @@ impl SimCamera {
             q_nominal: robot.nominal(),
             base_joints: [0, 1, 2].map(|k| robot.joint_index(&b[k]).unwrap_or(k)),
             robot: robot.clone(),
+            rng: Pcg64Mcg::seed_from_u64(seed),
+            noise: Normal::new(0.0, POSITION_NOISE_M).expect("a positive standard deviation"),
             faults: Faults::default(),
         }
     }
 
-    /// Whether the camera could see a point from the robot's current base pose.
-    pub fn can_see(&self, world: &World, p: [f64; 3]) -> bool {
+    /// Where the lens is with the robot standing at its current base pose.
+    pub fn lens(&self, world: &World) -> [f64; 3] {
         let mut q = self.q_nominal.clone();
         let base = world.robot.base;
         q[self.base_joints[0]] = base.x_m;
@@ -86,10 +214,26 @@ impl SimCamera {
         let cam = self.robot.forward_kinematics(&q)[self.camera_link]
             .translation
             .vector;
-        let d = [p[0] - cam.x, p[1] - cam.y, p[2] - cam.z];
+        [cam.x, cam.y, cam.z]
+    }
+
+    /// Whether the camera could see a point from the robot's current base pose (range, the cone
+    /// the head can sweep, furniture in the way except `resting_on`).
+    pub fn sight(
+        &self,
+        world: &World,
+        p: [f64; 3],
+        resting_on: Option<&SiteId>,
+    ) -> Result<(), Unseen> {
+        let cam = self.lens(world);
+        let base = world.robot.base;
+        let d = [p[0] - cam[0], p[1] - cam[1], p[2] - cam[2]];
         let horizontal = d[0].hypot(d[1]);
-        if (horizontal * horizontal + d[2] * d[2]).sqrt() > self.range_m {
-            return false;
+        let distance = (horizontal * horizontal + d[2] * d[2]).sqrt();
+        if distance > self.range_m {
+            return Err(Unseen::OutOfRange {
+                distance_m: distance,
+            });
         }
         // Bearing relative to the base heading must be coverable by pan ± half the field of view.
         let bearing = wrap_angle(d[1].atan2(d[0]) - base.yaw_rad);
@@ -108,7 +252,55 @@ impl SimCamera {
         let elevation = d[2].atan2(horizontal);
         let tilt_ok = elevation >= self.tilt_limits.0 - self.half_vfov
             && elevation <= self.tilt_limits.1 + self.half_vfov;
-        pan_ok && tilt_ok
+        if !(pan_ok && tilt_ok) {
+            return Err(Unseen::OutOfView);
+        }
+        // The nearest piece of furniture the line of sight passes through.
+        let blocker = world
+            .furniture
+            .iter()
+            .filter(|f| Some(&f.id) != resting_on)
+            .filter_map(|f| f.aabb().segment_entry(cam, p).map(|t| (t, f)))
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        match blocker {
+            Some((_, f)) => Err(Unseen::Occluded(f.id.clone())),
+            None => Ok(()),
+        }
+    }
+
+    /// `sight` as a yes/no.
+    pub fn can_see(&self, world: &World, p: [f64; 3]) -> bool {
+        self.sight(world, p, None).is_ok()
+    }
+
+    fn look_for(&mut self, world: &World, id: &ObjectId) -> Result<(Location, [f64; 3]), Unseen> {
+        let o = world.object(id).ok_or(Unseen::NotHere)?;
+        if self.faults.lighting {
+            return Err(Unseen::Dark);
+        }
+        if self.faults.hidden.contains(id) {
+            return Err(Unseen::Hidden);
+        }
+        let loc = world.location_of(o);
+        if loc != Location::Held {
+            if let Location::In(d) = &loc
+                && !world.drawer(d).is_some_and(|d| d.is_open())
+            {
+                return Err(Unseen::InClosedDrawer(d.clone()));
+            }
+            let centre = [
+                o.position[0],
+                o.position[1],
+                o.position[2] + o.size_m[2] / 2.0,
+            ];
+            let resting_on = world.furniture_holding(o).map(|f| f.id.clone());
+            self.sight(world, centre, resting_on.as_ref())?;
+        }
+        let mut p = o.position;
+        for v in p.iter_mut() {
+            *v += self.noise.sample(&mut self.rng);
+        }
+        Ok((loc, p))
     }
 }
 
@@ -117,30 +309,18 @@ impl Detector for SimCamera {
         targets
             .iter()
             .map(|id| {
-                let seen = world.object(id).and_then(|o| {
-                    if self.faults.lighting || self.faults.hidden.contains(id) {
-                        return None;
-                    }
-                    let loc = world.location_of(o);
-                    if let Location::In(d) = &loc
-                        && !world.drawer(d).is_some_and(|d| d.is_open())
-                    {
-                        return None;
-                    }
-                    let centre = [
-                        o.position[0],
-                        o.position[1],
-                        o.position[2] + o.size_m[2] / 2.0,
-                    ];
-                    (loc == Location::Held || self.can_see(world, centre))
-                        .then_some((loc, o.position))
-                });
+                let result = self.look_for(world, id);
                 Detection {
                     object: id.clone(),
-                    seen,
+                    unseen: result.as_ref().err().cloned(),
+                    seen: result.ok(),
                 }
             })
             .collect()
+    }
+
+    fn faults_mut(&mut self) -> Option<&mut Faults> {
+        Some(&mut self.faults)
     }
 }
 
@@ -151,7 +331,7 @@ mod tests {
     fn setup() -> (World, SimCamera) {
         (
             crate::testing::home().0,
-            SimCamera::new(&crate::testing::hsr()),
+            SimCamera::new(&crate::testing::hsr(), 7),
         )
     }
 
@@ -193,6 +373,90 @@ mod tests {
     }
 
     #[test]
+    fn furniture_blocks_the_line_of_sight() {
+        let (mut world, mut cam) = setup();
+        // The tall kitchen shelf stands between the robot and the point.
+        world.robot.base = crate::geometry::Pose2::new(-1.0, 1.0, 0.0);
+        let shelf = SiteId::new("kitchen shelf");
+        assert_eq!(
+            cam.sight(&world, [1.0, 1.0, 0.8], None),
+            Err(Unseen::Occluded(shelf.clone()))
+        );
+        // What stands on a piece of furniture is not hidden by it.
+        assert_eq!(cam.sight(&world, [1.0, 1.0, 0.8], Some(&shelf)), Ok(()));
+        // An object on the far side of the kitchen table, seen from low behind the shelf.
+        world.robot.base = crate::geometry::Pose2::new(0.2, -0.5, 1.2);
+        let d = cam.observe(&world, &[ObjectId::new("apple")]).remove(0);
+        assert!(d.seen.is_some(), "{:?}", d.unseen);
+        world.robot.base = crate::geometry::Pose2::new(-0.6, 0.6, std::f64::consts::FRAC_PI_4);
+        let d = cam.observe(&world, &[ObjectId::new("apple")]).remove(0);
+        assert_eq!(d.unseen, Some(Unseen::Occluded(shelf)), "{d:?}");
+    }
+
+    #[test]
+    fn positions_carry_seeded_noise() {
+        let (world, _) = setup();
+        let robot = crate::testing::hsr();
+        let apple = ObjectId::new("apple");
+        let truth = world.object(&apple).unwrap().position;
+        let measure = |seed| {
+            let mut cam = SimCamera::new(&robot, seed);
+            (0..50)
+                .map(|_| {
+                    cam.observe(&world, std::slice::from_ref(&apple))[0]
+                        .seen
+                        .clone()
+                        .unwrap()
+                        .1
+                })
+                .collect::<Vec<_>>()
+        };
+        let a = measure(3);
+        assert_eq!(a, measure(3), "the same seed measures the same");
+        assert_ne!(a, measure(4));
+        let mut sq = 0.0;
+        for p in &a {
+            for i in 0..3 {
+                assert!((p[i] - truth[i]).abs() < 6.0 * POSITION_NOISE_M);
+                sq += (p[i] - truth[i]).powi(2);
+            }
+        }
+        let rms = (sq / (3.0 * a.len() as f64)).sqrt();
+        assert!(
+            rms > 0.5 * POSITION_NOISE_M && rms < 1.5 * POSITION_NOISE_M,
+            "{rms}"
+        );
+    }
+
+    #[test]
+    fn fault_commands() {
+        let (world, _) = setup();
+        let mut f = Faults::default();
+        assert_eq!(f.to_string(), "none");
+        f.apply("hide the Apple", &world).unwrap();
+        f.apply("lighting", &world).unwrap();
+        assert_eq!(f.to_string(), "bad lighting, apple hidden");
+        assert!(
+            f.apply("hide unicorn", &world)
+                .unwrap_err()
+                .contains("no \"unicorn\"")
+        );
+        assert!(f.apply("hide", &world).is_err());
+        assert!(f.apply("show banana", &world).is_err());
+        assert!(
+            f.apply("explode", &world)
+                .unwrap_err()
+                .contains("unknown fault")
+        );
+        f.apply("show apple", &world).unwrap();
+        f.apply("lighting off", &world).unwrap();
+        assert!(f.is_empty());
+        f.apply("hide apple", &world).unwrap();
+        f.apply("clear", &world).unwrap();
+        assert!(f.is_empty());
+    }
+
+    #[test]
     fn faults_hide_objects() {
         let (world, mut cam) = setup();
         cam.faults.hidden.insert(ObjectId::new("apple"));
@@ -200,5 +464,8 @@ mod tests {
         assert!(seen(&mut cam, &world, "banana"));
         cam.faults.lighting = true;
         assert!(!seen(&mut cam, &world, "banana"));
+        let d = cam.observe(&world, &[ObjectId::new("banana"), ObjectId::new("unicorn")]);
+        assert_eq!(d[0].unseen, Some(Unseen::Dark));
+        assert_eq!(d[1].unseen, Some(Unseen::NotHere));
     }
 }

@@ -166,6 +166,7 @@ fn guidance_rounds_are_bounded() {
         ScriptedModel::new([" cannot see pineapple."]),
         AgentConfig {
             max_guidance_rounds: 0,
+            ..AgentConfig::default()
         },
         &root().join("datasets/scenes/home.toml"),
     );
@@ -327,6 +328,7 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
         ScriptedModel::new(vec![" cannot see pineapple."; rounds + 1]),
         AgentConfig {
             max_guidance_rounds: rounds,
+            ..AgentConfig::default()
         },
         &root().join("datasets/scenes/home.toml"),
     );

@@ -4,9 +4,9 @@ use std::path::Path;
 
 fn layer(module: &str) -> Option<usize> {
     Some(match module {
-        "cli" | "repl" | "bench" | "picture" => 5,
+        "cli" | "repl" | "replay" | "bench" | "picture" => 5,
         "agent" => 4,
-        "llm" | "vision" | "bridge" => 3,
+        "llm" | "vision" | "bridge" | "recording" => 3,
         "skills" | "plan" | "prompt" | "world" | "feasibility" => 2,
         "robot" | "motion" | "reach" => 1,
         "geometry" => 0,

@@ -61,3 +61,31 @@ fn guidance_prompt_changes_after_a_failure() {
     assert!(out.contains("robot: I can't find a pineapple here. Where should I look?\nguide> take the orange instead\n"), "{out}");
     assert!(out.contains("world: orange: kitchen table → user"));
 }
+
+#[test]
+fn session_commands() {
+    let out = session(
+        b"/fault\n/fault hide apple\n/fault hide unicorn\nbring me the apple\n/history\n/stats\n/robot\n/record\n/fault clear\n/fault show apple\n/reset\n/history\n",
+        &[" cannot see apple."],
+    );
+    assert!(out.contains("camera faults: none\n"), "{out}");
+    assert!(out.contains("fault: the camera will not report the apple\n"));
+    assert!(out.contains("fault: there is no \"unicorn\" in this scene"));
+    assert!(out.contains("<robot>: cannot see apple.\n"));
+    // The history H holds the request and the answer while guidance is awaited.
+    assert!(out.contains(
+        "History H of the request in progress (what the model sees):\n  user: bring me the apple\n  robot: cannot see apple.\n"
+    ), "{out}");
+    assert!(
+        out.contains("1 turns; median per turn:\n  vision "),
+        "{out}"
+    );
+    assert!(out.contains("Robot: hsr (8 joints planned"), "{out}");
+    assert!(out.contains("not recording; /record FILE.mcap starts\n"));
+    assert!(out.contains("fault: no faults\n"));
+    assert!(out.contains("fault: the apple was not hidden\n"));
+    assert!(
+        out.ends_with("No request is waiting for guidance, so the history H is empty.\nbye\n"),
+        "{out}"
+    );
+}

@@ -15,7 +15,9 @@
 //! check edges against the obstacles of the moment (objects, open drawers), and remember those
 //! results only while the obstacles stay the same.
 
-use std::collections::{BinaryHeap, HashMap};
+use std::collections::BinaryHeap;
+
+use rustc_hash::FxHashMap as HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -220,10 +222,10 @@ impl Graph {
         let mut g = Graph {
             nodes: Vec::new(),
             edges: Vec::new(),
-            static_state: HashMap::new(),
-            dynamic_state: HashMap::new(),
+            static_state: HashMap::default(),
+            dynamic_state: HashMap::default(),
             dynamic_key: 0,
-            library: HashMap::new(),
+            library: HashMap::default(),
             built_nodes: 0,
             statics: statics.to_vec(),
             solver: Some(IkSolver::new(chain.clone())),

@@ -1,0 +1,208 @@
+//! Recording round trip: a session written to MCAP, read back, and replayed on a fresh agent
+//! (the scripted test model answers the same), with no decision differing; a changed answer or a
+//! changed scene is reported.
+
+mod common;
+
+use common::{Recorder, agent_with, root};
+use inteliplan::agent::{AgentConfig, Outcome};
+use inteliplan::llm::ScriptedModel;
+use inteliplan::recording::{self, Event, SessionInfo};
+use inteliplan::replay;
+
+const ANSWERS: [&str; 3] = [
+    " go to kitchen table, pick apple, go back, place apple.",
+    " cannot see banana.",
+    " go to kitchen table, pick banana, go back, place banana.",
+];
+
+fn info() -> SessionInfo {
+    let scene = root().join("datasets/scenes/home.toml");
+    SessionInfo {
+        version: recording::VERSION,
+        program: "test".into(),
+        scene_path: scene.display().to_string(),
+        scene_toml: std::fs::read_to_string(&scene).unwrap(),
+        robot: "hsr".into(),
+        model: "scripted test model".into(),
+        model_path: None,
+        model_sha256: None,
+        seed: 5,
+        max_guidance_rounds: 2,
+        autonomous_retries: false,
+    }
+}
+
+fn config() -> AgentConfig {
+    AgentConfig {
+        seed: 5,
+        ..AgentConfig::default()
+    }
+}
+
+/// Records the session the tests replay: a fetch, a hidden object found with guidance, a reset.
+fn record(path: &std::path::Path) {
+    let scene = root().join("datasets/scenes/home.toml");
+    let mut a = agent_with(ScriptedModel::new(ANSWERS), config(), &scene);
+    a.record_to(path, &info()).unwrap();
+    let mut ev = Recorder::default();
+    assert!(matches!(
+        a.handle("bring me the apple", &mut ev).unwrap(),
+        Outcome::Done { .. }
+    ));
+    a.fault("hide banana").unwrap();
+    assert!(a.fault("hide unicorn").is_err());
+    assert_eq!(
+        a.handle("bring me the banana", &mut ev).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert!(matches!(
+        a.handle("it is on the kitchen table", &mut ev).unwrap(),
+        Outcome::Done { .. }
+    ));
+    a.reset();
+    a.stop_recording().unwrap().unwrap();
+}
+
+#[test]
+fn a_session_reads_back_and_replays_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("sessions/one.mcap");
+    record(&path);
+
+    let rec = recording::read(&path).unwrap();
+    assert!(!rec.truncated);
+    assert_eq!(rec.info, info());
+    assert_eq!(rec.joint_names.len(), 8, "{:?}", rec.joint_names);
+    let kinds: Vec<&str> = rec
+        .events
+        .iter()
+        .map(|e| match e {
+            Event::Turn(_) => "turn",
+            Event::Fault(_) => "fault",
+            Event::Reset => "reset",
+        })
+        .collect();
+    assert_eq!(kinds, ["turn", "fault", "fault", "turn", "turn", "reset"]);
+    let Event::Turn(first) = &rec.events[0] else {
+        unreachable!()
+    };
+    assert_eq!(first.line, "bring me the apple");
+    assert!(
+        first
+            .prompt
+            .as_ref()
+            .unwrap()
+            .contains("<user> bring me the apple")
+    );
+    assert!(first.grammar.as_ref().unwrap().contains("pick apple"));
+    assert_eq!(first.answer.as_ref().unwrap().text, ANSWERS[0]);
+    assert!(!first.answer.as_ref().unwrap().pieces.is_empty());
+    assert_eq!(first.validation, Some(recording::Validation::Passed));
+    assert_eq!(first.steps.len(), 4);
+    assert!(first.steps.iter().all(|s| s.error.is_none()));
+    // The pick moved along the planned whole-body path; every configuration has all 8 joints.
+    assert!(first.steps[1].trajectory.len() >= 2);
+    assert!(
+        first
+            .steps
+            .iter()
+            .flat_map(|s| &s.trajectory)
+            .all(|x| x.len() == 8)
+    );
+    assert_eq!(first.changes, ["apple: kitchen table → user"]);
+    assert_eq!(first.outcome, "done");
+    let Event::Turn(hidden) = &rec.events[3] else {
+        unreachable!()
+    };
+    assert!(hidden.detections[0].seen.is_none());
+    assert_eq!(hidden.outcome, "needs guidance");
+    assert_eq!(
+        hidden.said,
+        ["I can't find a banana here. Where should I look?"]
+    );
+
+    // The same answers on a fresh agent: nothing differs.
+    let scene = root().join("datasets/scenes/home.toml");
+    let mut again = agent_with(ScriptedModel::new(ANSWERS), config(), &scene);
+    let mut seen = Vec::new();
+    let report = replay::replay(&rec, &mut again, &mut |n, t, d| {
+        seen.push((n, t.line.clone(), d.len()))
+    });
+    assert_eq!(report.differences, [], "{report:?}");
+    assert_eq!((report.turns, report.faults, report.resets), (3, 2, 1));
+    assert_eq!(seen.len(), 3);
+
+    // Another model's answer is a different decision, and so is everything that follows from it.
+    let other = [
+        " go to kitchen table, pick apple, go back, place apple.",
+        " go to kitchen table, pick banana, go back, place banana.",
+        " go to kitchen table, pick banana, go back, place banana.",
+    ];
+    let mut changed = agent_with(ScriptedModel::new(other), config(), &scene);
+    let report = replay::replay(&rec, &mut changed, &mut |_, _, _| {});
+    let whats: Vec<(usize, &str)> = report
+        .differences
+        .iter()
+        .map(|d| (d.turn, d.what))
+        .collect();
+    assert!(whats.contains(&(2, "answer")), "{whats:?}");
+    assert!(whats.contains(&(2, "outcome")), "{whats:?}");
+    assert!(!whats.iter().any(|(t, _)| *t == 1), "turn 1 is the same");
+
+    // A different camera seed measures different positions: a vision decision differs.
+    let mut noisy = agent_with(
+        ScriptedModel::new(ANSWERS),
+        AgentConfig {
+            seed: 6,
+            ..AgentConfig::default()
+        },
+        &scene,
+    );
+    let report = replay::replay(&rec, &mut noisy, &mut |_, _, _| {});
+    assert!(
+        report
+            .differences
+            .iter()
+            .any(|d| d.turn == 1 && d.what == "vision"),
+        "{report:?}"
+    );
+}
+
+#[test]
+fn cut_off_and_foreign_files() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.mcap");
+    record(&path);
+    let bytes = std::fs::read(&path).unwrap();
+
+    // A session killed mid-way: what was flushed is still read.
+    let cut = dir.path().join("cut.mcap");
+    let full = recording::read(&path).unwrap();
+    let mut best = 0;
+    for frac in [0.5, 0.7, 0.9] {
+        std::fs::write(&cut, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
+        if let Ok(r) = recording::read(&cut) {
+            assert!(r.truncated);
+            assert!(r.events.len() <= full.events.len());
+            assert_eq!(r.events[..], full.events[..r.events.len()]);
+            best = best.max(r.events.len());
+        }
+    }
+    assert!(best >= 1, "a cut file keeps its first turns");
+
+    let text = dir.path().join("notes.mcap");
+    std::fs::write(&text, "hello").unwrap();
+    let e = recording::read(&text).unwrap_err().to_string();
+    assert!(
+        e.contains("notes.mcap") && e.contains("not an inteliplan recording"),
+        "{e}"
+    );
+    let e = recording::read(&dir.path().join("missing.mcap"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cannot read recording") && e.contains("missing.mcap"),
+        "{e}"
+    );
+}
