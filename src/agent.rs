@@ -23,7 +23,7 @@ use crate::llm::{Generation, LanguageModel, LlmError};
 use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar};
 use crate::prompt::{HistoryEntry, PromptBook, Turn};
 use crate::robot::Robot;
-use crate::skills::{self, ReachTable, Step};
+use crate::skills::{self, ReachTable, Step, Violation};
 use crate::vision::{Detection, Detector, Faults, SimCamera};
 use crate::world::lexicon::{self, Destination, Mentions};
 use crate::world::{Change, Location, ObjectId, SiteId, World};
@@ -107,6 +107,11 @@ pub enum AgentError {
 #[derive(Debug, Clone)]
 struct Task {
     mentions: Mentions,
+    /// Objects the person said to move out of the way first: the plan may move them, but the
+    /// request is about `mentions`.
+    helpers: Vec<ObjectId>,
+    /// The object the robot offered to move out of the way in its last question.
+    offered: Option<ObjectId>,
     history: Vec<HistoryEntry>,
     guidance_used: usize,
     /// Where the person is: `go back` returns here.
@@ -361,6 +366,7 @@ impl<M: LanguageModel> Agent<M> {
         // F for what the request is about (and what is in the hand): the only objects a plan of
         // this turn may pick.
         let mut about: Vec<ObjectId> = task.mentions.target_objects();
+        about.extend(task.helpers.iter().cloned());
         about.extend(self.world.robot.holding.iter().cloned());
         let started = Instant::now();
         self.reach = self.planner.borrow_mut().table_for(&self.world, &about);
@@ -398,7 +404,14 @@ impl<M: LanguageModel> Agent<M> {
                 }
             ));
         }
-        let targets = task.mentions.target_objects();
+        let mut targets = task.mentions.target_objects();
+        targets.extend(
+            task.helpers
+                .iter()
+                .filter(|h| !targets.contains(h))
+                .cloned()
+                .collect::<Vec<_>>(),
+        );
         let started = Instant::now();
         let detections = self.detector.observe(world, &targets);
         self.record.timings.vision_s = started.elapsed().as_secs_f64();
@@ -423,6 +436,17 @@ impl<M: LanguageModel> Agent<M> {
             if !f.feasible {
                 allowed.cannot_reach.push(d.object.to_string());
             } else if located {
+                pickable.push(d.object.clone());
+            }
+        }
+        // An object blocked by one the plan may move can be picked once that one is out of
+        // the way (validation holds the plan to that order).
+        for d in &detections {
+            if let Err(Violation::Blocked { by, .. }) = self.reach.get(&d.object)
+                && pickable.contains(&by)
+                && (d.seen.is_some() || task.guidance_used > 0)
+                && !pickable.contains(&d.object)
+            {
                 pickable.push(d.object.clone());
             }
         }
@@ -504,8 +528,14 @@ impl<M: LanguageModel> Agent<M> {
                 Destination::On(s) => Location::On(s.clone()),
                 Destination::ToPerson => Location::At(world.person_place()?.id.clone()),
             };
-            (!pickable.is_empty()).then(|| Goal {
-                objects: pickable.clone(),
+            // The request's own objects, not the ones only moved out of the way.
+            let wanted: Vec<ObjectId> = pickable
+                .iter()
+                .filter(|o| !task.helpers.contains(o))
+                .cloned()
+                .collect();
+            (!wanted.is_empty()).then_some(Goal {
+                objects: wanted,
                 place,
                 closed,
             })
@@ -579,26 +609,42 @@ impl<M: LanguageModel> Agent<M> {
         let before_turn = self.task.clone();
         let mut task = match self.task.take() {
             Some(mut t) => {
-                // Guidance that names things ("take the orange instead") replaces what is looked
-                // for; guidance that only says where ("it's in the drawer") keeps the request's.
-                if heard.objects.is_empty()
+                // "move the box first", or "yes" to "should I move the box first?": the box may
+                // be moved, the request stays what it was.
+                let blockers: Vec<ObjectId> = t
+                    .mentions
+                    .target_objects()
+                    .iter()
+                    .filter_map(|o| match self.reach.get(o) {
+                        Err(Violation::Blocked { by, .. }) => Some(by),
+                        _ => None,
+                    })
+                    .collect();
+                let offered = t.offered.take();
+                if let (Some(o), true, true) = (&offered, is_yes(line), heard.objects.is_empty()) {
+                    t.helpers.push(o.clone());
+                    t.guidance_used += 1;
+                    t
+                } else if !heard.objects.is_empty()
                     && heard.categories.is_empty()
-                    && heard.unknown.is_empty()
+                    && (is_aside(line) || heard.objects.iter().all(|o| blockers.contains(o)))
                 {
-                    t.mentions.merge(&heard);
-                } else {
-                    // "take the orange instead": new things, same destination as the request.
-                    let goal = t.mentions.goal.take();
-                    t.mentions = heard;
-                    if t.mentions.goal.is_none() {
-                        t.mentions.goal = goal;
+                    for o in &heard.objects {
+                        if !t.helpers.contains(o) && !t.mentions.target_objects().contains(o) {
+                            t.helpers.push(o.clone());
+                        }
                     }
+                    t.mentions.sites.extend(heard.sites.iter().cloned());
+                    t.guidance_used += 1;
+                    t
+                } else {
+                    Self::guide(t, heard)
                 }
-                t.guidance_used += 1;
-                t
             }
             None => Task {
                 mentions: heard,
+                helpers: Vec::new(),
+                offered: None,
                 history: Vec::new(),
                 guidance_used: 0,
                 origin: self.person_site(),
@@ -682,8 +728,14 @@ impl<M: LanguageModel> Agent<M> {
             .push(HistoryEntry::robot(reply.to_string().as_str()));
         self.record.reply = Some(reply.to_string());
 
+        let mut question = None;
         let problem = match reply {
-            Reply::Failure { kind, subject } => self.explain_failure(kind, &subject),
+            Reply::Failure { kind, subject } => {
+                let (problem, asked, offered) = self.explain_failure(kind, &subject);
+                question = asked;
+                task.offered = offered;
+                problem
+            }
             Reply::Plan(plan) => {
                 let started = Instant::now();
                 let validated = plan::validate(plan, &self.world, &self.reach, &task.origin);
@@ -769,7 +821,8 @@ impl<M: LanguageModel> Agent<M> {
             }
         };
         if task.guidance_used < self.config.max_guidance_rounds {
-            events.say(&format!("{problem} {}", question_for(&problem)));
+            let question = question.unwrap_or_else(|| question_for(&problem).to_string());
+            events.say(&format!("{problem} {question}"));
             self.task = Some(task);
             Ok(Outcome::NeedsGuidance)
         } else {
@@ -790,21 +843,102 @@ impl<M: LanguageModel> Agent<M> {
         }
     }
 
-    /// The plain-words explanation of a failure the model reported.
-    fn explain_failure(&self, kind: FailureKind, subject: &str) -> String {
-        let known = self.world.object(&ObjectId::new(subject)).is_some();
-        match kind {
-            FailureKind::Vision => format!("I can't find {} here.", with_article(subject)),
-            FailureKind::Feasibility if known => {
-                let f = skills::feasibility(&self.reach, &ObjectId::new(subject));
-                match f.reason {
-                    Some(r) => format!("I can't reach the {subject}: {r}."),
-                    None => format!("I think I can't reach the {subject}."),
-                }
+    /// Guidance that names things ("take the orange instead") replaces what is looked for;
+    /// guidance that only says where ("it's in the drawer") keeps the request's.
+    fn guide(mut t: Task, heard: Mentions) -> Task {
+        if heard.objects.is_empty() && heard.categories.is_empty() && heard.unknown.is_empty() {
+            t.mentions.merge(&heard);
+        } else {
+            // "take the orange instead": new things, same destination as the request.
+            let goal = t.mentions.goal.take();
+            t.mentions = heard;
+            t.helpers.clear();
+            if t.mentions.goal.is_none() {
+                t.mentions.goal = goal;
             }
-            FailureKind::Feasibility => format!("I can't reach {}.", with_article(subject)),
+        }
+        t.guidance_used += 1;
+        t
+    }
+
+    /// The plain-words explanation of a failure the model reported, the question that goes
+    /// with it (when it is not the generic one), and the object the question offers to move.
+    fn explain_failure(
+        &mut self,
+        kind: FailureKind,
+        subject: &str,
+    ) -> (String, Option<String>, Option<ObjectId>) {
+        let id = ObjectId::new(subject);
+        let known = self.world.object(&id).is_some();
+        match kind {
+            FailureKind::Vision if known => {
+                let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
+                let problem = if dark {
+                    format!("My camera image is too dark: I can't see the {subject}.")
+                } else {
+                    format!("I can't see the {subject}.")
+                };
+                let verb = if is_plural(subject) {
+                    "are they"
+                } else {
+                    "is it"
+                };
+                (problem, Some(format!("Where {verb}?")), None)
+            }
+            FailureKind::Vision => (
+                format!("I can't find {} here.", with_article(subject)),
+                None,
+                None,
+            ),
+            FailureKind::Feasibility if known => match self.reach.get(&id) {
+                Err(Violation::Blocked { by, .. }) => (
+                    format!("The {subject} is out of my reach behind the {by}."),
+                    Some(format!("Should I move the {by} first?")),
+                    Some(by),
+                ),
+                _ => {
+                    let f = skills::feasibility(&self.reach, &id);
+                    let problem = match f.reason {
+                        Some(r) => format!("I can't reach the {subject}: {r}."),
+                        None => format!("I think I can't reach the {subject}."),
+                    };
+                    (problem, None, None)
+                }
+            },
+            FailureKind::Feasibility => (
+                format!("I can't reach {}.", with_article(subject)),
+                None,
+                None,
+            ),
         }
     }
+}
+
+/// "yes", "ok", "sure, go ahead": the person agrees to what the robot offered.
+fn is_yes(line: &str) -> bool {
+    let l = lexicon::normalize(line);
+    let first = l.split_whitespace().next().unwrap_or("");
+    matches!(
+        first,
+        "yes" | "yeah" | "yep" | "ok" | "okay" | "sure" | "please" | "do" | "go"
+    ) && !l
+        .split_whitespace()
+        .any(|w| matches!(w, "not" | "no" | "don't" | "dont" | "never"))
+}
+
+/// "move the box first", "put the box aside", "get the box out of the way": the objects named
+/// are to be moved so the request can be done, not instead of it.
+fn is_aside(line: &str) -> bool {
+    let l = format!(" {} ", lexicon::normalize(line));
+    [
+        " first ",
+        " out of the way ",
+        " aside ",
+        " away first ",
+        " move the ",
+    ]
+    .iter()
+    .any(|p| l.contains(p))
 }
 
 /// "never mind", "cancel", "forget it": the person calls off a request.

@@ -71,9 +71,21 @@ impl Bridge for SimBridge {
         origin: &SiteId,
         reach: &ReachTable,
     ) -> Result<Motion, ExecError> {
-        let state = PlanState {
-            symbolic: world.symbolic(),
-            origin: origin.clone(),
+        let state = PlanState::new(world.symbolic(), origin.clone());
+        // A pick is judged by the motion planner from where the robot is now (what moved since
+        // the plan was made may have cleared the way, or blocked it), not by the plan-time table.
+        let mut planned = None;
+        let fresh;
+        let reach = match step {
+            Step::Pick(o) => {
+                let r = self.planner.borrow_mut().reach(world, o);
+                fresh = ReachTable {
+                    entries: [(o.clone(), r.as_ref().map(|r| r.cost).map_err(Clone::clone))].into(),
+                };
+                planned = r.ok();
+                &fresh
+            }
+            _ => reach,
         };
         skills::check(step, &state, world, reach)?;
         let start = self.planner.borrow().current(world);
@@ -83,7 +95,9 @@ impl Bridge for SimBridge {
             Step::GoBack => drive(world, origin),
             Step::Pick(o) => {
                 // From where the robot stands now: the whole-body path to the pre-grasp point.
-                let reached = self.planner.borrow_mut().reach(world, o)?;
+                let Some(reached) = planned.take() else {
+                    return Err(Violation::Unknown(o.to_string()).into());
+                };
                 if let Some(end) = reached.path.waypoints.last() {
                     world.robot.base = Pose2::new(end[0], end[1], end[2]);
                 } else {
@@ -151,17 +165,20 @@ fn put(world: &mut World, o: &ObjectId, spot: [f64; 3]) {
     world.robot.holding = None;
 }
 
-fn is_free(world: &World, o: &ObjectId, p: [f64; 3]) -> bool {
+fn is_free(world: &World, o: &ObjectId, p: [f64; 3], clearance_m: f64) -> bool {
     world
         .objects
         .iter()
         .filter(|other| &other.id != o && world.robot.holding.as_ref() != Some(&other.id))
         .all(|other| {
             (other.position[2] - p[2]).abs() > 0.05
-                || dist_xy([other.position[0], other.position[1]], [p[0], p[1]])
-                    > OBJECT_CLEARANCE_M
+                || dist_xy([other.position[0], other.position[1]], [p[0], p[1]]) > clearance_m
         })
 }
+
+/// Put-downs on a surface first look for a spot this far from everything else, so that what is
+/// put aside does not end up in front of something else.
+const ASIDE_CLEARANCE_M: f64 = 0.25;
 
 /// A free spot on a surface, in front of the robot, searching sideways along the front.
 fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], ExecError> {
@@ -176,7 +193,27 @@ fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], 
     let b = world.robot.base;
     let along0 = (b.x_m - front[0]) * t[0] + (b.y_m - front[1]) * t[1];
     let aabb = f.aabb();
-    for k in 0..40 {
+    for clearance in [ASIDE_CLEARANCE_M, OBJECT_CLEARANCE_M] {
+        if let Some(p) = spot_along(f, world, o, along0, clearance, aabb) {
+            return Ok(p);
+        }
+    }
+    Err(no_spot())
+}
+
+/// The spot nearest `along0` on `f`'s front row with `clearance_m` to every other object.
+fn spot_along(
+    f: &crate::world::Furniture,
+    world: &World,
+    o: &ObjectId,
+    along0: f64,
+    clearance_m: f64,
+    aabb: crate::geometry::Aabb,
+) -> Option<[f64; 3]> {
+    let n = f.facing.normal();
+    let t = [-n[1], n[0]];
+    let front = f.front_xy();
+    for k in 0..60 {
         let shift = if k % 2 == 0 {
             k as f64 / 2.0
         } else {
@@ -188,11 +225,11 @@ fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], 
             front[1] - n[1] * PLACE_DEPTH_M + t[1] * along,
             f.top_m(),
         ];
-        if aabb.contains_xy([p[0], p[1]], -0.03) && is_free(world, o, p) {
-            return Ok(p);
+        if aabb.contains_xy([p[0], p[1]], -0.03) && is_free(world, o, p, clearance_m) {
+            return Some(p);
         }
     }
-    Err(no_spot())
+    None
 }
 
 /// A free spot inside a drawer.
@@ -224,7 +261,7 @@ fn free_spot_in(
     spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
     spots
         .into_iter()
-        .find(|&p| is_free(world, o, p))
+        .find(|&p| is_free(world, o, p, OBJECT_CLEARANCE_M))
         .ok_or_else(no_spot)
 }
 

@@ -82,6 +82,12 @@ pub struct MotionPlanner {
     pub from_cache: bool,
 }
 
+/// Objects within this distance (centre to centre, horizontally) of an unreachable one are
+/// tried as what blocks it.
+const BLOCKER_RADIUS_M: f64 = 0.35;
+/// At most this many of them are tried (each is one more graph query).
+const MAX_BLOCKER_TRIES: usize = 3;
+
 /// After this many nodes added by queries, the graph goes back to what was built (long sessions
 /// must not grow it without bound).
 const MAX_QUERY_NODES: usize = 600;
@@ -175,8 +181,54 @@ impl MotionPlanner {
                 cost: path.cost,
                 path,
             }),
-            Err(why) => Err(self.explain(&judged, o, why)),
+            Err(why) => {
+                if why != Infeasible::OutOfWorkspace
+                    && let Some(by) = self.blocker(&judged, o, goal, &start)
+                {
+                    return Err(Violation::Blocked {
+                        object: o.clone(),
+                        by,
+                    });
+                }
+                Err(self.explain(&judged, o, why))
+            }
         }
+    }
+
+    /// The object standing in the way of `o`: the nearest of the objects next to it whose
+    /// removal alone lets the planner through (a few are tried, nearest first).
+    fn blocker(
+        &mut self,
+        world: &World,
+        o: &ObjectId,
+        goal: [f64; 3],
+        start: &Endpoint,
+    ) -> Option<ObjectId> {
+        let target = world.object(o)?.position;
+        let mut near: Vec<(f64, &crate::world::Object)> = world
+            .objects
+            .iter()
+            .filter(|other| &other.id != o && world.robot.holding.as_ref() != Some(&other.id))
+            .map(|other| {
+                let d = (other.position[0] - target[0]).hypot(other.position[1] - target[1]);
+                (d, other)
+            })
+            .filter(|(d, _)| *d <= BLOCKER_RADIUS_M)
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (_, candidate) in near.into_iter().take(MAX_BLOCKER_TRIES) {
+            let mut without = world.clone();
+            without.objects.retain(|x| x.id != candidate.id);
+            let extra = Self::movable(&without, o);
+            if self
+                .graph
+                .query(start, &Endpoint::Position(goal), &extra)
+                .is_ok()
+            {
+                return Some(candidate.id.clone());
+            }
+        }
+        None
     }
 
     fn explain(&self, world: &World, o: &ObjectId, why: Infeasible) -> Violation {

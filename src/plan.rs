@@ -293,15 +293,17 @@ impl Shared {
     }
 
     /// Rules that keep plans free of no-ops: two moves in a row (the first is pointless),
-    /// putting down what was just picked up, closing what was just opened (and back).
+    /// putting down what was just picked up (unless it is moved aside because it blocks
+    /// another object), closing what was just opened (and back).
     fn follows(&self, last: Option<u32>, i: u32) -> bool {
         let Some(last) = last else { return true };
         if self.is_move(last) && self.is_move(i) {
             return false;
         }
+        // Picking up what blocks another object and putting it down again moves it aside.
         !matches!(
             (&self.steps[last as usize], &self.steps[i as usize]),
-            (Step::Pick(a), Step::Place(b)) if a == b
+            (Step::Pick(a), Step::Place(b)) if a == b && !self.reach.blocks(a)
         ) && !matches!(
             (&self.steps[last as usize], &self.steps[i as usize]),
             (Step::Open(a), Step::Close(b)) | (Step::Close(a), Step::Open(b)) if a == b
@@ -336,7 +338,12 @@ impl Shared {
             })
             .map(|i| {
                 let mut state = key.state.clone();
-                skills::apply(&self.steps[i as usize], &mut state, &self.world);
+                skills::apply(
+                    &self.steps[i as usize],
+                    &mut state,
+                    &self.world,
+                    &self.reach,
+                );
                 let picked = key.picked || matches!(self.steps[i as usize], Step::Pick(_));
                 (
                     i,
@@ -520,10 +527,7 @@ impl ReplyGrammar {
             .collect();
         symbolic.locations.retain(|o, _| movable.contains(o));
         let root = Key {
-            state: PlanState {
-                symbolic,
-                origin: origin.clone(),
-            },
+            state: PlanState::new(symbolic, origin.clone()),
             last: None,
             picked: false,
         };
@@ -776,10 +780,7 @@ pub fn validate(
     reach: &ReachTable,
     origin: &SiteId,
 ) -> Result<ValidatedPlan, Box<Rejection>> {
-    let mut state = PlanState {
-        symbolic: world.symbolic(),
-        origin: origin.clone(),
-    };
+    let mut state = PlanState::new(world.symbolic(), origin.clone());
     for (i, step) in plan.steps.iter().enumerate() {
         skills::check(step, &state, world, reach).map_err(|violation| {
             Box::new(Rejection {
@@ -788,7 +789,7 @@ pub fn validate(
                 violation,
             })
         })?;
-        skills::apply(step, &mut state, world);
+        skills::apply(step, &mut state, world, reach);
     }
     Ok(ValidatedPlan { plan })
 }

@@ -4,7 +4,7 @@
 //! One source for the plan language (every step text comes from `Step`'s `Display`), the grammar
 //! the LLM is held to, and the validator. Must not print, move the robot or talk to the LLM.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 
 use crate::reach::ReachLimit;
@@ -179,6 +179,9 @@ pub enum Violation {
     /// The motion planner's answer when it is not a plain reach limit.
     #[error("I cannot reach the {object}: {why}")]
     Unreachable { object: ObjectId, why: String },
+    /// Another object stands in the way: moving it first makes the object reachable.
+    #[error("I cannot reach the {object}: the {by} is in the way")]
+    Blocked { object: ObjectId, by: ObjectId },
     #[error("the {0} is not in this scene")]
     Unknown(String),
     #[error("the {0} is on the floor and I only pick from furniture")]
@@ -193,6 +196,19 @@ pub struct PlanState {
     pub symbolic: Symbolic,
     /// Where the request was made: the target of `go back`.
     pub origin: SiteId,
+    /// Objects that block another one (by the reach table) and that the plan has picked up: the
+    /// way past them is clear from then on, wherever they were put down.
+    pub cleared: BTreeSet<ObjectId>,
+}
+
+impl PlanState {
+    pub fn new(symbolic: Symbolic, origin: SiteId) -> Self {
+        Self {
+            symbolic,
+            origin,
+            cleared: BTreeSet::new(),
+        }
+    }
 }
 
 /// Checks a step's preconditions. `world` gives the static structure (which cabinet holds which
@@ -250,10 +266,14 @@ pub fn check(
             // The reach check needs the object's real position: only objects still where the
             // world has them (not moved earlier in the plan) can be checked before moving.
             let live = world.object(o).map(|obj| world.location_of(obj));
-            if live.as_ref() == Some(loc) {
-                reach.get(o).map(|_| ())
-            } else {
-                Ok(())
+            if live.as_ref() != Some(loc) {
+                return Ok(());
+            }
+            match reach.get(o) {
+                // Blocked by an object the plan has already moved: the way is clear now (the
+                // robot plans the real motion again when it gets there).
+                Err(Violation::Blocked { by, .. }) if state.cleared.contains(&by) => Ok(()),
+                r => r.map(|_| ()),
             }
         }
         Step::Place(o) => {
@@ -300,7 +320,7 @@ pub fn check(
 }
 
 /// Applies a step's symbolic effects (after `check` passed).
-pub fn apply(step: &Step, state: &mut PlanState, world: &World) {
+pub fn apply(step: &Step, state: &mut PlanState, world: &World, reach: &ReachTable) {
     let s = &mut state.symbolic;
     match step {
         Step::GoTo(site) => s.robot_at = site.clone(),
@@ -308,6 +328,9 @@ pub fn apply(step: &Step, state: &mut PlanState, world: &World) {
         Step::Pick(o) => {
             s.holding = Some(o.clone());
             s.locations.insert(o.clone(), Location::Held);
+            if reach.blocks(o) {
+                state.cleared.insert(o.clone());
+            }
         }
         Step::Place(o) => {
             s.holding = None;
@@ -371,6 +394,13 @@ pub struct ReachTable {
 }
 
 impl ReachTable {
+    /// Whether `o` stands in the way of another object of the table.
+    pub fn blocks(&self, o: &ObjectId) -> bool {
+        self.entries
+            .values()
+            .any(|r| matches!(r, Err(Violation::Blocked { by, .. }) if by == o))
+    }
+
     pub fn get(&self, o: &ObjectId) -> Result<f64, Violation> {
         self.entries.get(o).cloned().unwrap_or_else(|| {
             Err(Violation::Unreachable {
@@ -414,6 +444,7 @@ fn reason_of(v: &Violation) -> String {
     match v {
         Violation::OutOfReach { limit, .. } => limit.to_string(),
         Violation::Unreachable { why, .. } => why.clone(),
+        Violation::Blocked { by, .. } => format!("the {by} is in the way"),
         other => other.to_string(),
     }
 }
@@ -427,10 +458,7 @@ mod tests {
     }
 
     fn state(world: &World) -> PlanState {
-        PlanState {
-            symbolic: world.symbolic(),
-            origin: world.robot.at.clone(),
-        }
+        PlanState::new(world.symbolic(), world.robot.at.clone())
     }
 
     fn id(s: &str) -> ObjectId {
@@ -551,13 +579,25 @@ mod tests {
     fn feasibility_of_home_objects() {
         let (world, env) = setup();
         // Everything in the home can be grasped from where it stands except the cereal on top of
-        // the tall shelf, which is there to be out of reach.
-        for o in world.objects.iter().filter(|o| o.id.as_str() != "cereal") {
+        // the tall shelf, which is there to be out of reach, and the mug behind the kettle.
+        for o in world
+            .objects
+            .iter()
+            .filter(|o| !["cereal", "mug"].contains(&o.id.as_str()))
+        {
             let f = feasibility(&env, &o.id);
             assert!(f.feasible, "{}: {:?}", o.id, f.reason);
         }
         let cereal = feasibility(&env, &id("cereal"));
         assert!(!cereal.feasible && cereal.reason.unwrap().contains("highest grasp"));
+        assert_eq!(
+            env.get(&id("mug")),
+            Err(Violation::Blocked {
+                object: id("mug"),
+                by: id("kettle")
+            })
+        );
+        assert!(env.blocks(&id("kettle")) && !env.blocks(&id("mug")));
         assert!(!feasibility(&env, &id("pineapple")).feasible);
     }
 
@@ -572,7 +612,7 @@ mod tests {
             Step::Place(id("apple")),
         ] {
             check(&step, &st, &world, &env).unwrap();
-            apply(&step, &mut st, &world);
+            apply(&step, &mut st, &world, &env);
         }
         assert_eq!(
             st.symbolic.locations[&id("apple")],

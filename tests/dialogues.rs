@@ -401,3 +401,106 @@ fn the_pr2_fetches_and_reports_what_it_cannot_reach() {
         rec.lines
     );
 }
+
+/// Feasibility failure, per robot: the mug is behind the kettle; the robot says so, offers to move
+/// the kettle, and "yes" (or "move the kettle first") gets a plan that moves it aside and fetches
+/// the mug.
+fn blocked_mug(robot: &str, guidance: &str) {
+    let mut a = robot_agent(
+        ScriptedModel::new([
+            " cannot reach mug.",
+            " go to kitchen counter, pick kettle, place kettle, pick mug, go back, place mug.",
+        ]),
+        AgentConfig::default(),
+        &root().join("datasets/scenes/home.toml"),
+        robot,
+    );
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the mug", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert!(
+        a.model().prompts[0].contains("<feasibility> mug: 0 (the kettle is in the way)\n"),
+        "{}",
+        a.model().prompts[0]
+    );
+    assert_eq!(
+        rec.lines.last().unwrap(),
+        "robot: The mug is out of my reach behind the kettle. Should I move the kettle first?"
+    );
+    let out = a.handle(guidance, &mut rec).unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert_eq!(location(&a, "mug"), Location::At(SiteId::new("user")));
+    // The kettle was put aside on the counter, clear of the other objects.
+    assert_eq!(
+        location(&a, "kettle"),
+        Location::On(SiteId::new("kitchen counter"))
+    );
+    let w = a.world();
+    let kettle = w.object(&ObjectId::new("kettle")).unwrap().position;
+    for o in w.objects.iter().filter(|o| o.id.as_str() != "kettle") {
+        let d = (o.position[0] - kettle[0]).hypot(o.position[1] - kettle[1]);
+        assert!(
+            d > 0.24 || (o.position[2] - kettle[2]).abs() > 0.05,
+            "{}",
+            o.id
+        );
+    }
+    // The second prompt carries the first round; the mug is still reported as blocked, and the
+    // kettle is now part of the request.
+    let p = &a.model().prompts[1];
+    assert!(
+        p.contains("<history> user: bring me the mug | robot: cannot reach mug.\n"),
+        "{p}"
+    );
+    assert!(p.contains("kettle: 1"), "{p}");
+}
+
+#[test]
+fn a_blocked_object_is_fetched_after_moving_what_is_in_the_way() {
+    blocked_mug("hsr", "yes");
+    blocked_mug("hsr", "move the kettle first");
+    blocked_mug("pr2", "yes please");
+}
+
+#[test]
+fn the_blocker_must_be_moved_before_the_blocked_object() {
+    // A plan that picks the mug with the kettle still in front is not in the language.
+    let mut a = agent(ScriptedModel::new([
+        " cannot reach mug.",
+        " go to kitchen counter, pick mug, go back, place mug.",
+    ]));
+    let mut rec = Recorder::default();
+    a.handle("bring me the mug", &mut rec).unwrap();
+    let e = a.handle("yes", &mut rec).unwrap_err().to_string();
+    assert!(e.contains("outside this turn's grammar"), "{e}");
+}
+
+#[test]
+fn a_lighting_fault_is_a_vision_failure_said_as_such() {
+    let mut a = agent(ScriptedModel::new([
+        " cannot see apple.",
+        " go to kitchen table, pick apple, go back, place apple.",
+    ]));
+    a.fault("lighting").unwrap();
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the apple", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert!(a.model().prompts[0].contains("<vision> apple: not seen\n"));
+    assert_eq!(
+        rec.lines.last().unwrap(),
+        "robot: My camera image is too dark: I can't see the apple. Where is it?"
+    );
+    // The person says where it is: the robot may go for it without seeing it.
+    assert!(matches!(
+        a.handle("on the kitchen table", &mut rec).unwrap(),
+        Outcome::Done { .. }
+    ));
+}

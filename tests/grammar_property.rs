@@ -35,15 +35,12 @@ fn executable(steps: &[Step], world: &World, env: &ReachTable) -> bool {
     if steps.is_empty() || steps.len() > MAX_STEPS {
         return false;
     }
-    let mut state = PlanState {
-        symbolic: world.symbolic(),
-        origin: world.robot.at.clone(),
-    };
+    let mut state = PlanState::new(world.symbolic(), world.robot.at.clone());
     for (i, step) in steps.iter().enumerate() {
         if i > 0 {
             let last = &steps[i - 1];
             let no_op = (is_move(last) && is_move(step))
-                || matches!((last, step), (Step::Pick(a), Step::Place(b)) if a == b)
+                || matches!((last, step), (Step::Pick(a), Step::Place(b)) if a == b && !env.blocks(a))
                 || matches!((last, step), (Step::Open(a), Step::Close(b)) | (Step::Close(a), Step::Open(b)) if a == b);
             if no_op {
                 return false;
@@ -52,7 +49,7 @@ fn executable(steps: &[Step], world: &World, env: &ReachTable) -> bool {
         if skills::check(step, &state, world, env).is_err() {
             return false;
         }
-        skills::apply(step, &mut state, world);
+        skills::apply(step, &mut state, world, env);
     }
     true
 }

@@ -117,10 +117,7 @@ fn a_session_reads_back_and_replays_identically() {
     };
     assert!(hidden.detections[0].seen.is_none());
     assert_eq!(hidden.outcome, "needs guidance");
-    assert_eq!(
-        hidden.said,
-        ["I can't find a banana here. Where should I look?"]
-    );
+    assert_eq!(hidden.said, ["I can't see the banana. Where is it?"]);
 
     // The same answers on a fresh agent: nothing differs.
     let scene = root().join("datasets/scenes/home.toml");
