@@ -91,8 +91,15 @@ impl Bridge for SimBridge {
         let start = self.planner.borrow().current(world);
         let mut motion = Motion::new();
         match step {
-            Step::GoTo(site) => drive(world, site),
-            Step::GoBack => drive(world, origin),
+            Step::GoTo(_) | Step::GoBack => {
+                let site = if let Step::GoTo(s) = step { s } else { origin };
+                let goal = world
+                    .stand_pose(site)
+                    .ok_or_else(|| Violation::Unknown(site.to_string()))?;
+                motion = self.planner.borrow_mut().drive(world, goal, site)?;
+                world.robot.base = goal;
+                world.robot.at = site.clone();
+            }
             Step::Pick(o) => {
                 // From where the robot stands now: the whole-body path to the pre-grasp point.
                 let Some(reached) = planned.take() else {
@@ -135,13 +142,6 @@ impl Bridge for SimBridge {
             }
         }
         Ok(motion)
-    }
-}
-
-fn drive(world: &mut World, site: &SiteId) {
-    if let Some(pose) = world.stand_pose(site) {
-        world.robot.base = pose;
-        world.robot.at = site.clone();
     }
 }
 

@@ -11,12 +11,13 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::geometry::Aabb;
+use crate::geometry::{Aabb, Pose2};
+use crate::motion::base::{Floor, Turn, headings};
 use crate::motion::graph::{Endpoint, Graph, GraphConfig, Infeasible, PathPlan};
 use crate::reach::{ReachEnvelope, ReachLimit};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Violation};
-use crate::world::{Location, ObjectId, World};
+use crate::world::{Location, ObjectId, SiteId, World};
 
 /// The graph's workspace for a scene: its rooms, from just above the floor to 1.5 m. A scene
 /// without rooms gets the box around its furniture, places and objects, 1 m larger all round.
@@ -76,11 +77,16 @@ pub struct Reached {
 
 pub struct MotionPlanner {
     envelope: ReachEnvelope,
+    base_radius_m: f64,
     graph: Graph,
     nominal: Vec<f64>,
     /// Whether the graph came from the disk cache.
     pub from_cache: bool,
 }
+
+/// Base poses of a drive are at most this far apart (the resolution the robot is checked at).
+const DRIVE_STEP_M: f64 = 0.05;
+const DRIVE_STEP_RAD: f64 = 0.05;
 
 /// Objects within this distance (centre to centre, horizontally) of an unreachable one are
 /// tried as what blocks it.
@@ -107,6 +113,7 @@ impl MotionPlanner {
         graph.chain().vars_of(&robot.nominal(), &mut nominal);
         MotionPlanner {
             envelope: ReachEnvelope::from_robot(robot),
+            base_radius_m: robot.config.base_radius_m,
             graph,
             nominal,
             from_cache,
@@ -256,6 +263,85 @@ impl MotionPlanner {
             object: o.clone(),
             why,
         }
+    }
+
+    /// The whole-body configurations of a drive from where the robot is to `goal` (arm in the
+    /// driving pose), every pose checked for collision with the furniture and what sticks out
+    /// of it (open drawers); the reason when there is none.
+    pub fn drive(
+        &mut self,
+        world: &World,
+        goal: Pose2,
+        site: &SiteId,
+    ) -> Result<Vec<Vec<f64>>, Violation> {
+        // What was handed over is with the person, not in the robot's way.
+        let handed: Vec<&str> = world
+            .objects
+            .iter()
+            .filter(|o| matches!(world.location_of(o), Location::At(_)))
+            .map(|o| o.id.as_str())
+            .collect();
+        let movable: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .filter(|(n, _)| !handed.contains(&n.as_str()))
+            .map(|(_, b)| b)
+            .collect();
+        // The floor: furniture and what sticks out of it (open drawers); objects stand on
+        // furniture, so their footprints are inside it.
+        let mut boxes: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        boxes.extend(
+            world
+                .movable_obstacles()
+                .into_iter()
+                .filter(|(n, _)| world.object(&ObjectId::new(n.as_str())).is_none())
+                .map(|(_, b)| b),
+        );
+        // The footprint grows by the collision margin too, and a centimetre of slack: stand poses
+        // keep 5 cm, so they stay reachable.
+        let grow = self.base_radius_m + self.graph.config.margin_m + 0.01;
+        let floor = Floor::new(&boxes, workspace(world), grow);
+        let b = world.robot.base;
+        let no_route = |why: String| Violation::NoRoute {
+            site: site.clone(),
+            why,
+        };
+        let route = floor
+            .route([b.x_m, b.y_m], [goal.x_m, goal.y_m], DRIVE_STEP_M)
+            .map_err(|e| no_route(e.to_string()))?;
+        // Where to turn: evenly on the way, else on the spot where there is most room, before
+        // driving, or on arrival (a square base turned 45° is wider than its radius).
+        let roomiest = (0..route.len())
+            .max_by(|&i, &j| {
+                floor
+                    .clearance(route[i])
+                    .total_cmp(&floor.clearance(route[j]))
+            })
+            .unwrap_or(0);
+        let mut hit = [b.x_m, b.y_m, b.yaw_rad];
+        'turns: for turn in [
+            Turn::Along,
+            Turn::At(roomiest),
+            Turn::At(0),
+            Turn::At(route.len() - 1),
+        ] {
+            let poses = headings(&route, b.yaw_rad, goal.yaw_rad, turn, DRIVE_STEP_RAD);
+            let mut path = Vec::with_capacity(poses.len());
+            for p in poses {
+                let mut x = self.nominal.clone();
+                x[..3].copy_from_slice(&p);
+                if !self.graph.config_free(&x, &movable) {
+                    hit = p;
+                    continue 'turns;
+                }
+                path.push(x);
+            }
+            return Ok(path);
+        }
+        Err(no_route(format!(
+            "my body would hit something at ({:.2}, {:.2})",
+            hit[0], hit[1]
+        )))
     }
 
     /// F for every object of `world`.

@@ -182,6 +182,8 @@ pub enum Violation {
     /// Another object stands in the way: moving it first makes the object reachable.
     #[error("I cannot reach the {object}: the {by} is in the way")]
     Blocked { object: ObjectId, by: ObjectId },
+    #[error("I cannot drive to the {site}: {why}")]
+    NoRoute { site: SiteId, why: String },
     #[error("the {0} is not in this scene")]
     Unknown(String),
     #[error("the {0} is on the floor and I only pick from furniture")]

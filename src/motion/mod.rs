@@ -1,11 +1,13 @@
 //! Motion: the kinematics hot path, whole-body inverse kinematics, collision, trajectory
-//! optimisation and the reachability graph (R-LGP §IV) that answers feasibility for the agent.
+//! optimisation, base paths among furniture, and the reachability graph (R-LGP §IV) that answers
+//! feasibility for the agent.
 //!
 //! Pure and deterministic (every random choice comes from a seed). Kinematics, IK and collision
 //! allocate nothing in their inner loops once their scratch buffers exist; the trajectory
 //! optimiser keeps its buffers across iterations but builds its residual rows each evaluation.
 //! Must not know about skills, prompts or the LLM.
 
+pub mod base;
 pub mod collision;
 pub mod graph;
 pub mod ik;

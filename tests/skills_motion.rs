@@ -1,0 +1,150 @@
+//! Every skill executed on both robots in the home: the motion each step makes is collision-free at
+//! the resolution it is checked at, it starts where the robot was and ends where the world says
+//! the robot now is, and the world is updated.
+
+mod common;
+
+use std::cell::RefCell;
+use std::rc::Rc;
+
+use common::root;
+use inteliplan::bridge::{Bridge, Motion, SimBridge};
+use inteliplan::feasibility::MotionPlanner;
+use inteliplan::geometry::wrap_angle;
+use inteliplan::robot::Robot;
+use inteliplan::skills::{ReachTable, Step};
+use inteliplan::world::{DrawerId, Location, ObjectId, SiteId, World};
+
+struct Sim {
+    world: World,
+    planner: Rc<RefCell<MotionPlanner>>,
+    bridge: SimBridge,
+    origin: SiteId,
+}
+
+impl Sim {
+    fn new(robot: &str) -> Sim {
+        let robot = Robot::load(&root().join("robots").join(robot)).unwrap();
+        let world = World::load(
+            &root().join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )
+        .unwrap();
+        let planner = Rc::new(RefCell::new(MotionPlanner::new(&robot, &world, None)));
+        Sim {
+            origin: world.robot.at.clone(),
+            bridge: SimBridge::new(planner.clone()),
+            planner,
+            world,
+        }
+    }
+
+    /// Runs a step and checks its motion.
+    fn run(&mut self, step: Step) -> Motion {
+        let before = self.planner.borrow().current(&self.world);
+        let objects: Vec<ObjectId> = self.world.objects.iter().map(|o| o.id.clone()).collect();
+        let reach: ReachTable = self.planner.borrow_mut().table_for(&self.world, &objects);
+        let motion = self
+            .bridge
+            .execute(&mut self.world, &step, &self.origin, &reach)
+            .unwrap_or_else(|e| panic!("{step}: {e}"));
+        if motion.is_empty() {
+            return motion;
+        }
+        let mut planner = self.planner.borrow_mut();
+        let first = &motion[0];
+        assert!(
+            (0..2).all(|i| (first[i] - before[i]).abs() < 1e-9)
+                && wrap_angle(first[2] - before[2]).abs() < 1e-9,
+            "{step} starts where the robot was"
+        );
+        let b = self.world.robot.base;
+        let last = motion.last().unwrap();
+        assert!(
+            (last[0] - b.x_m).abs() < 1e-9 && (last[1] - b.y_m).abs() < 1e-9,
+            "{step} ends where the robot is"
+        );
+        // The object being picked is not an obstacle to its own grasp.
+        let except = match &step {
+            Step::Pick(o) => Some(o.as_str()),
+            _ => None,
+        };
+        let movable: Vec<_> = self
+            .world
+            .movable_obstacles()
+            .into_iter()
+            .filter(|(n, _)| Some(n.as_str()) != except)
+            .map(|(_, b)| b)
+            .collect();
+        for (k, x) in motion.iter().enumerate() {
+            assert!(
+                planner.graph_mut().config_free(x, &movable),
+                "{step}: configuration {k} of {} collides",
+                motion.len()
+            );
+        }
+        if matches!(step, Step::GoTo(_) | Step::GoBack) {
+            for w in motion.windows(2) {
+                let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+                assert!(
+                    d <= 0.05 + 1e-9,
+                    "{step}: a {d} m jump between checked poses"
+                );
+            }
+        }
+        motion
+    }
+
+    fn location(&self, o: &str) -> Location {
+        self.world
+            .location_of(self.world.object(&ObjectId::new(o)).unwrap())
+    }
+}
+
+fn every_skill(robot: &str) {
+    let mut sim = Sim::new(robot);
+    let site = |s: &str| SiteId::new(s);
+    let drawer = DrawerId::new("drawer");
+    // Drive everywhere: around the coffee table, the kitchen table, to the dock and back.
+    for s in [
+        "kitchen counter",
+        "kitchen shelf",
+        "coffee table",
+        "tv stand",
+        "start",
+        "kitchen table",
+    ] {
+        let m = sim.run(Step::GoTo(site(s)));
+        assert!(m.len() > 2, "{s}: a drive is a path");
+        assert_eq!(sim.world.robot.at, site(s));
+    }
+    sim.run(Step::Pick(ObjectId::new("apple")));
+    assert_eq!(sim.location("apple"), Location::Held);
+    sim.run(Step::GoTo(site("cabinet")));
+    sim.run(Step::Place(ObjectId::new("apple")));
+    assert_eq!(sim.location("apple"), Location::On(site("cabinet")));
+    sim.run(Step::Open(drawer.clone()));
+    assert!(sim.world.drawer(&drawer).unwrap().is_open());
+    // With the drawer open, what is in it can be taken out and put back.
+    sim.run(Step::Pick(ObjectId::new("peanuts")));
+    assert_eq!(sim.location("peanuts"), Location::Held);
+    sim.run(Step::PlaceIn(ObjectId::new("peanuts"), drawer.clone()));
+    assert_eq!(sim.location("peanuts"), Location::In(drawer.clone()));
+    sim.run(Step::Close(drawer.clone()));
+    assert!(!sim.world.drawer(&drawer).unwrap().is_open());
+    sim.run(Step::Pick(ObjectId::new("apple")));
+    sim.run(Step::GoBack);
+    assert_eq!(sim.world.robot.at, site("user"));
+    sim.run(Step::Place(ObjectId::new("apple")));
+    assert_eq!(sim.location("apple"), Location::At(site("user")));
+}
+
+#[test]
+fn every_skill_on_the_hsr() {
+    every_skill("hsr");
+}
+
+#[test]
+fn every_skill_on_the_pr2() {
+    every_skill("pr2");
+}
