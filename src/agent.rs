@@ -35,13 +35,20 @@ pub struct AgentConfig {
     pub max_guidance_rounds: usize,
     /// Seeds the simulated camera's noise (and anything else random in the simulation).
     pub seed: u64,
+    /// Try the obvious fix before asking (look from the places nearby for what was not seen).
+    /// Off reproduces the thesis: every failure goes straight to the person.
+    pub autonomous_retries: bool,
 }
+
+/// At most this many places are looked from before asking where something is.
+const SEARCH_VIEWPOINTS: usize = 3;
 
 impl Default for AgentConfig {
     fn default() -> Self {
         Self {
             max_guidance_rounds: 2,
             seed: 0,
+            autonomous_retries: true,
         }
     }
 }
@@ -650,6 +657,9 @@ impl<M: LanguageModel> Agent<M> {
                 origin: self.person_site(),
             },
         };
+        if self.config.autonomous_retries && task.guidance_used == 0 {
+            self.search(&task, events);
+        }
         let prepared = self.prepare(line, &task);
         self.record.prompt = Some(prepared.prompt.clone());
         self.record.grammar = Some(prepared.grammar.gbnf());
@@ -841,6 +851,101 @@ impl<M: LanguageModel> Agent<M> {
             self.task = None;
             Ok(Outcome::GaveUp)
         }
+    }
+
+    /// Before asking where something is: look from the other places nearby (in the same room,
+    /// nearest first, at most `SEARCH_VIEWPOINTS`), driving there for real, and say what was
+    /// tried. Nothing is searched for when the camera itself is dark.
+    fn search(&mut self, task: &Task, events: &mut Tee<'_>) {
+        let targets: Vec<ObjectId> = task
+            .mentions
+            .target_objects()
+            .into_iter()
+            .filter(|o| self.world.robot.holding.as_ref() != Some(o))
+            .collect();
+        let first = self.detector.observe(&self.world, &targets);
+        if first
+            .iter()
+            .any(|d| d.unseen == Some(crate::vision::Unseen::Dark))
+        {
+            return;
+        }
+        let mut missing: Vec<ObjectId> = first
+            .into_iter()
+            .filter(|d| d.seen.is_none())
+            .map(|d| d.object)
+            .collect();
+        if missing.is_empty() {
+            return;
+        }
+        let here = self.world.robot.at.clone();
+        let b = self.world.robot.base;
+        let room = self.world.room_of([b.x_m, b.y_m]).map(|r| r.name.clone());
+        let mut views: Vec<(f64, SiteId)> = self
+            .world
+            .sites()
+            .into_iter()
+            .filter(|s| *s != here)
+            .filter_map(|s| {
+                let p = self.world.stand_pose(&s)?;
+                let same_room = room.is_none()
+                    || self.world.room_of([p.x_m, p.y_m]).map(|r| r.name.clone()) == room;
+                same_room.then(|| ((p.x_m - b.x_m).hypot(p.y_m - b.y_m), s))
+            })
+            .collect();
+        views.sort_by(|a, b| a.0.total_cmp(&b.0));
+        views.truncate(SEARCH_VIEWPOINTS);
+        let names = missing
+            .iter()
+            .map(|o| format!("the {o}"))
+            .collect::<Vec<_>>()
+            .join(" and ");
+        events.say(&format!(
+            "I can't see {names} from the {here}; I'll look from the places nearby."
+        ));
+        let mut tried = Vec::new();
+        let total = views.len();
+        let started = Instant::now();
+        for (k, (_, site)) in views.into_iter().enumerate() {
+            let step = Step::GoTo(site.clone());
+            let result = self
+                .bridge
+                .execute(&mut self.world, &step, &task.origin, &self.reach);
+            let (shown, motion) = match result {
+                Ok(m) => (Ok(()), m),
+                Err(e) => (Err(e), Vec::new()),
+            };
+            events.step(k + 1, total, &step, &shown);
+            self.record.steps.push(StepRecord {
+                step: format!("{step} (looking for {names})"),
+                error: shown.as_ref().err().map(|e| e.to_string()),
+                trajectory: motion,
+            });
+            if shown.is_err() {
+                continue;
+            }
+            tried.push(site.to_string());
+            let seen = self.detector.observe(&self.world, &missing);
+            missing.retain(|o| !seen.iter().any(|d| &d.object == o && d.seen.is_some()));
+            if missing.is_empty() {
+                break;
+            }
+        }
+        self.record.timings.execution_s += started.elapsed().as_secs_f64();
+        if tried.is_empty() {
+            return;
+        }
+        events.say(&if missing.is_empty() {
+            format!(
+                "There it is, seen from the {}.",
+                tried.last().unwrap_or(&here.to_string())
+            )
+        } else {
+            format!(
+                "Not there either (I looked from the {}).",
+                tried.join(", the ")
+            )
+        });
     }
 
     /// Guidance that names things ("take the orange instead") replaces what is looked for;

@@ -226,6 +226,10 @@ pub struct ChatArgs {
     /// Do not record the session.
     #[arg(long)]
     pub no_record: bool,
+    /// Ask the person at once after every failure, as the thesis does (by default the robot
+    /// first looks from the places nearby for what it cannot see, and says so).
+    #[arg(long)]
+    pub no_retry: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -491,6 +495,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     let config = AgentConfig {
         max_guidance_rounds: args.max_guidance,
         seed: u64::from(args.seed),
+        autonomous_retries: !args.no_retry,
     };
     let info = SessionInfo {
         version: crate::recording::VERSION,
@@ -503,7 +508,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         model_sha256: hashing.join().ok().flatten(),
         seed: config.seed,
         max_guidance_rounds: config.max_guidance_rounds,
-        autonomous_retries: false,
+        autonomous_retries: config.autonomous_retries,
     };
     let mut agent = Agent::new(world, &robot, runtime, prompts, config);
     agent.set_cancel_flag(cancel.clone());
@@ -622,6 +627,7 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         AgentConfig {
             max_guidance_rounds: info.max_guidance_rounds,
             seed: info.seed,
+            autonomous_retries: info.autonomous_retries,
         },
     );
     agent.warm_up();

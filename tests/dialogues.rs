@@ -504,3 +504,98 @@ fn a_lighting_fault_is_a_vision_failure_said_as_such() {
         Outcome::Done { .. }
     ));
 }
+
+/// The home with the robot starting in the corner behind the tall kitchen shelf, from where the
+/// shelf hides the kitchen table.
+fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
+    let text = std::fs::read_to_string(root().join("datasets/scenes/home.toml"))
+        .unwrap()
+        .replace("start = \"user\"", "start = \"corner\"");
+    let text = format!(
+        "{text}\n[[places]]\nname = \"corner\"\nxy = [0.2, 0.25]\nyaw_deg = 90.0\ndescription = \"the corner behind the shelf\"\n"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("corner.toml");
+    std::fs::write(&path, text).unwrap();
+    (dir, path)
+}
+
+#[test]
+fn the_robot_looks_from_nearby_before_asking() {
+    let (_dir, scene) = behind_the_shelf();
+    let mut a = agent_with(
+        ScriptedModel::new([" go to kitchen table, pick apple, go back, place apple."]),
+        AgentConfig::default(),
+        &scene,
+    );
+    let mut rec = Recorder::default();
+    let out = a.handle("bring me the apple", &mut rec).unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert_eq!(
+        rec.lines[..3],
+        [
+            "robot: I can't see the apple from the corner; I'll look from the places nearby.",
+            "[1/3] go to kitchen shelf done",
+            "robot: There it is, seen from the kitchen shelf.",
+        ]
+    );
+    // The model was told what the camera saw from there.
+    assert!(a.model().prompts[0].contains("<vision> apple: seen on kitchen table\n"));
+    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
+}
+
+#[test]
+fn without_retries_the_robot_asks_at_once() {
+    let (_dir, scene) = behind_the_shelf();
+    let mut a = agent_with(
+        ScriptedModel::new([" cannot see apple."]),
+        AgentConfig {
+            autonomous_retries: false,
+            ..AgentConfig::default()
+        },
+        &scene,
+    );
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the apple", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: cannot see apple.",
+            "robot: I can't see the apple. Where is it?"
+        ]
+    );
+    assert_eq!(a.world().robot.at, SiteId::new("corner"), "it did not move");
+}
+
+#[test]
+fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
+    let mut a = agent(ScriptedModel::new([" cannot see chocolate bar."]));
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the chocolate bar", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines.first().unwrap(),
+        "robot: I can't see the chocolate bar from the user; I'll look from the places nearby."
+    );
+    assert!(
+        rec.lines.contains(
+            &"robot: Not there either (I looked from the sofa, the tv stand, the coffee table)."
+                .to_string()
+        ),
+        "{:?}",
+        rec.lines
+    );
+    assert_eq!(
+        rec.lines.last().unwrap(),
+        "robot: I can't see the chocolate bar. Where is it?"
+    );
+}

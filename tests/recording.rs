@@ -117,7 +117,12 @@ fn a_session_reads_back_and_replays_identically() {
     };
     assert!(hidden.detections[0].seen.is_none());
     assert_eq!(hidden.outcome, "needs guidance");
-    assert_eq!(hidden.said, ["I can't see the banana. Where is it?"]);
+    // Before asking, it looked from the places nearby (three drives, recorded as steps).
+    assert_eq!(hidden.said.len(), 3, "{:?}", hidden.said);
+    assert_eq!(hidden.said[2], "I can't see the banana. Where is it?");
+    assert_eq!(hidden.steps.len(), 3);
+    assert!(hidden.steps[0].step.ends_with("(looking for the banana)"));
+    assert!(hidden.steps.iter().all(|s| s.trajectory.len() > 2));
 
     // The same answers on a fresh agent: nothing differs.
     let scene = root().join("datasets/scenes/home.toml");
