@@ -13,7 +13,7 @@ use crate::feasibility::MotionPlanner;
 use crate::geometry::{Pose2, dist_xy};
 use crate::motion::graph::PathPlan;
 use crate::skills::{self, PlanState, ReachTable, Step, Violation};
-use crate::world::{ObjectId, SiteId, World};
+use crate::world::{DrawerId, ObjectId, SiteId, World};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExecError {
@@ -21,6 +21,14 @@ pub enum ExecError {
     Precondition(#[from] Violation),
     #[error("there is no free spot for the {object} on the {site}")]
     NoFreeSpot { object: ObjectId, site: String },
+    #[error("I cannot put the {object} down there: {why}")]
+    CannotPlace { object: ObjectId, why: String },
+    #[error("I cannot {verb} the {drawer}: {why}")]
+    CannotSlide {
+        verb: &'static str,
+        drawer: DrawerId,
+        why: String,
+    },
 }
 
 /// The configurations of the motion chain a step moved through, in order (empty for a step
@@ -88,8 +96,7 @@ impl Bridge for SimBridge {
             _ => reach,
         };
         skills::check(step, &state, world, reach)?;
-        let start = self.planner.borrow().current(world);
-        let mut motion = Motion::new();
+        let motion;
         match step {
             Step::GoTo(_) | Step::GoBack => {
                 let site = if let Step::GoTo(s) = step { s } else { origin };
@@ -105,12 +112,8 @@ impl Bridge for SimBridge {
                 let Some(reached) = planned.take() else {
                     return Err(Violation::Unknown(o.to_string()).into());
                 };
-                if let Some(end) = reached.path.waypoints.last() {
-                    world.robot.base = Pose2::new(end[0], end[1], end[2]);
-                } else {
-                    line_up(world, o);
-                }
-                motion = reached.path.waypoints.clone();
+                // Out to the grasp along the planned path, and back the same way with the object.
+                motion = there_and_back(&reached.path.waypoints);
                 self.last_motion = Some(reached.path);
                 world.robot.holding = Some(o.clone());
             }
@@ -121,41 +124,177 @@ impl Bridge for SimBridge {
                 } else {
                     free_spot_on(world, o, &at)?
                 };
+                motion = self.place_motion(world, o, spot)?;
                 put(world, o, spot);
             }
             Step::PlaceIn(o, d) => {
                 let spot = free_spot_in(world, o, d)?;
+                motion = self.place_motion(world, o, spot)?;
                 put(world, o, spot);
             }
             Step::Open(d) | Step::Close(d) => {
-                let open = matches!(step, Step::Open(_));
-                let travel = world.drawer(d).map_or(0.0, |dr| dr.travel_m);
-                if !world.slide_drawer(d, if open { travel } else { 0.0 }) {
-                    return Err(Violation::Unknown(d.to_string()).into());
-                }
-            }
-        }
-        if motion.is_empty() {
-            let end = self.planner.borrow().current(world);
-            if end != start {
-                motion = vec![start, end];
+                motion = self.slide(world, d, matches!(step, Step::Open(_)))?;
             }
         }
         Ok(motion)
     }
 }
 
-/// Slides the base sideways along the furniture front to face the object.
-fn line_up(world: &mut World, o: &ObjectId) {
-    let Some(obj) = world.object(o) else { return };
-    let Some(f) = world.furniture_holding(obj) else {
-        return;
-    };
-    let n = f.facing.normal();
-    let t = [-n[1], n[0]];
-    let b = world.robot.base;
-    let along = (obj.position[0] - b.x_m) * t[0] + (obj.position[1] - b.y_m) * t[1];
-    world.robot.base = Pose2::new(b.x_m + t[0] * along, b.y_m + t[1] * along, b.yaw_rad);
+/// Out along `path` and back the same way: the robot ends where it started, arm tucked.
+fn there_and_back(path: &[Vec<f64>]) -> Motion {
+    let mut m = path.to_vec();
+    m.extend(path.iter().rev().skip(1).cloned());
+    m
+}
+
+/// Heights of the hand above a put-down object's top that are tried, lowest first.
+const PLACE_CLEARANCES_M: [f64; 3] = [skills::PREGRASP_CLEARANCE_M, 0.2, 0.3];
+
+/// How far in front of a drawer's face the hand (its tool frame) takes the handle.
+const HANDLE_OFFSET_M: f64 = 0.1;
+/// Steps of a pull or push.
+const SLIDE_STEP_M: f64 = 0.05;
+
+impl SimBridge {
+    /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
+    /// back: collision-free, or why not.
+    fn place_motion(
+        &mut self,
+        world: &World,
+        o: &ObjectId,
+        spot: [f64; 3],
+    ) -> Result<Motion, ExecError> {
+        let height = world.object(o).map_or(0.0, |obj| obj.size_m[2]);
+        let mut why = None;
+        // As low as the hand gets without touching anything: the grasp clearance, else a little
+        // higher (the object is let go from there).
+        for clearance in PLACE_CLEARANCES_M {
+            let above = [spot[0], spot[1], spot[2] + height + clearance];
+            match self.planner.borrow_mut().reach_point(world, above, Some(o)) {
+                Ok(path) => return Ok(there_and_back(&path.waypoints)),
+                Err(e) => why = why.or(Some(e)),
+            }
+        }
+        Err(ExecError::CannotPlace {
+            object: o.clone(),
+            why: why.map_or_else(String::new, |e| e.to_string()),
+        })
+    }
+
+    /// Takes the drawer's handle, pulls it open (or pushes it shut) with the whole body moving
+    /// along the drawer's axis, lets go and tucks the arm. The robot ends as far back (or
+    /// forward) as the drawer moved.
+    fn slide(&mut self, world: &mut World, d: &DrawerId, open: bool) -> Result<Motion, ExecError> {
+        let verb = if open { "open" } else { "close" };
+        let fail = |why: String| ExecError::CannotSlide {
+            verb,
+            drawer: d.clone(),
+            why,
+        };
+        let drawer = world
+            .drawer(d)
+            .cloned()
+            .ok_or_else(|| Violation::Unknown(d.to_string()))?;
+        let n = world
+            .furniture_by_name(drawer.cabinet.as_str())
+            .map(|f| f.facing.normal())
+            .ok_or_else(|| Violation::Unknown(d.to_string()))?;
+        let b = world.drawer_box(&drawer);
+        // The middle of the drawer's face, a little in front of it.
+        let face = |i: usize| {
+            if n[i] > 0.0 {
+                b.max[i]
+            } else if n[i] < 0.0 {
+                b.min[i]
+            } else {
+                (b.min[i] + b.max[i]) / 2.0
+            }
+        };
+        let handle = [
+            face(0) + n[0] * HANDLE_OFFSET_M,
+            face(1) + n[1] * HANDLE_OFFSET_M,
+            drawer.floor_m + drawer.height_m / 2.0,
+        ];
+        let target = if open { drawer.travel_m } else { 0.0 };
+        let shift = target - drawer.opening_m;
+        let moved = |x: &[f64], by: f64| {
+            let mut y = x.to_vec();
+            y[0] += n[0] * by;
+            y[1] += n[1] * by;
+            y
+        };
+        let no_handle = |why: crate::motion::graph::Infeasible| {
+            fail(format!("I cannot get my hand to its handle: {why}"))
+        };
+        let mut shut = world.clone();
+        shut.slide_drawer(d, 0.0);
+        let mut after = world.clone();
+        if !after.slide_drawer(d, target) {
+            return Err(Violation::Unknown(d.to_string()).into());
+        }
+        let steps = (shift.abs() / SLIDE_STEP_M).ceil().max(1.0) as usize;
+        // Ways to take the handle: straight to it; for a push also from where the body ends
+        // with the drawer shut, carried back by the push (pushing needs room in front).
+        let mut grasps: Vec<Arc<PathPlan>> = Vec::new();
+        let mut why = None;
+        match self.planner.borrow_mut().reach_point(world, handle, None) {
+            Ok(p) => grasps.push(p),
+            Err(e) => why = Some(no_handle(e)),
+        }
+        if !open {
+            let end_handle = [
+                handle[0] + n[0] * shift,
+                handle[1] + n[1] * shift,
+                handle[2],
+            ];
+            let mut planner = self.planner.borrow_mut();
+            if let Ok(end) = planner.reach_point(&shut, end_handle, None)
+                && let Some(end) = end.waypoints.last()
+            {
+                match planner.path_to(world, None, &moved(end, -shift)) {
+                    Ok(p) => grasps.push(p),
+                    Err(e) => why = why.or(Some(no_handle(e))),
+                }
+            }
+        }
+        for approach in grasps {
+            let grasp = approach.waypoints.last().cloned().unwrap_or_default();
+            // Pull (or push): the grasp configuration carried along the axis, checked with the
+            // drawer shut (it moves ahead of the hand, never into it).
+            let slide: Vec<Vec<f64>> = (1..=steps)
+                .map(|k| moved(&grasp, shift * k as f64 / steps as f64))
+                .collect();
+            let mut planner = self.planner.borrow_mut();
+            if let Some(k) = slide.iter().position(|x| !planner.config_free(&shut, x)) {
+                why = Some(fail(format!(
+                    "my body would hit something {} it ({} cm along)",
+                    if open { "pulling" } else { "pushing" },
+                    (shift.abs() * (k + 1) as f64 / steps as f64 * 100.0).round()
+                )));
+                continue;
+            }
+            // Let go: back to the driving pose where the body now stands.
+            let end = slide.last().cloned().unwrap_or(grasp);
+            let mut tucked = planner.current(&after);
+            tucked[..3].copy_from_slice(&end[..3]);
+            let retract = match planner.path_to(&after, Some(&end), &tucked) {
+                Ok(p) => p,
+                Err(e) => {
+                    why = Some(fail(format!("I cannot let go of it: {e}")));
+                    continue;
+                }
+            };
+            let mut motion = approach.waypoints.clone();
+            motion.extend(slide);
+            motion.extend(retract.waypoints.iter().skip(1).cloned());
+            world.slide_drawer(d, target);
+            if let Some(last) = motion.last() {
+                world.robot.base = Pose2::new(last[0], last[1], last[2]);
+            }
+            return Ok(motion);
+        }
+        Err(why.unwrap_or_else(|| fail("I found no way to take its handle".into())))
+    }
 }
 
 fn put(world: &mut World, o: &ObjectId, spot: [f64; 3]) {
@@ -233,11 +372,7 @@ fn spot_along(
 }
 
 /// A free spot inside a drawer.
-fn free_spot_in(
-    world: &World,
-    o: &ObjectId,
-    d: &crate::world::DrawerId,
-) -> Result<[f64; 3], ExecError> {
+fn free_spot_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<[f64; 3], ExecError> {
     let no_spot = || ExecError::NoFreeSpot {
         object: o.clone(),
         site: d.to_string(),
@@ -257,7 +392,14 @@ fn free_spot_in(
             ]);
         }
     }
-    let c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+    // Nearest the middle of the drawer's outer half: the part pulled out of the cabinet, where
+    // the hand has room above it.
+    let mut c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+    if let Some(f) = world.furniture_by_name(drawer.cabinet.as_str()) {
+        let n = f.facing.normal();
+        c[0] += n[0] * drawer.depth_m / 4.0;
+        c[1] += n[1] * drawer.depth_m / 4.0;
+    }
     spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
     spots
         .into_iter()
@@ -349,14 +491,16 @@ mod tests {
         )
         .unwrap();
         let stand = world.robot.base;
-        run(
+        let motion = run(
             &mut world,
             &mut bridge,
             &[Step::Pick(ObjectId::new("apple"))],
         )
         .unwrap();
-        let motion = bridge.last_motion.clone().expect("a planned motion");
-        let (first, last) = (&motion.waypoints[0], motion.waypoints.last().unwrap());
+        let approach = bridge.last_motion.clone().expect("a planned motion");
+        // Out along the planned path and back the same way.
+        assert_eq!(motion.len(), 2 * approach.waypoints.len() - 1);
+        let (first, last) = (&motion[0], motion.last().unwrap());
         // From where the robot stood to where the path ends, which is where the base now is.
         assert!((first[0] - stand.x_m).abs() < 1e-9 && (first[1] - stand.y_m).abs() < 1e-9);
         let b = world.robot.base;

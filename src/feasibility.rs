@@ -265,6 +265,56 @@ impl MotionPlanner {
         }
     }
 
+    /// A collision-free whole-body path from the robot's configuration now to a configuration
+    /// whose hand is at `goal`, among the furniture and the movable obstacles (without `except`).
+    pub fn reach_point(
+        &mut self,
+        world: &World,
+        goal: [f64; 3],
+        except: Option<&ObjectId>,
+    ) -> Result<Arc<PathPlan>, Infeasible> {
+        if self.graph.nodes.len() > self.graph.built_nodes + MAX_QUERY_NODES {
+            self.graph.reset_to_built();
+        }
+        let extra: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .filter(|(n, _)| except.is_none_or(|o| n != o.as_str()))
+            .map(|(_, b)| b)
+            .collect();
+        let start = Endpoint::Config(self.current(world));
+        self.graph.query(&start, &Endpoint::Position(goal), &extra)
+    }
+
+    /// A collision-free whole-body path from `from` (the robot's configuration now when `None`)
+    /// to `goal`.
+    pub fn path_to(
+        &mut self,
+        world: &World,
+        from: Option<&[f64]>,
+        goal: &[f64],
+    ) -> Result<Arc<PathPlan>, Infeasible> {
+        let extra: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .map(|(_, b)| b)
+            .collect();
+        let start = Endpoint::Config(from.map_or_else(|| self.current(world), <[f64]>::to_vec));
+        self.graph
+            .query(&start, &Endpoint::Config(goal.to_vec()), &extra)
+    }
+
+    /// Whether a whole-body configuration is free of the furniture and of `world`'s movable
+    /// obstacles.
+    pub fn config_free(&mut self, world: &World, x: &[f64]) -> bool {
+        let movable: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .map(|(_, b)| b)
+            .collect();
+        self.graph.config_free(x, &movable)
+    }
+
     /// The whole-body configurations of a drive from where the robot is to `goal` (arm in the
     /// driving pose), every pose checked for collision with the furniture and what sticks out
     /// of it (open drawers); the reason when there is none.

@@ -1,6 +1,7 @@
 //! Every skill executed on both robots in the home: the motion each step makes is collision-free at
 //! the resolution it is checked at, it starts where the robot was and ends where the world says
-//! the robot now is, and the world is updated.
+//! the robot now is, and the world is updated. Picks and put-downs go out along a planned
+//! whole-body path and back; drawers are taken by the handle and pulled or pushed with the body.
 
 mod common;
 
@@ -42,6 +43,7 @@ impl Sim {
     /// Runs a step and checks its motion.
     fn run(&mut self, step: Step) -> Motion {
         let before = self.planner.borrow().current(&self.world);
+        let world_before = self.world.clone();
         let objects: Vec<ObjectId> = self.world.objects.iter().map(|o| o.id.clone()).collect();
         let reach: ReachTable = self.planner.borrow_mut().table_for(&self.world, &objects);
         let motion = self
@@ -64,26 +66,39 @@ impl Sim {
             (last[0] - b.x_m).abs() < 1e-9 && (last[1] - b.y_m).abs() < 1e-9,
             "{step} ends where the robot is"
         );
-        // The object being picked is not an obstacle to its own grasp.
+        // The object picked or put down is in the hand, not in its way.
         let except = match &step {
-            Step::Pick(o) => Some(o.as_str()),
+            Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) => Some(o.as_str()),
             _ => None,
         };
-        let movable: Vec<_> = self
-            .world
-            .movable_obstacles()
-            .into_iter()
-            .filter(|(n, _)| Some(n.as_str()) != except)
-            .map(|(_, b)| b)
-            .collect();
+        let obstacles = |w: &World| -> Vec<_> {
+            w.movable_obstacles()
+                .into_iter()
+                .filter(|(n, _)| Some(n.as_str()) != except)
+                .map(|(_, b)| b)
+                .collect()
+        };
+        let after = obstacles(&self.world);
+        // A drawer moves during its step: the hand goes in with it where it was, and comes away
+        // with it where it ends (the furniture is an obstacle throughout).
+        let during = match &step {
+            Step::Open(_) | Step::Close(_) => Some(obstacles(&world_before)),
+            _ => None,
+        };
         for (k, x) in motion.iter().enumerate() {
+            let free = planner.graph_mut().config_free(x, &after)
+                || during
+                    .as_ref()
+                    .is_some_and(|d| planner.graph_mut().config_free(x, d));
             assert!(
-                planner.graph_mut().config_free(x, &movable),
+                free,
                 "{step}: configuration {k} of {} collides",
                 motion.len()
             );
         }
-        if matches!(step, Step::GoTo(_) | Step::GoBack) {
+        if !matches!(step, Step::GoTo(_) | Step::GoBack) {
+            assert!(motion.len() > 2, "{step} moves the arm");
+        } else {
             for w in motion.windows(2) {
                 let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
                 assert!(
