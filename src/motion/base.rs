@@ -112,7 +112,7 @@ impl Floor {
             // (they are conservative): back out straight to the nearest free cell first. The
             // caller's whole-body check judges that first stretch.
             let escape = self
-                .nearest_free_cell_any(start)
+                .nearest_free_cell(start, 0.3, false)
                 .ok_or(BaseError::StartBlocked)?;
             let e = self.centre(escape.0, escape.1);
             let mut out = vec![start];
@@ -164,8 +164,8 @@ impl Floor {
 
     /// Cells from the start's free neighbourhood to the goal's, 8-connected.
     fn astar(&self, s: [f64; 2], g: [f64; 2]) -> Option<Vec<(usize, usize)>> {
-        let entry = self.nearest_free_cell(s)?;
-        let exit = self.nearest_free_cell(g)?;
+        let entry = self.nearest_free_cell(s, 0.25, true)?;
+        let exit = self.nearest_free_cell(g, 0.25, true)?;
         let idx = |(i, j): (usize, usize)| j * self.nx + i;
         let h = |c: (usize, usize)| {
             let p = self.centre(c.0, c.1);
@@ -233,38 +233,16 @@ impl Floor {
         )
     }
 
-    /// The free cell nearest `p` that `p` can drive to straight.
-    fn nearest_free_cell(&self, p: [f64; 2]) -> Option<(usize, usize)> {
+    /// The free cell nearest `p` within `within_m` (per axis), if `straight`, only one `p` can
+    /// drive to in a straight line.
+    fn nearest_free_cell(
+        &self,
+        p: [f64; 2],
+        within_m: f64,
+        straight: bool,
+    ) -> Option<(usize, usize)> {
         let (ci, cj) = self.cell_of(p)?;
-        for r in 0..6i64 {
-            let mut best: Option<(f64, (usize, usize))> = None;
-            for di in -r..=r {
-                for dj in -r..=r {
-                    let (i, j) = (ci as i64 + di, cj as i64 + dj);
-                    if i < 0 || j < 0 || i >= self.nx as i64 || j >= self.ny as i64 {
-                        continue;
-                    }
-                    let c = (i as usize, j as usize);
-                    let q = self.centre(c.0, c.1);
-                    if self.free[c.1 * self.nx + c.0] && self.segment_free(p, q) {
-                        let d = (q[0] - p[0]).hypot(q[1] - p[1]);
-                        if best.is_none_or(|(bd, _)| d < bd) {
-                            best = Some((d, c));
-                        }
-                    }
-                }
-            }
-            if let Some((_, c)) = best {
-                return Some(c);
-            }
-        }
-        None
-    }
-
-    /// The free cell nearest `p`, within 0.3 m, whatever lies between.
-    fn nearest_free_cell_any(&self, p: [f64; 2]) -> Option<(usize, usize)> {
-        let (ci, cj) = self.cell_of(p)?;
-        let r = (0.3 / CELL_M).ceil() as i64;
+        let r = (within_m / CELL_M).ceil() as i64;
         let mut best: Option<(f64, (usize, usize))> = None;
         for di in -r..=r {
             for dj in -r..=r {
@@ -273,12 +251,13 @@ impl Floor {
                     continue;
                 }
                 let c = (i as usize, j as usize);
-                if self.free[c.1 * self.nx + c.0] {
-                    let q = self.centre(c.0, c.1);
-                    let d = (q[0] - p[0]).hypot(q[1] - p[1]);
-                    if best.is_none_or(|(bd, _)| d < bd) {
-                        best = Some((d, c));
-                    }
+                let q = self.centre(c.0, c.1);
+                let d = (q[0] - p[0]).hypot(q[1] - p[1]);
+                if self.free[c.1 * self.nx + c.0]
+                    && best.is_none_or(|(bd, _)| d < bd)
+                    && (!straight || self.segment_free(p, q))
+                {
+                    best = Some((d, c));
                 }
             }
         }
