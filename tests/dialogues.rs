@@ -599,3 +599,48 @@ fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
         "robot: I can't see the chocolate bar. Where is it?"
     );
 }
+
+#[test]
+fn a_step_that_fails_stops_the_plan_and_the_next_plan_starts_from_there() {
+    // The PR2 does not fit beside the sofa: validation passes (symbolically the plan is fine),
+    // the drive fails when planned, the plan stops with the apple in the hand.
+    let mut a = robot_agent(
+        ScriptedModel::new([
+            " go to kitchen table, pick apple, go to sofa, place apple.",
+            " go to coffee table, place apple.",
+        ]),
+        AgentConfig::default(),
+        &root().join("datasets/scenes/home.toml"),
+        "pr2",
+    );
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("put the apple on the sofa", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert!(
+        rec.lines.contains(
+            &"[3/4] go to sofa failed: I cannot drive to the sofa: there is no room for me to stand there"
+                .to_string()
+        ),
+        "{:?}",
+        rec.lines
+    );
+    assert_eq!(location(&a, "apple"), Location::Held);
+    assert_eq!(a.world().robot.at, SiteId::new("kitchen table"));
+    assert!(a.history().iter().any(|h| h.text.contains("failed")));
+    assert_eq!(a.handle("never mind", &mut rec).unwrap(), Outcome::Dropped);
+    // A new request plans from the world as it is: the apple is already in the hand.
+    let out = a
+        .handle("put the apple on the coffee table", &mut rec)
+        .unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert_eq!(
+        location(&a, "apple"),
+        Location::On(SiteId::new("coffee table"))
+    );
+}
