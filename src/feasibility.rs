@@ -331,22 +331,18 @@ impl MotionPlanner {
             .filter(|o| matches!(world.location_of(o), Location::At(_)))
             .map(|o| o.id.as_str())
             .collect();
-        let movable: Vec<Aabb> = world
-            .movable_obstacles()
-            .into_iter()
-            .filter(|(n, _)| !handed.contains(&n.as_str()))
-            .map(|(_, b)| b)
-            .collect();
         // The floor: furniture and what sticks out of it (open drawers); objects stand on
         // furniture, so their footprints are inside it.
         let mut boxes: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
-        boxes.extend(
-            world
-                .movable_obstacles()
-                .into_iter()
-                .filter(|(n, _)| world.object(&ObjectId::new(n.as_str())).is_none())
-                .map(|(_, b)| b),
-        );
+        let mut movable: Vec<Aabb> = Vec::new();
+        for (name, b) in world.movable_obstacles() {
+            if world.object(&ObjectId::new(name.as_str())).is_none() {
+                boxes.push(b);
+            }
+            if !handed.contains(&name.as_str()) {
+                movable.push(b);
+            }
+        }
         // The footprint grows by the collision margin too, and a centimetre of slack: stand poses
         // keep 5 cm, so they stay reachable.
         let grow = self.base_radius_m + self.graph.config.margin_m + 0.01;

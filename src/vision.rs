@@ -225,7 +225,17 @@ impl SimCamera {
         p: [f64; 3],
         resting_on: Option<&SiteId>,
     ) -> Result<(), Unseen> {
-        let cam = self.lens(world);
+        self.sight_from(self.lens(world), world, p, resting_on)
+    }
+
+    /// `sight` with the lens position already known (it depends only on the base pose).
+    fn sight_from(
+        &self,
+        cam: [f64; 3],
+        world: &World,
+        p: [f64; 3],
+        resting_on: Option<&SiteId>,
+    ) -> Result<(), Unseen> {
         let base = world.robot.base;
         let d = [p[0] - cam[0], p[1] - cam[1], p[2] - cam[2]];
         let horizontal = d[0].hypot(d[1]);
@@ -273,7 +283,12 @@ impl SimCamera {
         self.sight(world, p, None).is_ok()
     }
 
-    fn look_for(&mut self, world: &World, id: &ObjectId) -> Result<(Location, [f64; 3]), Unseen> {
+    fn look_for(
+        &mut self,
+        cam: [f64; 3],
+        world: &World,
+        id: &ObjectId,
+    ) -> Result<(Location, [f64; 3]), Unseen> {
         let o = world.object(id).ok_or(Unseen::NotHere)?;
         if self.faults.lighting {
             return Err(Unseen::Dark);
@@ -294,7 +309,7 @@ impl SimCamera {
                 o.position[2] + o.size_m[2] / 2.0,
             ];
             let resting_on = world.furniture_holding(o).map(|f| f.id.clone());
-            self.sight(world, centre, resting_on.as_ref())?;
+            self.sight_from(cam, world, centre, resting_on.as_ref())?;
         }
         let mut p = o.position;
         for v in p.iter_mut() {
@@ -306,10 +321,12 @@ impl SimCamera {
 
 impl Detector for SimCamera {
     fn observe(&mut self, world: &World, targets: &[ObjectId]) -> Vec<Detection> {
+        // One forward-kinematics pass per frame, not per object.
+        let cam = self.lens(world);
         targets
             .iter()
             .map(|id| {
-                let result = self.look_for(world, id);
+                let result = self.look_for(cam, world, id);
                 Detection {
                     object: id.clone(),
                     unseen: result.as_ref().err().cloned(),
