@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use crate::bridge::{Bridge, ExecError, SimBridge};
+use crate::bridge::{Bridge, ExecError, GripperFaults, SimBridge};
 use crate::recording::{
     AnswerRecord, FaultRecord, FeasibilityRecord, RecordingError, SessionInfo, SessionWriter,
     StepRecord, Timings, TurnRecord, Validation,
@@ -25,7 +25,7 @@ use crate::prompt::{HistoryEntry, PromptBook, Turn};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Step, Violation};
 use crate::vision::{Detection, Detector, Faults, SimCamera};
-use crate::world::lexicon::{self, Destination, Mentions};
+use crate::world::lexicon::{self, Action, Destination, Mentions};
 use crate::world::{Change, Location, ObjectId, SiteId, World};
 
 /// Settings of the turn loop; `Default` follows the thesis.
@@ -121,6 +121,9 @@ struct Task {
     offered: Option<ObjectId>,
     history: Vec<HistoryEntry>,
     guidance_used: usize,
+    /// The person said where to look (a piece of furniture, a place or a drawer): what the
+    /// camera did not see may be looked for there.
+    told_where: bool,
     /// Where the person is: `go back` returns here.
     origin: SiteId,
 }
@@ -281,12 +284,42 @@ impl<M: LanguageModel> Agent<M> {
         self.detector.faults_mut().map(|f| &*f)
     }
 
-    /// Applies a fault command (`hide apple`, `lighting`, `clear`; see `Faults::apply`) to the
-    /// camera and records it.
+    /// The simulated gripper's faults (`None` for a real robot).
+    pub fn gripper_faults(&mut self) -> Option<&GripperFaults> {
+        self.bridge.faults_mut().map(|f| &*f)
+    }
+
+    /// Applies a fault command and records it: `hide apple`, `show apple`, `lighting [on|off]`
+    /// to the camera (`Faults::apply`), `slip apple [N]` to the gripper
+    /// (`GripperFaults::apply`), `clear` to both.
     pub fn fault(&mut self, command: &str) -> Result<String, String> {
-        let result = match self.detector.faults_mut() {
-            Some(f) => f.apply(command, &self.world),
-            None => Err("this camera is not simulated; faults cannot be injected".into()),
+        let camera_only = "this camera is not simulated; faults cannot be injected";
+        let result = match command.split_whitespace().next().unwrap_or("") {
+            "hide" | "show" | "unhide" | "lighting" | "dark" => match self.detector.faults_mut() {
+                Some(f) => f.apply(command, &self.world),
+                None => Err(camera_only.into()),
+            },
+            "slip" => match self.bridge.faults_mut() {
+                Some(f) => f.apply(command, &self.world),
+                None => Err("this gripper is not simulated; faults cannot be injected".into()),
+            },
+            "clear" | "none" => {
+                let camera = self
+                    .detector
+                    .faults_mut()
+                    .map(|f| f.apply(command, &self.world));
+                let gripper = self
+                    .bridge
+                    .faults_mut()
+                    .map(|f| f.apply(command, &self.world));
+                match (camera, gripper) {
+                    (None, None) => Err(camera_only.into()),
+                    _ => Ok("no faults".into()),
+                }
+            }
+            _ => Err(format!(
+                "unknown fault \"{command}\"; try: hide OBJECT, show OBJECT, lighting [on|off], slip OBJECT [N], clear"
+            )),
         };
         if let Some(r) = self.recorder.as_mut() {
             let written = r.fault(&FaultRecord {
@@ -393,9 +426,12 @@ impl<M: LanguageModel> Agent<M> {
         let world = &self.world;
         let mut vision = Vec::new();
         let mut feasibility = Vec::new();
+        // "look at the apple": the apple is to be looked at, not picked.
+        let looking = task.mentions.only_looking();
         let mut allowed = Allowed {
-            require_pick: !task.mentions.target_objects().is_empty()
-                || !task.mentions.unknown.is_empty(),
+            require_pick: !looking
+                && (!task.mentions.target_objects().is_empty()
+                    || !task.mentions.unknown.is_empty()),
             ..Allowed::default()
         };
         // Objects the plan may move: seen (or placed by the person's guidance) and reachable.
@@ -436,9 +472,12 @@ impl<M: LanguageModel> Agent<M> {
                 (false, Some(r)) => format!("{}: 0 ({r})", d.object),
                 (false, None) => format!("{}: 0", d.object),
             });
-            let located = d.seen.is_some() || task.guidance_used > 0;
+            let located = d.seen.is_some() || task.told_where;
             if d.seen.is_none() {
                 allowed.cannot_see.push(d.object.to_string());
+            }
+            if looking {
+                continue;
             }
             if !f.feasible {
                 allowed.cannot_reach.push(d.object.to_string());
@@ -446,12 +485,31 @@ impl<M: LanguageModel> Agent<M> {
                 pickable.push(d.object.clone());
             }
         }
+        // What the person asked for besides moving things, as steps the plan must do: a look
+        // at something seen, a turn, a drive to somewhere the robot is not.
+        let seen = |o: &ObjectId| {
+            detections
+                .iter()
+                .any(|d| &d.object == o && d.seen.is_some())
+        };
+        allowed.actions = task
+            .mentions
+            .actions
+            .iter()
+            .filter_map(|a| match a {
+                Action::Turn(d) => Some(Step::Turn(*d)),
+                Action::LookAt(o) if seen(o) => Some(Step::LookAt(o.clone())),
+                Action::LookAt(_) => None,
+                Action::GoTo(s) if s != &world.robot.at => Some(Step::GoTo(s.clone())),
+                Action::GoTo(_) => None,
+            })
+            .collect();
         // An object blocked by one the plan may move can be picked once that one is out of
         // the way (validation holds the plan to that order).
         for d in &detections {
             if let Err(Violation::Blocked { by, .. }) = self.reach.get(&d.object)
                 && pickable.contains(&by)
-                && (d.seen.is_some() || task.guidance_used > 0)
+                && (d.seen.is_some() || task.told_where)
                 && !pickable.contains(&d.object)
             {
                 pickable.push(d.object.clone());
@@ -521,7 +579,13 @@ impl<M: LanguageModel> Agent<M> {
         {
             movable.push(h.clone());
         }
-        let language = Language::restricted(world, &movable, &sites);
+        let language = Language::restricted(world, &movable, &sites).with_steps(
+            allowed
+                .actions
+                .iter()
+                .filter(|s| matches!(s, Step::Turn(_) | Step::LookAt(_)))
+                .cloned(),
+        );
         allowed.goal = task.mentions.goal.as_ref().and_then(|g| {
             let mut closed = Vec::new();
             let place = match g {
@@ -605,6 +669,14 @@ impl<M: LanguageModel> Agent<M> {
             return Ok(Outcome::Dropped);
         }
         let heard = lexicon::mentions(&self.world, line);
+        let turns: Vec<Step> = heard
+            .actions
+            .iter()
+            .filter_map(|a| match a {
+                Action::Turn(d) if heard.objects.is_empty() => Some(Step::Turn(*d)),
+                _ => None,
+            })
+            .collect();
         if heard.is_empty() && self.task.is_none() {
             events.say(&format!(
                 "I don't know which object or place you mean in \"{}\". Name one (/scene lists what is here), e.g. \"bring me the {}\".",
@@ -654,11 +726,32 @@ impl<M: LanguageModel> Agent<M> {
                 offered: None,
                 history: Vec::new(),
                 guidance_used: 0,
+                told_where: false,
                 origin: self.person_site(),
             },
         };
+        // "go to the sofa" at the sofa: nothing to do.
+        let m = &task.mentions;
+        if let [Action::GoTo(site)] = m.actions.as_slice()
+            && site == &self.world.robot.at
+            && m.target_objects().is_empty()
+            && m.unknown.is_empty()
+            && m.goal.is_none()
+        {
+            events.say(&format!("I am already at the {site}."));
+            self.task = None;
+            return Ok(Outcome::Done {
+                changes: Vec::new(),
+            });
+        }
         if self.config.autonomous_retries && task.guidance_used == 0 {
             self.search(&task, events);
+        }
+        // "look behind you", "turn around" as guidance: turn, then look again from there.
+        if before_turn.is_some() {
+            for (i, t) in turns.iter().enumerate() {
+                let _ = self.run_step(i + 1, turns.len(), t, &task.origin, events);
+            }
         }
         let prepared = self.prepare(line, &task);
         self.record.prompt = Some(prepared.prompt.clone());
@@ -768,6 +861,7 @@ impl<M: LanguageModel> Agent<M> {
                         let total = valid.steps().len();
                         let mut failed = None;
                         let mut stopped = false;
+                        let mut retried = false;
                         let started = Instant::now();
                         if let Some(c) = &self.cancel {
                             c.store(false, Ordering::SeqCst);
@@ -785,22 +879,23 @@ impl<M: LanguageModel> Agent<M> {
                                 ));
                                 break;
                             }
-                            let result = self.bridge.execute(
-                                &mut self.world,
-                                step,
-                                &task.origin,
-                                &self.reach,
-                            );
-                            let (shown, motion) = match result {
-                                Ok(m) => (Ok(()), m),
-                                Err(e) => (Err(e), Vec::new()),
-                            };
-                            events.step(i + 1, total, step, &shown);
-                            self.record.steps.push(StepRecord {
-                                step: step.to_string(),
-                                error: shown.as_ref().err().map(|e| e.to_string()),
-                                trajectory: motion,
-                            });
+                            let mut shown = self.run_step(i + 1, total, step, &task.origin, events);
+                            // Re-grasp once: a grasp that came back empty is tried again at
+                            // once (the object is where it was).
+                            if self.config.autonomous_retries
+                                && let Err(ExecError::Slipped { object, .. }) = &shown
+                            {
+                                let it = if is_plural(object.as_str()) {
+                                    "them"
+                                } else {
+                                    "it"
+                                };
+                                events.say(&format!(
+                                    "The {object} slipped out of my gripper; I'll try grasping {it} once more."
+                                ));
+                                shown = self.run_step(i + 1, total, step, &task.origin, events);
+                                retried = true;
+                            }
                             if let Err(e) = shown {
                                 failed = Some((i + 1, step.clone(), e));
                                 break;
@@ -823,7 +918,8 @@ impl<M: LanguageModel> Agent<M> {
                                 task.history.push(HistoryEntry::robot(&format!(
                                     "(step {i} \"{step}\" failed: {e})"
                                 )));
-                                format!("Step {i} \"{step}\" failed: {e}.")
+                                let again = if retried { ", again" } else { "" };
+                                format!("Step {i} \"{step}\" failed: {e}{again}.")
                             }
                         }
                     }
@@ -851,6 +947,35 @@ impl<M: LanguageModel> Agent<M> {
             self.task = None;
             Ok(Outcome::GaveUp)
         }
+    }
+
+    /// Runs one step of a plan on the bridge, shows it and records it (with what the robot moved
+    /// through, also when the step failed part way).
+    fn run_step(
+        &mut self,
+        index: usize,
+        total: usize,
+        step: &Step,
+        origin: &SiteId,
+        events: &mut Tee<'_>,
+    ) -> Result<(), ExecError> {
+        let result = self
+            .bridge
+            .execute(&mut self.world, step, origin, &self.reach);
+        let (shown, motion) = match result {
+            Ok(m) => (Ok(()), m),
+            Err(e) => {
+                let m = e.motion().to_vec();
+                (Err(e), m)
+            }
+        };
+        events.step(index, total, step, &shown);
+        self.record.steps.push(StepRecord {
+            step: step.to_string(),
+            error: shown.as_ref().err().map(|e| e.to_string()),
+            trajectory: motion,
+        });
+        shown
     }
 
     /// Before asking where something is: look from the other places nearby (in the same room,
@@ -951,6 +1076,15 @@ impl<M: LanguageModel> Agent<M> {
     /// Guidance that names things ("take the orange instead") replaces what is looked for;
     /// guidance that only says where ("it's in the drawer") keeps the request's.
     fn guide(mut t: Task, heard: Mentions) -> Task {
+        // "it's in the drawer", "on the kitchen table": where to look (not where to put it).
+        let said_where = heard
+            .sites
+            .iter()
+            .any(|s| heard.goal != Some(Destination::On(s.clone())))
+            || heard
+                .drawers
+                .iter()
+                .any(|d| heard.goal != Some(Destination::In(d.clone())));
         if heard.objects.is_empty() && heard.categories.is_empty() && heard.unknown.is_empty() {
             t.mentions.merge(&heard);
         } else {
@@ -963,6 +1097,7 @@ impl<M: LanguageModel> Agent<M> {
             }
         }
         t.guidance_used += 1;
+        t.told_where |= said_where;
         t
     }
 

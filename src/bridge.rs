@@ -6,6 +6,8 @@
 //! positions, drawer openings); the symbolic state is derived from it. Must not print.
 
 use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::fmt;
 use std::rc::Rc;
 use std::sync::Arc;
 
@@ -29,6 +31,98 @@ pub enum ExecError {
         drawer: DrawerId,
         why: String,
     },
+    /// The hand closed and came back empty; `motion` is what the arm did.
+    #[error("the {object} slipped out of my gripper")]
+    Slipped { object: ObjectId, motion: Motion },
+}
+
+impl ExecError {
+    /// What the robot moved through before the step failed (empty when it did not move).
+    pub fn motion(&self) -> &[Vec<f64>] {
+        match self {
+            Self::Slipped { motion, .. } => motion,
+            _ => &[],
+        }
+    }
+}
+
+/// Faults injected into the simulated gripper: grasps that fail.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct GripperFaults {
+    /// How many of the next grasps of each object slip.
+    pub slips: BTreeMap<ObjectId, u32>,
+}
+
+impl GripperFaults {
+    /// Applies `slip OBJECT [N]` (the next N grasps of the object fail, 1 by default) or
+    /// `clear`. Returns what now holds, or why the command was not understood.
+    pub fn apply(&mut self, command: &str, world: &World) -> Result<String, String> {
+        let words: Vec<&str> = command.split_whitespace().collect();
+        match words.as_slice() {
+            ["slip", rest @ ..] => {
+                let (count, name) = match rest.split_last() {
+                    Some((n, name)) if n.parse::<u32>().is_ok() => {
+                        (n.parse::<u32>().unwrap_or(1), name)
+                    }
+                    _ => (1, rest),
+                };
+                let o = world.object_named(&name.join(" "), "slip apple")?;
+                if count == 0 {
+                    self.slips.remove(&o);
+                    return Ok(format!("grasps of the {o} hold again"));
+                }
+                self.slips.insert(o.clone(), count);
+                Ok(if count == 1 {
+                    format!("the next grasp of the {o} will slip")
+                } else {
+                    format!("the next {count} grasps of the {o} will slip")
+                })
+            }
+            ["clear"] | ["none"] => {
+                self.slips.clear();
+                Ok("no faults".into())
+            }
+            _ => Err(format!(
+                "unknown gripper fault \"{command}\"; try: slip OBJECT [N], clear"
+            )),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.slips.is_empty()
+    }
+
+    /// Whether this grasp of `o` slips (and one fewer will).
+    fn slips(&mut self, o: &ObjectId) -> bool {
+        let Some(n) = self.slips.get_mut(o) else {
+            return false;
+        };
+        *n -= 1;
+        if *n == 0 {
+            self.slips.remove(o);
+        }
+        true
+    }
+}
+
+impl fmt::Display for GripperFaults {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.is_empty() {
+            return f.write_str("none");
+        }
+        let parts: Vec<String> = self
+            .slips
+            .iter()
+            .map(|(o, n)| {
+                if *n == 1 {
+                    format!("the next grasp of the {o} slips")
+                } else {
+                    format!("the next {n} grasps of the {o} slip")
+                }
+            })
+            .collect();
+        f.write_str(&parts.join(", "))
+    }
 }
 
 /// The configurations of the motion chain a step moved through, in order (empty for a step
@@ -46,6 +140,11 @@ pub trait Bridge {
         origin: &SiteId,
         reach: &ReachTable,
     ) -> Result<Motion, ExecError>;
+
+    /// The gripper faults this bridge can be given, if it is a simulation.
+    fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
+        None
+    }
 }
 
 /// The simulated robot in the simulated home. A pick runs the motion planner from where the robot
@@ -55,6 +154,7 @@ pub struct SimBridge {
     planner: Rc<RefCell<MotionPlanner>>,
     /// Waypoints of the last planned motion (for progress reports and recordings).
     pub last_motion: Option<Arc<PathPlan>>,
+    pub faults: GripperFaults,
 }
 
 impl SimBridge {
@@ -62,6 +162,7 @@ impl SimBridge {
         Self {
             planner,
             last_motion: None,
+            faults: GripperFaults::default(),
         }
     }
 }
@@ -112,20 +213,65 @@ impl Bridge for SimBridge {
                 let Some(reached) = planned.take() else {
                     return Err(Violation::Unknown(o.to_string()).into());
                 };
-                // Out to the grasp along the planned path, and back the same way with the object.
-                motion = there_and_back(&reached.path.waypoints);
+                // Out to the grasp along the planned path, smoothed, and back the same way with
+                // the object.
+                let goal = skills::pregrasp_point(world, o)
+                    .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+                let (out, _) =
+                    self.planner
+                        .borrow_mut()
+                        .polish(world, &reached.path.waypoints, goal, Some(o));
+                motion = there_and_back(&out);
                 self.last_motion = Some(reached.path);
+                if self.faults.slips(o) {
+                    return Err(ExecError::Slipped {
+                        object: o.clone(),
+                        motion,
+                    });
+                }
                 world.robot.holding = Some(o.clone());
             }
             Step::Place(o) => {
                 let at = world.robot.at.clone();
-                let spot = if let Some(place) = world.place(&at) {
-                    world.handover_point(place)
-                } else {
-                    free_spot_on(world, o, &at)?
-                };
+                let spot = free_spot_on(world, o, &at)?;
                 motion = self.place_motion(world, o, spot)?;
                 put(world, o, spot);
+            }
+            Step::HandOver(o) => {
+                // Held out in front of the person, at the height of their hands.
+                let at = world.robot.at.clone();
+                let spot = world
+                    .place(&at)
+                    .map(|p| world.handover_point(p))
+                    .ok_or_else(|| Violation::NoPerson {
+                        object: o.clone(),
+                        at: at.clone(),
+                    })?;
+                motion = self.place_motion(world, o, spot)?;
+                put(world, o, spot);
+            }
+            Step::Turn(d) => {
+                motion = self.planner.borrow_mut().turn(world, d.yaw_rad())?;
+                set_heading(world, &motion);
+            }
+            Step::LookAt(o) => {
+                // The base turns to face the object; the head's sweep centres it.
+                let obj = world
+                    .object(o)
+                    .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+                let b = world.robot.base;
+                let bearing = (obj.position[1] - b.y_m).atan2(obj.position[0] - b.x_m);
+                let delta = crate::geometry::wrap_angle(bearing - b.yaw_rad);
+                motion = self.planner.borrow_mut().turn(world, delta).map_err(|v| {
+                    Violation::CannotLook {
+                        object: o.clone(),
+                        why: match v {
+                            Violation::NoRoomToTurn { why } => why,
+                            other => other.to_string(),
+                        },
+                    }
+                })?;
+                set_heading(world, &motion);
             }
             Step::PlaceIn(o, d) => {
                 let spot = free_spot_in(world, o, d)?;
@@ -137,6 +283,17 @@ impl Bridge for SimBridge {
             }
         }
         Ok(motion)
+    }
+
+    fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
+        Some(&mut self.faults)
+    }
+}
+
+/// The base pose a turn ended with (it may have backed away to find room first).
+fn set_heading(world: &mut World, motion: &Motion) {
+    if let Some(last) = motion.last() {
+        world.robot.base = Pose2::new(last[0], last[1], last[2]);
     }
 }
 
@@ -170,8 +327,12 @@ impl SimBridge {
         // higher (the object is let go from there).
         for clearance in PLACE_CLEARANCES_M {
             let above = [spot[0], spot[1], spot[2] + height + clearance];
-            match self.planner.borrow_mut().reach_point(world, above, Some(o)) {
-                Ok(path) => return Ok(there_and_back(&path.waypoints)),
+            let mut planner = self.planner.borrow_mut();
+            match planner.reach_point(world, above, Some(o)) {
+                Ok(path) => {
+                    let (out, _) = planner.polish(world, &path.waypoints, above, Some(o));
+                    return Ok(there_and_back(&out));
+                }
                 Err(e) => why = why.or(Some(e)),
             }
         }
@@ -497,9 +658,12 @@ mod tests {
             &[Step::Pick(ObjectId::new("apple"))],
         )
         .unwrap();
-        let approach = bridge.last_motion.clone().expect("a planned motion");
-        // Out along the planned path and back the same way.
-        assert_eq!(motion.len(), 2 * approach.waypoints.len() - 1);
+        assert!(bridge.last_motion.is_some(), "a planned motion");
+        // Out along the planned path (polished) and back the same way.
+        assert!(motion.len() > 2 && motion.len() % 2 == 1);
+        for k in 0..motion.len() / 2 {
+            assert_eq!(motion[k], motion[motion.len() - 1 - k]);
+        }
         let (first, last) = (&motion[0], motion.last().unwrap());
         // From where the robot stood to where the path ends, which is where the base now is.
         assert!((first[0] - stand.x_m).abs() < 1e-9 && (first[1] - stand.y_m).abs() < 1e-9);

@@ -14,6 +14,7 @@ use std::sync::Arc;
 use crate::geometry::{Aabb, Pose2};
 use crate::motion::base::{Floor, Turn, headings};
 use crate::motion::graph::{Endpoint, Graph, GraphConfig, Infeasible, PathPlan};
+use crate::motion::traj::{TrajOptimizer, TrajOptions, resample};
 use crate::reach::{ReachEnvelope, ReachLimit};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Violation};
@@ -79,6 +80,7 @@ pub struct MotionPlanner {
     envelope: ReachEnvelope,
     base_radius_m: f64,
     graph: Graph,
+    smoother: TrajOptimizer,
     nominal: Vec<f64>,
     /// Whether the graph came from the disk cache.
     pub from_cache: bool,
@@ -87,6 +89,10 @@ pub struct MotionPlanner {
 /// Base poses of a drive are at most this far apart (the resolution the robot is checked at).
 const DRIVE_STEP_M: f64 = 0.05;
 const DRIVE_STEP_RAD: f64 = 0.05;
+/// How much wider the trajectory optimiser's collision margin is than the checks'.
+const POLISH_EXTRA_MARGIN_M: f64 = 0.01;
+/// How far a base backs away from furniture to find room to turn.
+const MAX_BACK_OFF_M: f64 = 0.5;
 
 /// Objects within this distance (centre to centre, horizontally) of an unreachable one are
 /// tried as what blocks it.
@@ -115,6 +121,7 @@ impl MotionPlanner {
             envelope: ReachEnvelope::from_robot(robot),
             base_radius_m: robot.config.base_radius_m,
             graph,
+            smoother: TrajOptimizer::new(robot),
             nominal,
             from_cache,
         }
@@ -304,6 +311,95 @@ impl MotionPlanner {
             .query(&start, &Endpoint::Config(goal.to_vec()), &extra)
     }
 
+    /// A smooth motion along a path to the hand position `goal` (a reachability-graph path,
+    /// node to node): trajectory optimisation (`motion::traj`, accelerations squared, the hand
+    /// at `goal` at the end, limits and 2 cm margins) initialised from it, interpolated to the
+    /// check resolution and checked pose by pose against the furniture and the movable
+    /// obstacles (without `except`). The path itself when the optimiser does not find a
+    /// feasible, collision-free trajectory; `polished` says which it is.
+    pub fn polish(
+        &mut self,
+        world: &World,
+        path: &[Vec<f64>],
+        goal: [f64; 3],
+        except: Option<&ObjectId>,
+    ) -> (Vec<Vec<f64>>, bool) {
+        if path.len() < 3 {
+            return (path.to_vec(), false);
+        }
+        let extra: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .filter(|(n, _)| except.is_none_or(|o| n != o.as_str()))
+            .map(|(_, b)| b)
+            .collect();
+        let mut obstacles = world.static_obstacles();
+        obstacles.extend(extra.iter().copied());
+        // Angles that wrap made continuous, so resampling never swings the long way round.
+        let wraps = self.graph.chain().wraps.clone();
+        let mut unwrapped = vec![path[0].clone()];
+        for x in &path[1..] {
+            let prev = unwrapped.last().cloned().unwrap_or_default();
+            unwrapped.push(
+                x.iter()
+                    .zip(&prev)
+                    .zip(&wraps)
+                    .map(|((v, p), &w)| {
+                        if w {
+                            p + crate::geometry::wrap_angle(v - p)
+                        } else {
+                            *v
+                        }
+                    })
+                    .collect(),
+            );
+        }
+        // A margin a centimetre wider than the check's: a constraint the optimiser holds just
+        // to its tolerance, and the poses interpolated between its steps, stay clear of it.
+        let options = TrajOptions {
+            margin_m: self.graph.config.margin_m + POLISH_EXTRA_MARGIN_M,
+            ..TrajOptions::default()
+        };
+        let init = resample(&unwrapped, options.steps);
+        let t = self.smoother.optimize(
+            &path[0],
+            &nalgebra::Vector3::from(goal),
+            &init,
+            &obstacles,
+            &options,
+        );
+        if !t.feasible {
+            return (path.to_vec(), false);
+        }
+        let mut dense: Vec<Vec<f64>> = Vec::with_capacity(path.len());
+        let mut prev = path[0].clone();
+        for x in &t.x {
+            let x: Vec<f64> = x
+                .iter()
+                .zip(&wraps)
+                .map(|(v, &w)| {
+                    if w {
+                        crate::geometry::wrap_angle(*v)
+                    } else {
+                        *v
+                    }
+                })
+                .collect();
+            let mut seg = Vec::new();
+            self.graph.interpolate(&prev, &x, &mut seg);
+            if !dense.is_empty() {
+                seg.remove(0);
+            }
+            dense.extend(seg);
+            prev = x;
+        }
+        if dense.iter().all(|x| self.graph.config_free(x, &extra)) {
+            (dense, true)
+        } else {
+            (path.to_vec(), false)
+        }
+    }
+
     /// Whether a whole-body configuration is free of the furniture and of `world`'s movable
     /// obstacles.
     pub fn config_free(&mut self, world: &World, x: &[f64]) -> bool {
@@ -324,25 +420,7 @@ impl MotionPlanner {
         goal: Pose2,
         site: &SiteId,
     ) -> Result<Vec<Vec<f64>>, Violation> {
-        // What was handed over is with the person, not in the robot's way.
-        let handed: Vec<&str> = world
-            .objects
-            .iter()
-            .filter(|o| matches!(world.location_of(o), Location::At(_)))
-            .map(|o| o.id.as_str())
-            .collect();
-        // The floor: furniture and what sticks out of it (open drawers); objects stand on
-        // furniture, so their footprints are inside it.
-        let mut boxes: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
-        let mut movable: Vec<Aabb> = Vec::new();
-        for (name, b) in world.movable_obstacles() {
-            if world.object(&ObjectId::new(name.as_str())).is_none() {
-                boxes.push(b);
-            }
-            if !handed.contains(&name.as_str()) {
-                movable.push(b);
-            }
-        }
+        let (boxes, movable) = Self::driving_obstacles(world);
         // The footprint grows by the collision margin too, and a centimetre of slack: stand poses
         // keep 5 cm, so they stay reachable.
         let grow = self.base_radius_m + self.graph.config.margin_m + 0.01;
@@ -390,6 +468,81 @@ impl MotionPlanner {
         )))
     }
 
+    /// What a driving or turning base must miss: the floor's boxes (furniture and what sticks
+    /// out of it: open drawers; objects stand on furniture, so their footprints are inside it)
+    /// and the movable obstacles the whole body is checked against (what was handed over is
+    /// with the person, not in the robot's way).
+    fn driving_obstacles(world: &World) -> (Vec<Aabb>, Vec<Aabb>) {
+        let handed: Vec<&str> = world
+            .objects
+            .iter()
+            .filter(|o| matches!(world.location_of(o), Location::At(_)))
+            .map(|o| o.id.as_str())
+            .collect();
+        let mut boxes: Vec<Aabb> = world.furniture.iter().map(|f| f.aabb()).collect();
+        let mut movable: Vec<Aabb> = Vec::new();
+        for (name, b) in world.movable_obstacles() {
+            if world.object(&ObjectId::new(name.as_str())).is_none() {
+                boxes.push(b);
+            }
+            if !handed.contains(&name.as_str()) {
+                movable.push(b);
+            }
+        }
+        (boxes, movable)
+    }
+
+    /// The whole-body configurations of turning on the spot by `yaw_rad` (counter-clockwise
+    /// positive; arm in the driving pose), poses at most `DRIVE_STEP_RAD` apart, each checked
+    /// for collision. A half turn that hits something one way is tried the other way; where
+    /// there is no room to turn (a square base beside a table), the robot first backs away, in
+    /// `DRIVE_STEP_M` steps, up to `MAX_BACK_OFF_M`.
+    pub fn turn(&mut self, world: &World, yaw_rad: f64) -> Result<Vec<Vec<f64>>, Violation> {
+        let (_, movable) = Self::driving_obstacles(world);
+        let b = world.robot.base;
+        let half = (yaw_rad.abs() - std::f64::consts::PI).abs() < 1e-9;
+        let ways: &[f64] = if half {
+            &[yaw_rad, -yaw_rad]
+        } else {
+            &[yaw_rad]
+        };
+        let pose = |x: f64, y: f64, yaw: f64| {
+            let mut q = self.nominal.clone();
+            q[0] = x;
+            q[1] = y;
+            q[2] = crate::geometry::wrap_angle(yaw);
+            q
+        };
+        let (s, c) = b.yaw_rad.sin_cos();
+        let backs = (MAX_BACK_OFF_M / DRIVE_STEP_M).round() as usize;
+        let mut path: Vec<Vec<f64>> = Vec::new();
+        for k in 0..=backs {
+            let d = k as f64 * DRIVE_STEP_M;
+            let (x, y) = (b.x_m - c * d, b.y_m - s * d);
+            let here = pose(x, y, b.yaw_rad);
+            if !self.graph.config_free(&here, &movable) {
+                break;
+            }
+            path.push(here);
+            for &delta in ways {
+                let n = ((delta.abs() / DRIVE_STEP_RAD).ceil() as usize).max(1);
+                let turn: Vec<Vec<f64>> = (1..=n)
+                    .map(|i| pose(x, y, b.yaw_rad + delta * i as f64 / n as f64))
+                    .collect();
+                if turn.iter().all(|q| self.graph.config_free(q, &movable)) {
+                    path.extend(turn);
+                    return Ok(path);
+                }
+            }
+        }
+        Err(Violation::NoRoomToTurn {
+            why: format!(
+                "my body would hit something whichever way I turn, and backing away up to {:.0} cm does not make room",
+                MAX_BACK_OFF_M * 100.0
+            ),
+        })
+    }
+
     /// F for every object of `world`.
     pub fn table(&mut self, world: &World) -> ReachTable {
         let all: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
@@ -425,5 +578,76 @@ mod tests {
         let robot = crate::testing::hsr();
         let mut planner = MotionPlanner::new(&robot, &world, None);
         assert!(planner.reach(&world, &ObjectId::new("apple")).is_ok());
+    }
+
+    #[test]
+    fn a_polished_pick_is_shorter_collision_free_and_ends_at_the_grasp() {
+        let (mut world, _) = crate::testing::home();
+        let robot = crate::testing::hsr();
+        let mut planner = MotionPlanner::new(&robot, &world, None);
+        let table = SiteId::new("kitchen table");
+        world.robot.base = world.stand_pose(&table).unwrap();
+        world.robot.at = table;
+        let apple = ObjectId::new("apple");
+        let raw = planner
+            .reach(&world, &apple)
+            .unwrap()
+            .path
+            .waypoints
+            .clone();
+        let goal = skills::pregrasp_point(&world, &apple).unwrap();
+        let (smooth, polished) = planner.polish(&world, &raw, goal, Some(&apple));
+        assert!(polished);
+        assert_eq!(smooth[0], raw[0], "starts where the robot is");
+        let length = |p: &[Vec<f64>]| -> f64 {
+            p.windows(2)
+                .map(|w| {
+                    w[0].iter()
+                        .zip(&w[1])
+                        .map(|(a, b)| crate::geometry::wrap_angle(b - a).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .sum()
+        };
+        assert!(
+            length(&smooth) < length(&raw),
+            "{} vs {}",
+            length(&smooth),
+            length(&raw)
+        );
+        let movable: Vec<Aabb> = world
+            .movable_obstacles()
+            .into_iter()
+            .filter(|(n, _)| n != "apple")
+            .map(|(_, b)| b)
+            .collect();
+        let graph = planner.graph_mut();
+        for w in smooth.windows(2) {
+            let mut seg = Vec::new();
+            graph.interpolate(&w[0], &w[1], &mut seg);
+            assert!(
+                seg.len() <= 2,
+                "poses further apart than the check resolution"
+            );
+        }
+        assert!(smooth.iter().all(|x| graph.config_free(x, &movable)));
+        let tip = robot
+            .link_pose(
+                &{
+                    let mut q = robot.nominal();
+                    graph.chain().set_vars(smooth.last().unwrap(), &mut q);
+                    q
+                },
+                &robot.config.end_effector,
+            )
+            .unwrap()
+            .translation
+            .vector;
+        let miss = (tip - nalgebra::Vector3::from(goal)).norm();
+        assert!(
+            miss < 0.01,
+            "the hand ends {miss} m from the pre-grasp point"
+        );
     }
 }

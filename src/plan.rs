@@ -99,6 +99,13 @@ impl Language {
         Self::from_steps(skills::steps_for(world, objects, sites))
     }
 
+    /// This language and `extra` (what the person asked for besides moving things).
+    pub fn with_steps(mut self, extra: impl IntoIterator<Item = Step>) -> Self {
+        self.steps
+            .extend(extra.into_iter().map(|s| (s.to_string(), s)));
+        self
+    }
+
     fn from_steps(steps: Vec<Step>) -> Self {
         Self {
             steps: steps.into_iter().map(|s| (s.to_string(), s)).collect(),
@@ -233,6 +240,9 @@ pub struct Allowed {
     pub cannot_see: Vec<String>,
     /// Subjects of `cannot reach X`.
     pub cannot_reach: Vec<String>,
+    /// Steps the plan must do, each once, besides meeting the goal (at most 8; those not in the
+    /// language are ignored): "turn around", "look at the apple", "go to the sofa".
+    pub actions: Vec<Step>,
 }
 
 /// What a request asks for: one of `objects` at `place`, and these drawers closed (a drawer the
@@ -251,6 +261,8 @@ struct Key {
     state: PlanState,
     last: Option<u32>,
     picked: bool,
+    /// Which of the request's required steps were done (bit k: `Shared::required[k]`).
+    done: u8,
 }
 
 #[derive(Debug, Clone)]
@@ -285,6 +297,9 @@ struct Shared {
     goal: Option<Goal>,
     /// Every failure answer allowed ("cannot see pineapple").
     failures: Vec<String>,
+    /// Steps (indices into `steps`) the plan must do, each once: what the person asked for
+    /// besides moving things ("turn around", "look at the apple").
+    required: Vec<u32>,
 }
 
 impl Shared {
@@ -310,7 +325,18 @@ impl Shared {
         )
     }
 
+    /// The bit of `done` that step `i` sets when the request asks for it (0 otherwise).
+    fn required_bit(&self, i: u32) -> u8 {
+        self.required
+            .iter()
+            .position(|&r| r == i)
+            .map_or(0, |k| 1 << k)
+    }
+
     fn may_end(&self, key: &Key) -> bool {
+        if key.done.count_ones() as usize != self.required.len() {
+            return false;
+        }
         if let Some(g) = &self.goal {
             let s = &key.state.symbolic;
             return g
@@ -327,6 +353,8 @@ impl Shared {
     fn successors(&self, key: &Key) -> Vec<(u32, Key)> {
         (0..self.steps.len() as u32)
             .filter(|&i| self.follows(key.last, i))
+            // What the person asked for besides moving things is done once.
+            .filter(|&i| key.done & self.required_bit(i) == 0)
             .filter(|&i| {
                 skills::check(
                     &self.steps[i as usize],
@@ -338,19 +366,16 @@ impl Shared {
             })
             .map(|i| {
                 let mut state = key.state.clone();
-                skills::apply(
-                    &self.steps[i as usize],
-                    &mut state,
-                    &self.world,
-                    &self.reach,
-                );
+                skills::apply(&self.steps[i as usize], &mut state, &self.reach);
                 let picked = key.picked || matches!(self.steps[i as usize], Step::Pick(_));
+                let done = key.done | self.required_bit(i);
                 (
                     i,
                     Key {
                         state,
                         last: Some(i),
                         picked,
+                        done,
                     },
                 )
             })
@@ -513,7 +538,15 @@ impl ReplyGrammar {
             require_pick: allowed.require_pick,
             goal: allowed.goal.clone(),
             failures,
+            required: Vec::new(),
         };
+        for a in allowed.actions.iter().take(8) {
+            if let Some(i) = shared.steps.iter().position(|s| s == a)
+                && !shared.required.contains(&(i as u32))
+            {
+                shared.required.push(i as u32);
+            }
+        }
         // Preconditions and effects read only the locations of the objects a step names, so
         // the plan graph keeps only the objects this language can move (fewer, smaller states).
         let mut symbolic = world.symbolic();
@@ -521,7 +554,7 @@ impl ReplyGrammar {
             .steps
             .iter()
             .filter_map(|s| match s {
-                Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) => Some(o),
+                Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) | Step::HandOver(o) => Some(o),
                 _ => None,
             })
             .collect();
@@ -530,14 +563,16 @@ impl ReplyGrammar {
             state: PlanState::new(symbolic, origin.clone()),
             last: None,
             picked: false,
+            done: 0,
         };
         let mut graph = Graph::new(root.clone());
         let mut plans = !allowed.require_pick || can_pick;
-        if plans && (shared.require_pick || shared.goal.is_some()) {
+        if plans && (shared.require_pick || shared.goal.is_some() || !shared.required.is_empty()) {
             if !graph.explore(&shared) {
                 // Too many objects to explore: keep executability, drop the end conditions.
                 shared.require_pick = false;
                 shared.goal = None;
+                shared.required.clear();
                 graph = Graph::new(root);
             } else if graph.to_end[0] == u32::MAX && shared.goal.take().is_some() {
                 // No plan reaches the goal: hold it to "pick one of them" instead.
@@ -607,7 +642,7 @@ impl ReplyGrammar {
             return Vec::new();
         }
         let mut budget = (MAX_STEPS - steps_done - 1) as u32;
-        if shared.goal.is_some() && graph.labelled {
+        if (shared.goal.is_some() || !shared.required.is_empty()) && graph.labelled {
             // A request with a goal gets a shortest plan: the model chooses among those.
             match graph.to_end[0].checked_sub(steps_done as u32 + 1) {
                 Some(b) => budget = budget.min(b),
@@ -789,7 +824,7 @@ pub fn validate(
                 violation,
             })
         })?;
-        skills::apply(step, &mut state, world, reach);
+        skills::apply(step, &mut state, reach);
     }
     Ok(ValidatedPlan { plan })
 }
@@ -815,7 +850,7 @@ mod tests {
             assert!(got.contains(expected), "{text}: {got}");
         };
         check(
-            " go to kitchen table, pick apple, go back, place apple.",
+            " go to kitchen table, pick apple, go back, hand over apple.",
             "Pick(ObjectId(\"apple\"))",
         );
         check(
@@ -854,6 +889,42 @@ mod tests {
     }
 
     #[test]
+    fn steps_the_person_asked_for_are_done_once_by_a_shortest_plan() {
+        let (world, env) = setup();
+        let sofa = SiteId::new("sofa");
+        let lang = Language::restricted(&world, &[], std::slice::from_ref(&sofa))
+            .with_steps([Step::Turn(crate::world::Direction::Around)]);
+        let with = |actions: Vec<Step>| {
+            let allowed = Allowed {
+                actions,
+                ..Allowed::default()
+            };
+            ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at)
+        };
+        let g = with(vec![Step::Turn(crate::world::Direction::Around)]);
+        assert!(g.accepts(" turn around."));
+        for text in [
+            " go to sofa.",
+            " turn around, turn around.",
+            " go to sofa, turn around.",
+            " turn around, go to sofa.",
+        ] {
+            assert!(!g.accepts(text), "{text}");
+        }
+        let g = with(vec![
+            Step::Turn(crate::world::Direction::Around),
+            Step::GoTo(sofa),
+        ]);
+        assert!(g.accepts(" turn around, go to sofa."));
+        assert!(g.accepts(" go to sofa, turn around."));
+        assert!(!g.accepts(" turn around."));
+        assert!(!g.accepts(" go to sofa."));
+        // Without the request asking, turning is not part of the plan language.
+        let plain = Language::restricted(&world, &[], &[SiteId::new("sofa")]);
+        assert!(plain.parse(" turn around.").is_err());
+    }
+
+    #[test]
     fn grammar_expresses_every_skill_and_object() {
         let (world, env) = setup();
         let (_, g) = grammar(&world, &env, &[]);
@@ -861,6 +932,8 @@ mod tests {
         for text in [
             " go to cabinet, open drawer.",
             " go to cabinet, open drawer, pick chocolate bar, place chocolate bar in drawer, close drawer, go back.",
+            " turn around.",
+            " go to kitchen table, look at apple, pick apple, go back, turn left, hand over apple.",
         ] {
             assert!(g.accepts(text), "{text}");
         }
@@ -876,7 +949,7 @@ mod tests {
                 ""
             };
             let text = format!(
-                " go to {site}, {opening}pick {o}, go back, place {o}.",
+                " go to {site}, {opening}pick {o}, go back, hand over {o}.",
                 o = o.id
             );
             let reachable = skills::feasibility(&env, &o.id).feasible;
@@ -944,7 +1017,7 @@ mod tests {
         let user = world.robot.at.clone();
         for text in [
             " go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer.",
-            " go to kitchen counter, pick cola, go back, place cola.",
+            " go to kitchen counter, pick cola, go back, hand over cola.",
             " cannot see pineapple.",
         ] {
             assert!(g.accepts(text), "{text}");
@@ -960,8 +1033,8 @@ mod tests {
         let (world, env) = setup();
         let lang = Language::restricted(&world, &[ObjectId::new("apple")], &world.sites());
         let g = ReplyGrammar::new(&lang, &Allowed::default(), &world, &env, &world.robot.at);
-        assert!(g.accepts(" go to kitchen table, pick apple, go back, place apple."));
-        assert!(!g.accepts(" go to kitchen table, pick banana, go back, place banana."));
+        assert!(g.accepts(" go to kitchen table, pick apple, go back, hand over apple."));
+        assert!(!g.accepts(" go to kitchen table, pick banana, go back, hand over banana."));
         assert!(g.accepts(" go to cabinet, open drawer."));
     }
 
@@ -1049,7 +1122,7 @@ mod tests {
             ..Allowed::default()
         };
         let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
-        assert!(g.accepts(" go to kitchen table, pick apple, go back, place apple."));
+        assert!(g.accepts(" go to kitchen table, pick apple, go back, hand over apple."));
         assert!(!g.accepts(" go to cabinet, open drawer."));
         assert!(!g.accepts(
             " go to cabinet, open drawer, close drawer, go to kitchen table, pick apple."
@@ -1123,7 +1196,7 @@ mod tests {
         let lang = Language::new(&world);
         let user = SiteId::new("user");
         let Reply::Plan(good) = lang
-            .parse(" go to kitchen table, pick apple, go back, place apple.")
+            .parse(" go to kitchen table, pick apple, go back, hand over apple.")
             .unwrap()
         else {
             panic!()

@@ -336,9 +336,12 @@ fn slash_command<M: LanguageModel>(
                     Some(f) => writeln!(out, "camera faults: {f}")?,
                     None => writeln!(out, "this camera is not simulated; it has no faults to set")?,
                 }
+                if let Some(f) = agent.gripper_faults() {
+                    writeln!(out, "gripper faults: {f}")?;
+                }
                 writeln!(
                     out,
-                    "usage: /fault hide OBJECT | show OBJECT | lighting [on|off] | clear"
+                    "usage: /fault hide OBJECT | show OBJECT | lighting [on|off] | slip OBJECT [N] | clear"
                 )?;
             } else {
                 match agent.fault(rest) {
@@ -478,7 +481,7 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
     )?;
     writeln!(
         out,
-        "          /fault hide OBJECT | lighting | clear  /record [FILE|off]  /reset (reload the scene)  /quit"
+        "          /fault hide OBJECT | lighting | slip OBJECT | clear  /record [FILE|off]  /reset  /quit"
     )?;
     writeln!(out, "Skills the robot plans with:")?;
     for s in SKILLS {
@@ -489,6 +492,7 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
                 crate::skills::ArgKind::Site => "<place>",
                 crate::skills::ArgKind::Object => "<object>",
                 crate::skills::ArgKind::Drawer => "<drawer>",
+                crate::skills::ArgKind::Direction => "left|right|around",
             })
             .collect();
         let usage = match args.as_slice() {

@@ -8,7 +8,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 
 use crate::reach::ReachLimit;
-use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
+use crate::world::{Direction, DrawerId, Location, ObjectId, SiteId, Symbolic, World};
 
 /// One skill of the registry, as the user and the LLM see it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -27,6 +27,7 @@ pub enum ArgKind {
     Site,
     Object,
     Drawer,
+    Direction,
 }
 
 /// The skill registry, in the order the grammar lists them.
@@ -59,7 +60,13 @@ pub const SKILLS: &[SkillSpec] = &[
         verb: "place",
         args: &[ArgKind::Object],
         joiner: "",
-        summary: "put the held object on the furniture here, or hand it over at a place",
+        summary: "put the held object down on the furniture here",
+    },
+    SkillSpec {
+        verb: "hand over",
+        args: &[ArgKind::Object],
+        joiner: "",
+        summary: "give the held object to the person; only where the person is",
     },
     SkillSpec {
         verb: "open",
@@ -73,6 +80,18 @@ pub const SKILLS: &[SkillSpec] = &[
         joiner: "",
         summary: "push a drawer shut; the hand must be empty",
     },
+    SkillSpec {
+        verb: "turn",
+        args: &[ArgKind::Direction],
+        joiner: "",
+        summary: "turn on the spot: left, right or around",
+    },
+    SkillSpec {
+        verb: "look at",
+        args: &[ArgKind::Object],
+        joiner: "",
+        summary: "turn to face an object in view",
+    },
 ];
 
 /// One step of a plan, with its arguments resolved against the world.
@@ -83,8 +102,11 @@ pub enum Step {
     Pick(ObjectId),
     Place(ObjectId),
     PlaceIn(ObjectId, DrawerId),
+    HandOver(ObjectId),
     Open(DrawerId),
     Close(DrawerId),
+    Turn(Direction),
+    LookAt(ObjectId),
 }
 
 impl fmt::Display for Step {
@@ -95,8 +117,11 @@ impl fmt::Display for Step {
             Self::Pick(o) => write!(f, "pick {o}"),
             Self::Place(o) => write!(f, "place {o}"),
             Self::PlaceIn(o, d) => write!(f, "place {o} in {d}"),
+            Self::HandOver(o) => write!(f, "hand over {o}"),
             Self::Open(d) => write!(f, "open {d}"),
             Self::Close(d) => write!(f, "close {d}"),
+            Self::Turn(d) => write!(f, "turn {d}"),
+            Self::LookAt(o) => write!(f, "look at {o}"),
         }
     }
 }
@@ -110,8 +135,11 @@ impl Step {
             Self::Pick(_) => 2,
             Self::PlaceIn(..) => 3,
             Self::Place(_) => 4,
-            Self::Open(_) => 5,
-            Self::Close(_) => 6,
+            Self::HandOver(_) => 5,
+            Self::Open(_) => 6,
+            Self::Close(_) => 7,
+            Self::Turn(_) => 8,
+            Self::LookAt(_) => 9,
         };
         &SKILLS[i]
     }
@@ -120,11 +148,15 @@ impl Step {
 /// Every step the registry can express in this world: the plan language, enumerated.
 pub fn all_steps(world: &World) -> Vec<Step> {
     let objects: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
-    steps_for(world, &objects, &world.sites())
+    let mut out = steps_for(world, &objects, &world.sites());
+    out.extend(Direction::ALL.map(Step::Turn));
+    out.extend(objects.into_iter().map(Step::LookAt));
+    out
 }
 
 /// The steps that move only `objects` and go only to `sites` (every drawer may be opened and
-/// closed): the plan language of a request about these objects and places.
+/// closed): the plan language of a request about these objects and places. Turning and looking
+/// are not among them: a plan does those only when the person asks (the agent adds them).
 pub fn steps_for(world: &World, objects: &[ObjectId], sites: &[SiteId]) -> Vec<Step> {
     let drawers: Vec<DrawerId> = world.drawers.iter().map(|d| d.id.clone()).collect();
     let mut out = Vec::new();
@@ -139,6 +171,7 @@ pub fn steps_for(world: &World, objects: &[ObjectId], sites: &[SiteId]) -> Vec<S
                 }
             }
             ("place", _) => out.extend(objects.iter().cloned().map(Step::Place)),
+            ("hand over", _) => out.extend(objects.iter().cloned().map(Step::HandOver)),
             ("open", _) => out.extend(drawers.iter().cloned().map(Step::Open)),
             ("close", _) => out.extend(drawers.iter().cloned().map(Step::Close)),
             _ => {}
@@ -174,6 +207,12 @@ pub enum Violation {
     },
     #[error("there is nothing to put the {object} on at the {at}")]
     NoSurface { object: ObjectId, at: SiteId },
+    #[error("there is no one to hand the {object} to at the {at}")]
+    NoPerson { object: ObjectId, at: SiteId },
+    #[error("I cannot turn here: {why}")]
+    NoRoomToTurn { why: String },
+    #[error("I cannot look at the {object}: {why}")]
+    CannotLook { object: ObjectId, why: String },
     #[error("I cannot reach the {object}: {limit}")]
     OutOfReach { object: ObjectId, limit: ReachLimit },
     /// The motion planner's answer when it is not a plain reach limit.
@@ -282,19 +321,45 @@ pub fn check(
             if s.holding.as_ref() != Some(o) {
                 return Err(Violation::NotHolding(o.clone()));
             }
-            if world.furniture_by_name(at.as_str()).is_none() && world.place(at).is_none() {
-                return Err(Violation::NoSurface {
-                    object: o.clone(),
-                    at: at.clone(),
-                });
-            }
-            if world.place(at).is_some_and(|p| p.id.as_str() == "start") {
+            if world.furniture_by_name(at.as_str()).is_none() {
                 return Err(Violation::NoSurface {
                     object: o.clone(),
                     at: at.clone(),
                 });
             }
             Ok(())
+        }
+        Step::HandOver(o) => {
+            if s.holding.as_ref() != Some(o) {
+                return Err(Violation::NotHolding(o.clone()));
+            }
+            if world.person_place().is_none_or(|p| &p.id != at) {
+                return Err(Violation::NoPerson {
+                    object: o.clone(),
+                    at: at.clone(),
+                });
+            }
+            Ok(())
+        }
+        Step::Turn(_) => Ok(()),
+        Step::LookAt(o) => {
+            let loc = s
+                .locations
+                .get(o)
+                .cloned()
+                .or_else(|| world.object(o).map(|obj| world.location_of(obj)))
+                .ok_or_else(|| Violation::Unknown(o.to_string()))?;
+            let why = match loc {
+                Location::Held => "it is in my hand",
+                Location::In(d) if !s.drawers_open.get(&d).copied().unwrap_or(false) => {
+                    "it is in a closed drawer"
+                }
+                _ => return Ok(()),
+            };
+            Err(Violation::CannotLook {
+                object: o.clone(),
+                why: why.to_string(),
+            })
         }
         Step::PlaceIn(o, d) => {
             if s.holding.as_ref() != Some(o) {
@@ -322,7 +387,7 @@ pub fn check(
 }
 
 /// Applies a step's symbolic effects (after `check` passed).
-pub fn apply(step: &Step, state: &mut PlanState, world: &World, reach: &ReachTable) {
+pub fn apply(step: &Step, state: &mut PlanState, reach: &ReachTable) {
     let s = &mut state.symbolic;
     match step {
         Step::GoTo(site) => s.robot_at = site.clone(),
@@ -336,13 +401,16 @@ pub fn apply(step: &Step, state: &mut PlanState, world: &World, reach: &ReachTab
         }
         Step::Place(o) => {
             s.holding = None;
-            let loc = if world.place(&s.robot_at).is_some() {
-                Location::At(s.robot_at.clone())
-            } else {
-                Location::On(s.robot_at.clone())
-            };
-            s.locations.insert(o.clone(), loc);
+            s.locations
+                .insert(o.clone(), Location::On(s.robot_at.clone()));
         }
+        Step::HandOver(o) => {
+            s.holding = None;
+            s.locations
+                .insert(o.clone(), Location::At(s.robot_at.clone()));
+        }
+        // The site stays: the robot only faces another way.
+        Step::Turn(_) | Step::LookAt(_) => {}
         Step::PlaceIn(o, d) => {
             s.holding = None;
             s.locations.insert(o.clone(), Location::In(d.clone()));
@@ -562,6 +630,39 @@ mod tests {
                 Err("there is nothing to put the apple on at the start"),
             ),
             (
+                &user,
+                Some("apple"),
+                Step::Place(id("apple")),
+                Err("there is nothing to put the apple on at the user"),
+            ),
+            (&user, Some("apple"), Step::HandOver(id("apple")), Ok(())),
+            (
+                &table,
+                Some("apple"),
+                Step::HandOver(id("apple")),
+                Err("there is no one to hand the apple to at the kitchen table"),
+            ),
+            (
+                &user,
+                None,
+                Step::HandOver(id("apple")),
+                Err("I am not holding the apple"),
+            ),
+            (&user, None, Step::Turn(Direction::Around), Ok(())),
+            (&user, None, Step::LookAt(id("apple")), Ok(())),
+            (
+                &table,
+                Some("apple"),
+                Step::LookAt(id("apple")),
+                Err("I cannot look at the apple: it is in my hand"),
+            ),
+            (
+                &cabinet,
+                None,
+                Step::LookAt(id("chocolate bar")),
+                Err("I cannot look at the chocolate bar: it is in a closed drawer"),
+            ),
+            (
                 &SiteId::new("kitchen shelf"),
                 None,
                 Step::Pick(id("cereal")),
@@ -611,10 +712,10 @@ mod tests {
             Step::GoTo(SiteId::new("kitchen table")),
             Step::Pick(id("apple")),
             Step::GoBack,
-            Step::Place(id("apple")),
+            Step::HandOver(id("apple")),
         ] {
             check(&step, &st, &world, &env).unwrap();
-            apply(&step, &mut st, &world, &env);
+            apply(&step, &mut st, &env);
         }
         assert_eq!(
             st.symbolic.locations[&id("apple")],

@@ -85,21 +85,7 @@ impl Faults {
     /// Returns what now holds, in words, or why the command was not understood.
     pub fn apply(&mut self, command: &str, world: &World) -> Result<String, String> {
         let words: Vec<&str> = command.split_whitespace().collect();
-        let object = |rest: &[&str]| -> Result<ObjectId, String> {
-            let name = rest.join(" ").to_lowercase();
-            let name = name.trim_start_matches("the ").to_string();
-            if name.is_empty() {
-                return Err("name an object, e.g. \"hide apple\"".into());
-            }
-            world
-                .objects
-                .iter()
-                .find(|o| o.id.as_str() == name)
-                .map(|o| o.id.clone())
-                .ok_or_else(|| {
-                    format!("there is no \"{name}\" in this scene (/scene lists the objects)")
-                })
-        };
+        let object = |rest: &[&str]| world.object_named(&rest.join(" "), "hide apple");
         match words.as_slice() {
             ["hide", rest @ ..] => {
                 let o = object(rest)?;

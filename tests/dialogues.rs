@@ -16,7 +16,7 @@ fn location(a: &inteliplan::agent::Agent<ScriptedModel>, object: &str) -> Locati
 #[test]
 fn bring_me_the_apple() {
     let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, place apple.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
     ]));
     let mut rec = Recorder::default();
     let out = a.handle("bring me the apple", &mut rec).unwrap();
@@ -24,11 +24,11 @@ fn bring_me_the_apple() {
     assert_eq!(
         rec.lines,
         [
-            "<robot>: go to kitchen table, pick apple, go back, place apple.",
+            "<robot>: go to kitchen table, pick apple, go back, hand over apple.",
             "[1/4] go to kitchen table done",
             "[2/4] pick apple done",
             "[3/4] go back done",
-            "[4/4] place apple done",
+            "[4/4] hand over apple done",
             "world: apple: kitchen table → user",
         ]
     );
@@ -44,7 +44,7 @@ fn bring_me_the_apple() {
 fn vision_failure_then_guidance_then_replan() {
     let mut a = agent(ScriptedModel::new([
         " cannot see pineapple.",
-        " go to kitchen table, pick orange, go back, place orange.",
+        " go to kitchen table, pick orange, go back, hand over orange.",
     ]));
     let mut rec = Recorder::default();
     assert_eq!(
@@ -75,7 +75,7 @@ fn vision_failure_then_guidance_then_replan() {
 fn hidden_object_found_with_guidance() {
     let mut a = agent(ScriptedModel::new([
         " cannot see chocolate bar.",
-        " go to cabinet, open drawer, pick chocolate bar, go back, place chocolate bar.",
+        " go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar.",
     ]));
     assert_eq!(
         a.handle("bring me the chocolate bar", &mut Recorder::default())
@@ -183,13 +183,13 @@ fn answers_outside_the_grammar_are_impossible() {
     for (line, answer) in [
         (
             "bring me the pineapple",
-            " go to kitchen table, pick pineapple, go back, place pineapple.",
+            " go to kitchen table, pick pineapple, go back, hand over pineapple.",
         ),
         ("bring me the apple", " cannot see apple."),
         ("bring me the apple", " go to kitchen table, pick apple."),
         (
             "bring me the apple",
-            " go to kitchen table, pick banana, go back, place banana.",
+            " go to kitchen table, pick banana, go back, hand over banana.",
         ),
         (
             "put the banana in the drawer",
@@ -197,7 +197,7 @@ fn answers_outside_the_grammar_are_impossible() {
         ),
         (
             "get me the cereal",
-            " go to kitchen shelf, pick cereal, go back, place cereal.",
+            " go to kitchen shelf, pick cereal, go back, hand over cereal.",
         ),
     ] {
         let mut a = agent(ScriptedModel::new([answer]));
@@ -238,7 +238,7 @@ fn lines_that_name_nothing_do_not_reach_the_model() {
 #[test]
 fn reset_restores_the_scene_and_forgets_the_task() {
     let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, place apple.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
         " cannot see pineapple.",
     ]));
     a.handle("bring me the apple", &mut Recorder::default())
@@ -257,7 +257,7 @@ fn reset_restores_the_scene_and_forgets_the_task() {
 #[test]
 fn what_is_already_done_is_said_not_planned() {
     let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, place apple.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
     ]));
     a.handle("bring me the apple", &mut Recorder::default())
         .unwrap();
@@ -295,7 +295,7 @@ fn the_person_can_call_a_request_off() {
 fn what_is_in_the_hand_can_always_be_put_down() {
     let mut a = agent(ScriptedModel::new([
         " go to kitchen table, pick apple.",
-        " go to kitchen counter, place apple, pick cola, go to user, place cola.",
+        " go to kitchen counter, place apple, pick cola, go to user, hand over cola.",
     ]));
     assert!(matches!(
         a.handle("pick up the apple", &mut Recorder::default())
@@ -372,7 +372,7 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
 fn the_pr2_fetches_and_reports_what_it_cannot_reach() {
     let mut a = robot_agent(
         ScriptedModel::new([
-            " go to kitchen table, pick apple, go back, place apple.",
+            " go to kitchen table, pick apple, go back, hand over apple.",
             " cannot reach cereal.",
         ]),
         AgentConfig::default(),
@@ -409,7 +409,7 @@ fn blocked_mug(robot: &str, guidance: &str) {
     let mut a = robot_agent(
         ScriptedModel::new([
             " cannot reach mug.",
-            " go to kitchen counter, pick kettle, place kettle, pick mug, go back, place mug.",
+            " go to kitchen counter, pick kettle, place kettle, pick mug, go back, hand over mug.",
         ]),
         AgentConfig::default(),
         &root().join("datasets/scenes/home.toml"),
@@ -473,7 +473,7 @@ fn the_blocker_must_be_moved_before_the_blocked_object() {
     // A plan that picks the mug with the kettle still in front is not in the language.
     let mut a = agent(ScriptedModel::new([
         " cannot reach mug.",
-        " go to kitchen counter, pick mug, go back, place mug.",
+        " go to kitchen counter, pick mug, go back, hand over mug.",
     ]));
     let mut rec = Recorder::default();
     a.handle("bring me the mug", &mut rec).unwrap();
@@ -485,7 +485,7 @@ fn the_blocker_must_be_moved_before_the_blocked_object() {
 fn a_lighting_fault_is_a_vision_failure_said_as_such() {
     let mut a = agent(ScriptedModel::new([
         " cannot see apple.",
-        " go to kitchen table, pick apple, go back, place apple.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
     ]));
     a.fault("lighting").unwrap();
     let mut rec = Recorder::default();
@@ -524,7 +524,7 @@ fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
 fn the_robot_looks_from_nearby_before_asking() {
     let (_dir, scene) = behind_the_shelf();
     let mut a = agent_with(
-        ScriptedModel::new([" go to kitchen table, pick apple, go back, place apple."]),
+        ScriptedModel::new([" go to kitchen table, pick apple, go back, hand over apple."]),
         AgentConfig::default(),
         &scene,
     );
@@ -643,4 +643,207 @@ fn a_step_that_fails_stops_the_plan_and_the_next_plan_starts_from_there() {
         location(&a, "apple"),
         Location::On(SiteId::new("coffee table"))
     );
+}
+
+#[test]
+fn turning_looking_and_going_are_done_when_asked() {
+    let mut a = agent(ScriptedModel::new([
+        " turn around.",
+        " look at kettle.",
+        " go to sofa.",
+        " go to coffee table, turn left.",
+    ]));
+    let yaw0 = a.world().robot.base.yaw_rad;
+    let mut rec = Recorder::default();
+    assert!(matches!(
+        a.handle("turn around", &mut rec).unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(rec.lines[1], "[1/1] turn around done");
+    let turned = inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw0);
+    assert!(
+        (turned.abs() - std::f64::consts::PI).abs() < 1e-9,
+        "{turned}"
+    );
+    // Every pose of the turn was recorded, and the base stayed where it was.
+    let steps = &a.last_turn().steps;
+    assert!(
+        steps[0].trajectory.len() > 50,
+        "{}",
+        steps[0].trajectory.len()
+    );
+
+    a.handle("look at the kettle", &mut Recorder::default())
+        .unwrap();
+    let w = a.world();
+    let kettle = w.object(&ObjectId::new("kettle")).unwrap().position;
+    let b = w.robot.base;
+    let bearing = (kettle[1] - b.y_m).atan2(kettle[0] - b.x_m);
+    assert!(inteliplan::geometry::wrap_angle(bearing - b.yaw_rad).abs() < 1e-9);
+    // Looking is not fetching: the kettle stays where it is.
+    assert_eq!(
+        location(&a, "kettle"),
+        Location::On(SiteId::new("kitchen counter"))
+    );
+
+    a.handle("go to the sofa", &mut Recorder::default())
+        .unwrap();
+    assert_eq!(a.world().robot.at, SiteId::new("sofa"));
+    // Already there: said, and the model is not asked.
+    let mut rec = Recorder::default();
+    a.handle("go to the sofa", &mut rec).unwrap();
+    assert_eq!(rec.lines, ["robot: I am already at the sofa."]);
+    assert_eq!(a.model().prompts.len(), 3);
+
+    let mut rec = Recorder::default();
+    a.handle("turn left and go to the coffee table", &mut rec)
+        .unwrap();
+    assert_eq!(a.world().robot.at, SiteId::new("coffee table"));
+    assert_eq!(a.model().remaining(), 0);
+}
+
+#[test]
+fn a_turn_the_person_did_not_ask_for_is_not_in_the_plan_language() {
+    // "bring me the apple" does not allow turning; "turn around" allows nothing but the turn.
+    let mut a = agent(ScriptedModel::new([
+        " turn left, go to kitchen table, pick apple, go back, hand over apple.",
+    ]));
+    assert!(
+        a.handle("bring me the apple", &mut Recorder::default())
+            .is_err()
+    );
+    let mut a = agent(ScriptedModel::new([" turn around, turn around."]));
+    assert!(a.handle("turn around", &mut Recorder::default()).is_err());
+    let mut a = agent(ScriptedModel::new([" go to kitchen counter, pick kettle."]));
+    assert!(
+        a.handle("look at the kettle", &mut Recorder::default())
+            .is_err()
+    );
+}
+
+#[test]
+fn a_grasp_that_slips_is_tried_once_more() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick banana, go back, hand over banana.",
+    ]));
+    assert_eq!(
+        a.fault("slip banana"),
+        Ok("the next grasp of the banana will slip".into())
+    );
+    let mut rec = Recorder::default();
+    assert!(matches!(
+        a.handle("bring me the banana", &mut rec).unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(
+        rec.lines[2..6],
+        [
+            "[2/4] pick banana failed: the banana slipped out of my gripper",
+            "robot: The banana slipped out of my gripper; I'll try grasping it once more.",
+            "[2/4] pick banana done",
+            "[3/4] go back done",
+        ]
+    );
+    assert_eq!(location(&a, "banana"), Location::At(SiteId::new("user")));
+    // Both attempts are recorded, the failed one with the arm's motion out and back.
+    let steps = &a.last_turn().steps;
+    assert_eq!(steps.len(), 5);
+    assert!(steps[1].error.is_some() && !steps[1].trajectory.is_empty());
+}
+
+#[test]
+fn a_grasp_that_slips_twice_asks_and_guidance_retries() {
+    let mut a = agent(ScriptedModel::new([
+        " go to kitchen table, pick orange, go back, hand over orange.",
+        " pick orange, go back, hand over orange.",
+    ]));
+    a.fault("slip orange 2").unwrap();
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the orange", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines.last().unwrap(),
+        "robot: Step 2 \"pick orange\" failed: the orange slipped out of my gripper, again. What should I do?"
+    );
+    assert!(matches!(
+        a.handle("try again", &mut Recorder::default()).unwrap(),
+        Outcome::Done { .. }
+    ));
+    assert_eq!(location(&a, "orange"), Location::At(SiteId::new("user")));
+}
+
+#[test]
+fn without_retries_a_slip_is_asked_about_at_once() {
+    let mut a = agent_with(
+        ScriptedModel::new([" go to kitchen table, pick banana, go back, hand over banana."]),
+        AgentConfig {
+            autonomous_retries: false,
+            ..AgentConfig::default()
+        },
+        &root().join("datasets/scenes/home.toml"),
+    );
+    a.fault("slip banana").unwrap();
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the banana", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines.last().unwrap(),
+        "robot: Step 2 \"pick banana\" failed: the banana slipped out of my gripper. What should I do?"
+    );
+}
+
+#[test]
+fn guidance_can_change_where_the_object_goes() {
+    let mut a = agent(ScriptedModel::new([
+        " go to coffee table, pick cookies, go to sofa, place cookies.",
+        " pick cookies, go to tv stand, place cookies.",
+    ]));
+    a.fault("slip cookies 2").unwrap();
+    assert_eq!(
+        a.handle("put the cookies on the sofa", &mut Recorder::default())
+            .unwrap(),
+        Outcome::NeedsGuidance
+    );
+    let out = a
+        .handle("put them on the tv stand instead", &mut Recorder::default())
+        .unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
+    assert_eq!(
+        location(&a, "cookies"),
+        Location::On(SiteId::new("tv stand"))
+    );
+}
+
+#[test]
+fn look_behind_you_turns_and_looks_again_but_reveals_nothing() {
+    let mut a = agent(ScriptedModel::new([
+        " cannot see apple.",
+        " cannot see apple.",
+    ]));
+    a.fault("hide apple").unwrap();
+    assert_eq!(
+        a.handle("bring me the apple", &mut Recorder::default())
+            .unwrap(),
+        Outcome::NeedsGuidance
+    );
+    let yaw = a.world().robot.base.yaw_rad;
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("look behind you", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(rec.lines[0], "[1/1] turn around done");
+    assert!(
+        (inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw).abs()
+            - std::f64::consts::PI)
+            .abs()
+            < 1e-9
+    );
+    // Guidance that says nothing of where the apple is does not let the robot go and get it
+    // (it cannot know where the apple is): only "cannot see" was in the grammar.
+    assert!(a.model().prompts[1].contains("<user> look behind you\n<vision> apple: not seen"));
 }

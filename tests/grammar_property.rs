@@ -49,7 +49,7 @@ fn executable(steps: &[Step], world: &World, env: &ReachTable) -> bool {
         if skills::check(step, &state, world, env).is_err() {
             return false;
         }
-        skills::apply(step, &mut state, world, env);
+        skills::apply(step, &mut state, env);
     }
     true
 }

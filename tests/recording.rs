@@ -11,9 +11,9 @@ use inteliplan::recording::{self, Event, SessionInfo};
 use inteliplan::replay;
 
 const ANSWERS: [&str; 3] = [
-    " go to kitchen table, pick apple, go back, place apple.",
+    " go to kitchen table, pick apple, go back, hand over apple.",
     " cannot see banana.",
-    " go to kitchen table, pick banana, go back, place banana.",
+    " go to kitchen table, pick banana, go back, hand over banana.",
 ];
 
 fn info() -> SessionInfo {
@@ -137,9 +137,9 @@ fn a_session_reads_back_and_replays_identically() {
 
     // Another model's answer is a different decision, and so is everything that follows from it.
     let other = [
-        " go to kitchen table, pick apple, go back, place apple.",
-        " go to kitchen table, pick banana, go back, place banana.",
-        " go to kitchen table, pick banana, go back, place banana.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
+        " go to kitchen table, pick banana, go back, hand over banana.",
+        " go to kitchen table, pick banana, go back, hand over banana.",
     ];
     let mut changed = agent_with(ScriptedModel::new(other), config(), &scene);
     let report = replay::replay(&rec, &mut changed, &mut |_, _, _| {});

@@ -18,13 +18,13 @@ fn session(input: &[u8], answers: &[&str]) -> String {
 fn piped_session_is_plain_text() {
     let out = session(
         b"bring me the apple\n/scene\n/quit\nbring me the banana\n",
-        &[" go to kitchen table, pick apple, go back, place apple."],
+        &[" go to kitchen table, pick apple, go back, hand over apple."],
     );
     assert!(!out.contains('\x1b'), "no colours when piped");
     assert!(out.contains(
-        "you> bring me the apple\n<robot>: go to kitchen table, pick apple, go back, place apple.\n"
+        "you> bring me the apple\n<robot>: go to kitchen table, pick apple, go back, hand over apple.\n"
     ));
-    assert!(out.contains("  [4/4] place apple … done\n  world: apple: kitchen table → user\n"));
+    assert!(out.contains("  [4/4] hand over apple … done\n  world: apple: kitchen table → user\n"));
     assert!(
         out.contains("  user — beside the person on the sofa: apple\n"),
         "{out}"
@@ -55,7 +55,7 @@ fn guidance_prompt_changes_after_a_failure() {
         b"bring me the pineapple\ntake the orange instead\n",
         &[
             " cannot see pineapple.",
-            " go to kitchen table, pick orange, go back, place orange.",
+            " go to kitchen table, pick orange, go back, hand over orange.",
         ],
     );
     assert!(out.contains("robot: I can't find a pineapple here. Where should I look?\nguide> take the orange instead\n"), "{out}");

@@ -14,7 +14,7 @@ use inteliplan::feasibility::MotionPlanner;
 use inteliplan::geometry::wrap_angle;
 use inteliplan::robot::Robot;
 use inteliplan::skills::{ReachTable, Step};
-use inteliplan::world::{DrawerId, Location, ObjectId, SiteId, World};
+use inteliplan::world::{Direction, DrawerId, Location, ObjectId, SiteId, World};
 
 struct Sim {
     world: World,
@@ -68,7 +68,9 @@ impl Sim {
         );
         // The object picked or put down is in the hand, not in its way.
         let except = match &step {
-            Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) => Some(o.as_str()),
+            Step::Pick(o) | Step::Place(o) | Step::PlaceIn(o, _) | Step::HandOver(o) => {
+                Some(o.as_str())
+            }
             _ => None,
         };
         let obstacles = |w: &World| -> Vec<_> {
@@ -96,7 +98,19 @@ impl Sim {
                 motion.len()
             );
         }
-        if !matches!(step, Step::GoTo(_) | Step::GoBack) {
+        if matches!(step, Step::Turn(_) | Step::LookAt(_)) {
+            // On the spot, or backed away a little first where there is no room.
+            for w in motion.windows(2) {
+                let d = (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+                let a = wrap_angle(w[1][2] - w[0][2]).abs();
+                assert!(
+                    d <= 0.05 + 1e-9 && a <= 0.05 + 1e-9,
+                    "{step}: a jump of {d} m, {a} rad between checked poses"
+                );
+            }
+            let d = (last[0] - first[0]).hypot(last[1] - first[1]);
+            assert!(d <= 0.5 + 1e-9, "{step} backed away {d} m");
+        } else if !matches!(step, Step::GoTo(_) | Step::GoBack) {
             assert!(motion.len() > 2, "{step} moves the arm");
         } else {
             for w in motion.windows(2) {
@@ -133,6 +147,22 @@ fn every_skill(robot: &str) {
         assert!(m.len() > 2, "{s}: a drive is a path");
         assert_eq!(sim.world.robot.at, site(s));
     }
+    // Turning on the spot beside the table, and facing what is on it.
+    let yaw = sim.world.robot.base.yaw_rad;
+    for d in Direction::ALL {
+        let m = sim.run(Step::Turn(d));
+        assert!(m.len() > 30, "turn {d}: {} poses", m.len());
+    }
+    let turned = wrap_angle(sim.world.robot.base.yaw_rad - yaw);
+    assert!(
+        (turned.abs() - std::f64::consts::PI).abs() < 1e-9,
+        "{turned}"
+    );
+    sim.run(Step::LookAt(ObjectId::new("banana")));
+    let b = sim.world.robot.base;
+    let banana = sim.world.object(&ObjectId::new("banana")).unwrap().position;
+    let bearing = (banana[1] - b.y_m).atan2(banana[0] - b.x_m);
+    assert!(wrap_angle(bearing - b.yaw_rad).abs() < 1e-9);
     sim.run(Step::Pick(ObjectId::new("apple")));
     assert_eq!(sim.location("apple"), Location::Held);
     sim.run(Step::GoTo(site("cabinet")));
@@ -150,7 +180,7 @@ fn every_skill(robot: &str) {
     sim.run(Step::Pick(ObjectId::new("apple")));
     sim.run(Step::GoBack);
     assert_eq!(sim.world.robot.at, site("user"));
-    sim.run(Step::Place(ObjectId::new("apple")));
+    sim.run(Step::HandOver(ObjectId::new("apple")));
     assert_eq!(sim.location("apple"), Location::At(site("user")));
 }
 

@@ -575,28 +575,12 @@ struct TrajRow {
     komo_anchor_ms: f64,
 }
 
-/// Resamples a waypoint path to `steps` configurations after its first.
-fn resample(path: &[Vec<f64>], steps: usize) -> Vec<Vec<f64>> {
-    (1..=steps)
-        .map(|k| {
-            let u = k as f64 / steps as f64 * (path.len() - 1) as f64;
-            let i = (u.floor() as usize).min(path.len() - 2);
-            let f = u - i as f64;
-            path[i]
-                .iter()
-                .zip(&path[i + 1])
-                .map(|(a, b)| a + (b - a) * f)
-                .collect()
-        })
-        .collect()
-}
-
 /// Trajectory optimisation on random reach tasks in the home scene: from a random reachability
 /// graph node to the end-effector position of another within 1.5 m, among the furniture and the
 /// objects; initialised from the graph's path between them, resampled to the step count.
 pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
     use crate::motion::graph::{Endpoint, Graph, GraphConfig};
-    use crate::motion::traj::{TrajOptimizer, TrajOptions};
+    use crate::motion::traj::{TrajOptimizer, TrajOptions, resample};
     let mut rows = Vec::new();
     for (name, anchor) in [("hsr", 75.0), ("pr2", 75.0)] {
         let robot = Robot::load(&args.root.join("robots").join(name))?;
@@ -668,8 +652,12 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
             komo_anchor_ms: anchor,
         });
     }
+    let polish = polish_rows(args.root)?;
     if args.json {
-        println!("{}", serde_json::to_string(&rows)?);
+        println!(
+            "{}",
+            serde_json::json!({ "random_tasks": rows, "home_picks": polish })
+        );
         return Ok(());
     }
     println!(
@@ -690,5 +678,122 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
             r.median_ms / r.komo_anchor_ms
         );
     }
+    println!(
+        "the chat's picks, polished: every object on furniture, from its stand pose; graph path vs the optimised trajectory that replaces it when feasible and collision-free pose by pose"
+    );
+    for r in &polish {
+        println!(
+            "{}: {}/{} polished; median over polished: config-space length {:.2} → {:.2} (ratio {:.2}), sum of squared accelerations {:.4} → {:.4} (ratio {:.3}); polish median {:.1} ms",
+            r.robot,
+            r.polished,
+            r.picks,
+            r.length_raw,
+            r.length_polished,
+            r.length_polished / r.length_raw,
+            r.accel_raw,
+            r.accel_polished,
+            r.accel_polished / r.accel_raw,
+            r.polish_ms
+        );
+    }
     Ok(())
+}
+
+#[derive(Debug, Serialize)]
+struct PolishRow {
+    robot: String,
+    picks: usize,
+    polished: usize,
+    length_raw: f64,
+    length_polished: f64,
+    accel_raw: f64,
+    accel_polished: f64,
+    polish_ms: f64,
+}
+
+/// Config-space length and sum of squared accelerations (angles that wrap compared the short
+/// way round) of a waypoint path.
+fn path_shape(chain: &crate::motion::kin::Chain, p: &[Vec<f64>]) -> (f64, f64) {
+    let d = |a: &[f64], b: &[f64], i: usize| {
+        if chain.wraps[i] {
+            crate::geometry::wrap_angle(b[i] - a[i])
+        } else {
+            b[i] - a[i]
+        }
+    };
+    let length = p
+        .windows(2)
+        .map(|w| {
+            (0..w[0].len())
+                .map(|i| d(&w[0], &w[1], i).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum();
+    let accel = p
+        .windows(3)
+        .map(|w| {
+            (0..w[0].len())
+                .map(|i| (d(&w[1], &w[2], i) - d(&w[0], &w[1], i)).powi(2))
+                .sum::<f64>()
+        })
+        .sum();
+    (length, accel)
+}
+
+/// The chat's pick motions on both robots, raw and polished.
+fn polish_rows(root: &Path) -> anyhow::Result<Vec<PolishRow>> {
+    let mut rows = Vec::new();
+    for name in ["hsr", "pr2"] {
+        let robot = Robot::load(&root.join("robots").join(name))?;
+        let mut world = crate::world::World::load(
+            &root.join("datasets/scenes/home.toml"),
+            robot.config.base_radius_m,
+        )?;
+        let mut planner = crate::feasibility::MotionPlanner::new(&robot, &world, None);
+        let chain = planner.graph().chain().clone();
+        let (mut picks, mut times) = (0, Vec::new());
+        let (mut l0, mut l1, mut a0, mut a1) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for f in world.furniture.clone() {
+            let Some(pose) = world.stand_pose(&f.id) else {
+                continue;
+            };
+            world.robot.base = pose;
+            world.robot.at = f.id.clone();
+            for o in world.objects.clone() {
+                if world.furniture_holding(&o).map(|h| &h.id) != Some(&f.id) {
+                    continue;
+                }
+                let (Ok(r), Some(goal)) = (
+                    planner.reach(&world, &o.id),
+                    crate::skills::pregrasp_point(&world, &o.id),
+                ) else {
+                    continue;
+                };
+                picks += 1;
+                let started = Instant::now();
+                let (p, polished) = planner.polish(&world, &r.path.waypoints, goal, Some(&o.id));
+                times.push(started.elapsed().as_secs_f64() * 1e3);
+                if polished {
+                    let (lr, ar) = path_shape(&chain, &r.path.waypoints);
+                    let (lp, ap) = path_shape(&chain, &p);
+                    l0.push(lr);
+                    l1.push(lp);
+                    a0.push(ar);
+                    a1.push(ap);
+                }
+            }
+        }
+        rows.push(PolishRow {
+            robot: name.to_string(),
+            picks,
+            polished: l1.len(),
+            length_raw: median(&l0),
+            length_polished: median(&l1),
+            accel_raw: median(&a0),
+            accel_polished: median(&a1),
+            polish_ms: median(&times),
+        });
+    }
+    Ok(rows)
 }

@@ -57,6 +57,23 @@ pub struct Trajectory {
     pub iterations: usize,
 }
 
+/// Resamples a waypoint path (at least two configurations) to `steps` configurations after its
+/// first, evenly by index: an initial guess for `TrajOptimizer::optimize`.
+pub fn resample(path: &[Vec<f64>], steps: usize) -> Vec<Vec<f64>> {
+    (1..=steps)
+        .map(|k| {
+            let u = k as f64 / steps as f64 * (path.len() - 1) as f64;
+            let i = (u.floor() as usize).min(path.len() - 2);
+            let f = u - i as f64;
+            path[i]
+                .iter()
+                .zip(&path[i + 1])
+                .map(|(a, b)| a + (b - a) * f)
+                .collect()
+        })
+        .collect()
+}
+
 /// The constraint and cost model shared by every solve for one robot.
 pub struct TrajOptimizer {
     robot: Robot,

@@ -5,7 +5,7 @@
 //! Pure text over the world's names; no fuzzy guessing: a word either names something or it is
 //! reported as unknown.
 
-use super::{DrawerId, ObjectId, SiteId, World};
+use super::{Direction, DrawerId, ObjectId, SiteId, World};
 
 /// Everything a sentence refers to, in the order first mentioned, without repeats.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -19,6 +19,19 @@ pub struct Mentions {
     pub unknown: Vec<String>,
     /// Where the person wants the objects to end up, when the sentence says so.
     pub goal: Option<Destination>,
+    /// What the person asks the robot to do besides moving things ("turn around", "look at the
+    /// apple", "go to the sofa"), in the order said: a plan of the request must do each.
+    pub actions: Vec<Action>,
+    /// The sentence has a verb of taking or moving things ("bring", "pick", "put").
+    pub handles: bool,
+}
+
+/// Something a request asks the robot to do that is not moving an object.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Action {
+    Turn(Direction),
+    LookAt(ObjectId),
+    GoTo(SiteId),
 }
 
 /// Where a request wants its object: `in the drawer`, `on the coffee table`, `bring me`.
@@ -52,6 +65,20 @@ impl Mentions {
             && self.sites.is_empty()
             && self.drawers.is_empty()
             && self.unknown.is_empty()
+            && self.actions.is_empty()
+    }
+
+    /// The request only asks to look at things (or turn, or go somewhere): its objects are not
+    /// to be picked.
+    pub fn only_looking(&self) -> bool {
+        !self.handles
+            && self.goal.is_none()
+            && self.categories.is_empty()
+            && self.unknown.is_empty()
+            && self
+                .objects
+                .iter()
+                .all(|o| self.actions.contains(&Action::LookAt(o.clone())))
     }
 
     /// Adds what `other` mentions that this does not have yet.
@@ -69,7 +96,11 @@ impl Mentions {
         add(&mut self.drawers, &other.drawers);
         add(&mut self.unknown, &other.unknown);
         // A guidance line saying where something *is* ("it's in the drawer") is not a new
-        // destination: the request's goal stays.
+        // destination: the request's goal stays. One that says where to put it ("put it on the
+        // coffee table instead") replaces the goal.
+        if other.goal.is_some() {
+            self.goal = other.goal.clone();
+        }
     }
 }
 
@@ -94,6 +125,14 @@ const MOVING_VERBS: &[&str] = &[
     "put", "place", "move", "store", "drop", "leave", "set", "keep", "bring", "take", "carry",
     "give", "hand", "stash",
 ];
+
+/// Verbs of taking hold of an object (besides the moving ones).
+const TAKING_VERBS: &[&str] = &[
+    "pick", "grab", "get", "fetch", "grasp", "hold", "lift", "pass", "want", "need", "find",
+];
+
+/// Words for pronouns that stand for the request's object in guidance ("put it there").
+const PRONOUNS: &[&str] = &["it", "them", "one"];
 
 const DETERMINERS: &[&str] = &[
     "the", "a", "an", "some", "my", "any", "that", "this", "those", "these",
@@ -231,6 +270,38 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
     // of moving things states a destination ("put it in the drawer", not "it is in the drawer").
     let mut last_prep: Option<(&str, usize)> = None;
     let has_verb = words.iter().any(|w| MOVING_VERBS.contains(w));
+    m.handles = has_verb || words.iter().any(|w| TAKING_VERBS.contains(w));
+    let pronoun = words.iter().any(|w| PRONOUNS.contains(w));
+    // Where the last "look at" / "face" / "go to" ended: a thing named right after is its
+    // subject.
+    let mut look_at: Option<usize> = None;
+    let mut go_to: Option<usize> = None;
+    for (k, w) in words.iter().enumerate() {
+        let next = words.get(k + 1).copied();
+        let direction = if *w == "turn" {
+            // "turn left", "turn to the left", "turn around", "turn round", "turn back".
+            let said = words[k + 1..]
+                .iter()
+                .take(3)
+                .find(|x| !matches!(**x, "to" | "the" | "your" | "my" | "a" | "bit"));
+            match said.copied() {
+                Some("left") => Some(Direction::Left),
+                Some("right") => Some(Direction::Right),
+                Some("around" | "round" | "back") => Some(Direction::Around),
+                _ => None,
+            }
+        } else if *w == "look" && next == Some("behind") {
+            // "look behind you", not "look behind the sofa".
+            (!words[k + 2..].iter().any(|x| DETERMINERS.contains(x))).then_some(Direction::Around)
+        } else {
+            None
+        };
+        if let Some(d) = direction
+            && !m.actions.contains(&Action::Turn(d))
+        {
+            m.actions.push(Action::Turn(d));
+        }
+    }
     while i < words.len() {
         let mut matched = 0;
         for (name, thing) in &names {
@@ -248,6 +319,21 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
                 }
             });
             if fits {
+                match thing {
+                    Thing::Object(o) if look_at.is_some_and(|at| i - at <= 2) => {
+                        let a = Action::LookAt(o.clone());
+                        if !m.actions.contains(&a) {
+                            m.actions.push(a);
+                        }
+                    }
+                    Thing::Site(s) if go_to.is_some_and(|at| i - at <= 2) => {
+                        let a = Action::GoTo(s.clone());
+                        if !m.actions.contains(&a) {
+                            m.actions.push(a);
+                        }
+                    }
+                    _ => {}
+                }
                 let prep = last_prep
                     .filter(|(_, at)| i - at <= 2 && has_verb)
                     .map(|(p, _)| p);
@@ -257,7 +343,7 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
                     }
                     // "put the apple on the table"; "go to the table" names no object: no goal.
                     (Thing::Site(s), Some("on" | "onto" | "to"))
-                        if !m.objects.is_empty() || !m.categories.is_empty() =>
+                        if !m.objects.is_empty() || !m.categories.is_empty() || pronoun =>
                     {
                         m.goal = Some(Destination::On(s.clone()));
                     }
@@ -280,6 +366,18 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
         let w = words[i];
         if ["in", "into", "inside", "on", "onto", "to"].contains(&w) {
             last_prep = Some((w, i));
+        }
+        // "look at", "look towards", "face": what comes next is looked at.
+        if (w == "look" && matches!(words.get(i + 1), Some(&("at" | "towards" | "toward"))))
+            || w == "face"
+        {
+            look_at = Some(i + usize::from(w == "look"));
+        }
+        // "go to", "drive to", "come to", "move to" (without an object to move).
+        if matches!(w, "go" | "drive" | "come" | "move" | "head" | "walk")
+            && words.get(i + 1) == Some(&"to")
+        {
+            go_to = Some(i + 1);
         }
         let category = singulars(w)
             .into_iter()
@@ -311,9 +409,9 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
     }
     // "bring me", "give me", "get me", "fetch me", "hand me", "pass me": to the person.
     if m.goal.is_none()
-        && words.windows(2).any(|w| {
+        && (words.windows(2).any(|w| {
             ["bring", "give", "get", "fetch", "hand", "pass"].contains(&w[0]) && w[1] == "me"
-        })
+        }) || (has_verb && words.windows(2).any(|w| w == ["to", "me"])))
     {
         m.goal = Some(Destination::ToPerson);
     }
@@ -393,5 +491,67 @@ mod tests {
         check("", "");
         check("¿qué? 🙂 ,,, ... the", "");
         check("bring me the other one", "goal ToPerson");
+    }
+
+    fn actions(text: &str) -> (Vec<Action>, bool) {
+        let m = mentions(&world(), text);
+        (m.actions.clone(), m.only_looking())
+    }
+
+    #[test]
+    fn finds_what_else_a_request_asks_for() {
+        use Direction::*;
+        assert_eq!(actions("turn around"), (vec![Action::Turn(Around)], true));
+        assert_eq!(
+            actions("please turn to the left"),
+            (vec![Action::Turn(Left)], true)
+        );
+        assert_eq!(actions("turn right"), (vec![Action::Turn(Right)], true));
+        assert_eq!(
+            actions("look behind you"),
+            (vec![Action::Turn(Around)], true)
+        );
+        assert_eq!(actions("look behind the sofa"), (vec![], true));
+        assert_eq!(
+            actions("look at the apple"),
+            (vec![Action::LookAt(ObjectId::new("apple"))], true)
+        );
+        assert_eq!(
+            actions("face the kettle"),
+            (vec![Action::LookAt(ObjectId::new("kettle"))], true)
+        );
+        // Looking at something and taking it: the object is to be picked as well.
+        assert_eq!(
+            actions("look at the apple and bring it to me"),
+            (vec![Action::LookAt(ObjectId::new("apple"))], false)
+        );
+        assert_eq!(
+            actions("go to the sofa"),
+            (vec![Action::GoTo(SiteId::new("sofa"))], true)
+        );
+        assert_eq!(
+            actions("go to the kitchen table and pick the apple"),
+            (vec![Action::GoTo(SiteId::new("kitchen table"))], false)
+        );
+        assert_eq!(actions("bring me the apple"), (vec![], false));
+        assert!(!mentions(&world(), "turn around").is_empty());
+    }
+
+    #[test]
+    fn guidance_can_change_the_destination() {
+        let w = world();
+        let mut request = mentions(&w, "put the cookies on the sofa");
+        assert_eq!(request.goal, Some(Destination::On(SiteId::new("sofa"))));
+        // Where it is: the goal stays.
+        request.merge(&mentions(&w, "it is on the coffee table"));
+        assert_eq!(request.goal, Some(Destination::On(SiteId::new("sofa"))));
+        // Where to put it instead: the goal changes.
+        request.merge(&mentions(&w, "put it on the coffee table instead"));
+        assert_eq!(
+            request.goal,
+            Some(Destination::On(SiteId::new("coffee table")))
+        );
+        request.merge(&mentions(&w, "no, put them in the drawer"));
+        assert_eq!(request.goal, Some(Destination::In(DrawerId::new("drawer"))));
     }
 }

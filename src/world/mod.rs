@@ -55,6 +55,40 @@ id_type!(
     DrawerId
 );
 
+/// Which way the robot turns on the spot.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    Left,
+    Right,
+    Around,
+}
+
+impl Direction {
+    pub const ALL: [Direction; 3] = [Direction::Left, Direction::Right, Direction::Around];
+
+    /// The change of heading, counter-clockwise positive (around turns left, all the way).
+    pub fn yaw_rad(self) -> f64 {
+        match self {
+            Self::Left => std::f64::consts::FRAC_PI_2,
+            Self::Right => -std::f64::consts::FRAC_PI_2,
+            Self::Around => std::f64::consts::PI,
+        }
+    }
+}
+
+impl fmt::Display for Direction {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Left => "left",
+            Self::Right => "right",
+            Self::Around => "around",
+        })
+    }
+}
+
 /// Errors loading a scene; each names the file and, where it can, the line.
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
@@ -573,6 +607,23 @@ impl World {
     }
 
     /// The place where the person is: the scene's `user` place.
+    /// The object a fault command names (`the Apple` is the apple), or what to say when none
+    /// does; `example` shows a command that would.
+    pub fn object_named(&self, name: &str, example: &str) -> Result<ObjectId, String> {
+        let name = name.trim().to_lowercase();
+        let name = name.trim_start_matches("the ");
+        if name.is_empty() {
+            return Err(format!("name an object, e.g. \"{example}\""));
+        }
+        self.objects
+            .iter()
+            .find(|o| o.id.as_str() == name)
+            .map(|o| o.id.clone())
+            .ok_or_else(|| {
+                format!("there is no \"{name}\" in this scene (/scene lists the objects)")
+            })
+    }
+
     pub fn person_place(&self) -> Option<&Place> {
         self.places.iter().find(|p| p.id.as_str() == "user")
     }
