@@ -369,6 +369,11 @@ impl<M: LanguageModel> Agent<M> {
         &self.model
     }
 
+    /// The model back, when the agent is done with (to run the next script on it).
+    pub fn into_model(self) -> M {
+        self.model
+    }
+
     pub fn model_mut(&mut self) -> &mut M {
         &mut self.model
     }

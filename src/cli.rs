@@ -46,6 +46,29 @@ pub enum Command {
     Graph(GraphCommand),
     /// Re-run a recorded session on this build and report every decision that differs.
     Replay(ReplayArgs),
+    /// Dialogue scripts: conversations with what should happen at each turn.
+    #[command(subcommand)]
+    Script(ScriptCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ScriptCommand {
+    /// Run scripts: each turn with pass/fail, a diff for what failed; exit code 1 when any fails.
+    /// Scripts that give the model's answers run on them (a scripted test double); the others
+    /// on the real model.
+    Run(ScriptRunArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ScriptRunArgs {
+    /// Script files (or folders: every *.dialogue in them).
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Print every turn's transcript, not only the failing ones'.
+    #[arg(long, short)]
+    pub verbose: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -257,6 +280,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Replay(a)) => replay(&a),
+        Some(Command::Script(ScriptCommand::Run(a))) => script_run(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::bench::motion::traj(&crate::bench::motion::TrajBenchArgs {
                 root: &data_root(),
@@ -577,6 +601,104 @@ fn sha256_file(path: &Path) -> Option<String> {
             .map(|b| format!("{b:02x}"))
             .collect(),
     )
+}
+
+/// The script files named, folders expanded to their `*.dialogue` files (sorted).
+pub fn script_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for p in paths {
+        if p.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|f| f.extension().is_some_and(|x| x == "dialogue"))
+                .collect();
+            found.sort();
+            if found.is_empty() {
+                bail!("{} holds no *.dialogue scripts", p.display());
+            }
+            out.extend(found);
+        } else {
+            out.push(p.clone());
+        }
+    }
+    Ok(out)
+}
+
+fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
+    use crate::script::{Script, Setup, run_on, run_scripted};
+    let root = data_root();
+    let setup = Setup { root: &root };
+    let mut runtime: Option<LlamaRuntime> = None;
+    let (mut failed, mut met, mut all) = (0, 0, 0);
+    let files = script_files(&args.files)?;
+    for file in &files {
+        let report = Script::load(file).and_then(|script| {
+            if script.has_answers() {
+                println!(
+                    "{}: model: the script's own answers (a scripted test double)",
+                    file.display()
+                );
+                run_scripted(&script, &setup)
+            } else {
+                setup.check(&script)?;
+                let model =
+                    match runtime.take() {
+                        Some(m) => m,
+                        None => {
+                            let (path, options) = model_and_options(&root, &args.model, None)
+                                .map_err(|e| crate::script::ScriptError::Setup {
+                                    path: file.display().to_string(),
+                                    message: format!("{e:#}"),
+                                })?;
+                            LlamaRuntime::start(&path, options).map_err(|e| {
+                                crate::script::ScriptError::Setup {
+                                    path: file.display().to_string(),
+                                    message: format!("loading {}: {e}", path.display()),
+                                }
+                            })?
+                        }
+                    };
+                println!("{}: model: {}", file.display(), model.describe());
+                let (report, model) = run_on(&script, &setup, model)?;
+                runtime = Some(model);
+                Ok(report)
+            }
+        });
+        match report {
+            Ok(r) => {
+                if args.verbose {
+                    for t in &r.turns {
+                        println!("{}:{}: user: {}", file.display(), t.line, t.text);
+                        for l in &t.transcript {
+                            println!("    | {l}");
+                        }
+                    }
+                }
+                print!("{}", r.render());
+                let (m, a) = r.score();
+                met += m;
+                all += a;
+                if !r.passed() {
+                    failed += 1;
+                }
+            }
+            Err(e) => {
+                println!("{e}");
+                failed += 1;
+            }
+        }
+    }
+    println!(
+        "{} scripts, {} failed; {met}/{all} expectations met",
+        files.len(),
+        failed
+    );
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
 fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {

@@ -20,6 +20,7 @@ pub mod recording;
 pub mod repl;
 pub mod replay;
 pub mod robot;
+pub mod script;
 pub mod skills;
 pub mod vision;
 pub mod world;
