@@ -356,6 +356,12 @@ impl<M: LanguageModel> Agent<M> {
         self.model.warm_up(&preamble);
     }
 
+    /// The world, to stage a situation (tests, datasets, evaluation): changes made here are
+    /// not recorded, and `reset` undoes them.
+    pub fn world_mut(&mut self) -> &mut World {
+        &mut self.world
+    }
+
     pub fn world(&self) -> &World {
         &self.world
     }
@@ -603,6 +609,7 @@ impl<M: LanguageModel> Agent<M> {
                 Destination::On(s) if world.place(s).is_some() => Location::At(s.clone()),
                 Destination::On(s) => Location::On(s.clone()),
                 Destination::ToPerson => Location::At(world.person_place()?.id.clone()),
+                Destination::InHand => Location::Held,
             };
             // The request's own objects, not the ones only moved out of the way.
             let wanted: Vec<ObjectId> = pickable
@@ -1093,11 +1100,12 @@ impl<M: LanguageModel> Agent<M> {
         if heard.objects.is_empty() && heard.categories.is_empty() && heard.unknown.is_empty() {
             t.mentions.merge(&heard);
         } else {
-            // "take the orange instead": new things, same destination as the request.
+            // "take the orange instead": new things, same destination as the request ("take"
+            // alone would only mean holding it).
             let goal = t.mentions.goal.take();
             t.mentions = heard;
             t.helpers.clear();
-            if t.mentions.goal.is_none() {
+            if matches!(t.mentions.goal, None | Some(Destination::InHand)) && goal.is_some() {
                 t.mentions.goal = goal;
             }
         }

@@ -49,6 +49,51 @@ pub enum Command {
     /// Dialogue scripts: conversations with what should happen at each turn.
     #[command(subcommand)]
     Script(ScriptCommand),
+    /// Fine-tuning data in the runtime's own prompt format.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+    /// Plan and execute success over a task file (the thesis's Tables I, III, IV).
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct EvalArgs {
+    /// The task file (TOML, `[[tasks]]`), e.g. datasets/tasks/home.toml.
+    #[arg(long, value_name = "FILE")]
+    pub tasks: PathBuf,
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Also write the results as JSON here.
+    #[arg(long, value_name = "OUT")]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DatasetCommand {
+    /// Generate conversations (requests, failures, guidance) by running the runtime with the
+    /// planner's own answers: messages/{train,test}.jsonl, raw/{train,test}.jsonl, summary.json.
+    Generate(DatasetGenerateArgs),
+    /// Check raw dataset files for contradictions and format drift; exit code 1 when any.
+    Lint(DatasetLintArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct DatasetGenerateArgs {
+    /// Folder to write into (created when missing).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Conversations to generate (at most).
+    #[arg(long, default_value_t = 2000)]
+    pub size: usize,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct DatasetLintArgs {
+    /// Raw dataset files (raw/*.jsonl).
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -281,6 +326,9 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Replay(a)) => replay(&a),
         Some(Command::Script(ScriptCommand::Run(a))) => script_run(&a),
+        Some(Command::Dataset(DatasetCommand::Generate(a))) => dataset_generate(&a),
+        Some(Command::Dataset(DatasetCommand::Lint(a))) => dataset_lint(&a),
+        Some(Command::Eval(a)) => eval(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::bench::motion::traj(&crate::bench::motion::TrajBenchArgs {
                 root: &data_root(),
@@ -695,6 +743,95 @@ fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
         failed
     );
     Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let tasks = crate::eval::load_tasks(&args.tasks)?;
+    let (model_path, options) = model_and_options(&root, &args.model, None)?;
+    let runtime = LlamaRuntime::start(&model_path, options)
+        .with_context(|| format!("loading {}", model_path.display()))?;
+    let started = Instant::now();
+    let total = tasks.len();
+    let mut done = 0;
+    let (report, _) = crate::eval::run(&root, &tasks, runtime, &mut |r| {
+        done += 1;
+        eprintln!(
+            "[{done}/{total}] {}: plan {} / {}, execute {} / {}{}",
+            r.id,
+            mark(r.plan_first),
+            mark(r.plan_recovered),
+            mark(r.execute_first),
+            mark(r.execute_recovered),
+            r.error
+                .as_ref()
+                .map(|e| format!(" (error: {e})"))
+                .unwrap_or_default()
+        );
+    })?;
+    print!("{}", crate::eval::render(&report));
+    println!(
+        "
+{} tasks in {:.0} s",
+        report.tasks.len(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(out) = &args.json {
+        std::fs::write(out, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", out.display()))?;
+        println!("wrote {}", out.display());
+    }
+    // A task that could not run is a problem of the task file (or the model), not a score.
+    Ok(if report.tasks.iter().any(|t| t.error.is_some()) {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+fn mark(ok: bool) -> &'static str {
+    if ok { "ok" } else { "no" }
+}
+
+fn dataset_generate(args: &DatasetGenerateArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let started = Instant::now();
+    let summary = crate::dataset::generate(&crate::dataset::GenerateArgs {
+        root: &root,
+        out: &args.out,
+        seed: args.seed,
+        size: args.size,
+    })?;
+    print!("{}", crate::dataset::render_summary(&summary));
+    println!(
+        "wrote {} in {:.1} s",
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn dataset_lint(args: &DatasetLintArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215)?;
+    let mut bad = 0;
+    for f in &args.files {
+        let (count, problems) = crate::dataset::lint(f, &world)?;
+        for p in &problems {
+            println!("{}:{}: {} {}", f.display(), p.line, p.id, p.problem);
+        }
+        println!(
+            "{}: {count} records, {} problems",
+            f.display(),
+            problems.len()
+        );
+        bad += problems.len();
+    }
+    Ok(if bad == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

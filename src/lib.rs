@@ -8,6 +8,8 @@ pub mod agent;
 pub mod bench;
 pub mod bridge;
 pub mod cli;
+pub mod dataset;
+pub mod eval;
 pub mod feasibility;
 pub mod geometry;
 pub mod llm;

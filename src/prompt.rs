@@ -209,6 +209,11 @@ impl PromptBook {
         })
     }
 
+    /// The planner's instructions (the first part of the preamble).
+    pub fn instructions(&self) -> &str {
+        &self.instructions
+    }
+
     /// The fixed part of every prompt: instructions and the rendered examples.
     pub fn preamble(&self) -> String {
         let mut out = String::new();

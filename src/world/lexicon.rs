@@ -41,6 +41,8 @@ pub enum Destination {
     On(SiteId),
     /// To the person (the place they are at).
     ToPerson,
+    /// In the robot's hand: "pick up the apple", "grab the cup".
+    InHand,
 }
 
 impl Mentions {
@@ -379,8 +381,14 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
         {
             go_to = Some(i + 1);
         }
+        // "can you …", "can i …": the verb, not the category.
+        let modal = w == "can"
+            && words
+                .get(i + 1)
+                .is_some_and(|n| ["you", "i", "we", "u"].contains(n));
         let category = singulars(w)
             .into_iter()
+            .filter(|_| !modal)
             .find(|s| categories.contains(s))
             .or_else(|| {
                 CATEGORY_WORDS
@@ -407,13 +415,31 @@ pub fn mentions(world: &World, text: &str) -> Mentions {
         }
         i += 1;
     }
-    // "bring me", "give me", "get me", "fetch me", "hand me", "pass me": to the person.
+    // "bring me", "give me", "get me", "fetch me", "hand me", "pass me", "bring it to me",
+    // "i would like the apple", "i want the apple": to the person.
+    let wanting = words.windows(3).any(|w| {
+        ["i", "i'd", "would"].contains(&w[0])
+            && ["want", "like", "need"].contains(&w[1])
+            && DETERMINERS.contains(&w[2])
+    }) && !m.objects.is_empty()
+        && !has_verb;
     if m.goal.is_none()
         && (words.windows(2).any(|w| {
             ["bring", "give", "get", "fetch", "hand", "pass"].contains(&w[0]) && w[1] == "me"
-        }) || (has_verb && words.windows(2).any(|w| w == ["to", "me"])))
+        }) || (has_verb && words.windows(2).any(|w| w == ["to", "me"]))
+            || wanting)
     {
         m.goal = Some(Destination::ToPerson);
+    }
+    // "pick up the apple", "grab the cup", "take the banana": held, nothing more.
+    if m.goal.is_none()
+        && !m.objects.is_empty()
+        && words
+            .iter()
+            .any(|w| ["pick", "grab", "grasp", "lift", "take", "hold"].contains(w))
+        && !words.contains(&"me")
+    {
+        m.goal = Some(Destination::InHand);
     }
     m
 }
@@ -484,13 +510,30 @@ mod tests {
         );
         check(
             "take the apple from the drawer",
-            "object apple; drawer drawer",
+            "object apple; drawer drawer; goal InHand",
         );
         check("it is in the drawer", "drawer drawer");
         check("hello there", "");
         check("", "");
         check("¿qué? 🙂 ,,, ... the", "");
         check("bring me the other one", "goal ToPerson");
+        check("i would like the bowl", "object bowl; goal ToPerson");
+        check("I want the apple", "object apple; goal ToPerson");
+        check("can you pick up the sponge", "object sponge; goal InHand");
+        check(
+            "i need you to grab the sponge",
+            "object sponge; goal InHand",
+        );
+        check("take the apple", "object apple; goal InHand");
+        check(
+            "take the apple to the sofa",
+            "object apple; site sofa; goal On(SiteId(\"sofa\"))",
+        );
+        check("a can of cola", "object cola; category can (1)");
+        check(
+            "could you bring the banana to me",
+            "object banana; goal ToPerson",
+        );
     }
 
     fn actions(text: &str) -> (Vec<Action>, bool) {

@@ -864,6 +864,31 @@ impl World {
         }
     }
 
+    /// Puts `o` on top of the furniture `site`, at the middle of its top (an object already
+    /// there is not checked for). False when there is no such object or furniture.
+    pub fn put_on_top(&mut self, o: &ObjectId, site: &str) -> bool {
+        let Some(top) = self.furniture_by_name(site).map(|f| {
+            let b = f.aabb();
+            [
+                (b.min[0] + b.max[0]) / 2.0,
+                (b.min[1] + b.max[1]) / 2.0,
+                b.max[2],
+            ]
+        }) else {
+            return false;
+        };
+        if self.robot.holding.as_ref() == Some(o) {
+            return false;
+        }
+        match self.object_mut(o) {
+            Some(obj) => {
+                obj.position = top;
+                true
+            }
+            None => false,
+        }
+    }
+
     /// The room a point lies in, if any.
     pub fn room_of(&self, xy: [f64; 2]) -> Option<&Room> {
         self.rooms.iter().find(|r| {

@@ -1,0 +1,558 @@
+//! Evaluation: the thesis's protocol over a task file. Each task is a request in a staged home
+//! (initial-state changes, injected faults), goal predicates, and the guidance lines a person
+//! gives when the robot asks. Reported per family and overall: plan success (the first reply is
+//! a plan that reaches the goal, checked symbolically before anything moves), execute success
+//! (the plan ran on the motion planner in simulation and the goal holds after it), both without
+//! and with the guidance rounds; the Table I view (seen / unseen command × object, by the
+//! dataset generator's splits for seed 0); the Table IV view (median time per turn of vision,
+//! feasibility and the planner).
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::agent::{Agent, AgentConfig, Events, Outcome};
+use crate::bridge::ExecError;
+use crate::llm::{Generation, LanguageModel};
+use crate::prompt::PromptBook;
+use crate::recording::Validation;
+use crate::robot::Robot;
+use crate::skills::{self, PlanState, Step};
+use crate::world::{Change, DrawerId, Location, ObjectId, SiteId, Symbolic, World};
+
+/// A task file: `[[tasks]]` entries.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskFile {
+    pub tasks: Vec<Task>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Task {
+    pub id: String,
+    pub family: String,
+    pub instruction: String,
+    /// Scene file, relative to the repository (default: the home).
+    #[serde(default)]
+    pub scene: Option<String>,
+    /// Initial-state changes: `OBJECT on top of FURNITURE`.
+    #[serde(default)]
+    pub setup: Vec<String>,
+    /// Fault commands, as `/fault` takes them.
+    #[serde(default)]
+    pub faults: Vec<String>,
+    /// Goal predicates, all of which must hold: `OBJECT at|on|in PLACE`, `some CATEGORY at|on
+    /// PLACE`, `no CATEGORY on PLACE`, `DRAWER open|closed`, `holding nothing`.
+    pub goal: Vec<String>,
+    /// Lines the person says, in order, each time the robot asks.
+    #[serde(default)]
+    pub guidance: Vec<String>,
+    /// For the Table I view: the task's object and command template (with `{o}`, `{s}`).
+    #[serde(default)]
+    pub object: Option<String>,
+    #[serde(default)]
+    pub template: Option<String>,
+}
+
+/// Which objects a predicate is about.
+#[derive(Debug, Clone, PartialEq)]
+enum Subject {
+    Object(ObjectId),
+    Some(String),
+    No(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Pred {
+    At(Subject, Location),
+    Drawer(DrawerId, bool),
+    HoldingNothing,
+    RobotAt(SiteId),
+}
+
+fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
+    let t = text.trim();
+    if t == "holding nothing" {
+        return Ok(Pred::HoldingNothing);
+    }
+    if let Some(s) = t.strip_prefix("robot at ") {
+        let s = s.trim().trim_start_matches("the ");
+        if !world.is_site(s) {
+            return Err(format!("no place \"{s}\" in the scene"));
+        }
+        return Ok(Pred::RobotAt(SiteId::new(s)));
+    }
+    if let Some(o) = t.strip_suffix(" held") {
+        let o = ObjectId::new(o.trim().trim_start_matches("the "));
+        if world.object(&o).is_none() {
+            return Err(format!("no object \"{o}\" in the scene"));
+        }
+        return Ok(Pred::At(Subject::Object(o), Location::Held));
+    }
+    for (suffix, open) in [(" open", true), (" closed", false)] {
+        if let Some(d) = t.strip_suffix(suffix) {
+            let d = DrawerId::new(d.trim().trim_start_matches("the "));
+            if world.drawer(&d).is_none() {
+                return Err(format!("no drawer \"{d}\" in the scene"));
+            }
+            return Ok(Pred::Drawer(d, open));
+        }
+    }
+    for (sep, kind) in [(" at ", 'a'), (" on ", 'o'), (" in ", 'i')] {
+        let Some((who, place)) = t.split_once(sep) else {
+            continue;
+        };
+        let place = place.trim().trim_start_matches("the ");
+        let loc = match kind {
+            'i' => {
+                let d = DrawerId::new(place);
+                if world.drawer(&d).is_none() {
+                    return Err(format!("no drawer \"{place}\" in the scene"));
+                }
+                Location::In(d)
+            }
+            _ => {
+                if !world.is_site(place) {
+                    return Err(format!("no place \"{place}\" in the scene"));
+                }
+                let s = SiteId::new(place);
+                if kind == 'a' || world.place(&s).is_some() {
+                    Location::At(s)
+                } else {
+                    Location::On(s)
+                }
+            }
+        };
+        let who = who.trim();
+        let category = |c: &str| {
+            let c = c.trim().to_string();
+            if world.categories().contains(&c) {
+                Ok(c)
+            } else {
+                Err(format!("no category \"{c}\" in the scene"))
+            }
+        };
+        let subject = if let Some(c) = who.strip_prefix("some ") {
+            Subject::Some(category(c)?)
+        } else if let Some(c) = who.strip_prefix("no ") {
+            Subject::No(category(c)?)
+        } else {
+            let o = ObjectId::new(who.trim_start_matches("the "));
+            if world.object(&o).is_none() {
+                return Err(format!("no object \"{o}\" in the scene"));
+            }
+            Subject::Object(o)
+        };
+        return Ok(Pred::At(subject, loc));
+    }
+    Err(format!(
+        "\"{t}\" is not a goal (OBJECT at|on|in PLACE, OBJECT held, some/no CATEGORY at|on PLACE, DRAWER open|closed, holding nothing, robot at PLACE)"
+    ))
+}
+
+/// Whether a predicate holds in a symbolic state (`world` gives the categories).
+fn holds(p: &Pred, s: &Symbolic, world: &World) -> bool {
+    let members = |c: &str| {
+        world
+            .objects
+            .iter()
+            .filter(|o| o.categories.iter().any(|x| x == c))
+            .map(|o| o.id.clone())
+            .collect::<Vec<_>>()
+    };
+    match p {
+        Pred::HoldingNothing => s.holding.is_none(),
+        Pred::RobotAt(site) => &s.robot_at == site,
+        Pred::Drawer(d, open) => s.drawers_open.get(d).copied().unwrap_or(false) == *open,
+        Pred::At(Subject::Object(o), l) => s.locations.get(o) == Some(l),
+        Pred::At(Subject::Some(c), l) => members(c).iter().any(|o| s.locations.get(o) == Some(l)),
+        Pred::At(Subject::No(c), l) => !members(c).iter().any(|o| s.locations.get(o) == Some(l)),
+    }
+}
+
+/// Every line of a turn is dropped: the harness reads the turn records.
+struct Quiet;
+
+impl Events for Quiet {
+    fn robot_text(&mut self, _: &str) {}
+    fn robot_done(&mut self, _: &Generation) {}
+    fn step(&mut self, _: usize, _: usize, _: &Step, _: &Result<(), ExecError>) {}
+    fn world_changed(&mut self, _: &[Change]) {}
+    fn say(&mut self, _: &str) {}
+}
+
+/// One task's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct TaskResult {
+    pub id: String,
+    pub family: String,
+    /// The first reply is a plan reaching the goal (symbolically).
+    pub plan_first: bool,
+    /// Some reply within the guidance rounds is.
+    pub plan_recovered: bool,
+    /// The first reply's plan ran and the goal holds.
+    pub execute_first: bool,
+    /// The goal holds after the conversation (guidance rounds used as needed).
+    pub execute_recovered: bool,
+    pub turns: usize,
+    pub replies: Vec<String>,
+    pub seen_object: Option<bool>,
+    pub seen_command: Option<bool>,
+    pub error: Option<String>,
+}
+
+/// Medians per turn, seconds.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Times {
+    pub vision_s: f64,
+    pub feasibility_s: f64,
+    pub planner_s: f64,
+    pub validation_s: f64,
+    pub execution_s: f64,
+    pub turns: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub model: String,
+    pub tasks: Vec<TaskResult>,
+    pub times: Times,
+}
+
+/// Loads a task file; errors name the file (and TOML's line and column).
+pub fn load_tasks(path: &Path) -> anyhow::Result<Vec<Task>> {
+    use anyhow::Context;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let file: TaskFile =
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let mut ids = std::collections::BTreeSet::new();
+    for t in &file.tasks {
+        if !ids.insert(t.id.clone()) {
+            anyhow::bail!("{}: task id \"{}\" appears twice", path.display(), t.id);
+        }
+    }
+    Ok(file.tasks)
+}
+
+/// Runs every task on `model`; `progress` hears each result as it comes.
+pub fn run<M: LanguageModel>(
+    root: &Path,
+    tasks: &[Task],
+    mut model: M,
+    progress: &mut dyn FnMut(&TaskResult),
+) -> anyhow::Result<(EvalReport, M)> {
+    let robot = Robot::load(&root.join("robots/hsr"))?;
+    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let description = model.describe();
+    let mut results = Vec::new();
+    let mut timings = Vec::new();
+    let mut worlds: BTreeMap<String, World> = BTreeMap::new();
+    for task in tasks {
+        let scene = task
+            .scene
+            .clone()
+            .unwrap_or_else(|| "datasets/scenes/home.toml".into());
+        if !worlds.contains_key(&scene) {
+            let w = World::load(&root.join(&scene), robot.config.base_radius_m)?;
+            worlds.insert(scene.clone(), w);
+        }
+        let base = worlds[&scene].clone();
+        let (result, m, t) = run_task(task, base, &robot, &prompts, model);
+        model = m;
+        timings.extend(t);
+        progress(&result);
+        results.push(result);
+    }
+    let med = |f: &dyn Fn(&crate::recording::Timings) -> f64| {
+        let mut v: Vec<f64> = timings.iter().map(f).collect();
+        v.sort_by(f64::total_cmp);
+        if v.is_empty() { 0.0 } else { v[v.len() / 2] }
+    };
+    let times = Times {
+        vision_s: med(&|t| t.vision_s),
+        feasibility_s: med(&|t| t.feasibility_s),
+        planner_s: med(&|t| t.planner_s),
+        validation_s: med(&|t| t.validation_s),
+        execution_s: med(&|t| t.execution_s),
+        turns: timings.len(),
+    };
+    Ok((
+        EvalReport {
+            model: description,
+            tasks: results,
+            times,
+        },
+        model,
+    ))
+}
+
+fn run_task<M: LanguageModel>(
+    task: &Task,
+    mut world: World,
+    robot: &Robot,
+    prompts: &PromptBook,
+    model: M,
+) -> (TaskResult, M, Vec<crate::recording::Timings>) {
+    let (unseen_objects, unseen_templates) = crate::dataset::splits(&world, 0);
+    let seen_object = task
+        .object
+        .as_ref()
+        .map(|o| !unseen_objects.contains(&ObjectId::new(o.as_str())));
+    let seen_command = task.template.as_ref().and_then(|t| {
+        crate::dataset::FAMILIES
+            .iter()
+            .zip(&unseen_templates)
+            .find_map(|(f, unseen)| {
+                let i = f.templates.iter().position(|x| x == t)?;
+                Some(!unseen.contains(&i))
+            })
+    });
+    let mut result = TaskResult {
+        id: task.id.clone(),
+        family: task.family.clone(),
+        plan_first: false,
+        plan_recovered: false,
+        execute_first: false,
+        execute_recovered: false,
+        turns: 0,
+        replies: Vec::new(),
+        seen_object,
+        seen_command,
+        error: None,
+    };
+    let fail = |mut r: TaskResult, m: M, e: String| {
+        r.error = Some(e);
+        (r, m, Vec::new())
+    };
+    let goal: Vec<Pred> = match task
+        .goal
+        .iter()
+        .map(|g| parse_pred(g, &world))
+        .collect::<Result<_, _>>()
+    {
+        Ok(g) => g,
+        Err(e) => return fail(result, model, format!("goal: {e}")),
+    };
+    for change in &task.setup {
+        let ok = change
+            .split_once(" on top of ")
+            .is_some_and(|(o, f)| world.put_on_top(&ObjectId::new(o.trim()), f.trim()));
+        if !ok {
+            return fail(
+                result,
+                model,
+                format!("setup \"{change}\" is not OBJECT on top of FURNITURE of the scene"),
+            );
+        }
+    }
+    let mut agent = Agent::new(
+        world,
+        robot,
+        model,
+        prompts.clone(),
+        AgentConfig {
+            max_guidance_rounds: task.guidance.len(),
+            ..AgentConfig::default()
+        },
+    );
+    for f in &task.faults {
+        if let Err(e) = agent.fault(f) {
+            return fail(result, agent.into_model(), format!("fault \"{f}\": {e}"));
+        }
+    }
+    let met = |s: &Symbolic, w: &World| goal.iter().all(|p| holds(p, s, w));
+    let lines =
+        std::iter::once(task.instruction.as_str()).chain(task.guidance.iter().map(String::as_str));
+    let mut timings = Vec::new();
+    let mut first = true;
+    for line in lines {
+        let before = agent.world().clone();
+        let origin = agent
+            .world()
+            .person_place()
+            .map(|p| p.id.clone())
+            .unwrap_or_else(|| agent.world().robot.at.clone());
+        let outcome = agent.handle(line, &mut Quiet);
+        result.turns += 1;
+        let record = agent.last_turn().clone();
+        timings.push(record.timings.clone());
+        let outcome = match outcome {
+            Ok(o) => o,
+            Err(e) => {
+                result.error = Some(e.to_string());
+                break;
+            }
+        };
+        result
+            .replies
+            .push(record.reply.clone().unwrap_or_default());
+        // Plan success: the reply's plan, simulated symbolically from the world it was made in.
+        let planned = record
+            .reply
+            .as_ref()
+            .is_some_and(|r| !r.starts_with("cannot "))
+            && matches!(record.validation, Some(Validation::Passed))
+            && {
+                let language = crate::plan::Language::new(&before);
+                match language.parse(&format!(" {}", record.reply.clone().unwrap_or_default())) {
+                    Ok(crate::plan::Reply::Plan(plan)) => {
+                        let mut state = PlanState::new(before.symbolic(), origin);
+                        for step in plan.steps() {
+                            skills::apply(step, &mut state, &skills::ReachTable::default());
+                        }
+                        met(&state.symbolic, &before)
+                    }
+                    _ => false,
+                }
+            };
+        let executed = met(&agent.world().symbolic(), agent.world());
+        if first {
+            result.plan_first = planned;
+            result.execute_first = executed;
+            first = false;
+        }
+        result.plan_recovered |= planned;
+        result.execute_recovered |= executed;
+        if outcome != Outcome::NeedsGuidance {
+            break;
+        }
+    }
+    (result, agent.into_model(), timings)
+}
+
+/// The report as Markdown: per family, the Table I view, the Table IV view.
+pub fn render(report: &EvalReport) -> String {
+    let mut out = String::new();
+    let pct = |n: usize, d: usize| {
+        if d == 0 {
+            "–".to_string()
+        } else {
+            format!("{:.1} % ({n}/{d})", 100.0 * n as f64 / d as f64)
+        }
+    };
+    let _ = writeln!(out, "model: {}\n", report.model);
+    let _ = writeln!(
+        out,
+        "| family | tasks | plan success | plan, with recovery | execute success | execute, with recovery |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    let mut families: Vec<&str> = report.tasks.iter().map(|t| t.family.as_str()).collect();
+    families.sort();
+    families.dedup();
+    let row = |out: &mut String, name: &str, ts: &[&TaskResult]| {
+        let n = ts.len();
+        let c = |f: &dyn Fn(&TaskResult) -> bool| ts.iter().filter(|t| f(t)).count();
+        let _ = writeln!(
+            out,
+            "| {name} | {n} | {} | {} | {} | {} |",
+            pct(c(&|t| t.plan_first), n),
+            pct(c(&|t| t.plan_recovered), n),
+            pct(c(&|t| t.execute_first), n),
+            pct(c(&|t| t.execute_recovered), n),
+        );
+    };
+    for f in &families {
+        let ts: Vec<&TaskResult> = report.tasks.iter().filter(|t| t.family == *f).collect();
+        row(&mut out, f, &ts);
+    }
+    let all: Vec<&TaskResult> = report.tasks.iter().collect();
+    row(&mut out, "**all**", &all);
+    let _ = writeln!(
+        out,
+        "\nTable I view (splits of `dataset generate`, seed 0): plan success, without / with recovery\n"
+    );
+    let _ = writeln!(out, "| command \\ object | seen | unseen |");
+    let _ = writeln!(out, "|---|---|---|");
+    for (name, cmd) in [("seen", true), ("unseen", false)] {
+        let cell = |obj: bool| {
+            let ts: Vec<&TaskResult> = report
+                .tasks
+                .iter()
+                .filter(|t| t.seen_command == Some(cmd) && t.seen_object == Some(obj))
+                .collect();
+            let n = ts.len();
+            format!(
+                "{} / {}",
+                pct(ts.iter().filter(|t| t.plan_first).count(), n),
+                pct(ts.iter().filter(|t| t.plan_recovered).count(), n)
+            )
+        };
+        let _ = writeln!(out, "| {name} | {} | {} |", cell(true), cell(false));
+    }
+    let t = &report.times;
+    let _ = writeln!(
+        out,
+        "\nTable IV view: median per turn over {} turns — vision {:.3} ms, feasibility {:.2} ms, planner {:.0} ms (validation {:.3} ms, execution {:.1} ms)",
+        t.turns,
+        t.vision_s * 1e3,
+        t.feasibility_s * 1e3,
+        t.planner_s * 1e3,
+        t.validation_s * 1e3,
+        t.execution_s * 1e3
+    );
+    let errors: Vec<&TaskResult> = report.tasks.iter().filter(|t| t.error.is_some()).collect();
+    if !errors.is_empty() {
+        let _ = writeln!(out, "\n{} tasks erred:", errors.len());
+        for t in errors {
+            let _ = writeln!(out, "- {}: {}", t.id, t.error.as_deref().unwrap_or(""));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn goals_parse_and_hold_on_symbolic_states() {
+        let (world, _) = crate::testing::home();
+        let s = world.symbolic();
+        for (text, now) in [
+            ("apple on kitchen table", true),
+            ("apple on the kitchen table", true),
+            ("apple at user", false),
+            ("chocolate bar in drawer", true),
+            ("drawer closed", true),
+            ("drawer open", false),
+            ("holding nothing", true),
+            ("robot at user", true),
+            ("some salty on coffee table", true),
+            ("some salty at user", false),
+            ("no drink on kitchen counter", false),
+            ("no drink on sofa", true),
+            ("apple held", false),
+        ] {
+            let p = parse_pred(text, &world).unwrap_or_else(|e| panic!("{text}: {e}"));
+            assert_eq!(holds(&p, &s, &world), now, "{text}");
+        }
+        for (text, err) in [
+            ("pineapple at user", "no object \"pineapple\""),
+            ("apple on the moon", "no place \"moon\""),
+            ("some gadget at user", "no category \"gadget\""),
+            ("the apple is nice", "is not a goal"),
+            ("cupboard open", "no drawer \"cupboard\""),
+        ] {
+            let e = parse_pred(text, &world).unwrap_err();
+            assert!(e.contains(err), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn task_files_name_their_problems() {
+        let dir = std::env::temp_dir().join(format!("eval-tasks-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[[tasks]]\nid = \"a\"\nfamily = \"pick\"\ninstruction = \"x\"\ngoal = []\ncolour = \"red\"\n").unwrap();
+        let e = load_tasks(&bad).unwrap_err().to_string();
+        assert!(e.contains("bad.toml") && e.contains("colour"), "{e}");
+        std::fs::write(&bad, "[[tasks]]\nid = \"a\"\nfamily = \"f\"\ninstruction = \"x\"\ngoal = []\n[[tasks]]\nid = \"a\"\nfamily = \"f\"\ninstruction = \"y\"\ngoal = []\n").unwrap();
+        let e = load_tasks(&bad).unwrap_err().to_string();
+        assert!(e.contains("task id \"a\" appears twice"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
