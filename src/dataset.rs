@@ -333,32 +333,36 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             autonomous_retries: false,
         },
     );
-    // Every (family, template, object, situation), shuffled by the seed, cut to the size.
-    let mut plans = Vec::new();
+    // Every (family, template, object), shuffled by the seed; then, for each in turn, its
+    // conversations of each situation (the plain one first: a slipping grasp's first turn is
+    // the same as the plain request's), one way of helping at a time; cut to the size.
+    let mut groups = Vec::new();
     for (fi, f) in FAMILIES.iter().enumerate() {
         for ti in 0..f.templates.len() {
             for o in &world.objects {
-                for situation in Situation::ALL {
-                    let variants = if situation == Situation::NoFailure {
-                        1
-                    } else {
-                        VARIANTS
-                    };
-                    for variant in 0..variants {
-                        plans.push(Plan {
-                            family: fi,
-                            template: ti,
-                            object: o.id.clone(),
-                            situation,
-                            variant,
-                        });
-                    }
-                }
+                groups.push((fi, ti, o.id.clone()));
             }
         }
     }
     let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
-    plans.shuffle(&mut rng);
+    groups.shuffle(&mut rng);
+    let mut plans = Vec::new();
+    for variant in 0..VARIANTS {
+        for (fi, ti, o) in &groups {
+            for situation in Situation::ALL {
+                if situation == Situation::NoFailure && variant > 0 {
+                    continue;
+                }
+                plans.push(Plan {
+                    family: *fi,
+                    template: *ti,
+                    object: o.clone(),
+                    situation,
+                    variant,
+                });
+            }
+        }
+    }
     let mut summary = Summary {
         seed: args.seed,
         seen_objects: world
