@@ -67,6 +67,18 @@ pub trait Events {
     fn say(&mut self, text: &str);
 }
 
+/// Events that go nowhere: for runs that read the turn records instead (replay, datasets,
+/// evaluation).
+pub struct Silent;
+
+impl Events for Silent {
+    fn robot_text(&mut self, _: &str) {}
+    fn robot_done(&mut self, _: &Generation) {}
+    fn step(&mut self, _: usize, _: usize, _: &Step, _: &Result<(), ExecError>) {}
+    fn world_changed(&mut self, _: &[Change]) {}
+    fn say(&mut self, _: &str) {}
+}
+
 /// How a line ended.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Outcome {

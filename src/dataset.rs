@@ -16,14 +16,13 @@ use rand::seq::SliceRandom;
 use rand_pcg::Pcg64Mcg;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, AgentConfig, Events, Outcome};
-use crate::bridge::ExecError;
+use crate::agent::{Agent, AgentConfig, Outcome, Silent};
 use crate::llm::{Generation, LanguageModel, LlmError};
 use crate::plan::{Language, ReplyGrammar};
 use crate::prompt::PromptBook;
 use crate::robot::Robot;
 use crate::skills::Step;
-use crate::world::{Change, Location, ObjectId, World};
+use crate::world::{Location, ObjectId, World};
 
 // ---- the oracle ------------------------------------------------------------------------------
 
@@ -269,17 +268,6 @@ pub struct GenerateArgs<'a> {
     pub size: usize,
 }
 
-/// Collects nothing: the dataset reads the turn records.
-struct Quiet;
-
-impl Events for Quiet {
-    fn robot_text(&mut self, _: &str) {}
-    fn robot_done(&mut self, _: &Generation) {}
-    fn step(&mut self, _: usize, _: usize, _: &Step, _: &Result<(), ExecError>) {}
-    fn world_changed(&mut self, _: &[Change]) {}
-    fn say(&mut self, _: &str) {}
-}
-
 /// A planned conversation, before it runs.
 #[derive(Debug, Clone)]
 struct Plan {
@@ -483,7 +471,7 @@ fn stage(
     }
     let mut calls = Vec::new();
     let mut say = |agent: &mut Agent<PlannerOracle>, line: &str| -> Option<Outcome> {
-        let out = agent.handle(line, &mut Quiet).ok()?;
+        let out = agent.handle(line, &mut Silent).ok()?;
         let r = agent.last_turn();
         if let (Some(p), Some(a)) = (&r.prompt, &r.answer) {
             calls.push((p.clone(), a.text.clone()));

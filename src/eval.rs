@@ -13,14 +13,13 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::agent::{Agent, AgentConfig, Events, Outcome};
-use crate::bridge::ExecError;
-use crate::llm::{Generation, LanguageModel};
+use crate::agent::{Agent, AgentConfig, Outcome, Silent};
+use crate::llm::LanguageModel;
 use crate::prompt::PromptBook;
 use crate::recording::Validation;
 use crate::robot::Robot;
-use crate::skills::{self, PlanState, Step};
-use crate::world::{Change, DrawerId, Location, ObjectId, SiteId, Symbolic, World};
+use crate::skills::{self, PlanState};
+use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
 
 /// A task file: `[[tasks]]` entries.
 #[derive(Debug, Clone, Deserialize)]
@@ -171,17 +170,6 @@ fn holds(p: &Pred, s: &Symbolic, world: &World) -> bool {
         Pred::At(Subject::Some(c), l) => members(c).iter().any(|o| s.locations.get(o) == Some(l)),
         Pred::At(Subject::No(c), l) => !members(c).iter().any(|o| s.locations.get(o) == Some(l)),
     }
-}
-
-/// Every line of a turn is dropped: the harness reads the turn records.
-struct Quiet;
-
-impl Events for Quiet {
-    fn robot_text(&mut self, _: &str) {}
-    fn robot_done(&mut self, _: &Generation) {}
-    fn step(&mut self, _: usize, _: usize, _: &Step, _: &Result<(), ExecError>) {}
-    fn world_changed(&mut self, _: &[Change]) {}
-    fn say(&mut self, _: &str) {}
 }
 
 /// One task's result.
@@ -376,7 +364,7 @@ fn run_task<M: LanguageModel>(
             .person_place()
             .map(|p| p.id.clone())
             .unwrap_or_else(|| agent.world().robot.at.clone());
-        let outcome = agent.handle(line, &mut Quiet);
+        let outcome = agent.handle(line, &mut Silent);
         result.turns += 1;
         let record = agent.last_turn().clone();
         timings.push(record.timings.clone());

@@ -145,12 +145,12 @@ impl MotionPlanner {
         x
     }
 
-    /// The movable obstacles of `world` without `except` (the object being reached).
-    fn movable(world: &World, except: &ObjectId) -> Vec<Aabb> {
+    /// The movable obstacles of `world` without `except` (the object being reached, if any).
+    fn movable(world: &World, except: Option<&ObjectId>) -> Vec<Aabb> {
         world
             .movable_obstacles()
             .into_iter()
-            .filter(|(n, _)| n != except.as_str())
+            .filter(|(n, _)| except.is_none_or(|o| n != o.as_str()))
             .map(|(_, b)| b)
             .collect()
     }
@@ -188,7 +188,7 @@ impl MotionPlanner {
         if self.graph.nodes.len() > self.graph.built_nodes + MAX_QUERY_NODES {
             self.graph.reset_to_built();
         }
-        let extra = Self::movable(&judged, o);
+        let extra = Self::movable(&judged, Some(o));
         let start = Endpoint::Config(self.current(world));
         match self.graph.query(&start, &Endpoint::Position(goal), &extra) {
             Ok(path) => Ok(Reached {
@@ -233,7 +233,7 @@ impl MotionPlanner {
         for (_, candidate) in near.into_iter().take(MAX_BLOCKER_TRIES) {
             let mut without = world.clone();
             without.objects.retain(|x| x.id != candidate.id);
-            let extra = Self::movable(&without, o);
+            let extra = Self::movable(&without, Some(o));
             if self
                 .graph
                 .query(start, &Endpoint::Position(goal), &extra)
@@ -283,12 +283,7 @@ impl MotionPlanner {
         if self.graph.nodes.len() > self.graph.built_nodes + MAX_QUERY_NODES {
             self.graph.reset_to_built();
         }
-        let extra: Vec<Aabb> = world
-            .movable_obstacles()
-            .into_iter()
-            .filter(|(n, _)| except.is_none_or(|o| n != o.as_str()))
-            .map(|(_, b)| b)
-            .collect();
+        let extra = Self::movable(world, except);
         let start = Endpoint::Config(self.current(world));
         self.graph.query(&start, &Endpoint::Position(goal), &extra)
     }
@@ -327,12 +322,7 @@ impl MotionPlanner {
         if path.len() < 3 {
             return (path.to_vec(), false);
         }
-        let extra: Vec<Aabb> = world
-            .movable_obstacles()
-            .into_iter()
-            .filter(|(n, _)| except.is_none_or(|o| n != o.as_str()))
-            .map(|(_, b)| b)
-            .collect();
+        let extra = Self::movable(world, except);
         let mut obstacles = world.static_obstacles();
         obstacles.extend(extra.iter().copied());
         // Angles that wrap made continuous, so resampling never swings the long way round.

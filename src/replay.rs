@@ -6,12 +6,9 @@
 //! how it ended, what it said, and what changed in the world. With the same build, scene, model
 //! and seed nothing differs. Must not print.
 
-use crate::agent::{Agent, Events};
-use crate::bridge::ExecError;
-use crate::llm::{Generation, LanguageModel};
+use crate::agent::{Agent, Silent};
+use crate::llm::LanguageModel;
 use crate::recording::{Event, Recording, TurnRecord};
-use crate::skills::Step;
-use crate::world::Change;
 
 /// One decision that came out differently.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,17 +40,6 @@ pub struct ReplayReport {
     pub differences: Vec<Difference>,
 }
 
-/// Events go nowhere during a replay.
-struct Quiet;
-
-impl Events for Quiet {
-    fn robot_text(&mut self, _: &str) {}
-    fn robot_done(&mut self, _: &Generation) {}
-    fn step(&mut self, _: usize, _: usize, _: &Step, _: &Result<(), ExecError>) {}
-    fn world_changed(&mut self, _: &[Change]) {}
-    fn say(&mut self, _: &str) {}
-}
-
 /// Re-runs `recording` on `agent` (built from the recording's session info). `on_turn` is told
 /// about each turn as it is compared.
 pub fn replay<M: LanguageModel>(
@@ -67,7 +53,7 @@ pub fn replay<M: LanguageModel>(
             Event::Turn(recorded) => {
                 report.turns += 1;
                 // Errors are part of the record (its outcome); they are compared like the rest.
-                let _ = agent.handle(&recorded.line, &mut Quiet);
+                let _ = agent.handle(&recorded.line, &mut Silent);
                 let found = compare(report.turns, recorded, agent.last_turn());
                 on_turn(report.turns, recorded, &found);
                 report.differences.extend(found);
