@@ -522,23 +522,8 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn load_robot(root: &Path, name: &str) -> anyhow::Result<Robot> {
-    let dir = robot_dir(root, name);
-    if !dir.join("robot.toml").is_file() {
-        bail!(
-            "unknown robot \"{name}\": no robot.toml in {}",
-            dir.display()
-        );
-    }
+    let dir = crate::robot::find_dir(root, name).map_err(anyhow::Error::msg)?;
     Ok(Robot::load(&dir)?)
-}
-
-fn robot_dir(root: &Path, robot: &str) -> PathBuf {
-    let p = PathBuf::from(robot);
-    if p.join("robot.toml").is_file() {
-        p
-    } else {
-        root.join("robots").join(robot)
-    }
 }
 
 fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {

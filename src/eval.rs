@@ -238,7 +238,8 @@ pub fn run<M: LanguageModel>(
     let description = model.describe();
     let mut results = Vec::new();
     let mut timings = Vec::new();
-    let mut worlds: BTreeMap<String, World> = BTreeMap::new();
+    // Each scene once, with its seen/unseen splits.
+    let mut worlds: BTreeMap<String, (World, Splits)> = BTreeMap::new();
     for task in tasks {
         let scene = task
             .scene
@@ -246,10 +247,11 @@ pub fn run<M: LanguageModel>(
             .unwrap_or_else(|| "datasets/scenes/home.toml".into());
         if !worlds.contains_key(&scene) {
             let w = World::load(&root.join(&scene), robot.config.base_radius_m)?;
-            worlds.insert(scene.clone(), w);
+            let splits = crate::dataset::splits(&w, 0);
+            worlds.insert(scene.clone(), (w, splits));
         }
-        let base = worlds[&scene].clone();
-        let (result, m, t) = run_task(task, base, &robot, &prompts, model);
+        let (base, splits) = &worlds[&scene];
+        let (result, m, t) = run_task(task, base.clone(), splits, &robot, &prompts, model);
         model = m;
         timings.extend(t);
         progress(&result);
@@ -278,14 +280,20 @@ pub fn run<M: LanguageModel>(
     ))
 }
 
+/// The dataset generator's unseen objects and, per family, unseen template indices.
+type Splits = (
+    std::collections::BTreeSet<ObjectId>,
+    Vec<std::collections::BTreeSet<usize>>,
+);
+
 fn run_task<M: LanguageModel>(
     task: &Task,
     mut world: World,
+    (unseen_objects, unseen_templates): &Splits,
     robot: &Robot,
     prompts: &PromptBook,
     model: M,
 ) -> (TaskResult, M, Vec<crate::recording::Timings>) {
-    let (unseen_objects, unseen_templates) = crate::dataset::splits(&world, 0);
     let seen_object = task
         .object
         .as_ref()
@@ -293,7 +301,7 @@ fn run_task<M: LanguageModel>(
     let seen_command = task.template.as_ref().and_then(|t| {
         crate::dataset::FAMILIES
             .iter()
-            .zip(&unseen_templates)
+            .zip(unseen_templates)
             .find_map(|(f, unseen)| {
                 let i = f.templates.iter().position(|x| x == t)?;
                 Some(!unseen.contains(&i))

@@ -109,6 +109,25 @@ pub struct Robot {
     pub shapes: Vec<LinkShape>,
 }
 
+/// The folder of a robot named by a person (`--robot`, a script's `robot:`): a folder holding
+/// `robot.toml`, else `robots/NAME` under `root`; what to say when neither has one.
+pub fn find_dir(root: &Path, name: &str) -> Result<PathBuf, String> {
+    let given = PathBuf::from(name);
+    let dir = if given.join("robot.toml").is_file() {
+        given
+    } else {
+        root.join("robots").join(name)
+    };
+    if dir.join("robot.toml").is_file() {
+        Ok(dir)
+    } else {
+        Err(format!(
+            "unknown robot \"{name}\": no robot.toml in {}",
+            dir.display()
+        ))
+    }
+}
+
 impl Robot {
     /// Loads `robots/<name>/robot.toml` (or any folder holding one).
     pub fn load(dir: &Path) -> Result<Robot, RobotError> {

@@ -593,21 +593,7 @@ impl Setup<'_> {
             path: script.path.display().to_string(),
             message,
         };
-        let dir = {
-            let p = PathBuf::from(&script.robot);
-            if p.join("robot.toml").is_file() {
-                p
-            } else {
-                self.root.join("robots").join(&script.robot)
-            }
-        };
-        if !dir.join("robot.toml").is_file() {
-            return Err(fail(format!(
-                "unknown robot \"{}\": no robot.toml in {}",
-                script.robot,
-                dir.display()
-            )));
-        }
+        let dir = crate::robot::find_dir(self.root, &script.robot).map_err(fail)?;
         let robot = Robot::load(&dir).map_err(|e| fail(e.to_string()))?;
         let world = World::load(&self.scene_path(script), robot.config.base_radius_m)
             .map_err(|e| fail(e.to_string()))?;
