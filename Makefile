@@ -9,7 +9,7 @@ ARGS ?=
 SYSTEM_PACKAGES := cmake clang libclang-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: run test deps model build clean-model
+.PHONY: run test deps model build clean-model finetune
 
 run: deps model build
 	./target/release/inteliplan chat $(ARGS)
@@ -19,6 +19,14 @@ test: deps model
 
 build: deps
 	$(CARGO) build --release
+
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 35 minutes
+# on 2 cores), registering it in models/ (planner-lora.gguf, .toml, .log.json, .loss.svg).
+FINETUNE_DATA ?= target/finetune-data
+finetune: deps model build
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 2000
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out models/planner-lora.gguf \
+		--epochs 1 --batch 8 --lr 1e-3 --rank 8 --alpha 16 --targets all --seed 0 --register
 
 # System packages llama.cpp's build needs (Debian/Ubuntu).
 deps:
@@ -33,4 +41,4 @@ model:
 	@$(PYTHON) models/install.py
 
 clean-model:
-	rm -f models/*.gguf
+	rm -f models/gemma-3-270m-q4_k_m.gguf

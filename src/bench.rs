@@ -95,6 +95,8 @@ impl Events for Tally {
 pub struct LlmBenchArgs<'a> {
     pub model: &'a Path,
     pub options: RuntimeOptions,
+    /// The prompt set the planner turns are rendered with (the adapter's, if one is loaded).
+    pub prompt_set: &'a str,
     pub reps: usize,
     pub turns: usize,
     pub json: bool,
@@ -130,7 +132,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     let root = args.root;
     let robot = Robot::load(&root.join("robots/hsr"))?;
     let scene = root.join("datasets/scenes/home.toml");
-    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let prompts = PromptBook::load_set(&root.join("prompts"), args.prompt_set)?;
     let threads = args.options.threads;
 
     let started = Instant::now();

@@ -54,13 +54,84 @@ pub enum Command {
     Dataset(DatasetCommand),
     /// Plan and execute success over a task file (the thesis's Tables I, III, IV).
     Eval(EvalArgs),
+    /// LoRA fine-tuning of the embedded model on `dataset generate`'s records (CPU), exported as
+    /// a llama.cpp adapter that `--lora` loads; a checkpoint, log and loss curve beside it.
+    Finetune(FinetuneArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct FinetuneArgs {
+    /// A dataset folder from `inteliplan dataset generate` (reads raw/train.jsonl, raw/test.jsonl).
+    #[arg(long, value_name = "DIR")]
+    pub data: PathBuf,
+    /// The adapter to write (GGUF); ADAPTER.checkpoint.gguf, .log.json and .loss.svg go beside it.
+    #[arg(long, value_name = "ADAPTER.gguf")]
+    pub out: PathBuf,
+    /// The base model (default: the embedded model from models/manifest.toml).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    #[arg(long, default_value_t = 8)]
+    pub rank: usize,
+    #[arg(long, default_value_t = 16.0)]
+    pub alpha: f32,
+    /// Projections that get a LoRA pair: any of q,k,v,o,gate,up,down, or all.
+    #[arg(long, default_value = "all")]
+    pub targets: String,
+    #[arg(long, default_value_t = 2)]
+    pub epochs: usize,
+    /// Peak learning rate (AdamW; 5 % warm-up, then cosine decay to a tenth).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Examples per optimiser step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// CPU threads (default: the machine's physical cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Train on at most this many examples (chosen by the seed); 0: all.
+    #[arg(long, default_value_t = 0)]
+    pub max_examples: usize,
+    /// Test-split examples for the validation loss each epoch (chosen by the seed).
+    #[arg(long, default_value_t = 64)]
+    pub val_examples: usize,
+    /// The prompt set (a file in prompts/) the adapter is trained and served with.
+    #[arg(long, default_value = "finetuned.toml")]
+    pub prompts: String,
+    /// Softmax over the whole vocabulary (full) or only the tokens of the training answers.
+    #[arg(long, default_value = "full")]
+    pub vocab: String,
+    /// Continue from a checkpoint (ADAPTER.checkpoint.gguf) with the same settings.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub resume: Option<PathBuf>,
+    /// Also write ADAPTER.toml beside the adapter: its sha256, the base model's, the data's
+    /// seed and size, the generator's commit and this command (how models/ lists an adapter).
+    #[arg(long)]
+    pub register: bool,
 }
 
 #[derive(Debug, Clone, Args)]
 pub struct EvalArgs {
     /// The task file (TOML, `[[tasks]]`), e.g. datasets/tasks/home.toml.
-    #[arg(long, value_name = "FILE")]
-    pub tasks: PathBuf,
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "dataset",
+        conflicts_with = "dataset"
+    )]
+    pub tasks: Option<PathBuf>,
+    /// Instead of a task file: the held-out conversations of `dataset generate --seed
+    /// DATA_SEED` (unseen command or unseen object), each model call judged against the
+    /// dataset's target under that turn's grammar.
+    #[arg(long)]
+    pub dataset: bool,
+    /// With --dataset: how many held-out conversations.
+    #[arg(long, default_value_t = 200)]
+    pub conversations: usize,
+    /// With --dataset: the generator seed (its splits decide what is held out).
+    #[arg(long, default_value_t = 0)]
+    pub data_seed: u64,
     #[command(flatten)]
     pub model: ModelArgs,
     /// Also write the results as JSON here.
@@ -126,6 +197,10 @@ pub struct ReplayArgs {
     /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
+    /// Run the model as it is, without the fine-tuned adapter models/manifest.toml names for it
+    /// (the prompted model, with the few-shot prompt).
+    #[arg(long, conflicts_with = "lora")]
+    pub no_adapter: bool,
 }
 
 #[derive(Debug, Subcommand)]
@@ -243,6 +318,10 @@ pub struct ModelArgs {
     /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
+    /// Run the model as it is, without the fine-tuned adapter models/manifest.toml names for it
+    /// (the prompted model, with the few-shot prompt).
+    #[arg(long, conflicts_with = "lora")]
+    pub no_adapter: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -329,6 +408,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Dataset(DatasetCommand::Generate(a))) => dataset_generate(&a),
         Some(Command::Dataset(DatasetCommand::Lint(a))) => dataset_lint(&a),
         Some(Command::Eval(a)) => eval(&a),
+        Some(Command::Finetune(a)) => finetune(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::bench::motion::traj(&crate::bench::motion::TrajBenchArgs {
                 root: &data_root(),
@@ -376,13 +456,24 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// What a command runs: the model file, the runtime options, and the prompt set the turns are
+/// rendered with (the one the adapter was trained with, else the prompted model's).
+struct Chosen {
+    path: PathBuf,
+    options: RuntimeOptions,
+    prompt_set: String,
+    /// The manifest's default adapter, when it was applied.
+    default_adapter: Option<String>,
+}
+
 /// The model file to run (`--model`, else the manifest's default), checked, and runtime options
-/// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given.
+/// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given; the
+/// `--lora` adapters, else the manifest's default adapter for that model unless `--no-adapter`.
 fn model_and_options(
     root: &Path,
     args: &ModelArgs,
     format: Option<FormatArg>,
-) -> anyhow::Result<(PathBuf, RuntimeOptions)> {
+) -> anyhow::Result<Chosen> {
     let manifest = Manifest::load(&root.join("models"))?;
     let path = args
         .model
@@ -395,9 +486,24 @@ fn model_and_options(
         Some(FormatArg::Chat) => Some(PromptFormat::Chat),
         None => entry.map(|e| e.prompt_format),
     };
+    let mut lora = args.lora.clone();
+    let mut default_adapter = None;
+    if lora.is_empty()
+        && !args.no_adapter
+        && let Some(a) = manifest.default_adapter_for(&path)
+    {
+        let file = manifest.adapter_path(a);
+        check_adapter_file(&file, a)?;
+        lora.push(LoraSpec {
+            path: file,
+            scale: 1.0,
+        });
+        default_adapter = Some(a.name.clone());
+    }
+    let prompt_set = prompt_set_of(&lora)?;
     let mut options = RuntimeOptions {
         format,
-        lora: args.lora.clone(),
+        lora,
         ..RuntimeOptions::default()
     };
     if let Some(t) = args.threads {
@@ -406,18 +512,311 @@ fn model_and_options(
         }
         options.threads = t;
     }
-    Ok((path, options))
+    Ok(Chosen {
+        path,
+        options,
+        prompt_set,
+        default_adapter,
+    })
+}
+
+/// The shipped adapter is the file the manifest describes (size and sha256).
+fn check_adapter_file(path: &Path, entry: &crate::llm::AdapterEntry) -> anyhow::Result<()> {
+    let size = std::fs::metadata(path)
+        .with_context(|| {
+            format!(
+                "cannot open the default adapter {} (use --no-adapter to run without it)",
+                path.display()
+            )
+        })?
+        .len();
+    let sha = sha256_file(path);
+    if size != entry.size_bytes || sha.as_deref() != Some(entry.sha256.as_str()) {
+        bail!(
+            "adapter {} does not match models/manifest.toml ({} bytes, sha256 {}; expected {} bytes, {}); \
+             restore it with `git checkout {}` or retrain it with `make finetune`",
+            path.display(),
+            size,
+            sha.as_deref().unwrap_or("unreadable"),
+            entry.size_bytes,
+            entry.sha256,
+            path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The prompt set the adapters were trained with (`inteliplan.prompt_set` in their metadata,
+/// written by `inteliplan finetune`); the prompted model's when none names one.
+fn prompt_set_of(lora: &[LoraSpec]) -> anyhow::Result<String> {
+    let mut sets = std::collections::BTreeSet::new();
+    for l in lora {
+        let g = crate::llm::gguf::Gguf::read(&l.path)
+            .with_context(|| format!("reading the LoRA adapter {}", l.path.display()))?;
+        if let Some(s) = g.get_str(crate::finetune::PROMPT_SET_KEY) {
+            sets.insert(s.to_string());
+        }
+    }
+    match sets.len() {
+        0 => Ok(crate::prompt::DEFAULT_SET.to_string()),
+        1 => Ok(sets.into_iter().next().unwrap_or_default()),
+        _ => bail!(
+            "the adapters were trained with different prompt sets ({}); use one at a time",
+            sets.into_iter().collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
+fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
+    use crate::finetune::{FinetuneArgs as Job, Settings};
+    let root = data_root();
+    let manifest = Manifest::load(&root.join("models"))?;
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
+    check_model_file(&model, manifest.entry_for(&model))?;
+    let threads = match args.threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(t) => t,
+        None => crate::llm::physical_cores().max(1) as usize,
+    };
+    let targets = crate::finetune::Target::parse_list(&args.targets).map_err(anyhow::Error::msg)?;
+    let settings = Settings {
+        rank: args.rank,
+        alpha: args.alpha,
+        targets: targets.iter().map(|t| t.short().to_string()).collect(),
+        epochs: args.epochs,
+        lr: args.lr,
+        batch: args.batch,
+        seed: args.seed,
+        threads,
+        max_examples: args.max_examples,
+        val_examples: args.val_examples,
+        prompts: args.prompts.clone(),
+        vocab: args.vocab.clone(),
+    };
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let _ = ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst));
+    let job = Job {
+        model: &model,
+        data: &args.data,
+        out: &args.out,
+        prompts_dir: &root.join("prompts"),
+        settings,
+        resume: args.resume.as_deref(),
+        stop,
+    };
+    // Training allocates and frees activation buffers of megabytes at every op; glibc would
+    // return each to the kernel and fault in fresh zeroed pages for the next (a tenth of the
+    // run, measured). Keep them in the heap instead.
+    // SAFETY: mallopt only changes allocator thresholds; called before the training threads start.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("starting the training threads")?;
+    let mut progress = TrainingProgress::new();
+    let started = Instant::now();
+    let log = pool.install(|| crate::finetune::finetune(&job, &mut progress))?;
+    progress.finish();
+    let last = log.epochs.last();
+    println!(
+        "{} {} in {:.0} s: {:.0} tokens/s, {:.2} examples/s{}{}",
+        if log.interrupted {
+            "stopped; wrote"
+        } else {
+            "wrote"
+        },
+        args.out.display(),
+        started.elapsed().as_secs_f64(),
+        log.tokens_per_sec,
+        log.examples_per_sec,
+        last.map_or(String::new(), |e| format!(
+            ", train loss {:.4}",
+            e.train_loss
+        )),
+        last.and_then(|e| e.val_loss)
+            .map_or(String::new(), |v| format!(", validation loss {v:.4}"))
+    );
+    println!(
+        "log {}, loss curve {}, checkpoint {}",
+        crate::finetune::log_path(&args.out).display(),
+        crate::finetune::curve_path(&args.out).display(),
+        crate::finetune::checkpoint_path(&args.out).display()
+    );
+    if args.register && !log.interrupted {
+        let sidecar = register_adapter(&root, &manifest, &model, args, &log)?;
+        println!("registered {}", sidecar.display());
+    }
+    Ok(if log.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+/// Writes `ADAPTER.toml`, the adapter's manifest entry with its provenance.
+fn register_adapter(
+    root: &Path,
+    manifest: &Manifest,
+    model: &Path,
+    args: &FinetuneArgs,
+    log: &crate::finetune::TrainLog,
+) -> anyhow::Result<PathBuf> {
+    let git = |a: &[&str]| {
+        std::process::Command::new("git")
+            .args(a)
+            .current_dir(root)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let commit = git(&["rev-parse", "HEAD"]).unwrap_or_else(|| "unknown".into());
+    let dirty = git(&["status", "--porcelain", "--", "src"]).is_some_and(|s| !s.is_empty());
+    let summary: serde_json::Value = std::fs::read_to_string(args.data.join("summary.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    let settings = log.settings.clone().unwrap_or_default();
+    let last = log.epochs.last();
+    let entry = crate::llm::AdapterEntry {
+        name: String::new(),
+        file: args
+            .out
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default(),
+        size_bytes: std::fs::metadata(&args.out)?.len(),
+        sha256: sha256_file(&args.out).context("hashing the adapter")?,
+        base: manifest
+            .entry_for(model)
+            .map(|e| e.name.clone())
+            .unwrap_or_else(|| model.display().to_string()),
+        base_sha256: sha256_file(model).context("hashing the base model")?,
+        prompts: settings.prompts.clone(),
+        data_seed: summary["seed"].as_u64().unwrap_or(0),
+        data_size: summary["size"].as_u64().unwrap_or(0) as usize,
+        generator_commit: if dirty {
+            format!("{commit} (with uncommitted changes under src/)")
+        } else {
+            commit
+        },
+        command: std::iter::once("inteliplan".to_string())
+            .chain(std::env::args().skip(1))
+            .collect::<Vec<_>>()
+            .join(" "),
+        trained: format!(
+            "{} examples, {} epochs, {} steps in {:.0} s on {} threads ({:.0} tokens/s); \
+             train loss {:.4}, validation loss {} (before training {})",
+            log.train_examples,
+            log.epochs.len(),
+            log.steps.len(),
+            log.steps.iter().map(|s| s.secs).sum::<f64>(),
+            settings.threads,
+            log.tokens_per_sec,
+            last.map_or(f64::NAN, |e| e.train_loss),
+            last.and_then(|e| e.val_loss)
+                .map_or("-".into(), |v| format!("{v:.4}")),
+            log.initial_val_loss
+                .map_or("-".into(), |v| format!("{v:.4}")),
+        ),
+    };
+    let path = args.out.with_extension("toml");
+    let text = format!(
+        "# Written by `inteliplan finetune --register`: the adapter {} and where it came from.\n\n{}",
+        entry.file,
+        toml::to_string(&entry)?
+    );
+    std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// Training progress on stderr: a bar (steps, loss, tokens/s, ETA) on a terminal, one plain line
+/// per step otherwise.
+struct TrainingProgress {
+    bar: Option<indicatif::ProgressBar>,
+    total: usize,
+}
+
+impl TrainingProgress {
+    fn new() -> Self {
+        TrainingProgress {
+            bar: None,
+            total: 0,
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some(b) = self.bar.take() {
+            b.finish();
+        }
+    }
+}
+
+fn clock(secs: f64) -> String {
+    let s = secs.max(0.0).round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+impl crate::finetune::Progress for TrainingProgress {
+    fn start(&mut self, total: usize, done: usize) {
+        self.total = total;
+        if std::io::stderr().is_terminal() {
+            let bar = indicatif::ProgressBar::new(total as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar.set_position(done as u64);
+            self.bar = Some(bar);
+        }
+    }
+
+    fn step(&mut self, log: &crate::finetune::StepLog, tokens_per_sec: f64, eta: f64) {
+        let msg = format!(
+            "epoch {}  loss {:.4}  lr {:.2e}  {:.0} tokens/s  ETA {}",
+            log.epoch,
+            log.loss,
+            log.lr,
+            tokens_per_sec,
+            clock(eta)
+        );
+        match &self.bar {
+            Some(b) => {
+                b.set_position(log.step as u64);
+                b.set_message(msg);
+            }
+            None => eprintln!("step {}/{}  {msg}", log.step, self.total),
+        }
+    }
+
+    fn message(&mut self, text: &str) {
+        match &self.bar {
+            Some(b) => b.println(text),
+            None => eprintln!("{text}"),
+        }
+    }
 }
 
 fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let (model, options) = model_and_options(&root, &args.model, None)?;
+    let chosen = model_and_options(&root, &args.model, None)?;
     if args.reps == 0 || args.turns == 0 {
         bail!("--reps and --turns must be at least 1");
     }
     crate::bench::llm(&crate::bench::LlmBenchArgs {
-        model: &model,
-        options,
+        model: &chosen.path,
+        options: chosen.options,
+        prompt_set: &chosen.prompt_set,
         reps: args.reps,
         turns: args.turns,
         json: args.json,
@@ -534,11 +933,17 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
     let world = World::load(&scene, robot.config.base_radius_m)?;
-    let prompts = PromptBook::load(&root.join("prompts"))?;
     let scene_toml =
         std::fs::read_to_string(&scene).with_context(|| format!("reading {}", scene.display()))?;
-    let (model_path, mut options) = model_and_options(&root, &args.model, args.format)?;
+    let chosen = model_and_options(&root, &args.model, args.format)?;
+    let prompts = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
+    let (model_path, mut options) = (chosen.path.clone(), chosen.options.clone());
     options.seed = args.seed;
+    let lora: Vec<String> = options
+        .lora
+        .iter()
+        .map(|l| format!("{}:{}", l.path.display(), l.scale))
+        .collect();
     let started = Instant::now();
     // The model's sha256 goes into the recording; hash it while llama.cpp loads it.
     let hashing = {
@@ -563,6 +968,8 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         model: description.clone(),
         model_path: Some(model_path.display().to_string()),
         model_sha256: hashing.join().ok().flatten(),
+        lora,
+        prompt_set: chosen.prompt_set.clone(),
         seed: config.seed,
         max_guidance_rounds: config.max_guidance_rounds,
         autonomous_retries: config.autonomous_retries,
@@ -574,6 +981,17 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         "model: {description}, ready in {:.1} s",
         started.elapsed().as_secs_f64()
     );
+    match &chosen.default_adapter {
+        Some(name) => println!(
+            "adapter: {name}, fine-tuned by `inteliplan finetune`; prompts/{} (--no-adapter for the prompted model)",
+            chosen.prompt_set
+        ),
+        None if chosen.options.lora.is_empty() => println!(
+            "adapter: none, the prompted model with prompts/{}",
+            chosen.prompt_set
+        ),
+        None => println!("adapter: as given; prompts/{}", chosen.prompt_set),
+    }
     {
         let planner = agent.planner();
         println!(
@@ -661,8 +1079,9 @@ pub fn script_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
     use crate::script::{Script, Setup, run_on, run_scripted};
     let root = data_root();
-    let setup = Setup { root: &root };
-    let mut runtime: Option<LlamaRuntime> = None;
+    let setup = Setup::new(&root);
+    // The real model, started for the first script that needs it, with its prompt set.
+    let mut runtime: Option<(LlamaRuntime, String)> = None;
     let (mut failed, mut met, mut all) = (0, 0, 0);
     let files = script_files(&args.files)?;
     for file in &files {
@@ -675,26 +1094,36 @@ fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
                 run_scripted(&script, &setup)
             } else {
                 setup.check(&script)?;
-                let model =
-                    match runtime.take() {
-                        Some(m) => m,
-                        None => {
-                            let (path, options) = model_and_options(&root, &args.model, None)
-                                .map_err(|e| crate::script::ScriptError::Setup {
-                                    path: file.display().to_string(),
-                                    message: format!("{e:#}"),
-                                })?;
-                            LlamaRuntime::start(&path, options).map_err(|e| {
-                                crate::script::ScriptError::Setup {
-                                    path: file.display().to_string(),
-                                    message: format!("loading {}: {e}", path.display()),
-                                }
-                            })?
-                        }
-                    };
-                println!("{}: model: {}", file.display(), model.describe());
-                let (report, model) = run_on(&script, &setup, model)?;
-                runtime = Some(model);
+                let (model, prompt_set) = match runtime.take() {
+                    Some(m) => m,
+                    None => {
+                        let chosen = model_and_options(&root, &args.model, None).map_err(|e| {
+                            crate::script::ScriptError::Setup {
+                                path: file.display().to_string(),
+                                message: format!("{e:#}"),
+                            }
+                        })?;
+                        let path = chosen.path;
+                        let m = LlamaRuntime::start(&path, chosen.options).map_err(|e| {
+                            crate::script::ScriptError::Setup {
+                                path: file.display().to_string(),
+                                message: format!("loading {}: {e}", path.display()),
+                            }
+                        })?;
+                        (m, chosen.prompt_set)
+                    }
+                };
+                println!(
+                    "{}: model: {} (prompts/{prompt_set})",
+                    file.display(),
+                    model.describe()
+                );
+                let real = Setup {
+                    prompt_set: &prompt_set,
+                    ..Setup::new(&root)
+                };
+                let (report, model) = run_on(&script, &real, model)?;
+                runtime = Some((model, prompt_set));
                 Ok(report)
             }
         });
@@ -736,14 +1165,18 @@ fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
 
 fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let tasks = crate::eval::load_tasks(&args.tasks)?;
-    let (model_path, options) = model_and_options(&root, &args.model, None)?;
-    let runtime = LlamaRuntime::start(&model_path, options)
+    let Some(task_file) = &args.tasks else {
+        return eval_dataset(args);
+    };
+    let tasks = crate::eval::load_tasks(task_file)?;
+    let chosen = model_and_options(&root, &args.model, None)?;
+    let model_path = chosen.path.clone();
+    let runtime = LlamaRuntime::start(&model_path, chosen.options.clone())
         .with_context(|| format!("loading {}", model_path.display()))?;
     let started = Instant::now();
     let total = tasks.len();
     let mut done = 0;
-    let (report, _) = crate::eval::run(&root, &tasks, runtime, &mut |r| {
+    let (report, _) = crate::eval::run(&root, &chosen.prompt_set, &tasks, runtime, &mut |r| {
         done += 1;
         eprintln!(
             "[{done}/{total}] {}: plan {} / {}, execute {} / {}{}",
@@ -776,6 +1209,43 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// `eval --dataset`: the model's answers to the dataset's held-out turns against its targets.
+fn eval_dataset(args: &EvalArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let chosen = model_and_options(&root, &args.model, None)?;
+    let book = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
+    let mut runtime = LlamaRuntime::start(&chosen.path, chosen.options.clone())
+        .with_context(|| format!("loading {}", chosen.path.display()))?;
+    runtime.warm_up(&book.preamble());
+    let description = runtime.describe();
+    let started = Instant::now();
+    let calls = crate::dataset::judge(
+        &root,
+        args.data_seed,
+        args.conversations,
+        &mut runtime,
+        &book,
+        &mut |done, total| {
+            if done % 20 == 0 || done == total {
+                eprintln!("[{done}/{total}] conversations");
+            }
+        },
+    )?;
+    let report = crate::eval::DatasetReport::new(&description, &chosen.prompt_set, &calls);
+    print!("{}", report.render());
+    println!(
+        "\n{} model calls in {:.0} s",
+        calls.len(),
+        started.elapsed().as_secs_f64()
+    );
+    if let Some(out) = &args.json {
+        std::fs::write(out, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", out.display()))?;
+        println!("wrote {}", out.display());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn mark(ok: bool) -> &'static str {
@@ -839,7 +1309,13 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
         Path::new(&info.scene_path),
         robot.config.base_radius_m,
     )?;
-    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let prompts = PromptBook::load_set(&root.join("prompts"), &info.prompt_set)?;
+    let recorded_lora = info
+        .lora
+        .iter()
+        .map(|l| LoraSpec::parse(l).map_err(anyhow::Error::msg))
+        .collect::<anyhow::Result<Vec<_>>>()
+        .context("the recording's LoRA adapters")?;
     let model_args = ModelArgs {
         model: Some(
             args.model
@@ -847,10 +1323,12 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
                 .or_else(|| info.model_path.as_ref().map(PathBuf::from))
                 .context("the recording names no model file; give one with --model")?,
         ),
-        lora: Vec::new(),
+        no_adapter: recorded_lora.is_empty(),
+        lora: recorded_lora,
         threads: args.threads,
     };
-    let (model_path, mut options) = model_and_options(&root, &model_args, None)?;
+    let chosen = model_and_options(&root, &model_args, None)?;
+    let (model_path, mut options) = (chosen.path, chosen.options);
     options.seed = u32::try_from(info.seed).unwrap_or(0);
     let sha = sha256_file(&model_path);
     if info.model_sha256.is_some() && sha != info.model_sha256 {

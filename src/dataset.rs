@@ -243,6 +243,8 @@ pub struct ChatRecord {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Summary {
     pub seed: u64,
+    /// The `--size` asked for (conversations planned at most).
+    pub size: usize,
     pub conversations: usize,
     pub examples: usize,
     pub duplicates_dropped: usize,
@@ -321,38 +323,10 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             autonomous_retries: false,
         },
     );
-    // Every (family, template, object), shuffled by the seed; then, for each in turn, its
-    // conversations of each situation (the plain one first: a slipping grasp's first turn is
-    // the same as the plain request's), one way of helping at a time; cut to the size.
-    let mut groups = Vec::new();
-    for (fi, f) in FAMILIES.iter().enumerate() {
-        for ti in 0..f.templates.len() {
-            for o in &world.objects {
-                groups.push((fi, ti, o.id.clone()));
-            }
-        }
-    }
-    let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
-    groups.shuffle(&mut rng);
-    let mut plans = Vec::new();
-    for variant in 0..VARIANTS {
-        for (fi, ti, o) in &groups {
-            for situation in Situation::ALL {
-                if situation == Situation::NoFailure && variant > 0 {
-                    continue;
-                }
-                plans.push(Plan {
-                    family: *fi,
-                    template: *ti,
-                    object: o.clone(),
-                    situation,
-                    variant,
-                });
-            }
-        }
-    }
+    let plans = planned(&world, args.seed);
     let mut summary = Summary {
         seed: args.seed,
+        size: args.size,
         seen_objects: world
             .objects
             .iter()
@@ -426,6 +400,161 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     Ok(summary)
 }
 
+/// Every (family, template, object), shuffled by the seed; then, for each in turn, its
+/// conversations of each situation (the plain one first: a slipping grasp's first turn is the
+/// same as the plain request's), one way of helping at a time. `generate` cuts it to the size.
+fn planned(world: &World, seed: u64) -> Vec<Plan> {
+    let mut groups = Vec::new();
+    for (fi, f) in FAMILIES.iter().enumerate() {
+        for ti in 0..f.templates.len() {
+            for o in &world.objects {
+                groups.push((fi, ti, o.id.clone()));
+            }
+        }
+    }
+    let mut rng = Pcg64Mcg::seed_from_u64(seed);
+    groups.shuffle(&mut rng);
+    let mut plans = Vec::new();
+    for variant in 0..VARIANTS {
+        for (fi, ti, o) in &groups {
+            for situation in Situation::ALL {
+                if situation == Situation::NoFailure && variant > 0 {
+                    continue;
+                }
+                plans.push(Plan {
+                    family: *fi,
+                    template: *ti,
+                    object: o.clone(),
+                    situation,
+                    variant,
+                });
+            }
+        }
+    }
+    plans
+}
+
+// ---- the model on the dataset's own conversations ------------------------------------------------
+
+/// One model call of a held-out conversation: what the model answered and what the dataset's
+/// target is (teacher forcing: the conversation goes on with the target, as in the dataset).
+#[derive(Debug, Clone, Serialize)]
+pub struct JudgedCall {
+    pub family: String,
+    pub situation: String,
+    pub split: String,
+    pub turn: usize,
+    pub target: String,
+    pub answer: String,
+    pub secs: f64,
+}
+
+impl JudgedCall {
+    pub fn correct(&self) -> bool {
+        self.answer.trim() == self.target.trim()
+    }
+}
+
+/// The planner's answers for the conversation, and the judged model's beside them.
+struct Judged<'m> {
+    model: &'m mut dyn LanguageModel,
+    /// The judged model's prompt set (its turns are rebased onto it).
+    book: &'m PromptBook,
+    calls: Vec<(String, String, f64)>,
+}
+
+impl LanguageModel for Judged<'_> {
+    fn generate(
+        &mut self,
+        prompt: &str,
+        grammar: &ReplyGrammar,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation, LlmError> {
+        let target = PlannerOracle.generate(prompt, grammar, on_text)?;
+        let rebased = self
+            .book
+            .rebase(prompt)
+            .ok_or_else(|| LlmError::Decode("a prompt without a turn".into()))?;
+        let started = std::time::Instant::now();
+        let answer = self.model.generate(&rebased, grammar, &mut |_| {})?;
+        self.calls.push((
+            target.text.clone(),
+            answer.text,
+            started.elapsed().as_secs_f64(),
+        ));
+        Ok(target)
+    }
+
+    fn describe(&self) -> String {
+        self.model.describe()
+    }
+}
+
+/// Runs `model` on the first `conversations` conversations of `dataset generate --seed SEED`
+/// that fall in the test split (unseen command or unseen object), turn by turn under each turn's
+/// grammar, rendered with `book`; a call is correct when the answer is the dataset's target.
+pub fn judge(
+    root: &Path,
+    seed: u64,
+    conversations: usize,
+    model: &mut dyn LanguageModel,
+    book: &PromptBook,
+    progress: &mut dyn FnMut(usize, usize),
+) -> anyhow::Result<Vec<JudgedCall>> {
+    let robot = Robot::load(&root.join("robots/hsr"))?;
+    let world = World::load(
+        &root.join("datasets/scenes/home.toml"),
+        robot.config.base_radius_m,
+    )?;
+    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let (unseen_objects, unseen_templates) = splits(&world, seed);
+    let mut agent = Agent::new(
+        world.clone(),
+        &robot,
+        Judged {
+            model,
+            book,
+            calls: Vec::new(),
+        },
+        prompts,
+        AgentConfig {
+            max_guidance_rounds: 2,
+            seed,
+            autonomous_retries: false,
+        },
+    );
+    let mut out = Vec::new();
+    let mut done = 0;
+    for plan in planned(&world, seed) {
+        if done >= conversations {
+            break;
+        }
+        let seen_object = !unseen_objects.contains(&plan.object);
+        let seen_command = !unseen_templates[plan.family].contains(&plan.template);
+        if seen_object && seen_command {
+            continue;
+        }
+        agent.model_mut().calls.clear();
+        if stage(&mut agent, &world, &plan).is_none() {
+            continue;
+        }
+        done += 1;
+        progress(done, conversations);
+        for (turn, (target, answer, secs)) in agent.model_mut().calls.drain(..).enumerate() {
+            out.push(JudgedCall {
+                family: FAMILIES[plan.family].name.to_string(),
+                situation: plan.situation.name().to_string(),
+                split: split_name(seen_command, seen_object),
+                turn,
+                target,
+                answer,
+                secs,
+            });
+        }
+    }
+    Ok(out)
+}
+
 fn split_name(seen_command: bool, seen_object: bool) -> String {
     let s = |b: bool| if b { "seen" } else { "unseen" };
     format!("{} command / {} object", s(seen_command), s(seen_object))
@@ -447,8 +576,8 @@ fn destination(world: &World, o: &ObjectId) -> Option<String> {
 /// Runs one conversation on a fresh copy of the scene; the (prompt, completion) of each model
 /// call, or `None` when the scene cannot stage it (or the runtime did not go as the situation
 /// needs: then the conversation would teach the wrong thing).
-fn stage(
-    agent: &mut Agent<PlannerOracle>,
+fn stage<M: LanguageModel>(
+    agent: &mut Agent<M>,
     world: &World,
     plan: &Plan,
 ) -> Option<Vec<(String, String)>> {
@@ -470,7 +599,7 @@ fn stage(
         return None;
     }
     let mut calls = Vec::new();
-    let mut say = |agent: &mut Agent<PlannerOracle>, line: &str| -> Option<Outcome> {
+    let mut say = |agent: &mut Agent<M>, line: &str| -> Option<Outcome> {
         let out = agent.handle(line, &mut Silent).ok()?;
         let r = agent.last_turn();
         if let (Some(p), Some(a)) = (&r.prompt, &r.answer) {

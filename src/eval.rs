@@ -229,12 +229,13 @@ pub fn load_tasks(path: &Path) -> anyhow::Result<Vec<Task>> {
 /// Runs every task on `model`; `progress` hears each result as it comes.
 pub fn run<M: LanguageModel>(
     root: &Path,
+    prompt_set: &str,
     tasks: &[Task],
     mut model: M,
     progress: &mut dyn FnMut(&TaskResult),
 ) -> anyhow::Result<(EvalReport, M)> {
     let robot = Robot::load(&root.join("robots/hsr"))?;
-    let prompts = PromptBook::load(&root.join("prompts"))?;
+    let prompts = PromptBook::load_set(&root.join("prompts"), prompt_set)?;
     let description = model.describe();
     let mut results = Vec::new();
     let mut timings = Vec::new();
@@ -550,5 +551,104 @@ mod tests {
         let e = load_tasks(&bad).unwrap_err().to_string();
         assert!(e.contains("task id \"a\" appears twice"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+/// `eval --dataset`: accuracy of the model's answers on the dataset's held-out turns (answer =
+/// the planner's target), overall, by (command, object) split, by situation and for first turns.
+#[derive(Debug, Clone, Serialize)]
+pub struct DatasetReport {
+    pub model: String,
+    pub prompt_set: String,
+    pub calls: usize,
+    pub correct: usize,
+    pub first_turns: (usize, usize),
+    pub by_split: BTreeMap<String, (usize, usize)>,
+    pub by_situation: BTreeMap<String, (usize, usize)>,
+    pub by_family: BTreeMap<String, (usize, usize)>,
+    pub median_call_secs: f64,
+    /// A few wrong answers, for reading.
+    pub wrong: Vec<crate::dataset::JudgedCall>,
+}
+
+impl DatasetReport {
+    pub fn new(model: &str, prompt_set: &str, calls: &[crate::dataset::JudgedCall]) -> Self {
+        let tally = |m: &mut BTreeMap<String, (usize, usize)>, k: &str, ok: bool| {
+            let e = m.entry(k.to_string()).or_default();
+            e.0 += usize::from(ok);
+            e.1 += 1;
+        };
+        let (mut by_split, mut by_situation, mut by_family) =
+            (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
+        let mut first = (0, 0);
+        for c in calls {
+            let ok = c.correct();
+            tally(&mut by_split, &c.split, ok);
+            tally(&mut by_situation, &c.situation, ok);
+            tally(&mut by_family, &c.family, ok);
+            if c.turn == 0 {
+                first.0 += usize::from(ok);
+                first.1 += 1;
+            }
+        }
+        let mut secs: Vec<f64> = calls.iter().map(|c| c.secs).collect();
+        secs.sort_by(f64::total_cmp);
+        DatasetReport {
+            model: model.to_string(),
+            prompt_set: prompt_set.to_string(),
+            calls: calls.len(),
+            correct: calls.iter().filter(|c| c.correct()).count(),
+            first_turns: first,
+            by_split,
+            by_situation,
+            by_family,
+            median_call_secs: secs.get(secs.len() / 2).copied().unwrap_or(0.0),
+            wrong: calls
+                .iter()
+                .filter(|c| !c.correct())
+                .take(12)
+                .cloned()
+                .collect(),
+        }
+    }
+
+    pub fn render(&self) -> String {
+        let pct = |(a, b): (usize, usize)| {
+            if b == 0 {
+                "-".to_string()
+            } else {
+                format!("{:.1} % ({a}/{b})", 100.0 * a as f64 / b as f64)
+            }
+        };
+        let mut out = format!(
+            "model: {}\nprompts: {}\n\n| view | answers equal to the target |\n|---|---|\n| all calls | {} |\n| first turns (plan success) | {} |\n",
+            self.model,
+            self.prompt_set,
+            pct((self.correct, self.calls)),
+            pct(self.first_turns)
+        );
+        for (k, v) in self
+            .by_split
+            .iter()
+            .chain(&self.by_situation)
+            .chain(&self.by_family)
+        {
+            out.push_str(&format!("| {k} | {} |\n", pct(*v)));
+        }
+        out.push_str(&format!(
+            "\nmedian model call {:.3} s\n",
+            self.median_call_secs
+        ));
+        for w in &self.wrong {
+            out.push_str(&format!(
+                "wrong ({}, {}, turn {}): \"{}\" for \"{}\"\n",
+                w.family,
+                w.situation,
+                w.turn,
+                w.answer.trim(),
+                w.target.trim()
+            ));
+        }
+        out
     }
 }

@@ -1,7 +1,7 @@
 //! inteliplan: talk to a mobile manipulator in plain language.
 //!
 //! Layers, top to bottom (a module imports only its own layer or lower ones; see ARCHITECTURE.md):
-//! front ends (`cli`, `repl`, `bench`, `picture`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
+//! front ends (`cli`, `repl`, `bench`, `picture`, `finetune`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
 //! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`.
 
 pub mod agent;
@@ -11,6 +11,7 @@ pub mod cli;
 pub mod dataset;
 pub mod eval;
 pub mod feasibility;
+pub mod finetune;
 pub mod geometry;
 pub mod llm;
 pub mod motion;

@@ -130,7 +130,11 @@ pub struct PromptBook {
     /// The turn template split at `{robot}`.
     head: String,
     tail: String,
+    set: String,
 }
+
+/// The prompt set of the prompted (not fine-tuned) model.
+pub const DEFAULT_SET: &str = "planner.toml";
 
 const PLACEHOLDERS: [&str; 5] = [
     "{history}",
@@ -143,11 +147,33 @@ const PLACEHOLDERS: [&str; 5] = [
 impl PromptBook {
     /// Loads `turn.txt` and `planner.toml` from a prompts folder.
     pub fn load(dir: &Path) -> Result<PromptBook, PromptError> {
+        Self::load_set(dir, DEFAULT_SET)
+    }
+
+    /// Loads `turn.txt` and the planner file `set` (a prompt set: instructions, budget, examples)
+    /// from a prompts folder; a fine-tuned adapter names the set it was trained with.
+    pub fn load_set(dir: &Path, set: &str) -> Result<PromptBook, PromptError> {
         let read = |name: &str| {
             let path = dir.join(name);
             std::fs::read_to_string(&path).map_err(|source| PromptError::Read { path, source })
         };
-        Self::from_texts(&read("turn.txt")?, &read("planner.toml")?, dir)
+        let mut book =
+            Self::from_texts(&read("turn.txt")?, &read(set)?, dir).map_err(|e| match e {
+                PromptError::Invalid { message, path } if set != DEFAULT_SET => {
+                    PromptError::Invalid {
+                        message,
+                        path: PathBuf::from(path.display().to_string().replace(DEFAULT_SET, set)),
+                    }
+                }
+                e => e,
+            })?;
+        book.set = set.to_string();
+        Ok(book)
+    }
+
+    /// The planner file this book was loaded from (`planner.toml` unless an adapter chose another).
+    pub fn set(&self) -> &str {
+        &self.set
     }
 
     pub fn from_texts(
@@ -206,6 +232,7 @@ impl PromptBook {
             examples,
             head: head.to_string(),
             tail: tail.to_string(),
+            set: DEFAULT_SET.to_string(),
         })
     }
 
@@ -224,6 +251,13 @@ impl PromptBook {
             out.push('\n');
         }
         out
+    }
+
+    /// A prompt rendered under another book, put under this one: its turn (from the last
+    /// `<history> ` on) after this book's preamble. `None` when the text has no turn.
+    pub fn rebase(&self, prompt: &str) -> Option<String> {
+        let at = prompt.rfind("<history> ")?;
+        Some(format!("{}{}", self.preamble(), &prompt[at..]))
     }
 
     /// The part of a history that goes into the prompt, by one rule shared by live turns and the

@@ -42,9 +42,19 @@ pub struct SessionInfo {
     pub model: String,
     pub model_path: Option<String>,
     pub model_sha256: Option<String>,
+    /// The LoRA adapter files applied (`PATH:SCALE`), and the prompt set (a file in prompts/)
+    /// the turns were rendered with; absent in recordings made before adapters existed.
+    #[serde(default)]
+    pub lora: Vec<String>,
+    #[serde(default = "default_prompt_set")]
+    pub prompt_set: String,
     pub seed: u64,
     pub max_guidance_rounds: usize,
     pub autonomous_retries: bool,
+}
+
+fn default_prompt_set() -> String {
+    crate::prompt::DEFAULT_SET.to_string()
 }
 
 /// The model's answer, with when each piece arrived.
@@ -612,6 +622,8 @@ fn schema_session() -> Value {
         ("model", t("string")),
         ("model_path", json!({"type": ["string", "null"]})),
         ("model_sha256", json!({"type": ["string", "null"]})),
+        ("lora", array_of(t("string"))),
+        ("prompt_set", t("string")),
         ("seed", t("integer")),
         ("max_guidance_rounds", t("integer")),
         ("autonomous_retries", t("boolean")),

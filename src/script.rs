@@ -564,9 +564,19 @@ impl Events for Transcript {
 pub struct Setup<'a> {
     /// The folder holding `robots/`, `prompts/`, `datasets/`.
     pub root: &'a Path,
+    /// The prompt set turns are rendered with (the real model's adapter's, else the prompted one).
+    pub prompt_set: &'a str,
 }
 
-impl Setup<'_> {
+impl<'a> Setup<'a> {
+    /// The prompted model's prompt set.
+    pub fn new(root: &'a Path) -> Setup<'a> {
+        Setup {
+            root,
+            prompt_set: crate::prompt::DEFAULT_SET,
+        }
+    }
+
     fn scene_path(&self, script: &Script) -> PathBuf {
         match &script.scene {
             None => self.root.join("datasets/scenes/home.toml"),
@@ -597,8 +607,8 @@ impl Setup<'_> {
         let robot = Robot::load(&dir).map_err(|e| fail(e.to_string()))?;
         let world = World::load(&self.scene_path(script), robot.config.base_radius_m)
             .map_err(|e| fail(e.to_string()))?;
-        let prompts =
-            PromptBook::load(&self.root.join("prompts")).map_err(|e| fail(e.to_string()))?;
+        let prompts = PromptBook::load_set(&self.root.join("prompts"), self.prompt_set)
+            .map_err(|e| fail(e.to_string()))?;
         Ok((robot, world, prompts))
     }
 
@@ -916,7 +926,7 @@ mod tests {
             "user: bring me the apple\nanswer: go to kitchen table, pick apple, go back, hand over apple\nexpect: apple on kitchen table\nexpect: pineapple at user\nexpect: plan contains pick apple",
         )
         .unwrap();
-        let report = run_scripted(&script, &Setup { root }).unwrap();
+        let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert!(!report.passed());
         let checks: Vec<&Check> = report.checks().collect();
         assert_eq!(checks[0].got, "apple at user");
@@ -933,18 +943,18 @@ mod tests {
         );
         // An answer the grammar does not allow is an error of the turn, not a crash.
         let script = parse("user: bring me the apple\nanswer: go to sofa").unwrap();
-        let report = run_scripted(&script, &Setup { root }).unwrap();
+        let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert_eq!(report.errors(), 1);
         // A turn that asks the model with no answer given is an error too.
         let script = parse("user: bring me the apple").unwrap();
-        let report = run_scripted(&script, &Setup { root }).unwrap();
+        let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert_eq!(
             report.turns[0].error.as_deref(),
             Some("the robot asked the model, but this turn has no answer: line")
         );
         // An answer for a turn that does not ask the model is reported.
         let script = parse("user: hello there robot\nanswer: go back").unwrap();
-        let report = run_scripted(&script, &Setup { root }).unwrap();
+        let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert!(
             report.turns[0]
                 .error

@@ -21,7 +21,7 @@ fn scripts() -> Vec<Script> {
 #[test]
 fn the_pipeline_scripts_pass() {
     let root = root();
-    let setup = Setup { root: &root };
+    let setup = Setup::new(&root);
     let mut ran = 0;
     for script in scripts().iter().filter(|s| s.has_answers()) {
         let report = run_scripted(script, &setup).unwrap();
@@ -49,7 +49,7 @@ fn the_model_in_the_loop_scripts_run_and_are_scored() {
     )
     .unwrap();
     let root = root();
-    let setup = Setup { root: &root };
+    let setup = Setup::new(&root);
     let mut ran = 0;
     for script in scripts().iter().filter(|s| !s.has_answers()) {
         assert!(

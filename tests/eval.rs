@@ -14,7 +14,7 @@ fn the_shipped_suite_is_solvable_and_scored() {
     let root = root();
     let tasks = load_tasks(&root.join("datasets/tasks/home.toml")).unwrap();
     assert!(tasks.len() >= 100, "{}", tasks.len());
-    let (report, _) = run(&root, &tasks, PlannerOracle, &mut |_| {}).unwrap();
+    let (report, _) = run(&root, "planner.toml", &tasks, PlannerOracle, &mut |_| {}).unwrap();
     let text = render(&report);
     println!("{text}");
     for t in &report.tasks {
@@ -56,11 +56,38 @@ fn a_goal_the_plan_does_not_reach_is_a_failure() {
         "id = \"t\"\nfamily = \"fetch me\"\ninstruction = \"bring me the apple\"\ngoal = [\"apple on sofa\"]\n",
     )
     .unwrap();
-    let (report, _) = run(&root, &[task], PlannerOracle, &mut |_| {}).unwrap();
+    let (report, _) = run(&root, "planner.toml", &[task], PlannerOracle, &mut |_| {}).unwrap();
     let t = &report.tasks[0];
     assert_eq!(
         t.replies,
         ["go to kitchen table, pick apple, go back, hand over apple."]
     );
     assert!(!t.plan_first && !t.execute_first && !t.execute_recovered);
+}
+
+/// `eval --dataset`: the dataset's own targets, asked of the model that made them, are all
+/// correct; only held-out cells are asked; a model that always gives up scores below.
+#[test]
+fn dataset_turns_are_judged_against_their_targets() {
+    use inteliplan::dataset::judge;
+    use inteliplan::eval::DatasetReport;
+    use inteliplan::prompt::PromptBook;
+    let root = root();
+    let book = PromptBook::load_set(&root.join("prompts"), "finetuned.toml").unwrap();
+    let calls = judge(&root, 0, 6, &mut PlannerOracle, &book, &mut |_, _| {}).unwrap();
+    assert!(calls.len() >= 6, "{}", calls.len());
+    assert!(calls.iter().all(|c| c.correct()), "{calls:?}");
+    assert!(
+        calls
+            .iter()
+            .all(|c| c.split != "seen command / seen object"),
+        "training cells were judged"
+    );
+    let report = DatasetReport::new("oracle", "finetuned.toml", &calls);
+    assert_eq!(report.correct, report.calls);
+    assert!(report.render().contains("100.0 %"));
+    // A wrong answer counts as wrong.
+    let mut wrong = calls.clone();
+    wrong[0].answer = " cannot see apple.".into();
+    assert!(DatasetReport::new("x", "p", &wrong).correct < calls.len());
 }

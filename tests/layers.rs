@@ -4,7 +4,8 @@ use std::path::Path;
 
 fn layer(module: &str) -> Option<usize> {
     Some(match module {
-        "cli" | "repl" | "replay" | "script" | "dataset" | "eval" | "bench" | "picture" => 5,
+        "cli" | "repl" | "replay" | "script" | "dataset" | "eval" | "bench" | "picture"
+        | "finetune" => 5,
         "agent" => 4,
         "llm" | "vision" | "bridge" | "recording" => 3,
         "skills" | "plan" | "prompt" | "world" | "feasibility" => 2,

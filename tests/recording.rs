@@ -27,6 +27,8 @@ fn info() -> SessionInfo {
         model: "scripted test model".into(),
         model_path: None,
         model_sha256: None,
+        lora: Vec::new(),
+        prompt_set: "planner.toml".into(),
         seed: 5,
         max_guidance_rounds: 2,
         autonomous_retries: false,

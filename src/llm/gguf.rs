@@ -105,6 +105,19 @@ impl Tensor {
         (v.len() >= n).then(|| v[..n].to_vec())
     }
 
+    /// F16 values (rounded to nearest).
+    pub fn from_f32_as_f16(name: &str, dims: Vec<u64>, values: &[f32]) -> Tensor {
+        Tensor {
+            name: name.to_string(),
+            dims,
+            ty: TYPE_F16,
+            data: values
+                .iter()
+                .flat_map(|v| half::f16::from_f32(*v).to_le_bytes())
+                .collect(),
+        }
+    }
+
     pub fn from_f32(name: &str, dims: Vec<u64>, values: &[f32]) -> Tensor {
         Tensor {
             name: name.to_string(),

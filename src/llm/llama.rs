@@ -138,6 +138,18 @@ enum Request {
     Warm { prefix: String },
     /// Forget the prompt cache: the next prompt is evaluated from scratch.
     Clear,
+    /// Tokens of each text, as prompts are tokenized (`bos`: with the model's start token).
+    Tokenize {
+        texts: Vec<String>,
+        bos: bool,
+        reply: Sender<Vec<Vec<u32>>>,
+    },
+    /// Log-probabilities of the next token after `tokens`, then greedy steps without a grammar.
+    Score {
+        tokens: Vec<u32>,
+        steps: usize,
+        reply: Sender<Result<Scored, LlmError>>,
+    },
     /// Measure raw prompt processing and generation speed (llama-bench's pp / tg).
     Throughput {
         text: String,
@@ -157,6 +169,14 @@ pub struct Throughput {
     pub tg_tokens: usize,
     pub pp_secs: Vec<f64>,
     pub tg_secs: Vec<f64>,
+}
+
+/// What `LlamaRuntime::score` found: at each of `steps` positions, the log-probabilities of the
+/// whole vocabulary for the next token, and the token greedy decoding took there.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scored {
+    pub logprobs: Vec<Vec<f32>>,
+    pub greedy: Vec<u32>,
 }
 
 enum Event {
@@ -252,6 +272,38 @@ impl LlamaRuntime {
             })
             .map_err(|_| LlmError::WorkerGone)?;
         rx.recv().map_err(|_| LlmError::WorkerGone)?
+    }
+
+    /// Tokenizes texts exactly as prompts are (`bos`: with the start token, as a prompt begins).
+    pub fn tokenize(&self, texts: Vec<String>, bos: bool) -> Result<Vec<Vec<u32>>, LlmError> {
+        let (tx, rx) = mpsc::channel();
+        self.send(Request::Tokenize {
+            texts,
+            bos,
+            reply: tx,
+        })?;
+        rx.recv().map_err(|_| LlmError::WorkerGone)
+    }
+
+    /// The next-token log-probabilities after `tokens` and `steps - 1` greedy tokens after them,
+    /// with no grammar (the reference for comparing another implementation of the same model).
+    /// Clears the prompt cache.
+    pub fn score(&self, tokens: Vec<u32>, steps: usize) -> Result<Scored, LlmError> {
+        let (tx, rx) = mpsc::channel();
+        self.send(Request::Score {
+            tokens,
+            steps,
+            reply: tx,
+        })?;
+        rx.recv().map_err(|_| LlmError::WorkerGone)?
+    }
+
+    fn send(&self, request: Request) -> Result<(), LlmError> {
+        self.requests
+            .as_ref()
+            .ok_or(LlmError::WorkerGone)?
+            .send(request)
+            .map_err(|_| LlmError::WorkerGone)
     }
 
     /// Forgets the prompt cache, so the next prompt is evaluated from its first token.
@@ -441,6 +493,34 @@ fn worker(
             Request::Clear => {
                 ctx.clear_kv_cache();
                 state.cached.clear();
+                continue;
+            }
+            Request::Tokenize { texts, bos, reply } => {
+                let tokens = texts
+                    .iter()
+                    .map(|t| {
+                        model
+                            .vocab()
+                            .tokenize(t.as_bytes(), bos, false)
+                            .iter()
+                            .map(|t| t.0 as u32)
+                            .collect()
+                    })
+                    .collect();
+                let _ = reply.send(tokens);
+                continue;
+            }
+            Request::Score {
+                tokens,
+                steps,
+                reply,
+            } => {
+                ctx.clear_kv_cache();
+                state.cached.clear();
+                let result = score(&mut ctx, &mut state, &tokens, steps, pieces.len());
+                ctx.clear_kv_cache();
+                state.cached.clear();
+                let _ = reply.send(result);
                 continue;
             }
             Request::Warm { prefix } => {
@@ -675,6 +755,68 @@ fn generate(
         decode_secs: decode_started.elapsed().as_secs_f64(),
         cancelled,
     })
+}
+
+/// `LlamaRuntime::score`, on a cleared cache.
+fn score(
+    ctx: &mut llama_cpp_2::context::LlamaContext<'_>,
+    state: &mut DecodeState,
+    tokens: &[u32],
+    steps: usize,
+    n_vocab: usize,
+) -> Result<Scored, LlmError> {
+    let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
+    if tokens.is_empty() || tokens.len() + steps > ctx.n_ctx() as usize {
+        return Err(LlmError::Decode(format!(
+            "cannot score {} tokens and {steps} steps in a context of {}",
+            tokens.len(),
+            ctx.n_ctx()
+        )));
+    }
+    let mut batch = LlamaBatch::new(tokens.len().max(1), 1);
+    for (i, &t) in tokens.iter().enumerate() {
+        batch
+            .add(
+                LlamaToken::new(t as i32),
+                i as i32,
+                &[0],
+                i + 1 == tokens.len(),
+            )
+            .map_err(|e| decode_err(&e))?;
+    }
+    ctx.decode(&mut batch).map_err(|e| decode_err(&e))?;
+    let mut last = batch.n_tokens() - 1;
+    let mut out = Scored {
+        logprobs: Vec::new(),
+        greedy: Vec::new(),
+    };
+    for step in 0..steps {
+        let logits = &ctx.get_logits_ith(last)[..n_vocab];
+        let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let sum: f64 = logits.iter().map(|&l| ((l - max) as f64).exp()).sum();
+        let lse = max + sum.ln() as f32;
+        out.logprobs.push(logits.iter().map(|&l| l - lse).collect());
+        let best = (0..n_vocab)
+            .max_by(|&a, &b| logits[a].total_cmp(&logits[b]))
+            .unwrap_or(0) as u32;
+        out.greedy.push(best);
+        if step + 1 == steps {
+            break;
+        }
+        state.batch.clear();
+        state
+            .batch
+            .add(
+                LlamaToken::new(best as i32),
+                (tokens.len() + step) as i32,
+                &[0],
+                true,
+            )
+            .map_err(|e| decode_err(&e))?;
+        ctx.decode(&mut state.batch).map_err(|e| decode_err(&e))?;
+        last = 0;
+    }
+    Ok(out)
 }
 
 fn throughput(

@@ -20,11 +20,44 @@ pub struct ModelEntry {
     pub pypi_chunks: Vec<String>,
 }
 
+/// A LoRA adapter we trained and ship (in models/, beside the manifest), with its provenance:
+/// `models/NAME.toml`, written by `inteliplan finetune --register NAME` beside `models/NAME.gguf`.
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct AdapterEntry {
+    #[serde(skip)]
+    pub name: String,
+    pub file: String,
+    pub size_bytes: u64,
+    pub sha256: String,
+    /// The model entry it was trained on, and that file's sha256.
+    pub base: String,
+    pub base_sha256: String,
+    /// The prompt set (a file in prompts/) it was trained with and is served with.
+    pub prompts: String,
+    /// How the data was made: generator seed and size, and the commit of the generator.
+    pub data_seed: u64,
+    pub data_size: usize,
+    pub generator_commit: String,
+    /// The exact training command and what it reported.
+    pub command: String,
+    #[serde(default)]
+    pub trained: String,
+}
+
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
     pub default: String,
+    /// The adapter applied to the default model unless `--no-adapter` or `--lora` is given.
+    #[serde(default)]
+    pub default_adapter: Option<String>,
     pub models: Vec<ModelEntry>,
+    /// Names of the shipped adapters; each is described by `NAME.toml` beside the manifest.
+    #[serde(default, rename = "adapters")]
+    pub adapter_names: Vec<String>,
+    #[serde(skip)]
+    pub adapters: Vec<AdapterEntry>,
     #[serde(skip)]
     pub dir: PathBuf,
 }
@@ -56,6 +89,40 @@ impl Manifest {
                 path.display()
             )));
         }
+        for name in &m.adapter_names {
+            let file = dir.join(format!("{name}.toml"));
+            let text = std::fs::read_to_string(&file).map_err(|e| {
+                LlmError::ModelFile(format!(
+                    "adapter \"{name}\" listed in {}: cannot read {}: {e}",
+                    path.display(),
+                    file.display()
+                ))
+            })?;
+            let mut entry: AdapterEntry = toml::from_str(&text).map_err(|e| {
+                let line = e
+                    .span()
+                    .map(|s| crate::world::line_of(&text, s.start))
+                    .unwrap_or(0);
+                LlmError::ModelFile(format!("{} in {}:{line}", e.message(), file.display()))
+            })?;
+            entry.name = name.clone();
+            m.adapters.push(entry);
+        }
+        if let Some(a) = &m.default_adapter {
+            let Some(entry) = m.adapters.iter().find(|e| &e.name == a) else {
+                return Err(LlmError::ModelFile(format!(
+                    "default adapter \"{a}\" is not listed in {}",
+                    path.display()
+                )));
+            };
+            if !m.models.iter().any(|e| e.name == entry.base) {
+                return Err(LlmError::ModelFile(format!(
+                    "adapter \"{a}\" is for model \"{}\", which is not listed in {}",
+                    entry.base,
+                    path.display()
+                )));
+            }
+        }
         m.dir = dir.to_path_buf();
         Ok(m)
     }
@@ -71,9 +138,62 @@ impl Manifest {
         self.dir.join(&entry.file)
     }
 
+    /// The adapter used with the model at `path` by default: the default adapter, when `path` is
+    /// its base model's file.
+    pub fn default_adapter_for(&self, path: &Path) -> Option<&AdapterEntry> {
+        let name = self.default_adapter.as_ref()?;
+        let adapter = self.adapters.iter().find(|a| &a.name == name)?;
+        let model = self.entry_for(path)?;
+        (model.name == adapter.base).then_some(adapter)
+    }
+
+    pub fn adapter_path(&self, entry: &AdapterEntry) -> PathBuf {
+        self.dir.join(&entry.file)
+    }
+
     /// The entry whose file name matches `path`, if any.
     pub fn entry_for(&self, path: &Path) -> Option<&ModelEntry> {
         let name = path.file_name()?.to_str()?;
         self.models.iter().find(|e| e.file == name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MODELS: &str = "default = \"m\"\n[[models]]\nname = \"m\"\nfile = \"m.gguf\"\nsize_bytes = 1\nsha256 = \"x\"\nprompt_format = \"raw\"\n";
+
+    fn load(manifest: &str, sidecar: Option<&str>) -> Result<Manifest, String> {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("manifest.toml"), manifest).unwrap();
+        if let Some(s) = sidecar {
+            std::fs::write(dir.path().join("a.toml"), s).unwrap();
+        }
+        Manifest::load(dir.path()).map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn adapters_are_described_beside_the_manifest() {
+        let entry = "file = \"a.gguf\"\nsize_bytes = 3\nsha256 = \"s\"\nbase = \"m\"\nbase_sha256 = \"x\"\nprompts = \"finetuned.toml\"\ndata_seed = 0\ndata_size = 10\ngenerator_commit = \"c\"\ncommand = \"inteliplan finetune\"\n";
+        let with = format!("default_adapter = \"a\"\nadapters = [\"a\"]\n{MODELS}");
+        let m = load(&with, Some(entry)).unwrap();
+        assert_eq!(m.adapters[0].name, "a");
+        assert_eq!(
+            m.default_adapter_for(Path::new("/x/m.gguf"))
+                .map(|a| a.file.as_str()),
+            Some("a.gguf")
+        );
+        assert!(m.default_adapter_for(Path::new("/x/other.gguf")).is_none());
+        // A missing sidecar, an unknown field and an unlisted default are errors naming the file.
+        assert!(load(&with, None).unwrap_err().contains("a.toml"));
+        let typo = format!("{entry}epochs = 2\n");
+        assert!(load(&with, Some(&typo)).unwrap_err().contains("a.toml:"));
+        let unlisted = format!("default_adapter = \"b\"\n{MODELS}");
+        assert!(
+            load(&unlisted, None)
+                .unwrap_err()
+                .contains("\"b\" is not listed")
+        );
     }
 }

@@ -11,9 +11,11 @@ mod lora;
 mod manifest;
 mod scripted;
 
-pub use llama::{LlamaRuntime, Mode, RuntimeOptions, Throughput, check_model_file};
+pub use llama::{
+    LlamaRuntime, Mode, RuntimeOptions, Scored, Throughput, check_model_file, physical_cores,
+};
 pub use lora::LoraSpec;
-pub use manifest::{Manifest, ModelEntry};
+pub use manifest::{AdapterEntry, Manifest, ModelEntry};
 pub use scripted::ScriptedModel;
 
 use crate::plan::ReplyGrammar;

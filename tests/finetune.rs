@@ -1,0 +1,308 @@
+//! `inteliplan finetune` on the real embedded model, kept small for CI: a few generated
+//! conversations, a few steps. The loss falls; the exported adapter, loaded by llama.cpp through
+//! `--lora`, gives the same greedy continuation and next-token log-probabilities (within a stated
+//! tolerance) as the training side's own forward pass with the same LoRA; a checkpoint resumes.
+
+mod common;
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use inteliplan::finetune::{self, Base, FinetuneArgs, Progress, Settings, StepLog};
+use inteliplan::llm::{LanguageModel, LlamaRuntime, LoraSpec, PromptFormat, RuntimeOptions};
+use inteliplan::prompt::PromptBook;
+
+/// Largest difference of a next-token log-probability, over the tokens llama.cpp gives at least
+/// 1 %, between llama.cpp (Q4_K_M kernels on 8-bit quantised activations) and our f32 forward on
+/// the dequantised weights, both with the adapter. Measured on this test's prompts: at most 0.31.
+/// The adapter moves the same log-probabilities by several nats (asserted below), so an export
+/// that llama.cpp reads differently (names, shapes, scale, transposes) could not stay within it.
+const LOGPROB_TOLERANCE: f32 = 0.5;
+
+/// Records the losses; sets the stop flag (as Ctrl-C does) after `stop_after` steps.
+struct Quiet {
+    losses: Vec<f64>,
+    stop: Arc<AtomicBool>,
+    stop_after: Option<usize>,
+}
+
+impl Progress for Quiet {
+    fn start(&mut self, _: usize, _: usize) {}
+    fn step(&mut self, log: &StepLog, _: f64, _: f64) {
+        self.losses.push(log.loss);
+        if self.stop_after == Some(log.step) {
+            self.stop.store(true, Ordering::SeqCst);
+        }
+    }
+    fn message(&mut self, _: &str) {}
+}
+
+fn settings() -> Settings {
+    Settings {
+        rank: 4,
+        alpha: 8.0,
+        epochs: 2,
+        lr: 4e-3,
+        batch: 2,
+        seed: 7,
+        threads: 2,
+        max_examples: 6,
+        val_examples: 4,
+        ..Settings::default()
+    }
+}
+
+fn train(
+    data: &Path,
+    out: &Path,
+    s: Settings,
+    resume: Option<&Path>,
+    stop_after: Option<usize>,
+) -> (finetune::TrainLog, Vec<f64>) {
+    let root = common::root();
+    let (model, _) = common::embedded_model();
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut p = Quiet {
+        losses: Vec::new(),
+        stop: stop.clone(),
+        stop_after,
+    };
+    let log = finetune::finetune(
+        &FinetuneArgs {
+            model: &model,
+            data,
+            out,
+            prompts_dir: &root.join("prompts"),
+            settings: s,
+            resume,
+            stop,
+        },
+        &mut p,
+    )
+    .unwrap();
+    (log, p.losses)
+}
+
+/// A small dataset from `dataset generate`, in `dir/data`.
+fn generated(dir: &Path, seed: u64, size: usize) -> std::path::PathBuf {
+    let data = dir.join("data");
+    inteliplan::dataset::generate(&inteliplan::dataset::GenerateArgs {
+        root: &common::root(),
+        out: &data,
+        seed,
+        size,
+    })
+    .unwrap();
+    data
+}
+
+#[test]
+fn training_lowers_the_loss_and_the_export_matches_llama_cpp() {
+    let root = common::root();
+    let dir = tempfile::tempdir().unwrap();
+    let data = generated(dir.path(), 0, 40);
+    let out = dir.path().join("adapter.gguf");
+    let (log, _) = train(&data, &out, settings(), None, None);
+
+    // The loss falls: validation loss (held-out records) after training below the one before.
+    let before = log.initial_val_loss.unwrap();
+    let after = log.epochs.last().unwrap().val_loss.unwrap();
+    assert!(after < before, "validation loss {before} -> {after}");
+    assert_eq!(log.epochs.len(), 2);
+    for f in [
+        finetune::log_path(&out),
+        finetune::curve_path(&out),
+        finetune::checkpoint_path(&out),
+    ] {
+        assert!(f.is_file(), "{} missing", f.display());
+    }
+
+    // The adapter as llama.cpp loads it against our own forward pass with the same LoRA.
+    let (model, _) = common::embedded_model();
+    let base = Base::load(&model).unwrap();
+    let lora = finetune::load_adapter(&out, &base).unwrap();
+    let start = |lora: Vec<LoraSpec>| {
+        LlamaRuntime::start(
+            &model,
+            RuntimeOptions {
+                format: Some(PromptFormat::Raw),
+                lora,
+                n_ctx: 1024,
+                ..RuntimeOptions::default()
+            },
+        )
+        .unwrap()
+    };
+    let with = start(vec![LoraSpec {
+        path: out.clone(),
+        scale: 1.0,
+    }]);
+    let without = start(Vec::new());
+    let book = PromptBook::load_set(&root.join("prompts"), "finetuned.toml").unwrap();
+    let records = finetune::read_records(&data, "test").unwrap();
+    let mut adapter_effect = 0f32;
+    let log_probs = |lora: Option<&finetune::Lora>, seq: &[u32]| {
+        let logits = base.forward(lora, seq, &[seq.len() - 1], None).unwrap();
+        finetune::model::log_softmax_rows(&logits)
+            .unwrap()
+            .remove(0)
+    };
+    for r in records.iter().take(2) {
+        let prompt = finetune::reprompt(&r.prompt, &book).unwrap();
+        let tokens = with.tokenize(vec![prompt], true).unwrap().remove(0);
+        // As many steps as the target answer has tokens: the continuation the adapter was trained
+        // for (past the answer's end the distribution is flat and greedy is a coin toss).
+        let steps = with
+            .tokenize(vec![r.completion.clone()], false)
+            .unwrap()
+            .remove(0)
+            .len()
+            .min(8);
+        let reference = with.score(tokens.clone(), steps).unwrap();
+        // Along llama.cpp's greedy path: both implementations with and without the adapter.
+        let mut seq = tokens.clone();
+        for step in 0..steps {
+            let theirs = &reference.logprobs[step];
+            let theirs_base = without.score(seq.clone(), 1).unwrap().logprobs.remove(0);
+            let ours = log_probs(Some(&lora), &seq);
+            let mut top: Vec<usize> = (0..theirs.len()).collect();
+            top.sort_by(|&a, &b| theirs[b].total_cmp(&theirs[a]));
+            let likely: Vec<usize> = top[..20]
+                .iter()
+                .copied()
+                .filter(|&t| theirs[t] >= 0.01f32.ln())
+                .collect();
+            let max =
+                |f: &dyn Fn(usize) -> f32| likely.iter().map(|&t| f(t).abs()).fold(0f32, f32::max);
+            let level = max(&|t| ours[t] - theirs[t]);
+            let effect = max(&|t| theirs[t] - theirs_base[t]);
+            println!(
+                "record {} step {step}: log-probabilities differ by {level}; the adapter moves them by {effect}",
+                r.id
+            );
+            assert!(
+                level <= LOGPROB_TOLERANCE,
+                "record {} step {step}: log-probabilities differ by {level}",
+                r.id
+            );
+            adapter_effect = adapter_effect.max(effect);
+            let best = (0..ours.len())
+                .max_by(|&a, &b| ours[a].total_cmp(&ours[b]))
+                .unwrap() as u32;
+            assert_eq!(
+                best, reference.greedy[step],
+                "record {} step {step}: greedy tokens differ",
+                r.id
+            );
+            seq.push(best);
+        }
+    }
+    // The comparison means something only if the adapter changes the model by much more than
+    // the tolerance.
+    println!("the adapter moved likely tokens' log-probabilities by up to {adapter_effect}");
+    assert!(
+        adapter_effect > 4.0 * LOGPROB_TOLERANCE,
+        "the adapter moved log-probabilities by only {adapter_effect}"
+    );
+}
+
+#[test]
+fn a_checkpoint_resumes_where_training_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = generated(dir.path(), 1, 24);
+    let mut s = settings();
+    s.max_examples = 4;
+    s.val_examples = 0;
+    // One run of two epochs of two steps, and one stopped after three steps (as Ctrl-C stops
+    // it) and resumed from its checkpoint: the same losses, the same adapter.
+    let full = dir.path().join("full.gguf");
+    let (_, full_losses) = train(&data, &full, s.clone(), None, None);
+    assert_eq!(full_losses.len(), 4);
+    let half = dir.path().join("half.gguf");
+    let (log, first) = train(&data, &half, s.clone(), None, Some(3));
+    assert!(log.interrupted);
+    assert_eq!(first.len(), 3);
+    let (log, rest) = train(
+        &data,
+        &half,
+        s,
+        Some(&finetune::checkpoint_path(&half)),
+        None,
+    );
+    assert!(!log.interrupted);
+    assert_eq!([first, rest].concat(), full_losses);
+    assert_eq!(
+        std::fs::read(&full).unwrap(),
+        std::fs::read(&half).unwrap(),
+        "the resumed adapter differs"
+    );
+}
+
+#[test]
+fn the_shipped_adapter_matches_its_manifest_and_loads() {
+    use sha2::Digest;
+    let root = common::root();
+    let manifest = inteliplan::llm::Manifest::load(&root.join("models")).unwrap();
+    let name = manifest
+        .default_adapter
+        .clone()
+        .expect("models/manifest.toml names a default adapter");
+    let adapter = manifest.adapters.iter().find(|a| a.name == name).unwrap();
+    let file = manifest.adapter_path(adapter);
+    let bytes = std::fs::read(&file).unwrap();
+    assert_eq!(bytes.len() as u64, adapter.size_bytes, "{}", file.display());
+    let sha: String = sha2::Sha256::digest(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    assert_eq!(
+        sha,
+        adapter.sha256,
+        "{} is not the file the manifest describes",
+        file.display()
+    );
+    let base = manifest
+        .models
+        .iter()
+        .find(|m| m.name == adapter.base)
+        .unwrap();
+    assert_eq!(
+        adapter.base_sha256, base.sha256,
+        "trained on another base model"
+    );
+    assert!(
+        adapter.size_bytes < 8 << 20,
+        "the adapter should stay a few MB"
+    );
+    assert!(root.join("prompts").join(&adapter.prompts).is_file());
+    let g = inteliplan::llm::gguf::Gguf::parse(&bytes, "adapter").unwrap();
+    assert_eq!(g.get_str("general.type"), Some("adapter"));
+    assert_eq!(
+        g.get_str(finetune::PROMPT_SET_KEY),
+        Some(adapter.prompts.as_str())
+    );
+    // The default model picks it up, and llama.cpp loads it.
+    let (model, _) = common::embedded_model();
+    assert_eq!(
+        manifest.default_adapter_for(&model).map(|a| &a.name),
+        Some(&name)
+    );
+    let runtime = LlamaRuntime::start(
+        &model,
+        RuntimeOptions {
+            lora: vec![LoraSpec {
+                path: file.clone(),
+                scale: 1.0,
+            }],
+            n_ctx: 512,
+            ..RuntimeOptions::default()
+        },
+    )
+    .unwrap();
+    assert!(
+        runtime.describe().contains("LoRA"),
+        "{}",
+        runtime.describe()
+    );
+}
