@@ -105,6 +105,10 @@ pub struct FinetuneArgs {
     /// Continue from a checkpoint (ADAPTER.checkpoint.gguf) with the same settings.
     #[arg(long, value_name = "CHECKPOINT")]
     pub resume: Option<PathBuf>,
+    /// Gradients through candle's autograd instead of the hand-written backward pass (the same
+    /// numbers, about half the speed): for comparison.
+    #[arg(long)]
+    pub autograd: bool,
     /// Also write ADAPTER.toml beside the adapter: its sha256, the base model's, the data's
     /// seed and size, the generator's commit and this command (how models/ lists an adapter).
     #[arg(long)]
@@ -595,6 +599,7 @@ fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
         val_examples: args.val_examples,
         prompts: args.prompts.clone(),
         vocab: args.vocab.clone(),
+        autograd: args.autograd,
     };
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;

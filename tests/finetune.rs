@@ -306,3 +306,58 @@ fn the_shipped_adapter_matches_its_manifest_and_loads() {
         runtime.describe()
     );
 }
+
+/// The hand-written backward pass that training uses against candle's autograd through the
+/// same forward pass: the same loss and the same gradient for every LoRA tensor.
+#[test]
+fn hand_written_gradients_equal_autograd() {
+    use rand::{Rng, SeedableRng};
+    let (model, _) = common::embedded_model();
+    let base = Base::load(&model).unwrap();
+    let targets = finetune::Target::ALL;
+    let lora = finetune::Lora::new(&base, &targets, 4, 8.0, 3).unwrap();
+    // B is zero at the start; give it values so that every path carries a gradient.
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(11);
+    for (_, b) in lora.pairs.values() {
+        let (o, r) = b.dims2().unwrap();
+        let v: Vec<f32> = (0..o * r).map(|_| rng.random_range(-0.05..0.05)).collect();
+        b.set(&candle_core::Tensor::from_vec(v, (o, r), &candle_core::Device::Cpu).unwrap())
+            .unwrap();
+    }
+    let mut pack = finetune::model::Pack::default();
+    let one: Vec<u32> = (0..14).map(|i| 2 + 977 * i % 20_000).collect();
+    let two: Vec<u32> = (0..9).map(|i| 7 + 1_531 * i % 30_000).collect();
+    pack.push(&one, &[10, 11, 12, 13]);
+    pack.push(&two, &[6, 7, 8]);
+    let tg: Vec<u32> = vec![108, 236743, 2, 5, 900, 17, 3];
+    let scale = 1.0 / tg.len() as f64;
+    let logits = base.forward_pack(Some(&lora), &pack, None).unwrap();
+    let loss = finetune::model::cross_entropy(&logits, &tg).unwrap();
+    let auto_loss = loss.to_scalar::<f32>().unwrap() as f64;
+    let auto = (loss * scale).unwrap().backward().unwrap();
+    let (ours_loss, ours) = base.train_pack(&lora, &pack, &tg, scale, None).unwrap();
+    assert!(
+        (auto_loss - ours_loss).abs() <= 1e-4 * auto_loss.abs(),
+        "{auto_loss} vs {ours_loss}"
+    );
+    let vars = lora.vars();
+    assert_eq!(vars.len(), ours.len());
+    let mut worst = 0f32;
+    for (v, g) in vars.iter().zip(&ours) {
+        let want = auto
+            .get(v.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let got = g.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let size = want.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-6);
+        let diff = want
+            .iter()
+            .zip(&got)
+            .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        worst = worst.max(diff / size);
+    }
+    assert!(worst < 1e-3, "gradients differ by {worst} of their size");
+}

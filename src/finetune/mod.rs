@@ -48,6 +48,10 @@ pub struct Settings {
     /// `full`: softmax over the whole vocabulary; `answers`: over the tokens of the training
     /// completions only.
     pub vocab: String,
+    /// Gradients through candle's autograd instead of the hand-written backward pass (the same
+    /// numbers, about half the speed): for comparison.
+    #[serde(default)]
+    pub autograd: bool,
 }
 
 impl Default for Settings {
@@ -67,6 +71,7 @@ impl Default for Settings {
             val_examples: 64,
             prompts: "finetuned.toml".into(),
             vocab: "full".into(),
+            autograd: false,
         }
     }
 }
@@ -359,15 +364,44 @@ fn run_pack(
     vocab: Option<&(Tensor, Vec<u32>)>,
 ) -> anyhow::Result<(Tensor, Vec<u32>)> {
     let logits = base.forward_pack(lora, pack, vocab.map(|v| &v.0))?;
-    let targets = match vocab {
-        None => completion.clone(),
+    Ok((logits, targets_of(completion, vocab)?))
+}
+
+/// `Base::train_pack` through candle's autograd.
+fn autograd_pack(
+    base: &Base,
+    lora: &Lora,
+    pack: &(model::Pack, Vec<u32>),
+    vocab: Option<&(Tensor, Vec<u32>)>,
+    scale: f64,
+) -> anyhow::Result<(f64, Vec<Tensor>)> {
+    let (logits, tg) = run_pack(base, Some(lora), pack, vocab)?;
+    let loss = model::cross_entropy(&logits, &tg)?;
+    let sum = loss.to_scalar::<f32>().map_err(err)? as f64;
+    let grads = (loss * scale).and_then(|l| l.backward()).map_err(err)?;
+    let out = lora
+        .vars()
+        .iter()
+        .map(|v| {
+            grads
+                .get(v.as_tensor())
+                .cloned()
+                .map_or_else(|| v.zeros_like().map_err(err), Ok)
+        })
+        .collect::<anyhow::Result<_>>()?;
+    Ok((sum, out))
+}
+
+/// Completion tokens as indices into the logits' columns (the restricted vocabulary's, if any).
+fn targets_of(completion: &[u32], vocab: Option<&(Tensor, Vec<u32>)>) -> anyhow::Result<Vec<u32>> {
+    match vocab {
+        None => Ok(completion.to_vec()),
         Some((_, ids)) => completion
             .iter()
             .map(|t| ids.binary_search(t).map(|i| i as u32))
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|_| anyhow::anyhow!("a completion token is outside the answer vocabulary"))?,
-    };
-    Ok((logits, targets))
+            .map_err(|_| anyhow::anyhow!("a completion token is outside the answer vocabulary")),
+    }
 }
 
 /// Trains, checkpointing every epoch, and writes the adapter, its log and its loss curve.
@@ -505,18 +539,19 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
             let mut loss_sum = 0.0;
             let members: Vec<&Example> = batch.iter().map(|&i| &train[i]).collect();
             for pack in packs(&members) {
-                let (logits, tg) = run_pack(&base, Some(&lora), &pack, vocab.as_ref())?;
-                let loss = model::cross_entropy(&logits, &tg)?;
-                loss_sum += loss.to_scalar::<f32>().map_err(err)? as f64;
-                let scaled = (loss / n_targets as f64).map_err(err)?;
-                let grads = scaled.backward().map_err(err)?;
-                for (k, var) in lora.vars().iter().enumerate() {
-                    if let Some(g) = grads.get(var.as_tensor()) {
-                        acc[k] = Some(match acc[k].take() {
-                            None => g.clone(),
-                            Some(a) => (a + g).map_err(err)?,
-                        });
-                    }
+                let tg = targets_of(&pack.1, vocab.as_ref())?;
+                let scale = 1.0 / n_targets as f64;
+                let (loss, grads) = if s.autograd {
+                    autograd_pack(&base, &lora, &pack, vocab.as_ref(), scale)?
+                } else {
+                    base.train_pack(&lora, &pack.0, &tg, scale, vocab.as_ref().map(|v| &v.0))?
+                };
+                loss_sum += loss;
+                for (k, g) in grads.into_iter().enumerate() {
+                    acc[k] = Some(match acc[k].take() {
+                        None => g,
+                        Some(a) => (a + g).map_err(err)?,
+                    });
                 }
             }
             let tokens: usize = members.iter().map(|e| e.tokens.len()).sum();

@@ -930,3 +930,293 @@ pub fn log_softmax_rows(logits: &Tensor) -> R<Vec<Vec<f32>>> {
         })
         .collect())
 }
+
+// ---- training step with a hand-written backward pass ------------------------------------------
+
+/// What the forward pass keeps of one block for the backward pass.
+struct Saved {
+    x_in: Tensor,
+    h1: Tensor,
+    /// Queries [n·heads, hd] and keys [n, hd] before their norms, after RoPE (queries scaled).
+    q_pre: Tensor,
+    k_pre: Tensor,
+    q: Tensor,
+    k: Tensor,
+    v: Tensor,
+    p: Tensor,
+    o: Tensor,
+    a: Tensor,
+    x_mid: Tensor,
+    h2: Tensor,
+    g: Tensor,
+    u: Tensor,
+    m: Tensor,
+    d: Tensor,
+    /// `s·x·Aᵀ` [n, rank] of each LoRA pair of the block.
+    t: BTreeMap<Target, Tensor>,
+}
+
+fn no_bwd1<O: CustomOp1>(x: &Tensor, op: &O) -> R<Tensor> {
+    x.contiguous()
+        .and_then(|x| x.apply_op1_no_bwd(op))
+        .map_err(err)
+}
+
+fn no_bwd2<O: CustomOp2>(x: &Tensor, y: &Tensor, op: &O) -> R<Tensor> {
+    let (x, y) = (x.contiguous().map_err(err)?, y.contiguous().map_err(err)?);
+    x.apply_op2_no_bwd(&y, op).map_err(err)
+}
+
+fn norm_op(w: &Tensor, eps: f32) -> R<RmsNorm> {
+    let w = w
+        .flatten_all()
+        .and_then(|w| w.to_vec1::<f32>())
+        .map_err(err)?;
+    Ok(RmsNorm {
+        w: Arc::new(w),
+        eps,
+    })
+}
+
+impl Base {
+    /// One pack's summed completion loss and, by a hand-written backward pass, its gradient
+    /// times `scale` for every LoRA tensor (in `Lora::vars` order). The same numbers as
+    /// `forward_pack` + `cross_entropy` + autograd (a test compares them), without the graph:
+    /// candle's backward allocates and adds a zero tensor for every edge, which was two thirds
+    /// of a training step.
+    pub fn train_pack(
+        &self,
+        lora: &Lora,
+        pack: &Pack,
+        targets: &[u32],
+        scale: f64,
+        vocab: Option<&Tensor>,
+    ) -> R<(f64, Vec<Tensor>)> {
+        let cfg = &self.cfg;
+        let (tokens, at) = (&pack.tokens, &pack.at);
+        let n = tokens.len();
+        if n == 0 || pack.pos.iter().any(|&p| p >= MAX_POS) || at.iter().any(|&i| i >= n) {
+            anyhow::bail!("cannot run {n} tokens with outputs at {at:?}");
+        }
+        let starts = Arc::new(pack.start.clone());
+        let pos = Arc::new(pack.pos.clone());
+        let dev = Device::Cpu;
+        let (hd, nh) = (cfg.head_dim, cfg.n_head);
+        let qscale = 1.0 / (hd as f64).sqrt();
+        let pair = |li: usize, t: Target| {
+            lora.pairs
+                .get(&(li, t))
+                .map(|(a, b)| (a.as_tensor().detach(), b.as_tensor().detach()))
+        };
+        let s = lora.scale();
+        // x·Wᵀ + (s·x·Aᵀ)·Bᵀ, keeping s·x·Aᵀ.
+        let lin = |x: &Tensor,
+                   w: &Tensor,
+                   li: usize,
+                   t: Target,
+                   keep: &mut BTreeMap<Target, Tensor>|
+         -> R<Tensor> {
+            let y = x.matmul(&w.t().map_err(err)?).map_err(err)?;
+            match pair(li, t) {
+                None => Ok(y),
+                Some((a, b)) => {
+                    let inner = x
+                        .matmul(&a.t().map_err(err)?)
+                        .and_then(|v| v.affine(s, 0.0))
+                        .map_err(err)?;
+                    let y = (y + inner.matmul(&b.t().map_err(err)?).map_err(err)?).map_err(err)?;
+                    keep.insert(t, inner);
+                    Ok(y)
+                }
+            }
+        };
+        let ids = Tensor::new(tokens.as_slice(), &dev).map_err(err)?;
+        let mut x = self
+            .embd
+            .index_select(&ids, 0)
+            .and_then(|e| e.affine((cfg.n_embd as f64).sqrt(), 0.0))
+            .map_err(err)?;
+        let mut saved = Vec::with_capacity(self.blocks.len());
+        for (li, b) in self.blocks.iter().enumerate() {
+            let swa = cfg.is_swa(li);
+            let rope = &self.rope[usize::from(swa)];
+            let rope_op = |heads: usize| Rope {
+                table: rope.clone(),
+                heads,
+                hd,
+                pos: pos.clone(),
+                inverse: false,
+            };
+            let mut t = BTreeMap::new();
+            let h1 = no_bwd1(&x, &norm_op(&b.attn_norm, cfg.eps)?)?;
+            let q_pre = lin(&h1, &b.w[&Target::Q], li, Target::Q, &mut t)?
+                .reshape((n * nh, hd))
+                .map_err(err)?;
+            let k_pre = lin(&h1, &b.w[&Target::K], li, Target::K, &mut t)?;
+            let v = lin(&h1, &b.w[&Target::V], li, Target::V, &mut t)?;
+            let q = no_bwd1(
+                &no_bwd1(&q_pre, &norm_op(&b.q_norm, cfg.eps)?)?,
+                &rope_op(nh),
+            )?
+            .affine(qscale, 0.0)
+            .map_err(err)?;
+            let k = no_bwd1(
+                &no_bwd1(&k_pre, &norm_op(&b.k_norm, cfg.eps)?)?,
+                &rope_op(1),
+            )?;
+            let window = if swa { cfg.window } else { usize::MAX };
+            let softmax = CausalSoftmax {
+                starts: starts.clone(),
+                heads: nh,
+                window,
+            };
+            let p = no_bwd1(&q.matmul(&k.t().map_err(err)?).map_err(err)?, &softmax)?;
+            let o = p
+                .matmul(&v)
+                .and_then(|o| o.reshape((n, nh * hd)))
+                .map_err(err)?;
+            let a = lin(&o, &b.w[&Target::O], li, Target::O, &mut t)?;
+            let x_mid = (&x + no_bwd1(&a, &norm_op(&b.post_attn_norm, cfg.eps)?)?).map_err(err)?;
+            let h2 = no_bwd1(&x_mid, &norm_op(&b.ffn_norm, cfg.eps)?)?;
+            let g = lin(&h2, &b.w[&Target::Gate], li, Target::Gate, &mut t)?;
+            let u = lin(&h2, &b.w[&Target::Up], li, Target::Up, &mut t)?;
+            let m = no_bwd2(&g, &u, &GeluGate)?;
+            let d = lin(&m, &b.w[&Target::Down], li, Target::Down, &mut t)?;
+            let x_out =
+                (&x_mid + no_bwd1(&d, &norm_op(&b.post_ffw_norm, cfg.eps)?)?).map_err(err)?;
+            saved.push(Saved {
+                x_in: x,
+                h1,
+                q_pre,
+                k_pre,
+                q,
+                k,
+                v,
+                p,
+                o,
+                a,
+                x_mid,
+                h2,
+                g,
+                u,
+                m,
+                d,
+                t,
+            });
+            x = x_out;
+        }
+        // The loss at the completion positions.
+        let idx: Vec<u32> = at.iter().map(|&i| i as u32).collect();
+        let idx = Tensor::new(idx.as_slice(), &dev).map_err(err)?;
+        let h = x.index_select(&idx, 0).map_err(err)?;
+        let out_norm = norm_op(&self.out_norm, cfg.eps)?;
+        let hn = no_bwd1(&h, &out_norm)?;
+        let out = vocab.unwrap_or(&self.embd);
+        let logits = hn.matmul(&out.t().map_err(err)?).map_err(err)?;
+        let ce = CrossEntropy {
+            targets: Arc::new(targets.to_vec()),
+        };
+        let loss: f64 = no_bwd1(&logits, &ce)?
+            .to_vec1::<f32>()
+            .map_err(err)?
+            .iter()
+            .map(|&v| v as f64)
+            .sum();
+        let ones = Tensor::full(scale as f32, targets.len(), &dev).map_err(err)?;
+        let dlogits = no_bwd2(&logits, &ones, &CrossEntropyBwd(ce))?;
+        let dh = no_bwd2(
+            &h,
+            &dlogits.matmul(out).map_err(err)?,
+            &RmsNormBwd(out_norm),
+        )?;
+        let mut dx = Tensor::zeros((n, cfg.n_embd), DType::F32, &dev)
+            .and_then(|z| z.index_add(&idx, &dh, 0))
+            .map_err(err)?;
+        // Back through the blocks.
+        let mut grads: BTreeMap<(usize, Target), (Tensor, Tensor)> = BTreeMap::new();
+        for (li, (b, sv)) in self.blocks.iter().zip(saved).enumerate().rev() {
+            let swa = cfg.is_swa(li);
+            let rope = &self.rope[usize::from(swa)];
+            let rope_inv = |heads: usize| Rope {
+                table: rope.clone(),
+                heads,
+                hd,
+                pos: pos.clone(),
+                inverse: true,
+            };
+            // dx = dy·W (+ s·(dy·B)·A), and the pair's gradients.
+            let mut lin_bwd = |dy: &Tensor, x: &Tensor, t: Target| -> R<Tensor> {
+                let w = &b.w[&t];
+                let mut dx = dy.matmul(w).map_err(err)?;
+                if let (Some((a, bm)), Some(inner)) = (pair(li, t), sv.t.get(&t)) {
+                    let e = dy.matmul(&bm).map_err(err)?;
+                    let db = dy.t().and_then(|d| d.matmul(inner)).map_err(err)?;
+                    let da = e
+                        .t()
+                        .and_then(|e| e.matmul(x))
+                        .and_then(|v| v.affine(s, 0.0))
+                        .map_err(err)?;
+                    dx = (dx + e.matmul(&a).and_then(|v| v.affine(s, 0.0)).map_err(err)?)
+                        .map_err(err)?;
+                    grads.insert((li, t), (da, db));
+                }
+                Ok(dx)
+            };
+            let dd = no_bwd2(&sv.d, &dx, &RmsNormBwd(norm_op(&b.post_ffw_norm, cfg.eps)?))?;
+            let dm = lin_bwd(&dd, &sv.m, Target::Down)?;
+            let dg =
+                sv.g.apply_op3_no_bwd(&sv.u, &dm, &GeluGateBwd { wrt_gate: true })
+                    .map_err(err)?;
+            let du =
+                sv.g.apply_op3_no_bwd(&sv.u, &dm, &GeluGateBwd { wrt_gate: false })
+                    .map_err(err)?;
+            let dh2 = (lin_bwd(&dg, &sv.h2, Target::Gate)? + lin_bwd(&du, &sv.h2, Target::Up)?)
+                .map_err(err)?;
+            let dx_mid = (&dx
+                + no_bwd2(&sv.x_mid, &dh2, &RmsNormBwd(norm_op(&b.ffn_norm, cfg.eps)?))?)
+            .map_err(err)?;
+            let da = no_bwd2(
+                &sv.a,
+                &dx_mid,
+                &RmsNormBwd(norm_op(&b.post_attn_norm, cfg.eps)?),
+            )?;
+            let d_o = lin_bwd(&da, &sv.o, Target::O)?
+                .reshape((n * nh, hd))
+                .map_err(err)?;
+            let dp = d_o.matmul(&sv.v.t().map_err(err)?).map_err(err)?;
+            let dv = sv.p.t().and_then(|p| p.matmul(&d_o)).map_err(err)?;
+            let ds = no_bwd2(&sv.p, &dp, &SoftmaxBwd { n })?;
+            let dq = ds
+                .matmul(&sv.k)
+                .and_then(|v| v.affine(qscale, 0.0))
+                .map_err(err)?;
+            let dk = ds.t().and_then(|d| d.matmul(&sv.q)).map_err(err)?;
+            let dq_pre = no_bwd2(
+                &sv.q_pre,
+                &no_bwd1(&dq, &rope_inv(nh))?,
+                &RmsNormBwd(norm_op(&b.q_norm, cfg.eps)?),
+            )?
+            .reshape((n, nh * hd))
+            .map_err(err)?;
+            let dk_pre = no_bwd2(
+                &sv.k_pre,
+                &no_bwd1(&dk, &rope_inv(1))?,
+                &RmsNormBwd(norm_op(&b.k_norm, cfg.eps)?),
+            )?;
+            let dh1 = (lin_bwd(&dq_pre, &sv.h1, Target::Q)?
+                + lin_bwd(&dk_pre, &sv.h1, Target::K)?
+                + lin_bwd(&dv, &sv.h1, Target::V)?)
+            .map_err(err)?;
+            dx = (dx_mid + no_bwd2(&sv.x_in, &dh1, &RmsNormBwd(norm_op(&b.attn_norm, cfg.eps)?))?)
+                .map_err(err)?;
+        }
+        let mut out = Vec::new();
+        for (key, (a, bm)) in &lora.pairs {
+            match grads.remove(key) {
+                Some((da, db)) => out.extend([da, db]),
+                None => out.extend([a.zeros_like().map_err(err)?, bm.zeros_like().map_err(err)?]),
+            }
+        }
+        Ok((loss, out))
+    }
+}
