@@ -201,10 +201,6 @@ pub struct ReplayArgs {
     /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
-    /// Run the model as it is, without the fine-tuned adapter models/manifest.toml names for it
-    /// (the prompted model, with the few-shot prompt).
-    #[arg(long, conflicts_with = "lora")]
-    pub no_adapter: bool,
 }
 
 #[derive(Debug, Subcommand)]

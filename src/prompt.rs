@@ -130,7 +130,6 @@ pub struct PromptBook {
     /// The turn template split at `{robot}`.
     head: String,
     tail: String,
-    set: String,
 }
 
 /// The prompt set of the prompted (not fine-tuned) model.
@@ -157,29 +156,24 @@ impl PromptBook {
             let path = dir.join(name);
             std::fs::read_to_string(&path).map_err(|source| PromptError::Read { path, source })
         };
-        let mut book =
-            Self::from_texts(&read("turn.txt")?, &read(set)?, dir).map_err(|e| match e {
-                PromptError::Invalid { message, path } if set != DEFAULT_SET => {
-                    PromptError::Invalid {
-                        message,
-                        path: PathBuf::from(path.display().to_string().replace(DEFAULT_SET, set)),
-                    }
-                }
-                e => e,
-            })?;
-        book.set = set.to_string();
-        Ok(book)
+        Self::parse(&read("turn.txt")?, &read(set)?, dir, set)
     }
 
-    /// The planner file this book was loaded from (`planner.toml` unless an adapter chose another).
-    pub fn set(&self) -> &str {
-        &self.set
-    }
-
+    /// A book from the texts of `turn.txt` and `planner.toml`.
     pub fn from_texts(
         template: &str,
         planner: &str,
         dir: &Path,
+    ) -> Result<PromptBook, PromptError> {
+        Self::parse(template, planner, dir, DEFAULT_SET)
+    }
+
+    /// A book from the texts of `turn.txt` and the planner file `set` (named in errors).
+    fn parse(
+        template: &str,
+        planner: &str,
+        dir: &Path,
+        set: &str,
     ) -> Result<PromptBook, PromptError> {
         let invalid = |file: &str, message: String| PromptError::Invalid {
             message,
@@ -204,7 +198,7 @@ impl PromptBook {
                 .unwrap_or_default();
             PromptError::Invalid {
                 message: e.message().to_string(),
-                path: PathBuf::from(format!("{}{at}", dir.join("planner.toml").display())),
+                path: PathBuf::from(format!("{}{at}", dir.join(set).display())),
             }
         })?;
         let mut examples = Vec::new();
@@ -214,7 +208,7 @@ impl PromptBook {
                 .iter()
                 .map(|h| {
                     HistoryEntry::parse(h).ok_or_else(|| {
-                        invalid("planner.toml", format!("example {}: history line \"{h}\" must start with \"user: \" or \"robot: \"", i + 1))
+                        invalid(set, format!("example {}: history line \"{h}\" must start with \"user: \" or \"robot: \"", i + 1))
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()?;
@@ -232,7 +226,6 @@ impl PromptBook {
             examples,
             head: head.to_string(),
             tail: tail.to_string(),
-            set: DEFAULT_SET.to_string(),
         })
     }
 

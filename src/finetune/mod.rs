@@ -202,7 +202,6 @@ pub struct EpochLog {
 pub struct TrainLog {
     pub settings: Option<Settings>,
     pub base_model: String,
-    pub base_sha256: String,
     pub data: String,
     pub train_examples: usize,
     pub val_examples: usize,
@@ -462,7 +461,6 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
     let mut log = TrainLog {
         settings: Some(s.clone()),
         base_model: args.model.display().to_string(),
-        base_sha256: String::new(),
         data: args.data.display().to_string(),
         train_examples: train.len(),
         val_examples: val.len(),
@@ -666,7 +664,7 @@ pub const PROMPT_SET_KEY: &str = "inteliplan.prompt_set";
 pub fn export(lora: &Lora, name: &str, prompt_set: &str, f16: bool) -> anyhow::Result<Gguf> {
     let mut tensors = Vec::new();
     for (&(layer, t), (a, b)) in &lora.pairs {
-        let base = format!("blk.{layer}.{}.weight", t.gguf());
+        let base = t.weight_in(layer);
         let (r, inp) = a.dims2().map_err(err)?;
         let (out, _) = b.dims2().map_err(err)?;
         let av = a
@@ -718,7 +716,7 @@ pub fn load_adapter(path: &Path, base: &Base) -> anyhow::Result<Lora> {
     let mut rank = 0;
     for layer in 0..base.cfg.n_layer {
         for t in Target::ALL {
-            let name = format!("blk.{layer}.{}.weight", t.gguf());
+            let name = t.weight_in(layer);
             let find = |s: &str| g.tensors.iter().find(|x| x.name == format!("{name}.{s}"));
             let (Some(a), Some(b)) = (find("lora_a"), find("lora_b")) else {
                 continue;
@@ -772,10 +770,9 @@ fn save_checkpoint(
     log: &TrainLog,
 ) -> anyhow::Result<()> {
     let mut g = export(lora, "inteliplan finetune checkpoint", "", false)?;
-    for (k, var) in lora.vars().iter().enumerate() {
-        let name = &g.tensors[k].name.clone();
-        let dims = g.tensors[k].dims.clone();
-        let _ = var;
+    // The export's tensors are the LoRA tensors in `Lora::vars` order, as the moments are.
+    for k in 0..adam.m.len() {
+        let (name, dims) = (g.tensors[k].name.clone(), g.tensors[k].dims.clone());
         for (suffix, t) in [("adam_m", &adam.m[k]), ("adam_v", &adam.v[k])] {
             let v = t
                 .flatten_all()
@@ -836,7 +833,7 @@ fn load_checkpoint(
     };
     let mut k = 0;
     for (&(layer, t), (a, b)) in &lora.pairs {
-        let base = format!("blk.{layer}.{}.weight", t.gguf());
+        let base = t.weight_in(layer);
         for (suffix, var) in [("lora_a", a), ("lora_b", b)] {
             let name = format!("{base}.{suffix}");
             let shape = var.shape().clone();

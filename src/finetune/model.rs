@@ -74,6 +74,11 @@ impl Target {
         }
     }
 
+    /// The weight's full name in block `layer`, as LoRA tensors extend it.
+    pub fn weight_in(self, layer: usize) -> String {
+        format!("blk.{layer}.{}.weight", self.gguf())
+    }
+
     /// `q,k,v,o,gate,up,down` (any subset, any order; `all` for every one).
     pub fn parse_list(text: &str) -> Result<Vec<Target>, String> {
         if text.trim() == "all" {
@@ -122,12 +127,12 @@ impl Config {
 }
 
 struct Block {
-    attn_norm: Tensor,
-    q_norm: Tensor,
-    k_norm: Tensor,
-    post_attn_norm: Tensor,
-    ffn_norm: Tensor,
-    post_ffw_norm: Tensor,
+    attn_norm: RmsNorm,
+    q_norm: RmsNorm,
+    k_norm: RmsNorm,
+    post_attn_norm: RmsNorm,
+    ffn_norm: RmsNorm,
+    post_ffw_norm: RmsNorm,
     /// [out, in], by target.
     w: BTreeMap<Target, Tensor>,
 }
@@ -138,7 +143,7 @@ pub struct Base {
     /// [n_vocab, n_embd]: input embedding and (tied) output matrix.
     embd: Tensor,
     blocks: Vec<Block>,
-    out_norm: Tensor,
+    out_norm: RmsNorm,
     /// cos / sin tables per RoPE base (global, sliding), [position][head_dim/2].
     rope: [Arc<(Vec<f32>, Vec<f32>)>; 2],
 }
@@ -198,23 +203,25 @@ impl Base {
                 cfg.n_kv
             );
         }
+        // The norm weights as the kernels take them, once.
+        let norm = |w: Tensor| norm_op(&w, cfg.eps);
         let mut blocks = Vec::with_capacity(cfg.n_layer);
         for i in 0..cfg.n_layer {
             let mut w = BTreeMap::new();
             for t in Target::ALL {
-                w.insert(t, get(&format!("blk.{i}.{}.weight", t.gguf()))?);
+                w.insert(t, get(&t.weight_in(i))?);
             }
             blocks.push(Block {
-                attn_norm: get(&format!("blk.{i}.attn_norm.weight"))?,
-                q_norm: get(&format!("blk.{i}.attn_q_norm.weight"))?,
-                k_norm: get(&format!("blk.{i}.attn_k_norm.weight"))?,
-                post_attn_norm: get(&format!("blk.{i}.post_attention_norm.weight"))?,
-                ffn_norm: get(&format!("blk.{i}.ffn_norm.weight"))?,
-                post_ffw_norm: get(&format!("blk.{i}.post_ffw_norm.weight"))?,
+                attn_norm: norm(get(&format!("blk.{i}.attn_norm.weight"))?)?,
+                q_norm: norm(get(&format!("blk.{i}.attn_q_norm.weight"))?)?,
+                k_norm: norm(get(&format!("blk.{i}.attn_k_norm.weight"))?)?,
+                post_attn_norm: norm(get(&format!("blk.{i}.post_attention_norm.weight"))?)?,
+                ffn_norm: norm(get(&format!("blk.{i}.ffn_norm.weight"))?)?,
+                post_ffw_norm: norm(get(&format!("blk.{i}.post_ffw_norm.weight"))?)?,
                 w,
             });
         }
-        let out_norm = get("output_norm.weight")?;
+        let out_norm = norm(get("output_norm.weight")?)?;
         let table = |base: f32| {
             let half = cfg.head_dim / 2;
             let mut cos = Vec::with_capacity(MAX_POS * half);
@@ -292,12 +299,12 @@ impl Base {
             };
             let swa = cfg.is_swa(li);
             let rope = &self.rope[usize::from(swa)];
-            let h = rms_norm(&x, &b.attn_norm, cfg.eps)?;
+            let h = rms_norm(&x, &b.attn_norm)?;
             let q = lin(&h, Target::Q)?;
             let k = lin(&h, Target::K)?;
             let v = lin(&h, Target::V)?;
-            let q = rms_norm(&q.reshape((n * nh, hd)).map_err(err)?, &b.q_norm, cfg.eps)?;
-            let k = rms_norm(&k.reshape((n * nkv, hd)).map_err(err)?, &b.k_norm, cfg.eps)?;
+            let q = rms_norm(&q.reshape((n * nh, hd)).map_err(err)?, &b.q_norm)?;
+            let k = rms_norm(&k.reshape((n * nkv, hd)).map_err(err)?, &b.k_norm)?;
             let q = apply_rope(&q, rope, &pos, nh, hd)?
                 .affine(1.0 / (hd as f64).sqrt(), 0.0)
                 .map_err(err)?;
@@ -318,19 +325,19 @@ impl Base {
                 .and_then(|o| o.reshape((n, nh * hd)))
                 .map_err(err)?;
             let o = lin(&o, Target::O)?;
-            let o = rms_norm(&o, &b.post_attn_norm, cfg.eps)?;
+            let o = rms_norm(&o, &b.post_attn_norm)?;
             x = (x + o).map_err(err)?;
-            let h = rms_norm(&x, &b.ffn_norm, cfg.eps)?;
+            let h = rms_norm(&x, &b.ffn_norm)?;
             let g = lin(&h, Target::Gate)?.contiguous().map_err(err)?;
             let u = lin(&h, Target::Up)?.contiguous().map_err(err)?;
             let m = lin(&g.apply_op2(&u, GeluGate).map_err(err)?, Target::Down)?;
-            let m = rms_norm(&m, &b.post_ffw_norm, cfg.eps)?;
+            let m = rms_norm(&m, &b.post_ffw_norm)?;
             x = (x + m).map_err(err)?;
         }
         let idx: Vec<u32> = at.iter().map(|&i| i as u32).collect();
         let idx = Tensor::new(idx.as_slice(), &dev).map_err(err)?;
         let h = x.index_select(&idx, 0).map_err(err)?;
-        let h = rms_norm(&h, &self.out_norm, cfg.eps)?;
+        let h = rms_norm(&h, &self.out_norm)?;
         frozen_matmul(&h, vocab.unwrap_or(&self.embd))
     }
 
@@ -512,18 +519,21 @@ fn slices<'a>(
 }
 
 /// RMS norm over the last dimension with a frozen weight: `x / rms(x) · w`.
-fn rms_norm(x: &Tensor, w: &Tensor, eps: f32) -> R<Tensor> {
+/// The kernel of an RMS norm with weight `w`.
+fn norm_op(w: &Tensor, eps: f32) -> R<RmsNorm> {
     let w = w
         .flatten_all()
         .and_then(|w| w.to_vec1::<f32>())
         .map_err(err)?;
+    Ok(RmsNorm {
+        w: Arc::new(w),
+        eps,
+    })
+}
+
+fn rms_norm(x: &Tensor, op: &RmsNorm) -> R<Tensor> {
     x.contiguous()
-        .and_then(|x| {
-            x.apply_op1(RmsNorm {
-                w: Arc::new(w),
-                eps,
-            })
-        })
+        .and_then(|x| x.apply_op1(op.clone()))
         .map_err(err)
 }
 
@@ -967,17 +977,6 @@ fn no_bwd2<O: CustomOp2>(x: &Tensor, y: &Tensor, op: &O) -> R<Tensor> {
     x.apply_op2_no_bwd(&y, op).map_err(err)
 }
 
-fn norm_op(w: &Tensor, eps: f32) -> R<RmsNorm> {
-    let w = w
-        .flatten_all()
-        .and_then(|w| w.to_vec1::<f32>())
-        .map_err(err)?;
-    Ok(RmsNorm {
-        w: Arc::new(w),
-        eps,
-    })
-}
-
 impl Base {
     /// One pack's summed completion loss and, by a hand-written backward pass, its gradient
     /// times `scale` for every LoRA tensor (in `Lora::vars` order). The same numbers as
@@ -1048,22 +1047,16 @@ impl Base {
                 inverse: false,
             };
             let mut t = BTreeMap::new();
-            let h1 = no_bwd1(&x, &norm_op(&b.attn_norm, cfg.eps)?)?;
+            let h1 = no_bwd1(&x, &b.attn_norm.clone())?;
             let q_pre = lin(&h1, &b.w[&Target::Q], li, Target::Q, &mut t)?
                 .reshape((n * nh, hd))
                 .map_err(err)?;
             let k_pre = lin(&h1, &b.w[&Target::K], li, Target::K, &mut t)?;
             let v = lin(&h1, &b.w[&Target::V], li, Target::V, &mut t)?;
-            let q = no_bwd1(
-                &no_bwd1(&q_pre, &norm_op(&b.q_norm, cfg.eps)?)?,
-                &rope_op(nh),
-            )?
-            .affine(qscale, 0.0)
-            .map_err(err)?;
-            let k = no_bwd1(
-                &no_bwd1(&k_pre, &norm_op(&b.k_norm, cfg.eps)?)?,
-                &rope_op(1),
-            )?;
+            let q = no_bwd1(&no_bwd1(&q_pre, &b.q_norm.clone())?, &rope_op(nh))?
+                .affine(qscale, 0.0)
+                .map_err(err)?;
+            let k = no_bwd1(&no_bwd1(&k_pre, &b.k_norm.clone())?, &rope_op(1))?;
             let window = if swa { cfg.window } else { usize::MAX };
             let softmax = CausalSoftmax {
                 starts: starts.clone(),
@@ -1076,14 +1069,13 @@ impl Base {
                 .and_then(|o| o.reshape((n, nh * hd)))
                 .map_err(err)?;
             let a = lin(&o, &b.w[&Target::O], li, Target::O, &mut t)?;
-            let x_mid = (&x + no_bwd1(&a, &norm_op(&b.post_attn_norm, cfg.eps)?)?).map_err(err)?;
-            let h2 = no_bwd1(&x_mid, &norm_op(&b.ffn_norm, cfg.eps)?)?;
+            let x_mid = (&x + no_bwd1(&a, &b.post_attn_norm.clone())?).map_err(err)?;
+            let h2 = no_bwd1(&x_mid, &b.ffn_norm.clone())?;
             let g = lin(&h2, &b.w[&Target::Gate], li, Target::Gate, &mut t)?;
             let u = lin(&h2, &b.w[&Target::Up], li, Target::Up, &mut t)?;
             let m = no_bwd2(&g, &u, &GeluGate)?;
             let d = lin(&m, &b.w[&Target::Down], li, Target::Down, &mut t)?;
-            let x_out =
-                (&x_mid + no_bwd1(&d, &norm_op(&b.post_ffw_norm, cfg.eps)?)?).map_err(err)?;
+            let x_out = (&x_mid + no_bwd1(&d, &b.post_ffw_norm.clone())?).map_err(err)?;
             saved.push(Saved {
                 x_in: x,
                 h1,
@@ -1109,8 +1101,7 @@ impl Base {
         let idx: Vec<u32> = at.iter().map(|&i| i as u32).collect();
         let idx = Tensor::new(idx.as_slice(), &dev).map_err(err)?;
         let h = x.index_select(&idx, 0).map_err(err)?;
-        let out_norm = norm_op(&self.out_norm, cfg.eps)?;
-        let hn = no_bwd1(&h, &out_norm)?;
+        let hn = no_bwd1(&h, &self.out_norm)?;
         let out = vocab.unwrap_or(&self.embd);
         let logits = hn.matmul(&out.t().map_err(err)?).map_err(err)?;
         let ce = CrossEntropy {
@@ -1127,7 +1118,7 @@ impl Base {
         let dh = no_bwd2(
             &h,
             &dlogits.matmul(out).map_err(err)?,
-            &RmsNormBwd(out_norm),
+            &RmsNormBwd(self.out_norm.clone()),
         )?;
         let mut dx = Tensor::zeros((n, cfg.n_embd), DType::F32, &dev)
             .and_then(|z| z.index_add(&idx, &dh, 0))
@@ -1162,7 +1153,7 @@ impl Base {
                 }
                 Ok(dx)
             };
-            let dd = no_bwd2(&sv.d, &dx, &RmsNormBwd(norm_op(&b.post_ffw_norm, cfg.eps)?))?;
+            let dd = no_bwd2(&sv.d, &dx, &RmsNormBwd(b.post_ffw_norm.clone()))?;
             let dm = lin_bwd(&dd, &sv.m, Target::Down)?;
             let dg =
                 sv.g.apply_op3_no_bwd(&sv.u, &dm, &GeluGateBwd { wrt_gate: true })
@@ -1172,14 +1163,9 @@ impl Base {
                     .map_err(err)?;
             let dh2 = (lin_bwd(&dg, &sv.h2, Target::Gate)? + lin_bwd(&du, &sv.h2, Target::Up)?)
                 .map_err(err)?;
-            let dx_mid = (&dx
-                + no_bwd2(&sv.x_mid, &dh2, &RmsNormBwd(norm_op(&b.ffn_norm, cfg.eps)?))?)
-            .map_err(err)?;
-            let da = no_bwd2(
-                &sv.a,
-                &dx_mid,
-                &RmsNormBwd(norm_op(&b.post_attn_norm, cfg.eps)?),
-            )?;
+            let dx_mid =
+                (&dx + no_bwd2(&sv.x_mid, &dh2, &RmsNormBwd(b.ffn_norm.clone()))?).map_err(err)?;
+            let da = no_bwd2(&sv.a, &dx_mid, &RmsNormBwd(b.post_attn_norm.clone()))?;
             let d_o = lin_bwd(&da, &sv.o, Target::O)?
                 .reshape((n * nh, hd))
                 .map_err(err)?;
@@ -1194,20 +1180,20 @@ impl Base {
             let dq_pre = no_bwd2(
                 &sv.q_pre,
                 &no_bwd1(&dq, &rope_inv(nh))?,
-                &RmsNormBwd(norm_op(&b.q_norm, cfg.eps)?),
+                &RmsNormBwd(b.q_norm.clone()),
             )?
             .reshape((n, nh * hd))
             .map_err(err)?;
             let dk_pre = no_bwd2(
                 &sv.k_pre,
                 &no_bwd1(&dk, &rope_inv(1))?,
-                &RmsNormBwd(norm_op(&b.k_norm, cfg.eps)?),
+                &RmsNormBwd(b.k_norm.clone()),
             )?;
             let dh1 = (lin_bwd(&dq_pre, &sv.h1, Target::Q)?
                 + lin_bwd(&dk_pre, &sv.h1, Target::K)?
                 + lin_bwd(&dv, &sv.h1, Target::V)?)
             .map_err(err)?;
-            dx = (dx_mid + no_bwd2(&sv.x_in, &dh1, &RmsNormBwd(norm_op(&b.attn_norm, cfg.eps)?))?)
+            dx = (dx_mid + no_bwd2(&sv.x_in, &dh1, &RmsNormBwd(b.attn_norm.clone()))?)
                 .map_err(err)?;
         }
         let mut out = Vec::new();
