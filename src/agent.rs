@@ -20,7 +20,7 @@ use crate::recording::{
 
 use crate::feasibility::MotionPlanner;
 use crate::llm::{Generation, LanguageModel, LlmError};
-use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar};
+use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar, Search};
 use crate::prompt::{HistoryEntry, PromptBook, Turn};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Step, Violation};
@@ -224,6 +224,10 @@ impl<M: LanguageModel> Agent<M> {
             &world,
             crate::feasibility::cache_dir().as_deref(),
         )));
+        // The fixed part of every prompt: evaluated now, before the first request, and the only
+        // evaluated state the model reuses between turns (so an answer never depends on them).
+        let mut model = model;
+        model.warm_up(&prompts.preamble());
         Agent {
             initial_world: world.clone(),
             world,
@@ -360,12 +364,6 @@ impl<M: LanguageModel> Agent<M> {
             .person_place()
             .map(|p| p.id.clone())
             .unwrap_or_else(|| self.world.robot.at.clone())
-    }
-
-    /// Lets the model evaluate the fixed part of every prompt now, before the first request.
-    pub fn warm_up(&mut self) {
-        let preamble = self.prompts.preamble();
-        self.model.warm_up(&preamble);
     }
 
     /// The world, to stage a situation (tests, datasets, evaluation): changes made here are
@@ -629,11 +627,7 @@ impl<M: LanguageModel> Agent<M> {
                 .filter(|o| !task.helpers.contains(o))
                 .cloned()
                 .collect();
-            (!wanted.is_empty()).then_some(Goal {
-                objects: wanted,
-                place,
-                closed,
-            })
+            (!wanted.is_empty()).then(|| Goal::one_of(wanted, place, closed))
         });
         let grammar = ReplyGrammar::new(&language, &allowed, world, &self.reach, &task.origin);
         Prepared {
@@ -783,16 +777,20 @@ impl<M: LanguageModel> Agent<M> {
         self.record.detections = prepared.detections.clone();
         if let Some(goal) = &prepared.allowed.goal {
             let done = self.world.symbolic();
-            if let Some(o) = goal
-                .objects
-                .iter()
-                .find(|o| done.locations.get(*o) == Some(&goal.place))
-            {
-                let verb = if is_plural(o.as_str()) { "are" } else { "is" };
-                events.say(&format!(
-                    "The {o} {verb} already {}.",
-                    where_is(&goal.place)
-                ));
+            if goal.wants.iter().all(|w| w.met_in(&done)) {
+                let said: Vec<String> = goal
+                    .wants
+                    .iter()
+                    .filter_map(|w| {
+                        let o = w
+                            .any_of
+                            .iter()
+                            .find(|o| done.locations.get(*o) == Some(&w.place))?;
+                        let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+                        Some(format!("The {o} {verb} already {}.", where_is(&w.place)))
+                    })
+                    .collect();
+                events.say(&said.join(" "));
                 self.task = None;
                 return Ok(Outcome::Done {
                     changes: Vec::new(),
@@ -801,7 +799,17 @@ impl<M: LanguageModel> Agent<M> {
         }
         if prepared.grammar.is_empty() {
             self.task = before_turn;
-            events.say("I can't find anything I could do about that. What else can I do for you?");
+            events.say(&match prepared.grammar.search() {
+                Search::TooLarge { states } => format!(
+                    "That needs more planning than I can do at once (I stopped after {states} plan states). Could you ask for fewer things at a time?"
+                ),
+                Search::NoPlan => format!(
+                    "I can't find a plan of at most {} steps that does that. What else can I do for you?",
+                    plan::MAX_STEPS
+                ),
+                _ => "I can't find anything I could do about that. What else can I do for you?"
+                    .to_string(),
+            });
             return Ok(Outcome::NotUnderstood);
         }
         let started = Instant::now();

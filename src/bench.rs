@@ -174,7 +174,6 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         prompts.clone(),
         AgentConfig::default(),
     );
-    agent.warm_up();
     let mut latencies = Vec::new();
     let mut tally = Tally::default();
     let mut outcomes = [0usize; 3]; // done, asked, other

@@ -136,6 +136,9 @@ pub struct EvalArgs {
     /// With --dataset: the generator seed (its splits decide what is held out).
     #[arg(long, default_value_t = 0)]
     pub data_seed: u64,
+    /// Robot: a name under robots/ or a folder holding robot.toml.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
     #[command(flatten)]
     pub model: ModelArgs,
     /// Also write the results as JSON here.
@@ -162,6 +165,9 @@ pub struct DatasetGenerateArgs {
     /// Conversations to generate (at most).
     #[arg(long, default_value_t = 2000)]
     pub size: usize,
+    /// Robot: a name under robots/ or a folder holding robot.toml.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -922,8 +928,7 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn load_robot(root: &Path, name: &str) -> anyhow::Result<Robot> {
-    let dir = crate::robot::find_dir(root, name).map_err(anyhow::Error::msg)?;
-    Ok(Robot::load(&dir)?)
+    crate::robot::load_named(root, name).map_err(anyhow::Error::msg)
 }
 
 fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
@@ -977,7 +982,6 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     };
     let mut agent = Agent::new(world, &robot, runtime, prompts, config);
     agent.set_cancel_flag(cancel.clone());
-    agent.warm_up();
     println!(
         "model: {description}, ready in {:.1} s",
         started.elapsed().as_secs_f64()
@@ -1177,21 +1181,28 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let total = tasks.len();
     let mut done = 0;
-    let (report, _) = crate::eval::run(&root, &chosen.prompt_set, &tasks, runtime, &mut |r| {
-        done += 1;
-        eprintln!(
-            "[{done}/{total}] {}: plan {} / {}, execute {} / {}{}",
-            r.id,
-            mark(r.plan_first),
-            mark(r.plan_recovered),
-            mark(r.execute_first),
-            mark(r.execute_recovered),
-            r.error
-                .as_ref()
-                .map(|e| format!(" (error: {e})"))
-                .unwrap_or_default()
-        );
-    })?;
+    let (report, _) = crate::eval::run(
+        &root,
+        &args.robot,
+        &chosen.prompt_set,
+        &tasks,
+        runtime,
+        &mut |r| {
+            done += 1;
+            eprintln!(
+                "[{done}/{total}] {}: plan {} / {}, execute {} / {}{}",
+                r.id,
+                mark(r.plan_first),
+                mark(r.plan_recovered),
+                mark(r.execute_first),
+                mark(r.execute_recovered),
+                r.error
+                    .as_ref()
+                    .map(|e| format!(" (error: {e})"))
+                    .unwrap_or_default()
+            );
+        },
+    )?;
     print!("{}", crate::eval::render(&report));
     println!(
         "
@@ -1224,6 +1235,7 @@ fn eval_dataset(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let started = Instant::now();
     let calls = crate::dataset::judge(
         &root,
+        &args.robot,
         args.data_seed,
         args.conversations,
         &mut runtime,
@@ -1261,6 +1273,7 @@ fn dataset_generate(args: &DatasetGenerateArgs) -> anyhow::Result<ExitCode> {
         out: &args.out,
         seed: args.seed,
         size: args.size,
+        robot: &args.robot,
     })?;
     print!("{}", crate::dataset::render_summary(&summary));
     println!(
@@ -1353,7 +1366,6 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             autonomous_retries: info.autonomous_retries,
         },
     );
-    agent.warm_up();
     println!(
         "replaying {} ({} events; scene {}, robot {}, seed {})",
         args.file.display(),

@@ -20,7 +20,6 @@ use crate::agent::{Agent, AgentConfig, Outcome, Silent};
 use crate::llm::{Generation, LanguageModel, LlmError};
 use crate::plan::{Language, ReplyGrammar};
 use crate::prompt::PromptBook;
-use crate::robot::Robot;
 use crate::skills::Step;
 use crate::world::{Location, ObjectId, World};
 
@@ -268,6 +267,8 @@ pub struct GenerateArgs<'a> {
     pub out: &'a Path,
     pub seed: u64,
     pub size: usize,
+    /// A name under robots/ or a folder holding robot.toml.
+    pub robot: &'a str,
 }
 
 /// A planned conversation, before it runs.
@@ -306,7 +307,7 @@ pub fn splits(world: &World, seed: u64) -> (BTreeSet<ObjectId>, Vec<BTreeSet<usi
 /// `raw/{train,test}.jsonl` (prompt and completion with their metadata) and `summary.json`.
 /// Train is seen command × seen object; test is every other combination.
 pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
-    let robot = Robot::load(&args.root.join("robots/hsr"))?;
+    let robot = crate::robot::load_named(args.root, args.robot).map_err(anyhow::Error::msg)?;
     let scene = args.root.join("datasets/scenes/home.toml");
     let world = World::load(&scene, robot.config.base_radius_m)?;
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
@@ -488,6 +489,11 @@ impl LanguageModel for Judged<'_> {
     fn describe(&self) -> String {
         self.model.describe()
     }
+
+    /// The judged model answers under its own prompt set: its preamble is the one to warm.
+    fn warm_up(&mut self, _prefix: &str) {
+        self.model.warm_up(&self.book.preamble());
+    }
 }
 
 /// Runs `model` on the first `conversations` conversations of `dataset generate --seed SEED`
@@ -495,13 +501,14 @@ impl LanguageModel for Judged<'_> {
 /// grammar, rendered with `book`; a call is correct when the answer is the dataset's target.
 pub fn judge(
     root: &Path,
+    robot: &str,
     seed: u64,
     conversations: usize,
     model: &mut dyn LanguageModel,
     book: &PromptBook,
     progress: &mut dyn FnMut(usize, usize),
 ) -> anyhow::Result<Vec<JudgedCall>> {
-    let robot = Robot::load(&root.join("robots/hsr"))?;
+    let robot = crate::robot::load_named(root, robot).map_err(anyhow::Error::msg)?;
     let world = World::load(
         &root.join("datasets/scenes/home.toml"),
         robot.config.base_radius_m,

@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
+use anyhow::Context as _;
 use serde::{Deserialize, Serialize};
 
 use crate::agent::{Agent, AgentConfig, Outcome, Silent};
@@ -229,30 +230,44 @@ pub fn load_tasks(path: &Path) -> anyhow::Result<Vec<Task>> {
 /// Runs every task on `model`; `progress` hears each result as it comes.
 pub fn run<M: LanguageModel>(
     root: &Path,
+    robot: &str,
     prompt_set: &str,
     tasks: &[Task],
     mut model: M,
     progress: &mut dyn FnMut(&TaskResult),
 ) -> anyhow::Result<(EvalReport, M)> {
-    let robot = Robot::load(&root.join("robots/hsr"))?;
+    let robot = crate::robot::load_named(root, robot).map_err(anyhow::Error::msg)?;
     let prompts = PromptBook::load_set(&root.join("prompts"), prompt_set)?;
     let description = model.describe();
     let mut results = Vec::new();
     let mut timings = Vec::new();
-    // Each scene once, with its seen/unseen splits.
+    // Each scene once, with its seen/unseen splits; every task staged and its goal read before
+    // the first one runs, so a bad task stops the run before it spends any time.
     let mut worlds: BTreeMap<String, (World, Splits)> = BTreeMap::new();
+    let mut staged = Vec::new();
+    let mut problems = Vec::new();
     for task in tasks {
         let scene = task
             .scene
             .clone()
             .unwrap_or_else(|| "datasets/scenes/home.toml".into());
         if !worlds.contains_key(&scene) {
-            let w = World::load(&root.join(&scene), robot.config.base_radius_m)?;
+            let w = World::load(&root.join(&scene), robot.config.base_radius_m)
+                .with_context(|| format!("task {}: scene {scene}", task.id))?;
             let splits = crate::dataset::splits(&w, 0);
             worlds.insert(scene.clone(), (w, splits));
         }
-        let (base, splits) = &worlds[&scene];
-        let (result, m, t) = run_task(task, base.clone(), splits, &robot, &prompts, model);
+        match stage(task, worlds[&scene].0.clone()) {
+            Ok((world, goal)) => staged.push((scene, world, goal)),
+            Err(e) => problems.push(format!("task {}: {e}", task.id)),
+        }
+    }
+    if !problems.is_empty() {
+        anyhow::bail!("{}", problems.join("\n"));
+    }
+    for (task, (scene, world, goal)) in tasks.iter().zip(staged) {
+        let splits = &worlds[&scene].1;
+        let (result, m, t) = run_task(task, world, goal, splits, &robot, &prompts, model);
         model = m;
         timings.extend(t);
         progress(&result);
@@ -287,9 +302,56 @@ type Splits = (
     Vec<std::collections::BTreeSet<usize>>,
 );
 
+/// The task's world as its `setup` lines stage it, and its goal read in that world. Setup
+/// lines: `OBJECT on top of FURNITURE`, `robot at PLACE`, `holding OBJECT`, `without OBJECT`,
+/// `NAME like OBJECT on FURNITURE` (another object of the same kind, at a free spot).
+fn stage(task: &Task, mut world: World) -> Result<(World, Vec<Pred>), String> {
+    for change in &task.setup {
+        let c = change.trim();
+        let done = if let Some(site) = c.strip_prefix("robot at ") {
+            world.stage_robot_at(site.trim().trim_start_matches("the "))
+        } else if let Some(o) = c.strip_prefix("holding ") {
+            world.stage_holding(o.trim().trim_start_matches("the "))
+        } else if let Some(o) = c.strip_prefix("without ") {
+            world.stage_without(o.trim().trim_start_matches("the "))
+        } else if let Some((name, rest)) = c.split_once(" like ")
+            && let Some((like, site)) = rest.split_once(" on ")
+        {
+            world.stage_copy(
+                name.trim(),
+                like.trim(),
+                site.trim().trim_start_matches("the "),
+            )
+        } else if let Some((o, f)) = c.split_once(" on top of ") {
+            if world.put_on_top(&ObjectId::new(o.trim()), f.trim()) {
+                Ok(())
+            } else {
+                Err(format!(
+                    "no object \"{}\" or no furniture \"{}\" to put it on",
+                    o.trim(),
+                    f.trim()
+                ))
+            }
+        } else {
+            Err("expected OBJECT on top of FURNITURE, robot at PLACE, holding OBJECT, without OBJECT or NAME like OBJECT on FURNITURE".into())
+        };
+        done.map_err(|e| format!("setup \"{c}\": {e}"))?;
+    }
+    if task.goal.is_empty() {
+        return Err("the goal is empty: say what must hold when the task is done".into());
+    }
+    let goal = task
+        .goal
+        .iter()
+        .map(|g| parse_pred(g, &world).map_err(|e| format!("goal \"{g}\": {e}")))
+        .collect::<Result<_, _>>()?;
+    Ok((world, goal))
+}
+
 fn run_task<M: LanguageModel>(
     task: &Task,
-    mut world: World,
+    world: World,
+    goal: Vec<Pred>,
     (unseen_objects, unseen_templates): &Splits,
     robot: &Robot,
     prompts: &PromptBook,
@@ -325,27 +387,6 @@ fn run_task<M: LanguageModel>(
         r.error = Some(e);
         (r, m, Vec::new())
     };
-    let goal: Vec<Pred> = match task
-        .goal
-        .iter()
-        .map(|g| parse_pred(g, &world))
-        .collect::<Result<_, _>>()
-    {
-        Ok(g) => g,
-        Err(e) => return fail(result, model, format!("goal: {e}")),
-    };
-    for change in &task.setup {
-        let ok = change
-            .split_once(" on top of ")
-            .is_some_and(|(o, f)| world.put_on_top(&ObjectId::new(o.trim()), f.trim()));
-        if !ok {
-            return fail(
-                result,
-                model,
-                format!("setup \"{change}\" is not OBJECT on top of FURNITURE of the scene"),
-            );
-        }
-    }
     let mut agent = Agent::new(
         world,
         robot,

@@ -10,7 +10,7 @@ use std::fmt;
 use std::sync::Arc;
 
 use crate::skills::{self, PlanState, ReachTable, Step, Violation};
-use crate::world::{Location, ObjectId, SiteId, World};
+use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
 
 /// Most steps one plan may have.
 pub const MAX_STEPS: usize = 16;
@@ -245,13 +245,61 @@ pub struct Allowed {
     pub actions: Vec<Step>,
 }
 
-/// What a request asks for: one of `objects` at `place`, and these drawers closed (a drawer the
+/// What a request asks for: every want met at once, and these drawers closed (a drawer the
 /// robot opened to put something in is closed again).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Goal {
-    pub objects: Vec<ObjectId>,
-    pub place: Location,
+    pub wants: Vec<Want>,
     pub closed: Vec<crate::world::DrawerId>,
+}
+
+/// One of `any_of` at `place` ("a drink to the person": any of the drinks).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Want {
+    pub any_of: Vec<ObjectId>,
+    pub place: Location,
+}
+
+impl Want {
+    pub fn met_in(&self, s: &Symbolic) -> bool {
+        self.any_of
+            .iter()
+            .any(|o| s.locations.get(o) == Some(&self.place))
+    }
+}
+
+impl Goal {
+    /// One of `objects` at `place`.
+    pub fn one_of(objects: Vec<ObjectId>, place: Location, closed: Vec<DrawerId>) -> Self {
+        Self {
+            wants: vec![Want {
+                any_of: objects,
+                place,
+            }],
+            closed,
+        }
+    }
+
+    pub fn met_in(&self, s: &Symbolic) -> bool {
+        self.wants.iter().all(|w| w.met_in(s))
+            && self
+                .closed
+                .iter()
+                .all(|d| s.drawers_open.get(d) != Some(&true))
+    }
+}
+
+/// How the plan search behind a turn's grammar ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Search {
+    /// The request has no end condition: any executable plan.
+    Free,
+    /// Shortest plans have `steps` steps; `states` plan states were generated to prove it.
+    Found { steps: u32, states: usize },
+    /// No plan of at most `MAX_STEPS` steps meets the request.
+    NoPlan,
+    /// The search stopped at `MAX_GRAPH_NODES` states before finding a plan.
+    TooLarge { states: usize },
 }
 
 /// A node of the plan graph: a symbolic state, the step that led to it, whether an object was
@@ -273,19 +321,21 @@ struct GraphNode {
 }
 
 /// The plan graph explored from the current state, and for each node the fewest steps to a node
-/// where the plan may end (`u32::MAX`: none within the step limit).
+/// where the plan may end (`u32::MAX`: not known to reach one within the search's bound).
 #[derive(Debug, Clone)]
 struct Graph {
     nodes: Vec<GraphNode>,
     index: HashMap<Key, u32>,
     to_end: Vec<u32>,
-    /// `to_end` is known (the graph was explored to the step limit).
+    /// A lower bound on `to_end` for each node (`Shared::estimate`).
+    estimate: Vec<u32>,
+    /// `to_end` is known (a search found the shortest plans).
     labelled: bool,
 }
 
-/// Most plan-graph nodes explored before the end conditions are dropped (a request naming many
-/// objects); every answer is still executable then, only not held to the request's goal.
-const MAX_GRAPH_NODES: usize = 20_000;
+/// Most plan-graph states generated before the search gives up and says so (it never drops the
+/// request's goal). A count, not a time: the same request always gets the same grammar.
+pub const MAX_GRAPH_NODES: usize = 60_000;
 
 #[derive(Debug)]
 struct Shared {
@@ -300,6 +350,9 @@ struct Shared {
     /// Steps (indices into `steps`) the plan must do, each once: what the person asked for
     /// besides moving things ("turn around", "look at the apple").
     required: Vec<u32>,
+    /// The steps a plan of this request may use (indices into `steps`): with a goal, only those
+    /// that can be on a shortest plan to it (`relevant_steps`); otherwise all.
+    usable: Vec<u32>,
 }
 
 impl Shared {
@@ -333,25 +386,157 @@ impl Shared {
             .map_or(0, |k| 1 << k)
     }
 
+    /// The request has an end condition, so plans are held to shortest ones reaching it.
+    fn has_end(&self) -> bool {
+        self.goal.is_some() || !self.required.is_empty() || self.require_pick
+    }
+
+    /// A pick-only request ("the apple") is met once something was picked; from there on any
+    /// executable continuation may follow.
+    fn free_after(&self, key: &Key) -> bool {
+        self.goal.is_none() && self.required.is_empty() && self.require_pick && key.picked
+    }
+
     fn may_end(&self, key: &Key) -> bool {
         if key.done.count_ones() as usize != self.required.len() {
             return false;
         }
         if let Some(g) = &self.goal {
-            let s = &key.state.symbolic;
-            return g
-                .objects
-                .iter()
-                .any(|o| s.locations.get(o) == Some(&g.place))
-                && g.closed
-                    .iter()
-                    .all(|d| s.drawers_open.get(d) == Some(&false));
+            return g.met_in(&key.state.symbolic);
         }
         !self.require_pick || key.picked
     }
 
+    /// The site a location is reached from (`None`: in the hand).
+    fn site_of(&self, loc: &Location) -> Option<SiteId> {
+        match loc {
+            Location::On(s) | Location::At(s) => Some(s.clone()),
+            Location::In(d) => self.world.drawer(d).map(|d| d.cabinet.clone()),
+            Location::Held | Location::Floor => None,
+        }
+    }
+
+    /// A lower bound on the steps from `key` to a node where the plan may end (admissible: the
+    /// search that uses it finds shortest plans). It counts separately the steps that move
+    /// things (picks, puts, opening and closing drawers) and the drives; each step is one kind.
+    fn estimate(&self, key: &Key) -> u32 {
+        let s = &key.state.symbolic;
+        let mut handling = 0u32;
+        let mut drives = 0u32;
+        let mut other = 0u32;
+        let required_left: Vec<&Step> = self
+            .required
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| key.done & (1 << k) == 0)
+            .map(|(_, &i)| &self.steps[i as usize])
+            .collect();
+        let required_drives = required_left
+            .iter()
+            .filter(|s| matches!(s, Step::GoTo(_) | Step::GoBack))
+            .count() as u32;
+        other += required_left.len() as u32 - required_drives;
+        drives = drives.max(required_drives);
+        if let Some(g) = &self.goal {
+            let open = |d: &DrawerId| s.drawers_open.get(d).copied().unwrap_or(false);
+            // Wants grouped by place: one object ends in one place, so the steps of different
+            // groups are different steps; within a group one object may meet several wants.
+            let mut groups: Vec<(&Location, u32)> = Vec::new();
+            let mut far_sites: Vec<SiteId> = Vec::new();
+            let mut pick_elsewhere = false;
+            let mut pick_elsewhere_back = false;
+            let mut needs_pick = false;
+            let mut candidates_held = false;
+            for w in g.wants.iter().filter(|w| !w.met_in(s)) {
+                let mut best = u32::MAX;
+                let mut any_here = false;
+                for o in &w.any_of {
+                    let Some(loc) = s.locations.get(o) else {
+                        continue;
+                    };
+                    // An object out of reach where it stands can never be picked.
+                    if loc != &Location::Held
+                        && matches!(self.reach.get(o), Err(v) if !matches!(v, Violation::Blocked { .. }))
+                        && self
+                            .world
+                            .object(o)
+                            .map(|obj| self.world.location_of(obj))
+                            .as_ref()
+                            == Some(loc)
+                    {
+                        continue;
+                    }
+                    let cost = match loc {
+                        Location::Held => {
+                            candidates_held = true;
+                            any_here = true;
+                            1
+                        }
+                        Location::In(d) if !open(d) => 3,
+                        _ => 2,
+                    };
+                    if loc != &Location::Held && self.site_of(loc).as_ref() == Some(&s.robot_at) {
+                        any_here = true;
+                    }
+                    best = best.min(cost);
+                }
+                if best == u32::MAX {
+                    // Nothing that could meet it is in the plan's reach.
+                    return u32::MAX / 4;
+                }
+                if best > 1 {
+                    needs_pick = true;
+                }
+                if let Location::In(d) = &w.place
+                    && !open(d)
+                {
+                    best += 1;
+                }
+                match groups.iter_mut().find(|(p, _)| *p == &w.place) {
+                    Some((_, c)) => *c = (*c).max(best),
+                    None => groups.push((&w.place, best)),
+                }
+                let site = self.site_of(&w.place);
+                if let Some(site) = &site
+                    && site != &s.robot_at
+                    && !far_sites.contains(site)
+                {
+                    far_sites.push(site.clone());
+                }
+                if !any_here {
+                    pick_elsewhere = true;
+                    if site.as_ref() == Some(&s.robot_at) {
+                        pick_elsewhere_back = true;
+                    }
+                }
+            }
+            handling += groups.iter().map(|(_, c)| c).sum::<u32>();
+            handling += g
+                .closed
+                .iter()
+                .filter(|d| s.drawers_open.get(*d) == Some(&true))
+                .count() as u32;
+            // Something else in the hand must be put down before the next pick.
+            if needs_pick && !candidates_held && s.holding.is_some() {
+                handling += 1;
+            }
+            drives = drives.max(far_sites.len() as u32);
+            if pick_elsewhere {
+                drives = drives.max(1);
+            }
+            if pick_elsewhere_back {
+                drives = drives.max(2);
+            }
+        } else if self.require_pick && !key.picked {
+            handling += 1;
+        }
+        handling + drives + other
+    }
+
     fn successors(&self, key: &Key) -> Vec<(u32, Key)> {
-        (0..self.steps.len() as u32)
+        self.usable
+            .iter()
+            .copied()
             .filter(|&i| self.follows(key.last, i))
             // What the person asked for besides moving things is done once.
             .filter(|&i| key.done & self.required_bit(i) == 0)
@@ -384,21 +569,23 @@ impl Shared {
 }
 
 impl Graph {
-    fn new(root: Key) -> Self {
+    fn new(shared: &Shared, root: Key) -> Self {
         let mut g = Graph {
             nodes: Vec::new(),
             index: HashMap::default(),
             to_end: Vec::new(),
+            estimate: Vec::new(),
             labelled: false,
         };
-        g.node(root);
+        g.node(shared, root);
         g
     }
 
-    fn node(&mut self, key: Key) -> u32 {
+    fn node(&mut self, shared: &Shared, key: Key) -> u32 {
         if let Some(&n) = self.index.get(&key) {
             return n;
         }
+        self.estimate.push(shared.estimate(&key));
         self.nodes.push(GraphNode {
             key: key.clone(),
             edges: None,
@@ -417,62 +604,159 @@ impl Graph {
         let edges: Vec<(u32, u32)> = shared
             .successors(&key)
             .into_iter()
-            .map(|(i, k)| (i, self.node(k)))
+            .map(|(i, k)| (i, self.node(shared, k)))
             .collect();
         self.nodes[n as usize].edges = Some(edges.clone());
         edges
     }
 
-    /// Explores breadth-first to the step limit, then labels every node with its distance to an
-    /// end. Returns false when the graph is too big to explore.
-    fn explore(&mut self, shared: &Shared) -> bool {
-        let mut frontier = vec![0u32];
-        for _ in 0..MAX_STEPS {
-            let mut next = Vec::new();
-            for n in frontier {
-                if self.nodes[n as usize].edges.is_none() {
+    /// Finds the shortest plans to an end: breadth-first passes that keep only nodes whose depth
+    /// plus estimate is within a bound, the bound raised from the root's estimate one step at a
+    /// time. The first pass that meets an end has found the shortest length, and it kept every
+    /// node of every shortest plan (the estimate never overshoots), so labelling the kept nodes
+    /// by their distance to an end gives the exact distances along those plans.
+    fn explore(&mut self, shared: &Shared) -> Search {
+        for bound in self.estimate[0]..=MAX_STEPS as u32 {
+            let mut depth: Vec<u32> = vec![u32::MAX; self.nodes.len()];
+            depth[0] = 0;
+            let mut kept = vec![0u32];
+            let mut found = shared.may_end(&self.nodes[0].key);
+            let mut frontier = vec![0u32];
+            for k in 0..bound {
+                let mut next = Vec::new();
+                for n in frontier {
                     for (_, c) in self.expand(shared, n) {
-                        if self.nodes[c as usize].edges.is_none() {
-                            next.push(c);
+                        if self.nodes.len() > MAX_GRAPH_NODES {
+                            return Search::TooLarge {
+                                states: self.nodes.len(),
+                            };
                         }
+                        let c = c as usize;
+                        if depth.len() < self.nodes.len() {
+                            depth.resize(self.nodes.len(), u32::MAX);
+                        }
+                        if depth[c] != u32::MAX || k + 1 + self.estimate[c] > bound {
+                            continue;
+                        }
+                        depth[c] = k + 1;
+                        kept.push(c as u32);
+                        next.push(c as u32);
+                        found |= shared.may_end(&self.nodes[c].key);
                     }
                 }
-                if self.nodes.len() > MAX_GRAPH_NODES {
-                    return false;
+                frontier = next;
+            }
+            if !found {
+                continue;
+            }
+            depth.resize(self.nodes.len(), u32::MAX);
+            // Distances to an end among the kept nodes, deepest first until nothing changes.
+            kept.sort_by_key(|&n| std::cmp::Reverse(depth[n as usize]));
+            for &n in &kept {
+                if shared.may_end(&self.nodes[n as usize].key) {
+                    self.to_end[n as usize] = 0;
                 }
             }
-            next.sort_unstable();
-            next.dedup();
-            frontier = next;
-        }
-        // Distances to an end, by relaxing backwards until nothing changes.
-        for (n, node) in self.nodes.iter().enumerate() {
-            if shared.may_end(&node.key) {
-                self.to_end[n] = 0;
-            }
-        }
-        loop {
-            let mut changed = false;
-            for n in 0..self.nodes.len() {
-                let Some(edges) = &self.nodes[n].edges else {
-                    continue;
-                };
-                let best = edges
-                    .iter()
-                    .map(|&(_, c)| self.to_end[c as usize].saturating_add(1))
-                    .min()
-                    .unwrap_or(u32::MAX);
-                if best < self.to_end[n] {
-                    self.to_end[n] = best;
-                    changed = true;
+            loop {
+                let mut changed = false;
+                for &n in &kept {
+                    let Some(edges) = &self.nodes[n as usize].edges else {
+                        continue;
+                    };
+                    let best = edges
+                        .iter()
+                        .filter(|&&(_, c)| depth[c as usize] != u32::MAX)
+                        .map(|&(_, c)| self.to_end[c as usize].saturating_add(1))
+                        .min()
+                        .unwrap_or(u32::MAX);
+                    if best < self.to_end[n as usize] {
+                        self.to_end[n as usize] = best;
+                        changed = true;
+                    }
+                }
+                if !changed {
+                    break;
                 }
             }
-            if !changed {
-                self.labelled = true;
-                return true;
-            }
+            self.labelled = true;
+            return Search::Found {
+                steps: self.to_end[0],
+                states: self.nodes.len(),
+            };
+        }
+        Search::NoPlan
+    }
+}
+
+/// The steps that can be on a shortest plan to `goal`: those that handle the objects that could
+/// meet a want, the objects blocking them and what is in the hand; that go to where those are
+/// and where they should go (and back); that open and close the drawers holding them or asked
+/// for; and the steps the person asked for. Any other step could be left out of a plan without
+/// changing what the rest does, making it shorter — so the search never needs it, however many
+/// objects the scene has.
+fn relevant_steps(shared: &Shared, goal: &Goal, world: &World) -> Vec<u32> {
+    let symbolic = world.symbolic();
+    let mut objects: Vec<ObjectId> = goal.wants.iter().flat_map(|w| w.any_of.clone()).collect();
+    let held = symbolic.holding.clone();
+    objects.extend(held.iter().cloned());
+    // What blocks a relevant object is relevant too (and what blocks that, ...).
+    let mut k = 0;
+    while k < objects.len() {
+        if let Err(Violation::Blocked { by, .. }) = shared.reach.get(&objects[k])
+            && !objects.contains(&by)
+        {
+            objects.push(by);
+        }
+        k += 1;
+    }
+    let mut drawers: Vec<DrawerId> = goal.closed.clone();
+    let mut sites: Vec<SiteId> = Vec::new();
+    let add_site = |s: Option<SiteId>, sites: &mut Vec<SiteId>| {
+        if let Some(s) = s
+            && !sites.contains(&s)
+        {
+            sites.push(s);
+        }
+    };
+    for loc in objects
+        .iter()
+        .filter_map(|o| symbolic.locations.get(o))
+        .chain(goal.wants.iter().map(|w| &w.place))
+    {
+        if let Location::In(d) = loc
+            && !drawers.contains(d)
+        {
+            drawers.push(d.clone());
+        }
+        add_site(shared.site_of(loc), &mut sites);
+    }
+    for d in &drawers {
+        add_site(world.drawer(d).map(|d| d.cabinet.clone()), &mut sites);
+    }
+    // Something in the hand that no want needs may have to be put down on any surface.
+    if held.is_some_and(|h| !goal.wants.iter().any(|w| w.any_of.contains(&h))) {
+        for f in &world.furniture {
+            add_site(Some(f.id.clone()), &mut sites);
         }
     }
+    for &r in &shared.required {
+        if let Step::GoTo(s) = &shared.steps[r as usize] {
+            add_site(Some(s.clone()), &mut sites);
+        }
+    }
+    (0..shared.steps.len() as u32)
+        .filter(|&i| {
+            shared.required.contains(&i)
+                || match &shared.steps[i as usize] {
+                    Step::GoTo(s) => sites.contains(s),
+                    Step::GoBack => true,
+                    Step::Pick(o) | Step::Place(o) | Step::HandOver(o) => objects.contains(o),
+                    Step::PlaceIn(o, d) => objects.contains(o) && drawers.contains(d),
+                    Step::Open(d) | Step::Close(d) => drawers.contains(d),
+                    Step::Turn(_) | Step::LookAt(_) => false,
+                }
+        })
+        .collect()
 }
 
 /// A place in the answer: a plan-graph node after `steps_done` steps, and the trie of the steps
@@ -496,6 +780,7 @@ struct Context {
 pub struct ReplyGrammar {
     shared: Arc<Shared>,
     inner: RefCell<Inner>,
+    search: Search,
 }
 
 #[derive(Debug, Clone)]
@@ -539,6 +824,7 @@ impl ReplyGrammar {
             goal: allowed.goal.clone(),
             failures,
             required: Vec::new(),
+            usable: Vec::new(),
         };
         for a in allowed.actions.iter().take(8) {
             if let Some(i) = shared.steps.iter().position(|s| s == a)
@@ -547,6 +833,10 @@ impl ReplyGrammar {
                 shared.required.push(i as u32);
             }
         }
+        shared.usable = match &shared.goal {
+            Some(goal) => relevant_steps(&shared, goal, world),
+            None => (0..shared.steps.len() as u32).collect(),
+        };
         // Preconditions and effects read only the locations of the objects a step names, so
         // the plan graph keeps only the objects this language can move (fewer, smaller states).
         let mut symbolic = world.symbolic();
@@ -565,22 +855,12 @@ impl ReplyGrammar {
             picked: false,
             done: 0,
         };
-        let mut graph = Graph::new(root.clone());
+        let mut graph = Graph::new(&shared, root);
+        let mut search = Search::Free;
         let mut plans = !allowed.require_pick || can_pick;
-        if plans && (shared.require_pick || shared.goal.is_some() || !shared.required.is_empty()) {
-            if !graph.explore(&shared) {
-                // Too many objects to explore: keep executability, drop the end conditions.
-                shared.require_pick = false;
-                shared.goal = None;
-                shared.required.clear();
-                graph = Graph::new(root);
-            } else if graph.to_end[0] == u32::MAX && shared.goal.take().is_some() {
-                // No plan reaches the goal: hold it to "pick one of them" instead.
-                graph = Graph::new(root);
-                plans = graph.explore(&shared) && graph.to_end[0] != u32::MAX;
-            } else if graph.to_end[0] == u32::MAX {
-                plans = false;
-            }
+        if plans && shared.has_end() {
+            search = graph.explore(&shared);
+            plans = matches!(search, Search::Found { .. });
         }
         let shared = Arc::new(shared);
         let mut inner = Inner {
@@ -607,7 +887,14 @@ impl ReplyGrammar {
         Self {
             shared,
             inner: RefCell::new(inner),
+            search,
         }
+    }
+
+    /// How the plan search ended: `NoPlan` and `TooLarge` leave only failure answers, and the
+    /// agent says why no plan was offered.
+    pub fn search(&self) -> Search {
+        self.search
     }
 
     /// The turn's plan language as a llama.cpp GBNF grammar, the way a Python user of llama.cpp
@@ -641,21 +928,21 @@ impl ReplyGrammar {
         if steps_done >= MAX_STEPS {
             return Vec::new();
         }
-        let mut budget = (MAX_STEPS - steps_done - 1) as u32;
-        if (shared.goal.is_some() || !shared.required.is_empty()) && graph.labelled {
-            // A request with a goal gets a shortest plan: the model chooses among those.
-            match graph.to_end[0].checked_sub(steps_done as u32 + 1) {
-                Some(b) => budget = budget.min(b),
-                None => return Vec::new(),
-            }
-        }
         let edges = graph.expand(shared, node);
-        if !graph.labelled {
+        if !graph.labelled || shared.free_after(&graph.nodes[node as usize].key) {
             return edges;
         }
+        // A request with an end condition gets a shortest plan: the model chooses among those.
+        let Some(budget) = graph.to_end[0].checked_sub(steps_done as u32 + 1) else {
+            return Vec::new();
+        };
         edges
             .into_iter()
-            .filter(|&(_, c)| graph.to_end.get(c as usize).is_some_and(|&d| d <= budget))
+            .filter(|&(_, c)| {
+                graph.to_end[c as usize] <= budget
+                    || shared.free_after(&graph.nodes[c as usize].key)
+                        && graph.to_end[c as usize] == 0
+            })
             .collect()
     }
 
@@ -1164,11 +1451,11 @@ mod tests {
         let drawer = crate::world::DrawerId::new("drawer");
         let allowed = Allowed {
             require_pick: true,
-            goal: Some(Goal {
-                objects: vec![banana.clone()],
-                place: Location::In(drawer.clone()),
-                closed: vec![drawer],
-            }),
+            goal: Some(Goal::one_of(
+                vec![banana.clone()],
+                Location::In(drawer.clone()),
+                vec![drawer],
+            )),
             ..Allowed::default()
         };
         let g = ReplyGrammar::new(&lang, &allowed, &world, &env, &world.robot.at);
@@ -1224,5 +1511,220 @@ mod tests {
             panic!()
         };
         assert!(validate(drawer, &world, &env, &user).is_ok());
+    }
+}
+
+#[cfg(test)]
+mod scale_tests {
+    use super::*;
+    use std::collections::VecDeque;
+    use std::path::Path;
+
+    /// The home with 22 more objects (40 in all, 11 of them drinks) spread over its furniture,
+    /// every one reachable.
+    fn crowded() -> (World, ReachTable) {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/home.toml");
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        let surfaces = [
+            "kitchen table",
+            "kitchen counter",
+            "coffee table",
+            "tv stand",
+            "kitchen shelf",
+            "sofa",
+        ];
+        for k in 0..22 {
+            let kind = if k < 8 { "drink" } else { "thing" };
+            let x = -0.15 + 0.1 * (k / surfaces.len()) as f64;
+            text.push_str(&format!(
+                "\n[[objects]]\nname = \"{kind} {k}\"\ncategories = [\"{kind}\"]\non = \"{}\"\nat = [{x:.2}, -0.05]\nsize = [0.04, 0.04, 0.08]\n",
+                surfaces[k % surfaces.len()]
+            ));
+        }
+        let world = World::from_toml(&text, &path, 0.25).unwrap();
+        let reach = ReachTable {
+            entries: world
+                .objects
+                .iter()
+                .map(|o| (o.id.clone(), Ok(1.0)))
+                .collect(),
+        };
+        (world, reach)
+    }
+
+    /// The oracle: plain breadth-first search over every executable step, no estimate.
+    fn shortest(world: &World, reach: &ReachTable, lang: &Language, goal: &Goal) -> usize {
+        let steps: Vec<&Step> = lang.steps.values().collect();
+        let root = PlanState::new(world.symbolic(), world.robot.at.clone());
+        let mut seen = std::collections::HashSet::new();
+        let mut queue = VecDeque::from([(root, 0usize)]);
+        while let Some((state, d)) = queue.pop_front() {
+            if goal.met_in(&state.symbolic) {
+                return d;
+            }
+            for s in &steps {
+                if skills::check(s, &state, world, reach).is_ok() {
+                    let mut next = state.clone();
+                    skills::apply(s, &mut next, reach);
+                    if seen.insert(format!("{:?}", next.symbolic)) {
+                        queue.push_back((next, d + 1));
+                    }
+                }
+            }
+        }
+        usize::MAX
+    }
+
+    /// Walks the grammar taking the first allowed byte each time (it must never dead-end).
+    fn walk(g: &ReplyGrammar) -> String {
+        let mut state = g.start();
+        let mut text = String::new();
+        while !g.is_complete(state) {
+            let b = (0u8..128)
+                .find(|&b| g.advance(state, &[b]).is_some())
+                .unwrap_or_else(|| panic!("dead end after {text:?}"));
+            state = g.advance(state, &[b]).unwrap();
+            text.push(b as char);
+        }
+        text
+    }
+
+    fn met(world: &World, reach: &ReachTable, lang: &Language, text: &str, goal: &Goal) -> usize {
+        let Ok(Reply::Plan(plan)) = lang.parse(text) else {
+            panic!("{text}")
+        };
+        let mut state = PlanState::new(world.symbolic(), world.robot.at.clone());
+        for s in plan.steps() {
+            skills::check(s, &state, world, reach).unwrap();
+            skills::apply(s, &mut state, reach);
+        }
+        assert!(goal.met_in(&state.symbolic), "{text}");
+        plan.steps().len()
+    }
+
+    #[test]
+    fn a_drink_among_many_objects_is_handed_over_by_a_shortest_plan() {
+        let (world, reach) = crowded();
+        assert_eq!(world.objects.len(), 40);
+        let lang = Language::new(&world);
+        let drinks: Vec<ObjectId> = world
+            .objects
+            .iter()
+            .filter(|o| o.categories.iter().any(|c| c == "drink"))
+            .map(|o| o.id.clone())
+            .collect();
+        assert_eq!(drinks.len(), 11);
+        let user = world.person_place().unwrap().id.clone();
+        let goal = Goal::one_of(drinks, Location::At(user), Vec::new());
+        let allowed = Allowed {
+            require_pick: true,
+            goal: Some(goal.clone()),
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &reach, &world.robot.at);
+        let Search::Found { steps, states } = g.search() else {
+            panic!("{:?}", g.search())
+        };
+        assert_eq!(steps, 4);
+        assert!(states < MAX_GRAPH_NODES / 10, "{states} states");
+        let text = walk(&g);
+        assert_eq!(met(&world, &reach, &lang, &text, &goal), 4, "{text}");
+        assert!(text.contains("hand over drink") || text.contains("hand over cola"));
+    }
+
+    #[test]
+    fn goals_over_several_objects_and_places_get_shortest_plans() {
+        let (world, reach) = crowded();
+        let lang = Language::new(&world);
+        let user = world.person_place().unwrap().id.clone();
+        let drawer = DrawerId::new("drawer");
+        let want = |o: &str, place: Location| Want {
+            any_of: vec![ObjectId::new(o)],
+            place,
+        };
+        let goals = [
+            Goal {
+                wants: vec![
+                    want("apple", Location::On(SiteId::new("sofa"))),
+                    want("cola", Location::At(user.clone())),
+                ],
+                closed: Vec::new(),
+            },
+            Goal {
+                wants: vec![
+                    want("banana", Location::In(drawer.clone())),
+                    want("drink 3", Location::On(SiteId::new("kitchen table"))),
+                    want("orange", Location::At(user.clone())),
+                ],
+                closed: vec![drawer.clone()],
+            },
+            Goal {
+                wants: vec![
+                    want("apple", Location::On(SiteId::new("coffee table"))),
+                    want("banana", Location::On(SiteId::new("coffee table"))),
+                ],
+                closed: Vec::new(),
+            },
+        ];
+        for goal in goals {
+            // The oracle searches only the steps of the goal's objects; the grammar has all 40.
+            let objects: Vec<ObjectId> = goal.wants.iter().flat_map(|w| w.any_of.clone()).collect();
+            let small = Language::restricted(&world, &objects, &world.sites());
+            let expected = shortest(&world, &reach, &small, &goal);
+            let allowed = Allowed {
+                goal: Some(goal.clone()),
+                ..Allowed::default()
+            };
+            let g = ReplyGrammar::new(&lang, &allowed, &world, &reach, &world.robot.at);
+            assert_eq!(
+                g.search(),
+                Search::Found {
+                    steps: expected as u32,
+                    states: match g.search() {
+                        Search::Found { states, .. } => states,
+                        other => panic!("{other:?}"),
+                    }
+                },
+                "{goal:?}"
+            );
+            let text = walk(&g);
+            assert_eq!(met(&world, &reach, &lang, &text, &goal), expected, "{text}");
+            if let Search::Found { states, .. } = g.search() {
+                assert!(
+                    states < MAX_GRAPH_NODES / 10,
+                    "{states} states for {goal:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_goal_no_plan_reaches_is_said_not_dropped() {
+        let (world, reach) = crowded();
+        let lang = Language::new(&world);
+        // The cereal is out of reach: no plan can put it anywhere.
+        let mut reach = reach;
+        reach.entries.insert(
+            ObjectId::new("cereal"),
+            Err(Violation::Unknown("cereal".into())),
+        );
+        let allowed = Allowed {
+            goal: Some(Goal::one_of(
+                vec![ObjectId::new("cereal")],
+                Location::On(SiteId::new("sofa")),
+                Vec::new(),
+            )),
+            ..Allowed::default()
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &reach, &world.robot.at);
+        assert_eq!(g.search(), Search::NoPlan);
+        assert!(g.is_empty());
+        // With a failure to report, that is the only answer.
+        let allowed = Allowed {
+            cannot_reach: vec!["cereal".into()],
+            ..allowed
+        };
+        let g = ReplyGrammar::new(&lang, &allowed, &world, &reach, &world.robot.at);
+        assert_eq!(walk(&g), " cannot reach cereal.");
     }
 }

@@ -109,6 +109,12 @@ pub struct Robot {
     pub shapes: Vec<LinkShape>,
 }
 
+/// A robot named by a person, loaded from the folder `find_dir` finds.
+pub fn load_named(root: &Path, name: &str) -> Result<Robot, String> {
+    let dir = find_dir(root, name)?;
+    Robot::load(&dir).map_err(|e| e.to_string())
+}
+
 /// The folder of a robot named by a person (`--robot`, a script's `robot:`): a folder holding
 /// `robot.toml`, else `robots/NAME` under `root`; what to say when neither has one.
 pub fn find_dir(root: &Path, name: &str) -> Result<PathBuf, String> {

@@ -34,6 +34,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
         out,
         seed: 7,
         size: 60,
+        robot: "hsr",
     };
     let summary = generate(&args(&a)).unwrap();
     assert_eq!(summary.conversations, 60);

@@ -92,6 +92,7 @@ fn generated(dir: &Path, seed: u64, size: usize) -> std::path::PathBuf {
         out: &data,
         seed,
         size,
+        robot: "hsr",
     })
     .unwrap();
     data

@@ -110,6 +110,52 @@ fn cached_and_uncached_answers_are_identical() {
     }
 }
 
+/// Same prompt, same answer: a turn answered cold (nothing cached but the preamble) and the same
+/// turn answered after unrelated turns (with their prompts, histories and answers in the cache)
+/// give the same tokens.
+#[test]
+fn an_answer_does_not_depend_on_the_turns_before_it() {
+    let mut a = agent(embedded());
+    // Before the cache was limited to the preamble, 8 of the suite's 105 instructions answered
+    // `go to user` cold and `go back` after other turns (a near-tie); these among them.
+    let lines = [
+        "can you bring me the bowl",
+        "i would like the cola",
+        "could you bring the remote control to me",
+        "pass me the kettle",
+        "bring me the milk",
+        "bring me the apple",
+        "put the banana in the drawer",
+    ];
+    let answer = |a: &mut inteliplan::agent::Agent<LlamaRuntime>, line: &str| {
+        let mut rec = Recorder::default();
+        a.handle(line, &mut rec).unwrap();
+        let g = rec.generations.last().cloned();
+        (
+            g.as_ref().map(|g| g.text.clone()),
+            g.map(|g| g.prompt_tokens),
+        )
+    };
+    let mut cold = Vec::new();
+    for line in lines {
+        a.reset();
+        a.model_mut().clear_cache();
+        cold.push(answer(&mut a, line));
+    }
+    for (k, line) in lines.iter().enumerate() {
+        // Unrelated turns first: a request, guidance with its history, another request.
+        a.reset();
+        answer(&mut a, "bring me the pineapple");
+        answer(&mut a, "it is on the sofa, next to the remote");
+        a.reset();
+        answer(&mut a, lines[(k + 1) % lines.len()]);
+        a.reset();
+        let warm = answer(&mut a, line);
+        assert_eq!(warm.0, cold[k].0, "{line}: after other turns vs cold");
+        assert_eq!(warm.1, cold[k].1, "{line}: the same prompt");
+    }
+}
+
 /// An instruct model's GGUF carries its chat template; with no `--format` the runtime then wraps
 /// each prompt as a user message in it. The embedded base model has none, so this writes a copy
 /// (a test fixture) with Gemma's turn markers as its template and plans through it.
@@ -137,7 +183,6 @@ fn a_model_with_a_chat_template_is_prompted_through_it() {
         runtime.describe()
     );
     let mut a = agent(inteliplan::bench::Recording::new(runtime));
-    a.warm_up();
     let mut rec = Recorder::default();
     let out = a.handle("bring me the apple", &mut rec).unwrap();
     println!("chat format: {:?}", rec.lines);

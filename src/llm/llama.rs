@@ -466,6 +466,9 @@ fn worker(
 
     let mut state = DecodeState {
         cached: Vec::new(),
+        preamble: Vec::new(),
+        preamble_shared: 0,
+        cut: 0,
         batch: LlamaBatch::new(512, 1),
         order: Vec::new(),
     };
@@ -525,8 +528,25 @@ fn worker(
             }
             Request::Warm { prefix } => {
                 // Under a chat template the prefix is wrapped like a prompt: the tokens up to the
-                // end of the prefix are the same, and only those are reused.
+                // end of the prefix are the same, and only those are reused. The probe is the
+                // prefix with a turn after it.
+                let probe = in_template(&model, chat_template.as_ref(), format!("{prefix}x\ny"));
                 let text = in_template(&model, chat_template.as_ref(), prefix);
+                if let (Ok(text), Ok(probe)) = (&text, &probe) {
+                    let special = chat_template.is_some();
+                    let tokens = model.vocab().tokenize(text.as_bytes(), true, special);
+                    let longer = model.vocab().tokenize(probe.as_bytes(), true, special);
+                    // What every prompt starting with the prefix shares with it, less one token
+                    // for a merge with what follows; under a chat template the prefix's own
+                    // wrapping ends sooner.
+                    state.preamble_shared = tokens
+                        .iter()
+                        .zip(&longer)
+                        .take_while(|(a, b)| a == b)
+                        .count()
+                        .saturating_sub(1);
+                    state.preamble = tokens;
+                }
                 if let Err(e) = text.and_then(|text| {
                     prefill(
                         &model,
@@ -630,6 +650,12 @@ fn backend() -> Result<&'static LlamaBackend, String> {
 struct DecodeState {
     /// Tokens whose state is in the KV cache, in order.
     cached: Vec<LlamaToken>,
+    /// The tokens of the preamble every prompt starts with (`warm_up`); empty until told.
+    preamble: Vec<LlamaToken>,
+    /// How many of them any prompt starting with the preamble shares (the most reused).
+    preamble_shared: usize,
+    /// `cached[..cut]` was evaluated on its own from position 0: the reusable part.
+    cut: usize,
     batch: LlamaBatch<'static>,
     /// Scratch for candidate ordering.
     order: Vec<u32>,
@@ -926,8 +952,13 @@ fn forced_continuation(
     (tokens, after)
 }
 
-/// Brings the KV cache to hold `text`'s tokens, evaluating only those after the longest prefix
-/// it already holds. With `logits`, the last token is always evaluated (its logits are needed).
+/// Brings the KV cache to hold `text`'s tokens. The state reused from earlier requests is at
+/// most the preamble's (the fixed instructions and examples every prompt starts with), and the
+/// preamble is always evaluated on its own, from position 0, in the same batches: the state after
+/// it is then the same bits whatever was asked before, and so is everything evaluated after it
+/// (batch sizes change llama.cpp's arithmetic, so reusing more — the previous answer, decoded a
+/// token at a time — would let an answer depend on the turns before it). With `logits`, the
+/// last token is always evaluated (its logits are needed).
 /// Returns (prompt tokens, reused tokens, batch index of the last token's logits).
 fn prefill(
     model: &LlamaModel,
@@ -946,15 +977,21 @@ fn prefill(
             n_ctx: opts.n_ctx,
         });
     }
-    let mut common = state
-        .cached
+    // The cut between the preamble and the turn, the same for every prompt that starts with the
+    // preamble (whatever the turn's first bytes merge with).
+    let shared = state
+        .preamble
         .iter()
         .zip(&tokens)
         .take_while(|(a, b)| a == b)
         .count();
+    let mut cut = shared.min(state.preamble_shared);
     if logits {
-        common = common.min(tokens.len().saturating_sub(1));
+        cut = cut.min(tokens.len().saturating_sub(1));
     }
+    let reusable =
+        state.cut == cut && state.cached.len() >= cut && state.cached[..cut] == tokens[..cut];
+    let mut common = if reusable { cut } else { 0 };
     if common < state.cached.len() {
         let removed = ctx
             .clear_kv_cache_seq(Some(0), Some(common as u32), None)
@@ -965,27 +1002,27 @@ fn prefill(
         }
         state.cached.truncate(common);
     }
-    let batch = &mut state.batch;
     let mut last_index = 0;
-    for (chunk_start, chunk) in tokens[common..]
-        .chunks(512)
-        .enumerate()
-        .map(|(i, c)| (common + i * 512, c))
-    {
-        batch.clear();
-        for (k, &t) in chunk.iter().enumerate() {
-            let pos = chunk_start + k;
-            let is_last = logits && pos + 1 == tokens.len();
-            batch
-                .add(t, pos as i32, &[0], is_last)
-                .map_err(|e| decode_err(&e))?;
-            if is_last {
-                last_index = k as i32;
+    for (from, to) in [(common, cut.max(common)), (cut.max(common), tokens.len())] {
+        for chunk_start in (from..to).step_by(512) {
+            let chunk = &tokens[chunk_start..(chunk_start + 512).min(to)];
+            let batch = &mut state.batch;
+            batch.clear();
+            for (k, &t) in chunk.iter().enumerate() {
+                let pos = chunk_start + k;
+                let is_last = logits && pos + 1 == tokens.len();
+                batch
+                    .add(t, pos as i32, &[0], is_last)
+                    .map_err(|e| decode_err(&e))?;
+                if is_last {
+                    last_index = k as i32;
+                }
             }
+            ctx.decode(batch).map_err(|e| decode_err(&e))?;
+            state.cached.extend_from_slice(chunk);
         }
-        ctx.decode(batch).map_err(|e| decode_err(&e))?;
-        state.cached.extend_from_slice(chunk);
     }
+    state.cut = cut;
     Ok((tokens.len(), common, last_index))
 }
 

@@ -81,7 +81,9 @@ pub trait LanguageModel {
     /// A short description for `/help` and recordings (model file, sha, seed).
     fn describe(&self) -> String;
 
-    /// Starts evaluating a prompt prefix every turn will share (instructions, few-shot examples)
-    /// so the first answer does not pay for it. Returns at once; a model without a cache ignores it.
+    /// The prompt prefix every turn will share (instructions, few-shot examples): evaluation
+    /// starts now so the first answer does not pay for it, and it is the only evaluated state a
+    /// model with a cache reuses between prompts (so an answer never depends on the turns before
+    /// it). The agent calls it when it is made. Returns at once; a model without a cache ignores it.
     fn warm_up(&mut self, _prefix: &str) {}
 }

@@ -889,6 +889,94 @@ impl World {
         }
     }
 
+    /// Stages the robot standing at `site` (its stand pose there), for evaluations and tests.
+    pub fn stage_robot_at(&mut self, site: &str) -> Result<(), String> {
+        let id = SiteId::new(site);
+        let pose = self
+            .stand_pose(&id)
+            .ok_or_else(|| format!("no place \"{site}\" in the scene"))?;
+        self.robot.at = id;
+        self.robot.base = pose;
+        Ok(())
+    }
+
+    /// Stages the robot holding `o` (taken from wherever it was).
+    pub fn stage_holding(&mut self, o: &str) -> Result<(), String> {
+        let id = ObjectId::new(o);
+        if self.object(&id).is_none() {
+            return Err(format!("no object \"{o}\" in the scene"));
+        }
+        self.robot.holding = Some(id);
+        Ok(())
+    }
+
+    /// Takes `o` out of the scene.
+    pub fn stage_without(&mut self, o: &str) -> Result<(), String> {
+        let id = ObjectId::new(o);
+        let before = self.objects.len();
+        self.objects.retain(|x| x.id != id);
+        if self.objects.len() == before {
+            return Err(format!("no object \"{o}\" in the scene"));
+        }
+        if self.robot.holding.as_ref() == Some(&id) {
+            self.robot.holding = None;
+        }
+        Ok(())
+    }
+
+    /// Adds `name`, an object like `like` (its size and categories), on top of the furniture
+    /// `site`, at the first free spot of a 5 cm grid over the top (not touching another object).
+    pub fn stage_copy(&mut self, name: &str, like: &str, site: &str) -> Result<(), String> {
+        let id = ObjectId::new(name);
+        if self.object(&id).is_some() || self.is_site(name) {
+            return Err(format!("\"{name}\" is already a name in the scene"));
+        }
+        let model = self
+            .object(&ObjectId::new(like))
+            .ok_or_else(|| format!("no object \"{like}\" in the scene"))?
+            .clone();
+        let top = self
+            .furniture_by_name(site)
+            .ok_or_else(|| format!("no furniture \"{site}\" in the scene"))?
+            .aabb();
+        let half = [model.size_m[0] / 2.0, model.size_m[1] / 2.0];
+        let free = |x: f64, y: f64| {
+            self.objects.iter().all(|o| {
+                (o.position[0] - x).abs() >= (o.size_m[0] / 2.0 + half[0] + 0.01)
+                    || (o.position[1] - y).abs() >= (o.size_m[1] / 2.0 + half[1] + 0.01)
+            })
+        };
+        let centre = [
+            (top.min[0] + top.max[0]) / 2.0,
+            (top.min[1] + top.max[1]) / 2.0,
+        ];
+        // Spots nearest the middle first.
+        let mut spots = Vec::new();
+        for i in -20i32..=20 {
+            for j in -20i32..=20 {
+                let (x, y) = (centre[0] + 0.05 * i as f64, centre[1] + 0.05 * j as f64);
+                if x - half[0] >= top.min[0]
+                    && x + half[0] <= top.max[0]
+                    && y - half[1] >= top.min[1]
+                    && y + half[1] <= top.max[1]
+                {
+                    spots.push(((i * i + j * j), x, y));
+                }
+            }
+        }
+        spots.sort_by_key(|s| s.0);
+        let (_, x, y) = spots
+            .into_iter()
+            .find(|&(_, x, y)| free(x, y))
+            .ok_or_else(|| format!("no free spot for the {name} on the {site}"))?;
+        self.objects.push(Object {
+            id,
+            position: [x, y, top.max[2]],
+            ..model
+        });
+        Ok(())
+    }
+
     /// The room a point lies in, if any.
     pub fn room_of(&self, xy: [f64; 2]) -> Option<&Room> {
         self.rooms.iter().find(|r| {
