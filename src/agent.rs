@@ -255,11 +255,37 @@ impl<M: LanguageModel> Agent<M> {
     }
 
     /// Starts writing the session to `path` (MCAP).
-    pub fn record_to(&mut self, path: &Path, info: &SessionInfo) -> Result<(), RecordingError> {
+    pub fn record_to(
+        &mut self,
+        path: &Path,
+        info: &SessionInfo,
+        replace: bool,
+    ) -> Result<(), RecordingError> {
+        let same = |a: &Path, b: &Path| {
+            a == b
+                || matches!(
+                    (std::fs::canonicalize(a), std::fs::canonicalize(b)),
+                    (Ok(x), Ok(y)) if x == y
+                )
+        };
+        if let Some(now) = self.recording_path()
+            && same(now, path)
+        {
+            return Err(RecordingError::Already {
+                path: path.to_path_buf(),
+            });
+        }
         let writer = {
             let planner = self.planner.borrow();
             let graph = planner.graph();
-            SessionWriter::create(path, info, graph.robot(), graph.chain(), &self.world)?
+            SessionWriter::create(
+                path,
+                info,
+                graph.robot(),
+                graph.chain(),
+                &self.world,
+                replace,
+            )?
         };
         if let Some(old) = self.recorder.replace(writer) {
             let _ = old.finish();
@@ -268,7 +294,13 @@ impl<M: LanguageModel> Agent<M> {
         Ok(())
     }
 
-    /// What the session was started with, once a recording was started.
+    /// What the session was started with (model, scene, robot, seed), for recordings started
+    /// later with `/record`.
+    pub fn set_session_info(&mut self, info: SessionInfo) {
+        self.session = Some(info);
+    }
+
+    /// What the session was started with, once told (`set_session_info`, `record_to`).
     pub fn session_info(&self) -> Option<&SessionInfo> {
         self.session.as_ref()
     }

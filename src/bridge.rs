@@ -64,8 +64,21 @@ impl GripperFaults {
                     Some((n, name)) if n.parse::<u32>().is_ok() => {
                         (n.parse::<u32>().unwrap_or(1), name)
                     }
+                    // A count, but not one of grasps: "slip apple -5", "slip apple 2.5".
+                    Some((n, name)) if !name.is_empty() && n.parse::<f64>().is_ok() => {
+                        return Err(format!(
+                            "\"{n}\" is not a number of grasps: say how many of the next grasps of the {} should slip (0 to 1000), e.g. slip {} 2",
+                            name.join(" "),
+                            name.join(" ")
+                        ));
+                    }
                     _ => (1, rest),
                 };
+                if count > 1000 {
+                    return Err(format!(
+                        "{count} grasps is more than I count (at most 1000)"
+                    ));
+                }
                 let o = world.object_named(&name.join(" "), "slip apple")?;
                 if count == 0 {
                     self.slips.remove(&o);
@@ -587,6 +600,25 @@ mod tests {
             motion = bridge.execute(world, s, &origin, &reach)?;
         }
         Ok(motion)
+    }
+
+    #[test]
+    fn slip_faults_say_what_is_wrong_in_the_words_given() {
+        let (world, _) = setup();
+        let mut f = GripperFaults::default();
+        assert_eq!(
+            f.apply("slip apple 2", &world),
+            Ok("the next 2 grasps of the apple will slip".to_string())
+        );
+        for (command, expected) in [
+            ("slip apple -5", "\"-5\" is not a number of grasps"),
+            ("slip apple 2.5", "\"2.5\" is not a number of grasps"),
+            ("slip apple 99999", "more than I count"),
+            ("slip unicorn", "unicorn"),
+        ] {
+            let e = f.apply(command, &world).unwrap_err();
+            assert!(e.contains(expected), "{command}: {e}");
+        }
     }
 
     #[test]

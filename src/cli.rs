@@ -13,7 +13,8 @@ use clap::{Args, Parser, Subcommand};
 
 use crate::agent::{Agent, AgentConfig};
 use crate::llm::{
-    LanguageModel, LlamaRuntime, LoraSpec, Manifest, PromptFormat, RuntimeOptions, check_model_file,
+    LanguageModel, LlamaRuntime, LoraSpec, Manifest, PromptFormat, RuntimeOptions,
+    check_model_file, sha256_file,
 };
 use crate::prompt::PromptBook;
 use crate::recording::SessionInfo;
@@ -201,9 +202,18 @@ pub struct ScriptRunArgs {
 pub struct ReplayArgs {
     /// The recording (.mcap) written by `chat`.
     pub file: PathBuf,
-    /// Run this model instead of the recorded one (decisions may then differ).
-    #[arg(long, value_name = "PATH")]
+    /// Run this model (default: the embedded model, with its shipped adapter when the recording
+    /// used an adapter; decisions differ if the recording was made with another).
+    #[arg(long, value_name = "PATH", conflicts_with = "recorded_model")]
     pub model: Option<PathBuf>,
+    /// Run the model file and adapters the recording names (files from elsewhere are loaded
+    /// only when asked for).
+    #[arg(long)]
+    pub recorded_model: bool,
+    /// Robot: a name under robots/ or a folder holding robot.toml (default: the recording's, when
+    /// it is one of robots/; a robot folder from elsewhere is loaded only when named here).
+    #[arg(long)]
+    pub robot: Option<String>,
     /// Threads for llama.cpp (default: the machine's physical cores).
     #[arg(long)]
     pub threads: Option<i32>,
@@ -376,6 +386,9 @@ pub struct ChatArgs {
     /// $INTELIPLAN_SESSIONS or ~/.local/state/inteliplan/sessions).
     #[arg(long, value_name = "FILE.mcap", conflicts_with = "no_record")]
     pub record: Option<PathBuf>,
+    /// With --record: replace FILE if it exists (without it an existing file is never touched).
+    #[arg(long, requires = "record")]
+    pub force: bool,
     /// Do not record the session.
     #[arg(long)]
     pub no_record: bool,
@@ -1010,19 +1023,30 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
             }
         );
     }
-    let record = if args.no_record {
+    agent.set_session_info(info.clone());
+    let started = if args.no_record {
         None
     } else if let Some(p) = &args.record {
-        Some(p.clone())
+        Some(agent.record_to(p, &info, args.force).map(|()| p.clone()))
     } else {
-        crate::recording::sessions_dir().map(|d| crate::recording::new_session_path(&d))
+        crate::recording::sessions_dir().map(|dir| {
+            // A new name each time: another session may take one between the check and the
+            // creation (which never replaces a file).
+            let mut tried = 0;
+            loop {
+                let path = crate::recording::new_session_path(&dir);
+                match agent.record_to(&path, &info, false) {
+                    Err(crate::recording::RecordingError::Exists { .. }) if tried < 8 => tried += 1,
+                    other => break other.map(|()| path),
+                }
+            }
+        })
     };
-    if let Some(path) = record {
-        match agent.record_to(&path, &info) {
-            Ok(()) => println!("recording: {} (--no-record turns it off)", path.display()),
-            // Not being able to record is worth saying, not worth refusing to chat.
-            Err(e) => println!("recording: off ({e})"),
-        }
+    match started {
+        Some(Ok(path)) => println!("recording: {} (--no-record turns it off)", path.display()),
+        // Not being able to record is worth saying, not worth refusing to chat.
+        Some(Err(e)) => println!("recording: off ({e})"),
+        None => {}
     }
     repl::install_interrupt(cancel);
     let mut stdout = std::io::stdout();
@@ -1034,29 +1058,6 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     };
     repl::run(&mut agent, input.as_mut(), &mut stdout, style)?;
     Ok(ExitCode::SUCCESS)
-}
-
-/// The sha256 of a file, hex; `None` when it cannot be read.
-fn sha256_file(path: &Path) -> Option<String> {
-    use sha2::Digest;
-    use std::io::Read;
-    let mut f = std::fs::File::open(path).ok()?;
-    let mut hasher = sha2::Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf).ok()?;
-        if n == 0 {
-            break;
-        }
-        hasher.update(&buf[..n]);
-    }
-    Some(
-        hasher
-            .finalize()
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect(),
-    )
 }
 
 /// The script files named, folders expanded to their `*.dialogue` files (sorted).
@@ -1317,40 +1318,91 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             args.file.display()
         );
     }
-    let robot = load_robot(&root, &info.robot)?;
+    let robot_name = match &args.robot {
+        Some(r) => r.clone(),
+        None if root
+            .join("robots")
+            .join(&info.robot)
+            .join("robot.toml")
+            .is_file()
+            && !info.robot.contains(['/', '\\']) =>
+        {
+            info.robot.clone()
+        }
+        None => bail!(
+            "the recording was made with the robot folder \"{}\", which is not one of robots/; \
+             replay loads a robot from elsewhere only when told: pass --robot NAME|DIR",
+            info.robot
+        ),
+    };
+    let robot = load_robot(&root, &robot_name)?;
     let world = World::from_toml(
         &info.scene_toml,
         Path::new(&info.scene_path),
         robot.config.base_radius_m,
     )?;
-    let prompts = PromptBook::load_set(&root.join("prompts"), &info.prompt_set)?;
-    let recorded_lora = info
-        .lora
-        .iter()
-        .map(|l| LoraSpec::parse(l).map_err(anyhow::Error::msg))
-        .collect::<anyhow::Result<Vec<_>>>()
-        .context("the recording's LoRA adapters")?;
-    let model_args = ModelArgs {
-        model: Some(
-            args.model
-                .clone()
-                .or_else(|| info.model_path.as_ref().map(PathBuf::from))
-                .context("the recording names no model file; give one with --model")?,
-        ),
-        no_adapter: recorded_lora.is_empty(),
-        lora: recorded_lora,
-        threads: args.threads,
+    let model_args = if args.recorded_model {
+        let recorded_lora = info
+            .lora
+            .iter()
+            .map(|l| LoraSpec::parse(l).map_err(anyhow::Error::msg))
+            .collect::<anyhow::Result<Vec<_>>>()
+            .context("the recording's LoRA adapters")?;
+        ModelArgs {
+            model: Some(
+                info.model_path
+                    .as_ref()
+                    .map(PathBuf::from)
+                    .context("the recording names no model file; give one with --model")?,
+            ),
+            no_adapter: recorded_lora.is_empty(),
+            lora: recorded_lora,
+            threads: args.threads,
+        }
+    } else {
+        ModelArgs {
+            model: args.model.clone(),
+            no_adapter: info.lora.is_empty(),
+            lora: Vec::new(),
+            threads: args.threads,
+        }
     };
     let chosen = model_and_options(&root, &model_args, None)?;
+    let prompts = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
     let (model_path, mut options) = (chosen.path, chosen.options);
     options.seed = u32::try_from(info.seed).unwrap_or(0);
     let sha = sha256_file(&model_path);
     if info.model_sha256.is_some() && sha != info.model_sha256 {
         println!(
-            "note: {} is not the recorded model (sha256 {} vs {}); decisions may differ",
+            "note: the recording was made with {} (sha256 {}); replaying with {} (sha256 {}): decisions may differ",
+            info.model_path.as_deref().unwrap_or("another model"),
+            info.model_sha256.as_deref().unwrap_or("?"),
             model_path.display(),
             sha.as_deref().unwrap_or("unreadable"),
-            info.model_sha256.as_deref().unwrap_or("?")
+        );
+    }
+    let now: Vec<String> = options.lora.iter().map(|l| l.to_string()).collect();
+    let recorded: Vec<String> = info
+        .lora
+        .iter()
+        .filter_map(|l| LoraSpec::parse(l).ok().map(|l| l.to_string()))
+        .collect();
+    if now != recorded {
+        println!(
+            "note: the recording used the adapters [{}]; replaying with [{}]{}",
+            recorded.join(", "),
+            now.join(", "),
+            if args.recorded_model {
+                ""
+            } else {
+                " (--recorded-model loads the recorded ones)"
+            }
+        );
+    }
+    if robot_name != info.robot {
+        println!(
+            "note: the recording was made with the robot {}; replaying with {robot_name}",
+            info.robot
         );
     }
     let runtime = LlamaRuntime::start(&model_path, options)

@@ -241,30 +241,7 @@ pub fn run<M: LanguageModel>(
     let description = model.describe();
     let mut results = Vec::new();
     let mut timings = Vec::new();
-    // Each scene once, with its seen/unseen splits; every task staged and its goal read before
-    // the first one runs, so a bad task stops the run before it spends any time.
-    let mut worlds: BTreeMap<String, (World, Splits)> = BTreeMap::new();
-    let mut staged = Vec::new();
-    let mut problems = Vec::new();
-    for task in tasks {
-        let scene = task
-            .scene
-            .clone()
-            .unwrap_or_else(|| "datasets/scenes/home.toml".into());
-        if !worlds.contains_key(&scene) {
-            let w = World::load(&root.join(&scene), robot.config.base_radius_m)
-                .with_context(|| format!("task {}: scene {scene}", task.id))?;
-            let splits = crate::dataset::splits(&w, 0);
-            worlds.insert(scene.clone(), (w, splits));
-        }
-        match stage(task, worlds[&scene].0.clone()) {
-            Ok((world, goal)) => staged.push((scene, world, goal)),
-            Err(e) => problems.push(format!("task {}: {e}", task.id)),
-        }
-    }
-    if !problems.is_empty() {
-        anyhow::bail!("{}", problems.join("\n"));
-    }
+    let (worlds, staged) = stage_all(root, &robot, tasks)?;
     for (task, (scene, world, goal)) in tasks.iter().zip(staged) {
         let splits = &worlds[&scene].1;
         let (result, m, t) = run_task(task, world, goal, splits, &robot, &prompts, model);
@@ -301,6 +278,46 @@ type Splits = (
     std::collections::BTreeSet<ObjectId>,
     Vec<std::collections::BTreeSet<usize>>,
 );
+
+/// Every task staged and its goal read, as `run` does before the first one runs: a bad task file
+/// is found without running anything.
+pub fn check(root: &Path, robot: &str, tasks: &[Task]) -> anyhow::Result<()> {
+    let robot = crate::robot::load_named(root, robot).map_err(anyhow::Error::msg)?;
+    stage_all(root, &robot, tasks).map(|_| ())
+}
+
+type Staged = (
+    BTreeMap<String, (World, Splits)>,
+    Vec<(String, World, Vec<Pred>)>,
+);
+
+/// Each scene loaded once, with its seen/unseen splits, and every task staged in its scene; all
+/// the bad tasks named at once.
+fn stage_all(root: &Path, robot: &Robot, tasks: &[Task]) -> anyhow::Result<Staged> {
+    let mut worlds: BTreeMap<String, (World, Splits)> = BTreeMap::new();
+    let mut staged = Vec::new();
+    let mut problems = Vec::new();
+    for task in tasks {
+        let scene = task
+            .scene
+            .clone()
+            .unwrap_or_else(|| "datasets/scenes/home.toml".into());
+        if !worlds.contains_key(&scene) {
+            let w = World::load(&root.join(&scene), robot.config.base_radius_m)
+                .with_context(|| format!("task {}: scene {scene}", task.id))?;
+            let splits = crate::dataset::splits(&w, 0);
+            worlds.insert(scene.clone(), (w, splits));
+        }
+        match stage(task, worlds[&scene].0.clone()) {
+            Ok((world, goal)) => staged.push((scene, world, goal)),
+            Err(e) => problems.push(format!("task {}: {e}", task.id)),
+        }
+    }
+    if !problems.is_empty() {
+        anyhow::bail!("{}", problems.join("\n"));
+    }
+    Ok((worlds, staged))
+}
 
 /// The task's world as its `setup` lines stage it, and its goal read in that world. Setup
 /// lines: `OBJECT on top of FURNITURE`, `robot at PLACE`, `holding OBJECT`, `without OBJECT`,

@@ -163,6 +163,14 @@ pub struct Recording {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
+    #[error(
+        "{path} already exists; I record only to a new file (name another, or --force / /record! to replace it)"
+    )]
+    Exists { path: PathBuf },
+    #[error("{path} is being recorded to by another session")]
+    InUse { path: PathBuf },
+    #[error("this session is already recording to {path}")]
+    Already { path: PathBuf },
     #[error("cannot write recording {path}: {message}")]
     Write { path: PathBuf, message: String },
     #[error("cannot read recording {path}: {message}")]
@@ -232,13 +240,16 @@ pub struct SessionWriter {
 
 impl SessionWriter {
     /// Creates `path` (and its folder) and writes the session's start: its info and the scene.
-    /// `chain` is the motion chain whose configurations the steps' trajectories hold.
+    /// `chain` is the motion chain whose configurations the steps' trajectories hold. An existing
+    /// file is refused unless `replace`; a file another session is recording to (it holds an
+    /// exclusive lock on it while it writes) is refused always.
     pub fn create(
         path: &Path,
         info: &SessionInfo,
         robot: &Robot,
         chain: &Chain,
         world: &World,
+        replace: bool,
     ) -> Result<SessionWriter, RecordingError> {
         let err = |e: &dyn std::fmt::Display| RecordingError::Write {
             path: path.to_path_buf(),
@@ -247,7 +258,32 @@ impl SessionWriter {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| err(&e))?;
         }
-        let file = File::create(path).map_err(|e| err(&e))?;
+        let opened = if replace {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(false)
+                .open(path)
+        } else {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(path)
+        };
+        let file = opened.map_err(|e| match e.kind() {
+            std::io::ErrorKind::AlreadyExists => RecordingError::Exists {
+                path: path.to_path_buf(),
+            },
+            _ => err(&e),
+        })?;
+        file.try_lock().map_err(|e| match e {
+            std::fs::TryLockError::WouldBlock => RecordingError::InUse {
+                path: path.to_path_buf(),
+            },
+            std::fs::TryLockError::Error(e) => err(&e),
+        })?;
+        // Emptied only once the lock is ours.
+        file.set_len(0).map_err(|e| err(&e))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .profile("")

@@ -66,20 +66,44 @@ impl Editor {
     }
 }
 
+impl Editor {
+    /// Adds a line to the history and appends it to the history file: only this session's new
+    /// lines are written, under the file's lock, so chats sharing the file lose none of each
+    /// other's lines.
+    pub fn remember(&mut self, line: &str) {
+        if line.trim().is_empty() {
+            return;
+        }
+        let _ = self.editor.add_history_entry(line);
+        if let Some(p) = &self.history {
+            if let Some(dir) = p.parent() {
+                let _ = std::fs::create_dir_all(dir);
+            }
+            // A history that cannot be saved is not worth stopping the chat for.
+            let _ = self.editor.append_history(p);
+        }
+    }
+
+    /// The lines in the history, oldest first.
+    pub fn lines(&self) -> Vec<String> {
+        use rustyline::history::History as _;
+        let h = self.editor.history();
+        (0..h.len())
+            .filter_map(|i| {
+                h.get(i, rustyline::history::SearchDirection::Forward)
+                    .ok()
+                    .flatten()
+                    .map(|r| r.entry.into_owned())
+            })
+            .collect()
+    }
+}
+
 impl LineSource for Editor {
     fn read_line(&mut self, prompt: &str) -> Result<Option<String>, ReadError> {
         match self.editor.readline(prompt) {
             Ok(line) => {
-                if !line.trim().is_empty() {
-                    let _ = self.editor.add_history_entry(line.as_str());
-                    if let Some(p) = &self.history {
-                        if let Some(dir) = p.parent() {
-                            let _ = std::fs::create_dir_all(dir);
-                        }
-                        // A history that cannot be saved is not worth stopping the chat for.
-                        let _ = self.editor.save_history(p);
-                    }
-                }
+                self.remember(&line);
                 Ok(Some(line))
             }
             Err(rustyline::error::ReadlineError::Interrupted) => Err(ReadError::Interrupted),
@@ -350,7 +374,8 @@ fn slash_command<M: LanguageModel>(
                 }
             }
         }
-        "record" => record(agent, rest, out)?,
+        "record" => record(agent, rest, false, out)?,
+        "record!" => record(agent, rest, true, out)?,
         other => writeln!(out, "unknown command /{other}; /help lists the commands")?,
     }
     Ok(true)
@@ -436,9 +461,11 @@ fn stats<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Re
     Ok(())
 }
 
+/// `/record FILE` starts a new file (an existing one is refused); `/record! FILE` replaces it.
 fn record<M: LanguageModel>(
     agent: &mut Agent<M>,
     rest: &str,
+    replace: bool,
     out: &mut dyn Write,
 ) -> std::io::Result<()> {
     match rest {
@@ -458,7 +485,7 @@ fn record<M: LanguageModel>(
                     "this session was started without recording details; start it with --record FILE"
                 );
             };
-            match agent.record_to(Path::new(file), &info) {
+            match agent.record_to(Path::new(file), &info, replace) {
                 Ok(()) => writeln!(out, "recording to {file} (from the world as it is now)"),
                 Err(e) => writeln!(out, "{e}"),
             }
@@ -481,7 +508,7 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
     )?;
     writeln!(
         out,
-        "          /fault hide OBJECT | lighting | slip OBJECT | clear  /record [FILE|off]  /reset  /quit"
+        "          /fault hide OBJECT | lighting | slip OBJECT | clear  /record [FILE|off]  /record! FILE (replace)  /reset  /quit"
     )?;
     writeln!(out, "Skills the robot plans with:")?;
     for s in SKILLS {

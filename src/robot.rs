@@ -53,6 +53,39 @@ pub struct RobotConfig {
     pub allowed_collisions: Vec<[String; 2]>,
 }
 
+/// Largest offset in a robot description (joint and collision origins), metres.
+const MAX_ROBOT_M: f64 = 10.0;
+
+/// The numbers of `robot.toml`: finite, and positive where they are sizes.
+fn check_config(c: &RobotConfig) -> Result<(), String> {
+    if !(c.base_radius_m.is_finite() && c.base_radius_m > 0.0 && c.base_radius_m <= 2.0) {
+        return Err(format!(
+            "base_radius_m {} must be a positive number of metres (at most 2)",
+            c.base_radius_m
+        ));
+    }
+    let m = &c.camera_model;
+    for (field, v, max) in [
+        (
+            "camera_model.horizontal_fov_deg",
+            m.horizontal_fov_deg,
+            360.0,
+        ),
+        ("camera_model.vertical_fov_deg", m.vertical_fov_deg, 180.0),
+        ("camera_model.range_m", m.range_m, 100.0),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= max) {
+            return Err(format!("{field} {v} must be positive and at most {max}"));
+        }
+    }
+    if let Some((name, v)) = c.nominal.iter().find(|(_, v)| !v.is_finite()) {
+        return Err(format!(
+            "nominal pose: joint \"{name}\" at {v} is not a finite number"
+        ));
+    }
+    Ok(())
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum JointKind {
     Fixed,
@@ -153,6 +186,14 @@ impl Robot {
             },
             path: config_path.clone(),
         })?;
+        // A robot the assistant drives needs an arm (kinematic fixtures built with `from_parts`
+        // may be base-only).
+        if config.arm_joints.is_empty() {
+            return Err(RobotError::Config {
+                message: "arm_joints is empty: the planner needs at least one arm joint".into(),
+                path: config_path,
+            });
+        }
         let urdf_path = dir.join(&config.urdf);
         let urdf_text = std::fs::read_to_string(&urdf_path).map_err(|source| RobotError::Read {
             path: urdf_path.clone(),
@@ -172,6 +213,43 @@ impl Robot {
             path: urdf_path.to_path_buf(),
         };
         let urdf = urdf_rs::read_from_string(urdf_text).map_err(|e| urdf_err(e.to_string()))?;
+        check_config(&config).map_err(|message| RobotError::Config {
+            message,
+            path: dir.join("robot.toml"),
+        })?;
+        let mut seen = std::collections::BTreeSet::new();
+        for l in &urdf.links {
+            if !seen.insert(("link", l.name.as_str())) {
+                return Err(urdf_err(format!("link name \"{}\" appears twice", l.name)));
+            }
+            for c in &l.collision {
+                let o = c.origin.xyz.0.iter().chain(&c.origin.rpy.0);
+                if !o.clone().all(|v| v.is_finite() && v.abs() <= MAX_ROBOT_M) {
+                    return Err(urdf_err(format!(
+                        "link \"{}\": a collision origin (xyz {:?}, rpy {:?}) is not finite numbers within {MAX_ROBOT_M} m",
+                        l.name, c.origin.xyz.0, c.origin.rpy.0
+                    )));
+                }
+            }
+        }
+        for j in &urdf.joints {
+            if !seen.insert(("joint", j.name.as_str())) {
+                return Err(urdf_err(format!("joint name \"{}\" appears twice", j.name)));
+            }
+            let o = j.origin.xyz.0.iter().chain(&j.origin.rpy.0);
+            if !o.clone().all(|v| v.is_finite() && v.abs() <= MAX_ROBOT_M) {
+                return Err(urdf_err(format!(
+                    "joint \"{}\": origin xyz {:?}, rpy {:?} is not finite numbers within {MAX_ROBOT_M} m",
+                    j.name, j.origin.xyz.0, j.origin.rpy.0
+                )));
+            }
+            if !j.axis.xyz.0.iter().all(|v| v.is_finite()) {
+                return Err(urdf_err(format!(
+                    "joint \"{}\": axis {:?} is not finite numbers",
+                    j.name, j.axis.xyz.0
+                )));
+            }
+        }
         let links: Vec<String> = urdf.links.iter().map(|l| l.name.clone()).collect();
         let link_index = |name: &str| links.iter().position(|l| l == name);
 
@@ -599,5 +677,74 @@ mod tests {
             .to_string();
             assert!(e.contains(expected) && e.contains("bad.urdf"), "{e}");
         }
+    }
+
+    #[test]
+    fn every_number_of_a_robot_is_checked() {
+        let r = hsr();
+        let urdf = std::fs::read_to_string(r.dir.join(&r.config.urdf)).unwrap();
+        let load = |config: RobotConfig, text: &str| {
+            Robot::from_parts(config, text, Path::new("robots/x"), Path::new("x.urdf"))
+                .map(|_| ())
+                .map_err(|e| e.to_string())
+        };
+        assert_eq!(load(r.config.clone(), &urdf), Ok(()));
+        let with = |f: &dyn Fn(&mut RobotConfig)| {
+            let mut c = r.config.clone();
+            f(&mut c);
+            load(c, &urdf).unwrap_err()
+        };
+        for (e, expected) in [
+            (
+                with(&|c| c.base_radius_m = f64::NAN),
+                "base_radius_m NaN must be a positive number of metres (at most 2) in robot config robots/x/robot.toml",
+            ),
+            (
+                with(&|c| c.base_radius_m = -0.2),
+                "base_radius_m -0.2 must be a positive number",
+            ),
+            (
+                with(&|c| c.camera_model.range_m = f64::INFINITY),
+                "camera_model.range_m inf must be positive",
+            ),
+        ] {
+            assert!(e.contains(expected), "{e}\nexpected: {expected}");
+        }
+        // A robot folder without arm joints.
+        let dir = tempfile::tempdir().unwrap();
+        let toml = std::fs::read_to_string(r.dir.join("robot.toml")).unwrap();
+        let start = toml.find("arm_joints").unwrap();
+        let end = start + toml[start..].find(']').unwrap() + 1;
+        let armless = format!("{}arm_joints = []{}", &toml[..start], &toml[end..]);
+        std::fs::write(dir.path().join("robot.toml"), armless).unwrap();
+        std::fs::write(dir.path().join(&r.config.urdf), &urdf).unwrap();
+        let e = Robot::load(dir.path()).unwrap_err().to_string();
+        assert!(
+            e.contains("arm_joints is empty") && e.contains("robot.toml"),
+            "{e}"
+        );
+        // The first joint origin and axis of the real description, made NaN; a joint named twice.
+        let first = urdf.find("<origin xyz=\"").unwrap() + "<origin xyz=\"".len();
+        let nan_origin = format!("{}nan{}", &urdf[..first], &urdf[first + 1..]);
+        let e = load(r.config.clone(), &nan_origin).unwrap_err();
+        assert!(
+            e.contains("is not finite numbers") && e.contains("x.urdf"),
+            "{e}"
+        );
+        let axis = urdf.find("<axis xyz=\"").unwrap() + "<axis xyz=\"".len();
+        let nan_axis = format!("{}nan{}", &urdf[..axis], &urdf[axis + 1..]);
+        let e = load(r.config.clone(), &nan_axis).unwrap_err();
+        assert!(e.contains("axis") && e.contains("not finite"), "{e}");
+        let name = &r.joints[1].name;
+        let twice = urdf.replacen(
+            &format!("<joint name=\"{}\"", r.joints[2].name),
+            &format!("<joint name=\"{name}\""),
+            1,
+        );
+        let e = load(r.config.clone(), &twice).unwrap_err();
+        assert!(
+            e.contains(&format!("joint name \"{name}\" appears twice")),
+            "{e}"
+        );
     }
 }

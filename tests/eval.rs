@@ -206,3 +206,25 @@ fn bad_tasks_stop_the_run_before_it_starts() {
     assert!(!err.contains("task copy"), "{err}");
     assert!(!err.contains("task ok"), "{err}");
 }
+
+/// The shipped task files stage and parse on both robots (the natural-language suite is run with
+/// the model by `eval`, not here: see the README).
+#[test]
+fn the_shipped_task_files_are_well_formed() {
+    let root = root();
+    for file in ["datasets/tasks/home.toml", "datasets/tasks/natural.toml"] {
+        let tasks = load_tasks(&root.join(file)).unwrap();
+        for robot in ["hsr", "pr2"] {
+            inteliplan::eval::check(&root, robot, &tasks)
+                .unwrap_or_else(|e| panic!("{file} on {robot}: {e:#}"));
+        }
+    }
+    let natural = load_tasks(&root.join("datasets/tasks/natural.toml")).unwrap();
+    assert!(natural.len() >= 300, "{}", natural.len());
+    // All in a scene the training data does not contain.
+    assert!(
+        natural
+            .iter()
+            .all(|t| t.scene.as_deref() == Some("datasets/scenes/loft.toml"))
+    );
+}

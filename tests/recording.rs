@@ -46,7 +46,7 @@ fn config() -> AgentConfig {
 fn record(path: &std::path::Path) {
     let scene = root().join("datasets/scenes/home.toml");
     let mut a = agent_with(ScriptedModel::new(ANSWERS), config(), &scene);
-    a.record_to(path, &info()).unwrap();
+    a.record_to(path, &info(), false).unwrap();
     let mut ev = Recorder::default();
     assert!(matches!(
         a.handle("bring me the apple", &mut ev).unwrap(),
@@ -209,4 +209,47 @@ fn cut_off_and_foreign_files() {
         e.contains("cannot read recording") && e.contains("missing.mcap"),
         "{e}"
     );
+}
+
+/// A recording never overwrites: an existing file is refused (and left as it was) unless the
+/// person says to replace it, and a file another session is recording to is refused always.
+#[test]
+fn recordings_never_overwrite() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = root().join("datasets/scenes/home.toml");
+    let precious = dir.path().join("notes.txt");
+    std::fs::write(&precious, "keep me").unwrap();
+    let mut a = agent_with(ScriptedModel::new(ANSWERS), config(), &scene);
+    let err = a.record_to(&precious, &info(), false).unwrap_err();
+    assert!(
+        matches!(err, recording::RecordingError::Exists { .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("--force"), "{err}");
+    assert_eq!(std::fs::read_to_string(&precious).unwrap(), "keep me");
+
+    // Two sessions, one path: the second is refused, with or without replacing.
+    let shared = dir.path().join("shared.mcap");
+    a.record_to(&shared, &info(), false).unwrap();
+    let mut b = agent_with(ScriptedModel::new(ANSWERS), config(), &scene);
+    assert!(matches!(
+        b.record_to(&shared, &info(), false).unwrap_err(),
+        recording::RecordingError::Exists { .. }
+    ));
+    let err = b.record_to(&shared, &info(), true).unwrap_err();
+    assert!(
+        matches!(err, recording::RecordingError::InUse { .. }),
+        "{err}"
+    );
+    a.handle("bring me the apple", &mut Recorder::default())
+        .unwrap();
+    a.stop_recording().unwrap().unwrap();
+    let first = recording::read(&shared).unwrap();
+    assert!(first.events.iter().any(|e| matches!(e, Event::Turn(_))));
+
+    // Told to replace it (`--force`, `/record! FILE`), once nobody records to it.
+    b.record_to(&shared, &info(), true).unwrap();
+    b.stop_recording().unwrap().unwrap();
+    let replaced = recording::read(&shared).unwrap();
+    assert!(!replaced.events.iter().any(|e| matches!(e, Event::Turn(_))));
 }

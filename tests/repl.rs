@@ -89,3 +89,25 @@ fn session_commands() {
         "{out}"
     );
 }
+
+/// Two chats sharing the line-history file: each appends only its own new lines, so none of the
+/// other's are lost, and a third chat starts with all of them.
+#[test]
+fn chats_sharing_the_history_file_lose_no_lines() {
+    use inteliplan::repl::Editor;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("state/history");
+    let mut a = Editor::new(Some(&path)).unwrap();
+    let mut b = Editor::new(Some(&path)).unwrap();
+    for k in 0..20 {
+        a.remember(&format!("a line {k}"));
+        b.remember(&format!("b line {k}"));
+    }
+    let c = Editor::new(Some(&path)).unwrap();
+    let lines = c.lines();
+    for k in 0..20 {
+        assert!(lines.contains(&format!("a line {k}")), "{lines:?}");
+        assert!(lines.contains(&format!("b line {k}")), "{lines:?}");
+    }
+    assert_eq!(lines.len(), 40, "{lines:?}");
+}

@@ -124,6 +124,14 @@ pub fn check_model_file(path: &Path, entry: Option<&ModelEntry>) -> Result<(), L
             e.size_bytes
         )));
     }
+    if let Some(e) = entry.filter(|e| !e.sha256.is_empty()) {
+        super::verify_sha256(
+            path,
+            &meta,
+            &e.sha256,
+            crate::feasibility::cache_dir().as_deref(),
+        )?;
+    }
     Ok(())
 }
 

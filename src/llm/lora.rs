@@ -64,16 +64,9 @@ impl std::fmt::Display for LoraSpec {
 pub struct PreparedLora {
     pub path: PathBuf,
     pub scale: f32,
-    /// A combined adapter written for this run, deleted once loaded.
-    pub temporary: bool,
-}
-
-impl Drop for PreparedLora {
-    fn drop(&mut self) {
-        if self.temporary {
-            let _ = std::fs::remove_file(&self.path);
-        }
-    }
+    /// A combined adapter written for this run: a file created exclusively under a random
+    /// name (never one planted in its place), deleted when this is dropped.
+    _temporary: Option<tempfile::TempPath>,
 }
 
 fn bad(path: &Path, message: &str) -> LlmError {
@@ -130,7 +123,7 @@ pub fn prepare(specs: &[LoraSpec], arch: &str) -> Result<Option<PreparedLora>, L
             Ok(Some(PreparedLora {
                 path: one.path.clone(),
                 scale: one.scale,
-                temporary: false,
+                _temporary: None,
             }))
         }
         many => {
@@ -139,22 +132,20 @@ pub fn prepare(specs: &[LoraSpec], arch: &str) -> Result<Option<PreparedLora>, L
                 .map(|s| read_adapter(&s.path, arch).map(|g| (s, g)))
                 .collect::<Result<Vec<_>, _>>()?;
             let merged = combine(&adapters, arch)?;
-            static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-            let path = std::env::temp_dir().join(format!(
-                "inteliplan-lora-{}-{}.gguf",
-                std::process::id(),
-                N.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
-            ));
-            std::fs::write(&path, merged.to_bytes()).map_err(|e| {
-                LlmError::ModelFile(format!(
-                    "cannot write the combined LoRA adapter {}: {e}",
-                    path.display()
-                ))
-            })?;
+            let cannot = |e: std::io::Error| {
+                LlmError::ModelFile(format!("cannot write the combined LoRA adapter: {e}"))
+            };
+            let mut file = tempfile::Builder::new()
+                .prefix("inteliplan-lora-")
+                .suffix(".gguf")
+                .tempfile()
+                .map_err(cannot)?;
+            std::io::Write::write_all(&mut file, &merged.to_bytes()).map_err(cannot)?;
+            let temporary = file.into_temp_path();
             Ok(Some(PreparedLora {
-                path,
+                path: temporary.to_path_buf(),
                 scale: 1.0,
-                temporary: true,
+                _temporary: Some(temporary),
             }))
         }
     }

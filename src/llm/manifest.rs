@@ -158,6 +158,94 @@ impl Manifest {
     }
 }
 
+/// The sha256 of a file, hex; `None` when it cannot be read.
+pub fn sha256_file(path: &Path) -> Option<String> {
+    use sha2::Digest;
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).ok()?;
+    let mut hasher = sha2::Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf).ok()?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Some(
+        hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect(),
+    )
+}
+
+/// Checks that the file at `path` (`meta` its metadata) has the sha256 `expected`. It is hashed
+/// once; the verdict is kept in the user cache folder (`verified-models.json`), keyed by path,
+/// size and modification time, so later starts only read the file's metadata.
+pub fn verify_sha256(
+    path: &Path,
+    meta: &std::fs::Metadata,
+    expected: &str,
+    cache: Option<&Path>,
+) -> Result<(), LlmError> {
+    #[derive(serde::Serialize, Deserialize, Default)]
+    struct Verdicts {
+        files: Vec<Verdict>,
+    }
+    #[derive(serde::Serialize, Deserialize, PartialEq)]
+    struct Verdict {
+        path: PathBuf,
+        size: u64,
+        mtime_ns: u128,
+        sha256: String,
+    }
+    let full = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+    let mtime_ns = meta
+        .modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map_or(0, |d| d.as_nanos());
+    let this = Verdict {
+        path: full,
+        size: meta.len(),
+        mtime_ns,
+        sha256: expected.to_string(),
+    };
+    let file = cache.map(|d| d.join("verified-models.json"));
+    let mut verdicts: Verdicts = file
+        .as_ref()
+        .and_then(|f| std::fs::read(f).ok())
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    if verdicts.files.contains(&this) {
+        return Ok(());
+    }
+    let actual = sha256_file(path)
+        .ok_or_else(|| LlmError::ModelFile(format!("cannot read model file {}", path.display())))?;
+    if actual != expected {
+        return Err(LlmError::ModelFile(format!(
+            "model file {} has sha256 {actual}, but models/manifest.toml says {expected} (changed or corrupt); \
+             delete it and run `make model`",
+            path.display()
+        )));
+    }
+    if let (Some(f), Some(dir)) = (&file, cache) {
+        verdicts.files.retain(|v| v.path != this.path);
+        verdicts.files.push(this);
+        // Best effort: without it the next start hashes the file again.
+        if std::fs::create_dir_all(dir).is_ok()
+            && let Ok(bytes) = serde_json::to_vec(&verdicts)
+            && let Ok(mut tmp) = tempfile::NamedTempFile::new_in(dir)
+            && std::io::Write::write_all(&mut tmp, &bytes).is_ok()
+        {
+            let _ = tmp.persist(f);
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -171,6 +259,39 @@ mod tests {
             std::fs::write(dir.path().join("a.toml"), s).unwrap();
         }
         Manifest::load(dir.path()).map_err(|e| e.to_string())
+    }
+
+    /// A model file of the right size with 4 bytes changed is refused; the verdict for an
+    /// unchanged file is kept, keyed by size and modification time.
+    #[test]
+    fn model_files_are_verified_by_sha256() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = dir.path().join("cache");
+        let model = dir.path().join("m.gguf");
+        let bytes: Vec<u8> = (0..100_000u32).map(|i| (i * 7 % 251) as u8).collect();
+        std::fs::write(&model, &bytes).unwrap();
+        let sha = sha256_file(&model).unwrap();
+        let meta = std::fs::metadata(&model).unwrap();
+        verify_sha256(&model, &meta, &sha, Some(&cache)).unwrap();
+        let kept = std::fs::read_to_string(cache.join("verified-models.json")).unwrap();
+        assert!(kept.contains(&sha), "{kept}");
+        // The same file again: the verdict is read back (and still right).
+        verify_sha256(&model, &meta, &sha, Some(&cache)).unwrap();
+        let mut changed = bytes.clone();
+        changed[5000..5004].copy_from_slice(b"oops");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+        std::fs::write(&model, &changed).unwrap();
+        let meta = std::fs::metadata(&model).unwrap();
+        assert_eq!(meta.len(), bytes.len() as u64);
+        let e = verify_sha256(&model, &meta, &sha, Some(&cache))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("changed or corrupt") && e.contains("m.gguf"),
+            "{e}"
+        );
+        // Without a cache folder it is hashed each time, with the same verdict.
+        assert!(verify_sha256(&model, &meta, &sha, None).is_err());
     }
 
     #[test]

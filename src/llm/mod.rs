@@ -15,7 +15,7 @@ pub use llama::{
     LlamaRuntime, Mode, RuntimeOptions, Scored, Throughput, check_model_file, physical_cores,
 };
 pub use lora::LoraSpec;
-pub use manifest::{AdapterEntry, Manifest, ModelEntry};
+pub use manifest::{AdapterEntry, Manifest, ModelEntry, sha256_file, verify_sha256};
 pub use scripted::ScriptedModel;
 
 use crate::plan::ReplyGrammar;

@@ -128,6 +128,48 @@ struct SavedGraph {
     edges: Vec<Vec<(usize, f64)>>,
 }
 
+impl SavedGraph {
+    /// What a cache file must be to be used: the same key, an edge list per node, edges to
+    /// nodes that exist with finite non-negative costs, finite configurations of `dof` values.
+    fn check(&self, key: &str, dof: usize) -> Result<(), String> {
+        if self.key != key {
+            return Err("it was made for another robot, scene or configuration".into());
+        }
+        if self.edges.len() != self.nodes.len() {
+            return Err(format!(
+                "{} nodes but {} edge lists",
+                self.nodes.len(),
+                self.edges.len()
+            ));
+        }
+        for (i, n) in self.nodes.iter().enumerate() {
+            if n.q.len() != dof
+                || !n
+                    .q
+                    .iter()
+                    .chain(&n.x)
+                    .chain([&n.cost])
+                    .all(|v| v.is_finite())
+            {
+                return Err(format!(
+                    "node {i} is not a finite configuration of {dof} values"
+                ));
+            }
+        }
+        for (i, list) in self.edges.iter().enumerate() {
+            if let Some(&(j, c)) = list
+                .iter()
+                .find(|&&(j, c)| j >= self.nodes.len() || j == i || !(c.is_finite() && c >= 0.0))
+            {
+                return Err(format!(
+                    "node {i} has an edge to node {j} (cost {c}), which is not a node or not a cost"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum EdgeState {
     Free,
@@ -889,11 +931,28 @@ impl Graph {
         let file = cache_dir.map(|d| d.join(format!("graph-{key}.json")));
         if let Some(f) = &file
             && let Ok(bytes) = std::fs::read(f)
-            && let Ok(saved) = serde_json::from_slice::<SavedGraph>(&bytes)
-            && saved.key == key
         {
-            let g = Graph::from_parts(robot, statics, workspace, config, saved.nodes, saved.edges);
-            return (g, true);
+            let dof = Chain::new(robot, &robot.config.end_effector).map_or(0, |c| c.dof());
+            match serde_json::from_slice::<SavedGraph>(&bytes)
+                .map_err(|e| e.to_string())
+                .and_then(|saved| saved.check(&key, dof).map(|()| saved))
+            {
+                Ok(saved) => {
+                    let g = Graph::from_parts(
+                        robot,
+                        statics,
+                        workspace,
+                        config,
+                        saved.nodes,
+                        saved.edges,
+                    );
+                    return (g, true);
+                }
+                Err(why) => tracing::warn!(
+                    "discarding the reachability-graph cache {}: {why}; building the graph again",
+                    f.display()
+                ),
+            }
         }
         let g = Graph::build(robot, statics, workspace, config);
         if let Some(f) = &file {
@@ -907,9 +966,12 @@ impl Graph {
                 && std::fs::create_dir_all(dir).is_ok()
                 && let Ok(bytes) = serde_json::to_vec(&saved)
             {
-                let tmp = f.with_extension("json.tmp");
-                if std::fs::write(&tmp, bytes).is_ok() {
-                    let _ = std::fs::rename(&tmp, f);
+                // A fresh temporary file of our own (never one planted under a known name),
+                // renamed into place whole.
+                if let Ok(mut tmp) = tempfile::NamedTempFile::new_in(dir)
+                    && std::io::Write::write_all(&mut tmp, &bytes).is_ok()
+                {
+                    let _ = tmp.persist(f);
                 }
             }
         }
@@ -1012,8 +1074,33 @@ mod tests {
             "the cached graph differs"
         );
         // Another scene is another graph.
-        let (_, cached) = Graph::load_or_build(&robot, &statics[1..], ws, config, Some(dir.path()));
+        let (_, cached) =
+            Graph::load_or_build(&robot, &statics[1..], ws, config.clone(), Some(dir.path()));
         assert!(!cached);
+        // A corrupt cache (an edge to a node that does not exist, a NaN joint, truncated JSON)
+        // is discarded and the graph built again, the same as before; never a panic.
+        let file = dir.path().join(format!(
+            "graph-{}.json",
+            Graph::content_key(&robot, &statics, &ws, &config)
+        ));
+        let good = std::fs::read_to_string(&file).unwrap();
+        let mut saved: serde_json::Value = serde_json::from_str(&good).unwrap();
+        saved["edges"][0] = serde_json::json!([[999_999, 1.0]]);
+        let bad_edge = saved.to_string();
+        let mut saved: serde_json::Value = serde_json::from_str(&good).unwrap();
+        saved["nodes"][3]["q"][0] = serde_json::json!(null);
+        let bad_joint = saved.to_string();
+        for corrupt in [bad_edge, bad_joint, good[..good.len() / 2].to_string()] {
+            std::fs::write(&file, corrupt).unwrap();
+            let (c, cached) =
+                Graph::load_or_build(&robot, &statics, ws, config.clone(), Some(dir.path()));
+            assert!(!cached);
+            assert!(a.nodes == c.nodes && a.edges == c.edges);
+            // ... and the rebuilt graph was written back in its place.
+            let (_, cached) =
+                Graph::load_or_build(&robot, &statics, ws, config.clone(), Some(dir.path()));
+            assert!(cached);
+        }
     }
 
     #[test]

@@ -133,7 +133,7 @@ struct RobotSection {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RoomFile {
-    name: String,
+    name: Spanned<String>,
     min: [f64; 2],
     max: [f64; 2],
 }
@@ -370,6 +370,44 @@ const DRAWER_WALL_M: f64 = 0.015;
 /// Vertical tolerance for an object to count as standing on a surface.
 const SURFACE_TOL_M: f64 = 0.03;
 
+/// Farthest a scene coordinate may be from the origin.
+const MAX_COORDINATE_M: f64 = 1000.0;
+/// Widest a scene may be each way (the drive planner's grid covers it at 5 cm).
+const MAX_SPAN_M: f64 = 100.0;
+/// Largest a piece of furniture (or drawer) may be, each way.
+const MAX_FURNITURE_M: f64 = 20.0;
+/// Largest an object may be, each way.
+const MAX_OBJECT_M: f64 = 3.0;
+
+fn check_finite(field: &str, v: &[f64]) -> Result<(), String> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(format!("{field} {v:?} is not a finite number"))
+    }
+}
+
+fn check_coordinates(field: &str, v: &[f64]) -> Result<(), String> {
+    check_finite(field, v)?;
+    if v.iter().any(|x| x.abs() > MAX_COORDINATE_M) {
+        return Err(format!(
+            "{field} {v:?} is more than {MAX_COORDINATE_M:.0} m from the origin"
+        ));
+    }
+    Ok(())
+}
+
+fn check_size(field: &str, v: &[f64], max: f64) -> Result<(), String> {
+    check_finite(field, v)?;
+    if v.iter().any(|&x| x <= 0.0) {
+        return Err(format!("{field} {v:?} must be positive"));
+    }
+    if v.iter().any(|&x| x > max) {
+        return Err(format!("{field} {v:?} is more than {max} m"));
+    }
+    Ok(())
+}
+
 impl World {
     /// Loads a scene file. `base_radius_m` is the robot's footprint radius, used to place the
     /// base in front of furniture.
@@ -422,12 +460,157 @@ impl World {
             Ok(())
         };
 
+        // An error about one named entry of the file, at its name's line.
+        let entry = |kind: &'static str, name: &Spanned<String>| {
+            let (n, span, invalid) = (name.get_ref().clone(), name.span(), &invalid);
+            move |m: String| invalid(format!("{kind} \"{n}\": {m}"), span.clone())
+        };
+        // Every number: finite, within physical bounds, sizes positive; furniture not overlapping
+        // other furniture or the places where the robot and the person stand.
+        let mut extent = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        let mut grow = |xy: [f64; 2]| {
+            extent = [
+                extent[0].min(xy[0]),
+                extent[1].min(xy[1]),
+                extent[2].max(xy[0]),
+                extent[3].max(xy[1]),
+            ];
+        };
+        for r in &file.rooms {
+            let at = entry("room", &r.name);
+            check_coordinates("min", &r.min).map_err(&at)?;
+            check_coordinates("max", &r.max).map_err(&at)?;
+            if r.min[0] >= r.max[0] || r.min[1] >= r.max[1] {
+                return Err(at(format!(
+                    "min {:?} must be below max {:?} on both axes",
+                    r.min, r.max
+                )));
+            }
+            grow(r.min);
+            grow(r.max);
+        }
+        for p in &file.places {
+            let at = entry("place", &p.name);
+            check_coordinates("xy", &p.xy).map_err(&at)?;
+            check_finite("yaw_deg", &[p.yaw_deg]).map_err(&at)?;
+            grow(p.xy);
+        }
+        for f in &file.furniture {
+            let at = entry("furniture", &f.name);
+            check_coordinates("center", &f.center).map_err(&at)?;
+            check_size("size", f.size.get_ref(), MAX_FURNITURE_M).map_err(&at)?;
+            let size = f.size.get_ref();
+            grow([f.center[0] - size[0] / 2.0, f.center[1] - size[1] / 2.0]);
+            grow([f.center[0] + size[0] / 2.0, f.center[1] + size[1] / 2.0]);
+            let along_face = if f.facing.get_ref().ends_with('x') {
+                size[1]
+            } else {
+                size[0]
+            };
+            let deep = if f.facing.get_ref().ends_with('x') {
+                size[0]
+            } else {
+                size[1]
+            };
+            for d in &f.drawers {
+                let at = entry("drawer", &d.name);
+                check_finite("floor_m", &[d.floor_m]).map_err(&at)?;
+                check_size(
+                    "width_m, depth_m, height_m, travel_m",
+                    &[d.width_m, d.depth_m, d.height_m, d.travel_m],
+                    MAX_FURNITURE_M,
+                )
+                .map_err(&at)?;
+                if d.floor_m < 0.0 {
+                    return Err(at(format!("floor_m {} is below the floor", d.floor_m)));
+                }
+                if d.width_m > along_face + 1e-9 || d.depth_m > deep + 1e-9 {
+                    return Err(at(format!(
+                        "{} m wide and {} m deep does not fit in its {} ({} m along its front, {} m deep)",
+                        d.width_m,
+                        d.depth_m,
+                        f.name.get_ref(),
+                        along_face,
+                        deep
+                    )));
+                }
+                if d.travel_m > d.depth_m + 1e-9 {
+                    return Err(at(format!(
+                        "travel_m {} is more than its depth {} (it would come out of the cabinet)",
+                        d.travel_m, d.depth_m
+                    )));
+                }
+            }
+        }
+        if extent[2] - extent[0] > MAX_SPAN_M || extent[3] - extent[1] > MAX_SPAN_M {
+            return Err(WorldError::Parse {
+                message: format!(
+                    "the scene spans {:.0} m × {:.0} m; drives are planned on a 5 cm grid, so a scene may span at most {MAX_SPAN_M:.0} m each way",
+                    extent[2] - extent[0],
+                    extent[3] - extent[1]
+                ),
+                path: path.to_path_buf(),
+            });
+        }
+        let footprint = |f: &FurnitureFile| {
+            let s = f.size.get_ref();
+            [
+                f.center[0] - s[0] / 2.0,
+                f.center[1] - s[1] / 2.0,
+                f.center[0] + s[0] / 2.0,
+                f.center[1] + s[1] / 2.0,
+            ]
+        };
+        for (k, a) in file.furniture.iter().enumerate() {
+            let fa = footprint(a);
+            for b in &file.furniture[..k] {
+                let fb = footprint(b);
+                if fa[0] < fb[2] - 1e-9
+                    && fb[0] < fa[2] - 1e-9
+                    && fa[1] < fb[3] - 1e-9
+                    && fb[1] < fa[3] - 1e-9
+                {
+                    return Err(invalid(
+                        format!(
+                            "furniture \"{}\" overlaps \"{}\"",
+                            a.name.get_ref(),
+                            b.name.get_ref()
+                        ),
+                        a.name.span(),
+                    ));
+                }
+            }
+            for p in &file.places {
+                if p.xy[0] > fa[0] && p.xy[0] < fa[2] && p.xy[1] > fa[1] && p.xy[1] < fa[3] {
+                    return Err(invalid(
+                        format!(
+                            "furniture \"{}\" stands on the place \"{}\" ({:?})",
+                            a.name.get_ref(),
+                            p.name.get_ref(),
+                            p.xy
+                        ),
+                        a.name.span(),
+                    ));
+                }
+            }
+        }
+        for o in &file.objects {
+            let at = entry("object", &o.name);
+            check_coordinates("at", &o.at).map_err(&at)?;
+            check_size("size", &o.size, MAX_OBJECT_M).map_err(&at)?;
+        }
+
         let mut places = Vec::new();
         for p in &file.places {
             claim(&p.name, "place")?;
             places.push(Place {
                 id: SiteId::new(p.name.get_ref()),
-                pose: Pose2::new(p.xy[0], p.xy[1], p.yaw_deg.to_radians()),
+                pose: Pose2::new(p.xy[0], p.xy[1], p.yaw_deg.rem_euclid(360.0).to_radians()),
                 description: p.description.clone(),
             });
         }
@@ -492,7 +675,7 @@ impl World {
                 .rooms
                 .into_iter()
                 .map(|r| Room {
-                    name: r.name,
+                    name: r.name.into_inner(),
                     min: r.min,
                     max: r.max,
                 })
@@ -1224,6 +1407,176 @@ mod tests {
         World::from_toml(text, Path::new("bad.toml"), 0.2)
             .unwrap_err()
             .to_string()
+    }
+
+    #[test]
+    fn every_number_is_checked_at_load() {
+        let base = "name = \"t\"\n[robot]\nstart = \"user\"\n[[places]]\nname = \"user\"\nxy = [0.0, 0.0]\n";
+        let cabinet = |drawer: &str| {
+            format!(
+                "[[furniture]]\nname = \"cabinet\"\ncenter = [2.0, 2.0]\nsize = [0.8, 0.5, 0.8]\nfacing = \"+y\"\n[[furniture.drawers]]\nname = \"drawer\"\n{drawer}"
+            )
+        };
+        let drawer = |floor: &str, travel: &str| {
+            format!(
+                "floor_m = {floor}\nwidth_m = 0.6\ndepth_m = 0.4\nheight_m = 0.15\ntravel_m = {travel}\n"
+            )
+        };
+        for (extra, expected) in [
+            (
+                cabinet(&drawer("0.6", "nan")),
+                "drawer \"drawer\": width_m, depth_m, height_m, travel_m [0.6, 0.4, 0.15, NaN] is not a finite number in scene bad.toml:13",
+            ),
+            (
+                cabinet(&drawer("-0.2", "0.3")),
+                "drawer \"drawer\": floor_m -0.2 is below the floor in scene bad.toml:13",
+            ),
+            (
+                cabinet(&drawer("0.6", "0.5")),
+                "travel_m 0.5 is more than its depth 0.4",
+            ),
+            (
+                cabinet("floor_m = 0.1\nwidth_m = 0.9\ndepth_m = 0.4\nheight_m = 0.15\ntravel_m = 0.3\n"),
+                "0.9 m wide and 0.4 m deep does not fit in its cabinet (0.8 m along its front, 0.5 m deep)",
+            ),
+            (
+                "[[rooms]]\nname = \"hall\"\nmin = [0.0, 0.0]\nmax = [1e9, 5.0]\n".into(),
+                "room \"hall\": max [1000000000.0, 5.0] is more than 1000 m from the origin in scene bad.toml:8",
+            ),
+            (
+                "[[rooms]]\nname = \"hall\"\nmin = [0.0, 0.0]\nmax = [900.0, 5.0]\n".into(),
+                "the scene spans 900 m × 5 m; drives are planned on a 5 cm grid, so a scene may span at most 100 m each way",
+            ),
+            (
+                "[[rooms]]\nname = \"hall\"\nmin = [3.0, 0.0]\nmax = [1.0, 5.0]\n".into(),
+                "must be below max",
+            ),
+            (
+                "[[furniture]]\nname = \"t\"\ncenter = [inf, 1.0]\nsize = [1.0, 1.0, 1.0]\nfacing = \"+x\"\n".into(),
+                "furniture \"t\": center [inf, 1.0] is not a finite number in scene bad.toml:8",
+            ),
+            (
+                "[[places]]\nname = \"dock\"\nxy = [nan, 1.0]\n".into(),
+                "place \"dock\": xy [NaN, 1.0] is not a finite number in scene bad.toml:8",
+            ),
+            (
+                "[[places]]\nname = \"dock\"\nxy = [1.0, 1.0]\nyaw_deg = inf\n".into(),
+                "place \"dock\": yaw_deg [inf] is not a finite number",
+            ),
+            (
+                "[[furniture]]\nname = \"a\"\ncenter = [2.0, 2.0]\nsize = [1.0, 1.0, 1.0]\nfacing = \"+x\"\n[[furniture]]\nname = \"b\"\ncenter = [2.5, 2.5]\nsize = [1.0, 1.0, 1.0]\nfacing = \"+x\"\n".into(),
+                "furniture \"b\" overlaps \"a\" in scene bad.toml:13",
+            ),
+            (
+                "[[furniture]]\nname = \"a\"\ncenter = [0.2, 0.0]\nsize = [1.0, 1.0, 1.0]\nfacing = \"+x\"\n".into(),
+                "furniture \"a\" stands on the place \"user\" ([0.0, 0.0]) in scene bad.toml:8",
+            ),
+            (
+                "[[furniture]]\nname = \"a\"\ncenter = [2.0, 2.0]\nsize = [1.0, 1.0, 1.0]\nfacing = \"+x\"\n[[objects]]\nname = \"apple\"\non = \"a\"\nat = [0.0, 0.0]\nsize = [0.1, 1e6, 0.1]\n".into(),
+                "object \"apple\": size [0.1, 1000000.0, 0.1] is more than 3 m",
+            ),
+        ] {
+            let msg = error_of(&format!("{base}{extra}"));
+            assert!(msg.contains(expected), "got: {msg}\nexpected: {expected}");
+        }
+    }
+
+    /// Every number of the home replaced by NaN, infinities, huge, negative or zero values: each
+    /// variant loads with all its numbers sane or is refused with a message naming the file;
+    /// none panics.
+    #[test]
+    fn mutated_numbers_never_panic_and_never_load_insane() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/home.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let number = regex_lite_numbers(&text);
+        assert!(number.len() > 100, "{}", number.len());
+        let mut refused = 0;
+        let mut loaded = 0;
+        for &(start, end) in &number {
+            for value in ["nan", "inf", "-inf", "1e9", "-1e9", "-1.0", "0.0", "1e-300"] {
+                let mutated = format!("{}{value}{}", &text[..start], &text[end..]);
+                let result = std::panic::catch_unwind(|| World::from_toml(&mutated, &path, 0.25));
+                match result.expect("loading panicked") {
+                    Err(e) => {
+                        assert!(e.to_string().contains("home.toml"), "{e}");
+                        refused += 1;
+                    }
+                    Ok(w) => {
+                        loaded += 1;
+                        let finite = |v: &[f64]| {
+                            v.iter()
+                                .all(|x| x.is_finite() && x.abs() <= MAX_COORDINATE_M)
+                        };
+                        for f in &w.furniture {
+                            assert!(
+                                finite(&f.center_xy) && finite(&f.size_m),
+                                "{value} at {start}: {f:?}"
+                            );
+                        }
+                        for d in &w.drawers {
+                            assert!(
+                                finite(&[d.floor_m, d.travel_m, d.width_m, d.depth_m, d.height_m]),
+                                "{value} at {start}: {d:?}"
+                            );
+                        }
+                        for o in &w.objects {
+                            assert!(
+                                finite(&o.position) && finite(&o.size_m),
+                                "{value} at {start}: {o:?}"
+                            );
+                        }
+                        for p in &w.places {
+                            assert!(finite(&[p.pose.x_m, p.pose.y_m]), "{value} at {start}");
+                            assert!(
+                                p.pose.yaw_rad.abs() <= std::f64::consts::TAU,
+                                "{value} at {start}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        assert!(
+            refused > 0 && loaded > 0,
+            "{refused} refused, {loaded} loaded"
+        );
+    }
+
+    /// Byte ranges of the numbers in a TOML text (outside strings and comments).
+    fn regex_lite_numbers(text: &str) -> Vec<(usize, usize)> {
+        let mut out = Vec::new();
+        let mut offset = 0;
+        for line in text.split_inclusive('\n') {
+            let code = line.split('#').next().unwrap_or("");
+            if let Some(eq) = code.find('=')
+                && !code[eq..].contains('"')
+            {
+                let b = code.as_bytes();
+                let mut i = eq + 1;
+                while i < b.len() {
+                    if b[i].is_ascii_digit()
+                        || (b[i] == b'-' && i + 1 < b.len() && b[i + 1].is_ascii_digit())
+                    {
+                        let s = i;
+                        i += 1;
+                        while i < b.len()
+                            && (b[i].is_ascii_digit()
+                                || b[i] == b'.'
+                                || b[i] == b'e'
+                                || b[i] == b'-')
+                        {
+                            i += 1;
+                        }
+                        out.push((offset + s, offset + i));
+                    } else {
+                        i += 1;
+                    }
+                }
+            }
+            offset += line.len();
+        }
+        out
     }
 
     #[test]
