@@ -479,6 +479,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
 /// rendered with (the one the adapter was trained with, else the prompted model's).
 struct Chosen {
     path: PathBuf,
+    /// The model file's sha256 when the manifest lists it (checked then; else not known yet).
+    sha256: Option<String>,
     options: RuntimeOptions,
     prompt_set: String,
     /// The manifest's default adapter, when it was applied.
@@ -499,7 +501,7 @@ fn model_and_options(
         .clone()
         .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
     let entry = manifest.entry_for(&path);
-    check_model_file(&path, entry)?;
+    let sha256 = check_model_file(&path, entry)?;
     let format = match format {
         Some(FormatArg::Raw) => Some(PromptFormat::Raw),
         Some(FormatArg::Chat) => Some(PromptFormat::Chat),
@@ -533,6 +535,7 @@ fn model_and_options(
     }
     Ok(Chosen {
         path,
+        sha256,
         options,
         prompt_set,
         default_adapter,
@@ -964,10 +967,11 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         .map(|l| format!("{}:{}", l.path.display(), l.scale))
         .collect();
     let started = Instant::now();
-    // The model's sha256 goes into the recording; hash it while llama.cpp loads it.
+    // The model's sha256 goes into the recording: the manifest's, checked already, or for
+    // another file hashed while llama.cpp loads it.
     let hashing = {
-        let p = model_path.clone();
-        std::thread::spawn(move || sha256_file(&p))
+        let (p, known) = (model_path.clone(), chosen.sha256.clone());
+        std::thread::spawn(move || known.or_else(|| sha256_file(&p)))
     };
     let runtime = LlamaRuntime::start(&model_path, options)
         .with_context(|| format!("loading {}", model_path.display()))?;
@@ -1371,7 +1375,7 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     let prompts = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
     let (model_path, mut options) = (chosen.path, chosen.options);
     options.seed = u32::try_from(info.seed).unwrap_or(0);
-    let sha = sha256_file(&model_path);
+    let sha = chosen.sha256.or_else(|| sha256_file(&model_path));
     if info.model_sha256.is_some() && sha != info.model_sha256 {
         println!(
             "note: the recording was made with {} (sha256 {}); replaying with {} (sha256 {}): decisions may differ",

@@ -694,8 +694,7 @@ impl Graph {
 /// for; and the steps the person asked for. Any other step could be left out of a plan without
 /// changing what the rest does, making it shorter — so the search never needs it, however many
 /// objects the scene has.
-fn relevant_steps(shared: &Shared, goal: &Goal, world: &World) -> Vec<u32> {
-    let symbolic = world.symbolic();
+fn relevant_steps(shared: &Shared, goal: &Goal, world: &World, symbolic: &Symbolic) -> Vec<u32> {
     let mut objects: Vec<ObjectId> = goal.wants.iter().flat_map(|w| w.any_of.clone()).collect();
     let held = symbolic.holding.clone();
     objects.extend(held.iter().cloned());
@@ -833,13 +832,13 @@ impl ReplyGrammar {
                 shared.required.push(i as u32);
             }
         }
+        let mut symbolic = world.symbolic();
         shared.usable = match &shared.goal {
-            Some(goal) => relevant_steps(&shared, goal, world),
+            Some(goal) => relevant_steps(&shared, goal, world, &symbolic),
             None => (0..shared.steps.len() as u32).collect(),
         };
         // Preconditions and effects read only the locations of the objects a step names, so
         // the plan graph keeps only the objects this language can move (fewer, smaller states).
-        let mut symbolic = world.symbolic();
         let movable: std::collections::BTreeSet<&ObjectId> = shared
             .steps
             .iter()
@@ -938,11 +937,7 @@ impl ReplyGrammar {
         };
         edges
             .into_iter()
-            .filter(|&(_, c)| {
-                graph.to_end[c as usize] <= budget
-                    || shared.free_after(&graph.nodes[c as usize].key)
-                        && graph.to_end[c as usize] == 0
-            })
+            .filter(|&(_, c)| graph.to_end[c as usize] <= budget)
             .collect()
     }
 

@@ -705,15 +705,7 @@ fn apply_rope(
     hd: usize,
 ) -> R<Tensor> {
     x.contiguous()
-        .and_then(|x| {
-            x.apply_op1(Rope {
-                table: table.clone(),
-                heads,
-                hd,
-                pos: pos.clone(),
-                inverse: false,
-            })
-        })
+        .and_then(|x| x.apply_op1(Rope::new(table, pos, heads, hd, false)))
         .map_err(err)
 }
 
@@ -726,6 +718,24 @@ struct Rope {
     pos: Arc<Vec<usize>>,
     /// Rotate by −θ: the backward pass (a rotation's transpose is its inverse).
     inverse: bool,
+}
+
+impl Rope {
+    fn new(
+        table: &Arc<(Vec<f32>, Vec<f32>)>,
+        pos: &Arc<Vec<usize>>,
+        heads: usize,
+        hd: usize,
+        inverse: bool,
+    ) -> Self {
+        Rope {
+            table: table.clone(),
+            heads,
+            hd,
+            pos: pos.clone(),
+            inverse,
+        }
+    }
 }
 
 impl CustomOp1 for Rope {
@@ -1039,13 +1049,7 @@ impl Base {
         for (li, b) in self.blocks.iter().enumerate() {
             let swa = cfg.is_swa(li);
             let rope = &self.rope[usize::from(swa)];
-            let rope_op = |heads: usize| Rope {
-                table: rope.clone(),
-                heads,
-                hd,
-                pos: pos.clone(),
-                inverse: false,
-            };
+            let rope_op = |heads: usize| Rope::new(rope, &pos, heads, hd, false);
             let mut t = BTreeMap::new();
             let h1 = no_bwd1(&x, &b.attn_norm.clone())?;
             let q_pre = lin(&h1, &b.w[&Target::Q], li, Target::Q, &mut t)?
@@ -1128,13 +1132,7 @@ impl Base {
         for (li, (b, sv)) in self.blocks.iter().zip(saved).enumerate().rev() {
             let swa = cfg.is_swa(li);
             let rope = &self.rope[usize::from(swa)];
-            let rope_inv = |heads: usize| Rope {
-                table: rope.clone(),
-                heads,
-                hd,
-                pos: pos.clone(),
-                inverse: true,
-            };
+            let rope_inv = |heads: usize| Rope::new(rope, &pos, heads, hd, true);
             // dx = dy·W (+ s·(dy·B)·A), and the pair's gradients.
             let mut lin_bwd = |dy: &Tensor, x: &Tensor, t: Target| -> R<Tensor> {
                 let w = &b.w[&t];

@@ -86,8 +86,12 @@ pub fn physical_cores() -> i32 {
 }
 
 /// Checks that a file looks like a whole GGUF model before llama.cpp sees it, so a missing,
-/// truncated or foreign file gets a message that says what to do.
-pub fn check_model_file(path: &Path, entry: Option<&ModelEntry>) -> Result<(), LlmError> {
+/// truncated or foreign file gets a message that says what to do. With a manifest entry, its
+/// sha256 is checked too and returned.
+pub fn check_model_file(
+    path: &Path,
+    entry: Option<&ModelEntry>,
+) -> Result<Option<String>, LlmError> {
     let hint = if entry.is_some_and(|e| !e.pypi_chunks.is_empty()) {
         " (run `make model` to install it)"
     } else {
@@ -124,15 +128,16 @@ pub fn check_model_file(path: &Path, entry: Option<&ModelEntry>) -> Result<(), L
             e.size_bytes
         )));
     }
-    if let Some(e) = entry.filter(|e| !e.sha256.is_empty()) {
-        super::verify_sha256(
-            path,
-            &meta,
-            &e.sha256,
-            crate::feasibility::cache_dir().as_deref(),
-        )?;
-    }
-    Ok(())
+    let Some(e) = entry.filter(|e| !e.sha256.is_empty()) else {
+        return Ok(None);
+    };
+    super::verify_sha256(
+        path,
+        &meta,
+        &e.sha256,
+        crate::feasibility::cache_dir().as_deref(),
+    )?;
+    Ok(Some(e.sha256.clone()))
 }
 
 enum Request {

@@ -628,21 +628,9 @@ impl World {
                     f.facing.span(),
                 )
             })?;
-            if f.size.get_ref().iter().any(|&s| s <= 0.0 || !s.is_finite()) {
-                return Err(invalid(
-                    "furniture size must be positive".into(),
-                    f.size.span(),
-                ));
-            }
             let id = SiteId::new(f.name.get_ref());
             for d in &f.drawers {
                 claim(&d.name, "drawer")?;
-                if d.travel_m <= 0.0 || d.depth_m <= 0.0 || d.width_m <= 0.0 || d.height_m <= 0.0 {
-                    return Err(invalid(
-                        "drawer sizes and travel must be positive".into(),
-                        d.name.span(),
-                    ));
-                }
                 if d.floor_m + d.height_m > f.size.get_ref()[2] {
                     return Err(invalid(
                         "drawer sticks out of the top of its cabinet".into(),
@@ -694,12 +682,6 @@ impl World {
 
         for o in &file.objects {
             claim(&o.name, "object")?;
-            if o.size.iter().any(|&s| s <= 0.0 || !s.is_finite()) {
-                return Err(invalid(
-                    "object size must be positive".into(),
-                    o.name.span(),
-                ));
-            }
             let position = match (&o.on, &o.inside) {
                 (Some(on), None) => {
                     let f = world.furniture_by_name(on.get_ref()).ok_or_else(|| {
