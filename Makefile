@@ -6,7 +6,7 @@
 CARGO ?= cargo
 PYTHON ?= python3
 ARGS ?=
-SYSTEM_PACKAGES := cmake clang libclang-dev
+SYSTEM_PACKAGES := cmake clang libclang-dev python3-venv
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: run test deps model build clean-model finetune

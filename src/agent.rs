@@ -166,6 +166,9 @@ pub struct Agent<M: LanguageModel> {
     recording_problem: Option<String>,
     /// Set from outside (Ctrl-C) to stop a plan between steps.
     cancel: Option<Arc<AtomicBool>>,
+    /// For the next turn only: stop its plan before this step (1-based), as a replay of a turn
+    /// the person stopped there does.
+    stop_before_step: Option<usize>,
 }
 
 /// Passes events on to the front end and keeps what the recording needs.
@@ -245,6 +248,19 @@ impl<M: LanguageModel> Agent<M> {
             session: None,
             recording_problem: None,
             cancel: None,
+            stop_before_step: None,
+        }
+    }
+
+    /// Makes the next turn stop where a recorded one was cancelled: its answer after as many
+    /// tokens, or its plan before the step it was stopped at (replay).
+    pub fn cancel_next_turn_as(&mut self, recorded: &TurnRecord) {
+        if recorded.outcome != Outcome::Cancelled.name() {
+            return;
+        }
+        match &recorded.answer {
+            Some(a) if a.cancelled => self.model.cancel_after(a.generated_tokens),
+            _ => self.stop_before_step = Some(recorded.steps.len() + 1),
         }
     }
 
@@ -687,6 +703,7 @@ impl<M: LanguageModel> Agent<M> {
             generation_started: Instant::now(),
         };
         let result = self.turn(line, &mut tee);
+        self.stop_before_step = None;
         self.record.said = tee.said;
         if let Some(a) = self.record.answer.as_mut() {
             a.pieces = tee.pieces;
@@ -930,11 +947,13 @@ impl<M: LanguageModel> Agent<M> {
                         if let Some(c) = &self.cancel {
                             c.store(false, Ordering::SeqCst);
                         }
+                        let stop_before = self.stop_before_step.take();
                         for (i, step) in valid.steps().iter().enumerate() {
                             if self
                                 .cancel
                                 .as_ref()
                                 .is_some_and(|c| c.swap(false, Ordering::SeqCst))
+                                || stop_before == Some(i + 1)
                             {
                                 stopped = true;
                                 events.say(&format!(

@@ -72,6 +72,9 @@ impl<M: LanguageModel> LanguageModel for Recording<M> {
     fn warm_up(&mut self, prefix: &str) {
         self.inner.warm_up(prefix)
     }
+    fn cancel_after(&mut self, generated_tokens: usize) {
+        self.inner.cancel_after(generated_tokens)
+    }
 }
 
 /// Keeps the token counts of each answer.

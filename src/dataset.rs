@@ -490,6 +490,10 @@ impl LanguageModel for Judged<'_> {
         self.model.describe()
     }
 
+    fn cancel_after(&mut self, generated_tokens: usize) {
+        self.model.cancel_after(generated_tokens)
+    }
+
     /// The judged model answers under its own prompt set: its preamble is the one to warm.
     fn warm_up(&mut self, _prefix: &str) {
         self.model.warm_up(&self.book.preamble());

@@ -13,8 +13,9 @@
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, Weak};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use nalgebra::Isometry3;
@@ -225,24 +226,65 @@ struct Channels {
 }
 
 /// Writes one session.
+///
+/// The file is always a complete MCAP as of the last finished turn: the writer appends to a
+/// hidden `.NAME.partial` beside it (locked while the session writes), and after each turn a copy
+/// of what it holds, closed with a data end and a footer, replaces the file by a rename. So a
+/// session killed at any moment (even `kill -9`) leaves a file that any MCAP reader opens, with
+/// every finished turn; `finish` (also on SIGINT, SIGTERM and SIGHUP, through
+/// [`finish_live_recordings`]) writes the summary and index and moves the partial into place.
 pub struct SessionWriter {
     path: PathBuf,
-    mcap: mcap::Writer<BufWriter<File>>,
-    channels: Channels,
-    sequence: u32,
-    /// Log time of the last message: strictly increasing, ahead of the wall clock while a
-    /// trajectory is laid out.
-    clock_ns: u64,
-    robot: Robot,
-    chain: Chain,
-    joint_names: Vec<String>,
+    open: Arc<Mutex<Option<Writer>>>,
 }
+
+/// Recordings being written, for the signal handlers to finish before the process exits.
+static LIVE: Mutex<Vec<Weak<Mutex<Option<Writer>>>>> = Mutex::new(Vec::new());
+
+/// Finishes every recording this process is still writing (each with its summary), as a signal
+/// handler does before it exits. Turns after this are not recorded.
+pub fn finish_live_recordings() -> Vec<Result<PathBuf, RecordingError>> {
+    let live: Vec<_> = LIVE
+        .lock()
+        .map(|mut l| std::mem::take(&mut *l))
+        .unwrap_or_default();
+    live.iter()
+        .filter_map(Weak::upgrade)
+        .filter_map(|w| w.lock().ok()?.take().map(Writer::finish))
+        .collect()
+}
+
+/// The hidden file a recording to `path` is written in while its session runs.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.partial"))
+}
+
+/// What closes a data section so that readers accept the file: a data end (no checksum), a
+/// footer with no summary, the magic.
+const TRAILER: [u8; 13 + 29 + 8] = {
+    let mut t = [0u8; 50];
+    t[0] = 0x0f; // DataEnd
+    t[1] = 4; // record length, u64 LE; the CRC (0: not computed) follows
+    t[13] = 0x02; // Footer
+    t[14] = 20; // record length: summary start, summary offset start, summary CRC, all 0
+    let magic = *b"\x89MCAP0\r\n";
+    let mut i = 0;
+    while i < 8 {
+        t[42 + i] = magic[i];
+        i += 1;
+    }
+    t
+};
 
 impl SessionWriter {
     /// Creates `path` (and its folder) and writes the session's start: its info and the scene.
     /// `chain` is the motion chain whose configurations the steps' trajectories hold. An existing
     /// file is refused unless `replace`; a file another session is recording to (it holds an
-    /// exclusive lock on it while it writes) is refused always.
+    /// exclusive lock on its partial while it writes) is refused always.
     pub fn create(
         path: &Path,
         info: &SessionInfo,
@@ -258,31 +300,39 @@ impl SessionWriter {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| err(&e))?;
         }
-        let opened = if replace {
-            std::fs::OpenOptions::new()
-                .write(true)
-                .create(true)
-                .truncate(false)
-                .open(path)
-        } else {
-            std::fs::OpenOptions::new()
-                .write(true)
-                .create_new(true)
-                .open(path)
-        };
-        let file = opened.map_err(|e| match e.kind() {
-            std::io::ErrorKind::AlreadyExists => RecordingError::Exists {
+        if !replace && path.exists() {
+            return Err(RecordingError::Exists {
                 path: path.to_path_buf(),
-            },
-            _ => err(&e),
-        })?;
+            });
+        }
+        let partial = partial_path(path);
+        // A partial left by a killed session is not locked: it is taken over.
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&partial)
+            .map_err(|e| err(&e))?;
         file.try_lock().map_err(|e| match e {
             std::fs::TryLockError::WouldBlock => RecordingError::InUse {
                 path: path.to_path_buf(),
             },
             std::fs::TryLockError::Error(e) => err(&e),
         })?;
-        // Emptied only once the lock is ours.
+        // The name is claimed (or, told to replace, kept) before anything is emptied.
+        if !replace {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(path)
+                .map_err(|e| match e.kind() {
+                    std::io::ErrorKind::AlreadyExists => RecordingError::Exists {
+                        path: path.to_path_buf(),
+                    },
+                    _ => err(&e),
+                })?;
+        }
         file.set_len(0).map_err(|e| err(&e))?;
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -315,8 +365,9 @@ impl SessionWriter {
         for (k, &v) in chain.vars.iter().enumerate() {
             joint_names[k] = robot.active_names[v].clone();
         }
-        let mut w = SessionWriter {
+        let mut w = Writer {
             path: path.to_path_buf(),
+            partial,
             mcap,
             channels,
             sequence: 0,
@@ -329,11 +380,91 @@ impl SessionWriter {
         body["joint_names"] = json!(w.joint_names);
         w.write(w.channels.session, &body, None)?;
         w.world(world, None)?;
-        w.flush()
+        w.flush()?;
+        let open = Arc::new(Mutex::new(Some(w)));
+        if let Ok(mut live) = LIVE.lock() {
+            live.retain(|w| w.strong_count() > 0);
+            live.push(Arc::downgrade(&open));
+        }
+        Ok(SessionWriter {
+            path: path.to_path_buf(),
+            open,
+        })
     }
 
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    fn with(
+        &mut self,
+        f: impl FnOnce(&mut Writer) -> Result<(), RecordingError>,
+    ) -> Result<(), RecordingError> {
+        let mut open = self.open.lock().unwrap_or_else(|p| p.into_inner());
+        match open.as_mut() {
+            Some(w) => f(w),
+            None => Err(RecordingError::Write {
+                path: self.path.clone(),
+                message: "the recording was already finished (the session is ending)".into(),
+            }),
+        }
+    }
+
+    /// One turn: the record, the conversation lines, every trajectory frame by frame, and the
+    /// world after it.
+    pub fn turn(&mut self, record: &TurnRecord, world: &World) -> Result<(), RecordingError> {
+        self.with(|w| w.turn(record, world))
+    }
+
+    pub fn fault(&mut self, record: &FaultRecord) -> Result<(), RecordingError> {
+        self.with(|w| w.fault(record))
+    }
+
+    pub fn reset(&mut self, world: &World) -> Result<(), RecordingError> {
+        self.with(|w| w.reset(world))
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(self) -> Result<PathBuf, RecordingError> {
+        let taken = self.open.lock().unwrap_or_else(|p| p.into_inner()).take();
+        match taken {
+            Some(w) => w.finish(),
+            // Finished already, by a signal handler.
+            None => Ok(self.path.clone()),
+        }
+    }
+}
+
+impl Drop for SessionWriter {
+    /// A writer dropped unfinished (an error path) still leaves a finished file.
+    fn drop(&mut self) {
+        if let Some(w) = self.open.lock().ok().and_then(|mut o| o.take()) {
+            let _ = w.finish();
+        }
+    }
+}
+
+/// The open recording behind a `SessionWriter`.
+struct Writer {
+    path: PathBuf,
+    partial: PathBuf,
+    mcap: mcap::Writer<BufWriter<File>>,
+    channels: Channels,
+    sequence: u32,
+    /// Log time of the last message: strictly increasing, ahead of the wall clock while a
+    /// trajectory is laid out.
+    clock_ns: u64,
+    robot: Robot,
+    chain: Chain,
+    joint_names: Vec<String>,
+}
+
+impl Writer {
+    fn err(&self, e: &dyn std::fmt::Display) -> RecordingError {
+        RecordingError::Write {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
     }
 
     fn tick(&mut self, at: Option<u64>) -> u64 {
@@ -356,23 +487,30 @@ impl SessionWriter {
                 },
                 &data,
             )
-            .map_err(|e| RecordingError::Write {
-                path: self.path.clone(),
-                message: e.to_string(),
-            })
+            .map_err(|e| self.err(&e))
     }
 
-    /// Ends the current chunk so a session that is killed keeps what it wrote so far.
-    fn flush(mut self) -> Result<Self, RecordingError> {
-        self.flush_mut()?;
-        Ok(self)
-    }
-
-    fn flush_mut(&mut self) -> Result<(), RecordingError> {
-        self.mcap.flush().map_err(|e| RecordingError::Write {
-            path: self.path.clone(),
-            message: e.to_string(),
-        })
+    /// Ends the current chunk and replaces the file with what the partial holds, closed: a
+    /// session that is killed keeps what it wrote so far, readable.
+    fn flush(&mut self) -> Result<(), RecordingError> {
+        self.mcap.flush().map_err(|e| self.err(&e))?;
+        let dir = match self.path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let publish = || -> std::io::Result<()> {
+            let mut from = File::open(&self.partial)?;
+            // Readable as any new file is (the umask applies), not only by its owner.
+            let mut copy = tempfile::Builder::new()
+                .prefix(".inteliplan-recording")
+                .permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666))
+                .tempfile_in(dir)?;
+            std::io::copy(&mut from, copy.as_file_mut())?;
+            copy.as_file_mut().write_all(&TRAILER)?;
+            copy.persist(&self.path).map_err(|e| e.error)?;
+            Ok(())
+        };
+        publish().map_err(|e| self.err(&e))
     }
 
     fn say(&mut self, name: &str, text: &str) -> Result<(), RecordingError> {
@@ -397,9 +535,7 @@ impl SessionWriter {
         self.write(self.channels.scene, &scene, Some(t))
     }
 
-    /// One turn: the record, the conversation lines, every trajectory frame by frame, and the
-    /// world after it.
-    pub fn turn(&mut self, record: &TurnRecord, world: &World) -> Result<(), RecordingError> {
+    fn turn(&mut self, record: &TurnRecord, world: &World) -> Result<(), RecordingError> {
         self.say("user", &record.line)?;
         if let Some(a) = &record.answer {
             self.say("robot", &format!("<robot>:{}", a.text))?;
@@ -432,31 +568,29 @@ impl SessionWriter {
             self.say("robot", s)?;
         }
         self.world(world, None)?;
-        self.flush_mut()
+        self.flush()
     }
 
-    pub fn fault(&mut self, record: &FaultRecord) -> Result<(), RecordingError> {
+    fn fault(&mut self, record: &FaultRecord) -> Result<(), RecordingError> {
         self.write(
             self.channels.fault,
             &serde_json::to_value(record).expect("a fault serialises"),
             None,
         )?;
         self.say("fault", &record.command)?;
-        self.flush_mut()
+        self.flush()
     }
 
-    pub fn reset(&mut self, world: &World) -> Result<(), RecordingError> {
+    fn reset(&mut self, world: &World) -> Result<(), RecordingError> {
         self.write(self.channels.reset, &json!({}), None)?;
         self.world(world, None)?;
-        self.flush_mut()
+        self.flush()
     }
 
-    /// Writes the summary and closes the file.
-    pub fn finish(mut self) -> Result<PathBuf, RecordingError> {
-        self.mcap.finish().map_err(|e| RecordingError::Write {
-            path: self.path.clone(),
-            message: e.to_string(),
-        })?;
+    /// Writes the summary into the partial and moves it into place.
+    fn finish(mut self) -> Result<PathBuf, RecordingError> {
+        self.mcap.finish().map_err(|e| self.err(&e))?;
+        std::fs::rename(&self.partial, &self.path).map_err(|e| self.err(&e))?;
         Ok(self.path)
     }
 

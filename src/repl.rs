@@ -239,15 +239,38 @@ impl Events for Printer<'_> {
 /// Set while the model generates, so Ctrl-C cancels it instead of ending the program.
 static GENERATING: AtomicBool = AtomicBool::new(false);
 
-/// Installs the Ctrl-C handler: cancel generation when generating, otherwise exit.
+/// Installs the signal handlers. Ctrl-C (SIGINT) cancels generation when the model generates
+/// and otherwise ends the program; SIGTERM and SIGHUP end it. Either way the recording is
+/// finished first (with its summary), and the exit status is 128 + the signal.
 pub fn install_interrupt(cancel: Arc<AtomicBool>) {
     let _ = ctrlc::set_handler(move || {
         if GENERATING.load(Ordering::SeqCst) {
             cancel.store(true, Ordering::SeqCst);
         } else {
-            std::process::exit(130);
+            end_on_signal(signal_hook::consts::SIGINT);
         }
     });
+    use signal_hook::consts::{SIGHUP, SIGTERM};
+    if let Ok(mut signals) = signal_hook::iterator::Signals::new([SIGTERM, SIGHUP]) {
+        let _ = std::thread::Builder::new()
+            .name("signals".into())
+            .spawn(move || {
+                if let Some(signal) = signals.forever().next() {
+                    end_on_signal(signal);
+                }
+            });
+    }
+}
+
+/// Finishes the recordings and exits as a process killed by `signal` would.
+fn end_on_signal(signal: i32) -> ! {
+    for finished in crate::recording::finish_live_recordings() {
+        match finished {
+            Ok(path) => eprintln!("session recorded to {}", path.display()),
+            Err(e) => eprintln!("{e}"),
+        }
+    }
+    std::process::exit(128 + signal);
 }
 
 /// Runs the chat until end of input or `/quit`.

@@ -52,6 +52,8 @@ pub fn replay<M: LanguageModel>(
         match event {
             Event::Turn(recorded) => {
                 report.turns += 1;
+                // A turn the person cancelled is cancelled at the same point again.
+                agent.cancel_next_turn_as(recorded);
                 // Errors are part of the record (its outcome); they are compared like the rest.
                 let _ = agent.handle(&recorded.line, &mut Silent);
                 let found = compare(report.turns, recorded, agent.last_turn());

@@ -253,3 +253,104 @@ fn recordings_never_overwrite() {
     let replaced = recording::read(&shared).unwrap();
     assert!(!replaced.events.iter().any(|e| matches!(e, Event::Turn(_))));
 }
+
+/// Stops the plan once step `after` is done, as Ctrl-C between two steps does.
+struct StopAfterStep {
+    after: usize,
+    cancel: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl inteliplan::agent::Events for StopAfterStep {
+    fn robot_text(&mut self, _: &str) {}
+    fn robot_done(&mut self, _: &inteliplan::llm::Generation) {}
+    fn step(
+        &mut self,
+        index: usize,
+        _: usize,
+        _: &inteliplan::skills::Step,
+        _: &Result<(), inteliplan::bridge::ExecError>,
+    ) {
+        if index == self.after {
+            self.cancel.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+    fn world_changed(&mut self, _: &[inteliplan::world::Change]) {}
+    fn say(&mut self, _: &str) {}
+}
+
+/// A turn the person cancelled, while the model answered or between two steps of the plan, is
+/// cancelled at the same point by replay, so the turns after it replay the same too.
+#[test]
+fn cancelled_turns_replay_the_same() {
+    let answers = [
+        " go to kitchen table, pick apple, go back, hand over apple.",
+        " go to kitchen table, pick apple, go back, hand over apple.",
+        " go to kitchen table, pick banana, go back, hand over banana.",
+        " go back, hand over banana.",
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cancelled.mcap");
+    let scene = root().join("datasets/scenes/home.toml");
+    let mut a = agent_with(ScriptedModel::new(answers), config(), &scene);
+    let cancel = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    a.set_cancel_flag(cancel.clone());
+    a.record_to(&path, &info(), false).unwrap();
+    // Ctrl-C three words into the answer: nothing ran.
+    use inteliplan::llm::LanguageModel;
+    a.model_mut().cancel_after(3);
+    assert_eq!(
+        a.handle("bring me the apple", &mut Recorder::default())
+            .unwrap(),
+        Outcome::Cancelled
+    );
+    assert!(matches!(
+        a.handle("bring me the apple", &mut Recorder::default())
+            .unwrap(),
+        Outcome::Done { .. }
+    ));
+    // Ctrl-C after the banana was picked: it stays in the hand.
+    let mut stop = StopAfterStep {
+        after: 2,
+        cancel: cancel.clone(),
+    };
+    assert_eq!(
+        a.handle("bring me the banana", &mut stop).unwrap(),
+        Outcome::Cancelled
+    );
+    assert!(matches!(
+        a.handle("bring me the banana", &mut Recorder::default())
+            .unwrap(),
+        Outcome::Done { .. }
+    ));
+    a.stop_recording().unwrap().unwrap();
+
+    let rec = recording::read(&path).unwrap();
+    let turns: Vec<_> = rec
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            Event::Turn(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(turns.len(), 4);
+    let first = turns[0].answer.as_ref().unwrap();
+    assert!(first.cancelled && first.text == " go to ", "{first:?}");
+    assert!(turns[0].steps.is_empty());
+    assert_eq!(turns[2].steps.len(), 2);
+    assert_eq!(turns[2].outcome, "cancelled");
+
+    let mut again = agent_with(ScriptedModel::new(answers), config(), &scene);
+    let report = replay::replay(&rec, &mut again, &mut |_, _, _| {});
+    assert_eq!(report.turns, 4);
+    assert!(
+        report.differences.is_empty(),
+        "{}",
+        report
+            .differences
+            .iter()
+            .map(|d| d.to_string())
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+}

@@ -145,6 +145,8 @@ enum Request {
         prompt: String,
         grammar: Box<ReplyGrammar>,
         mode: Mode,
+        /// Stop as cancelled at the first cancellation point with this many tokens.
+        cancel_after: Option<usize>,
         events: Sender<Event>,
     },
     /// Evaluate a prefix into the cache; nothing is generated.
@@ -214,6 +216,8 @@ pub struct LlamaRuntime {
     requests: Option<Sender<Request>>,
     worker: Option<std::thread::JoinHandle<()>>,
     cancel: Arc<AtomicBool>,
+    /// For the next request: `LanguageModel::cancel_after`.
+    cancel_after: Option<usize>,
     description: String,
 }
 
@@ -244,6 +248,7 @@ impl LlamaRuntime {
             requests: Some(req_tx),
             worker: Some(worker),
             cancel,
+            cancel_after: None,
             description: format!(
                 "{} ({info}; greedy, seed {}, {} threads, {} format{})",
                 path.display(),
@@ -366,6 +371,7 @@ impl LanguageModel for LlamaRuntime {
                 prompt: prompt.to_string(),
                 grammar: Box::new(grammar.clone()),
                 mode: self.mode,
+                cancel_after: self.cancel_after.take(),
                 events: tx,
             })
             .map_err(|_| LlmError::WorkerGone)?;
@@ -380,6 +386,10 @@ impl LanguageModel for LlamaRuntime {
 
     fn describe(&self) -> String {
         self.description.clone()
+    }
+
+    fn cancel_after(&mut self, generated_tokens: usize) {
+        self.cancel_after = Some(generated_tokens);
     }
 
     fn warm_up(&mut self, prefix: &str) {
@@ -486,13 +496,14 @@ fn worker(
         order: Vec::new(),
     };
     for request in requests {
-        let (prompt, grammar, mode, events) = match request {
+        let (prompt, grammar, mode, cancel_after, events) = match request {
             Request::Generate {
                 prompt,
                 grammar,
                 mode,
+                cancel_after,
                 events,
-            } => (prompt, grammar, mode, events),
+            } => (prompt, grammar, mode, cancel_after, events),
             Request::Throughput {
                 text,
                 pp,
@@ -591,7 +602,7 @@ fn worker(
                 &grammar,
                 mode,
                 &opts,
-                &cancel,
+                (&cancel, cancel_after),
                 &events,
             )
         });
@@ -688,7 +699,7 @@ fn generate(
     grammar: &ReplyGrammar,
     mode: Mode,
     opts: &RuntimeOptions,
-    cancel: &AtomicBool,
+    (cancel, cancel_after): (&AtomicBool, Option<usize>),
     events: &Sender<Event>,
 ) -> Result<Generation, LlmError> {
     let decode_err = |e: &dyn std::fmt::Display| LlmError::Decode(e.to_string());
@@ -766,7 +777,7 @@ fn generate(
             state.cached.append(&mut to_decode);
             last_index = batch.n_tokens() - 1;
         }
-        if cancel.load(Ordering::SeqCst) {
+        if cancel.load(Ordering::SeqCst) || cancel_after.is_some_and(|n| generated >= n) {
             cancelled = true;
             break;
         }
@@ -1123,6 +1134,7 @@ mod tests {
             prompt_format: PromptFormat::Raw,
             licence: String::new(),
             pypi_chunks: vec!["x".into()],
+            pypi_chunk_sha256: Vec::new(),
         };
         let e = check_model_file(&short, Some(&entry))
             .unwrap_err()

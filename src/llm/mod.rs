@@ -86,4 +86,10 @@ pub trait LanguageModel {
     /// model with a cache reuses between prompts (so an answer never depends on the turns before
     /// it). The agent calls it when it is made. Returns at once; a model without a cache ignores it.
     fn warm_up(&mut self, _prefix: &str) {}
+
+    /// Makes the next `generate` stop as a cancelled one does at its first cancellation point
+    /// with at least `generated_tokens` tokens of answer: how a replay reproduces a turn the
+    /// person cancelled (the same tokens, at the same point). A model that is never cancelled
+    /// (the planner's oracle) ignores it.
+    fn cancel_after(&mut self, _generated_tokens: usize) {}
 }

@@ -11,6 +11,8 @@ pub struct ScriptedModel {
     next: usize,
     /// Every prompt it was given, for tests to inspect.
     pub prompts: Vec<String>,
+    /// Words of the next answer after which it stops as cancelled.
+    cancel_after: Option<usize>,
 }
 
 impl ScriptedModel {
@@ -20,6 +22,7 @@ impl ScriptedModel {
             answers: answers.into_iter().map(Into::into).collect(),
             next: 0,
             prompts: Vec::new(),
+            cancel_after: None,
         }
     }
 
@@ -45,20 +48,34 @@ impl LanguageModel for ScriptedModel {
         if !grammar.accepts(&answer) {
             return Err(LlmError::ScriptOffGrammar(answer));
         }
-        // Stream it word by word, as a model would.
+        // Stream it word by word (a word is its token), as a model would.
+        let stop = self.cancel_after.take();
+        let mut text = String::new();
+        let mut cancelled = false;
+        let mut pieces = 0;
         for piece in answer.split_inclusive(' ') {
+            if stop.is_some_and(|n| pieces >= n) {
+                cancelled = true;
+                break;
+            }
             on_text(piece);
+            text.push_str(piece);
+            pieces += 1;
         }
         Ok(Generation {
-            generated_tokens: answer.split(' ').count(),
-            text: answer,
+            generated_tokens: pieces,
+            text,
             forced_tokens: 0,
             prompt_tokens: prompt.split_whitespace().count(),
             reused_tokens: 0,
             prefill_secs: 0.0,
             decode_secs: 0.0,
-            cancelled: false,
+            cancelled,
         })
+    }
+
+    fn cancel_after(&mut self, generated_tokens: usize) {
+        self.cancel_after = Some(generated_tokens);
     }
 
     fn describe(&self) -> String {
