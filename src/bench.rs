@@ -245,13 +245,14 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     let llama_bench = match args.vs_llama_bench {
         Some(bin) => {
             eprintln!("bench llm: llama-bench pp512 / tg128 …");
-            let (lpp, ltg) = run_llama_bench(bin, args.model, threads, args.reps)?;
-            Some(Anchor {
-                pp512_tps: lpp,
-                tg128_tps: ltg,
-                pp_ratio: pp / lpp,
-                tg_ratio: tg / ltg,
-            })
+            Some(Measured::from(
+                run_llama_bench(bin, args.model, threads, args.reps).map(|(lpp, ltg)| Anchor {
+                    pp512_tps: lpp,
+                    tg128_tps: ltg,
+                    pp_ratio: pp / lpp,
+                    tg_ratio: tg / ltg,
+                }),
+            ))
         }
         None => None,
     };
@@ -264,21 +265,21 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
             );
             let prompts_only: Vec<(String, ReplyGrammar)> =
                 distinct.iter().map(|t| (*t).clone()).collect();
-            let peer_secs = run_peer(
+            let peer = run_peer(
                 python,
                 args.model,
                 threads,
                 &prompts.preamble(),
                 &prompts_only,
-            )?;
+            );
             // Our latency on exactly these turns: the first pass over the dialogue set.
             let ours = &latencies_first_pass;
-            Some(Peer {
+            Some(Measured::from(peer.map(|peer_secs| Peer {
                 turns: peer_secs.len(),
                 latency_p50_secs: median(&peer_secs),
                 ours_p50_secs: median(ours),
                 ratio: median(ours) / median(&peer_secs),
-            })
+            })))
         }
         None => None,
     };
@@ -330,9 +331,47 @@ struct Report {
     plans: usize,
     questions: usize,
     /// llama.cpp's own llama-bench on the same model and threads, when given.
-    llama_bench: Option<Anchor>,
+    llama_bench: Option<Measured<Anchor>>,
     /// llama-cpp-python with GBNF on the same prompts, when given.
-    llama_cpp_python: Option<Peer>,
+    llama_cpp_python: Option<Measured<Peer>>,
+}
+
+/// An anchor's figures, or why it could not be measured: a failed anchor is reported in its own
+/// row and the rest of the result is kept.
+#[derive(Debug, serde::Serialize)]
+#[serde(untagged)]
+enum Measured<T> {
+    Ok(T),
+    Failed { error: String },
+}
+
+impl<T> From<anyhow::Result<T>> for Measured<T> {
+    fn from(r: anyhow::Result<T>) -> Self {
+        match r {
+            Ok(v) => Measured::Ok(v),
+            Err(e) => {
+                let error = format!("{e:#}");
+                eprintln!("bench llm: an anchor failed (the rest is kept): {error}");
+                Measured::Failed { error }
+            }
+        }
+    }
+}
+
+impl<T> Measured<T> {
+    fn ok(&self) -> Option<&T> {
+        match self {
+            Measured::Ok(v) => Some(v),
+            Measured::Failed { .. } => None,
+        }
+    }
+
+    fn error(&self) -> Option<&str> {
+        match self {
+            Measured::Ok(_) => None,
+            Measured::Failed { error } => Some(error),
+        }
+    }
 }
 
 #[derive(Debug, serde::Serialize)]
@@ -361,7 +400,7 @@ impl Report {
         let mut row = |name: &str, value: String, anchor: String| {
             out.push_str(&format!("{name:<44} {value:>14}  {anchor}\n"));
         };
-        let lb = self.llama_bench.as_ref();
+        let lb = self.llama_bench.as_ref().and_then(Measured::ok);
         row("figure", "value".into(), "anchor (same run) / ratio".into());
         row(
             "model load",
@@ -419,7 +458,21 @@ impl Report {
             format!("{:.3} s", self.latency_p95_secs),
             String::new(),
         );
-        if let Some(p) = &self.llama_cpp_python {
+        for (name, e) in [
+            (
+                "llama-bench",
+                self.llama_bench.as_ref().and_then(Measured::error),
+            ),
+            (
+                "llama-cpp-python",
+                self.llama_cpp_python.as_ref().and_then(Measured::error),
+            ),
+        ] {
+            if let Some(e) = e {
+                row(&format!("{name} (anchor)"), "failed".into(), e.to_string());
+            }
+        }
+        if let Some(p) = self.llama_cpp_python.as_ref().and_then(Measured::ok) {
             row(
                 &format!("same {} turns: ours p50 vs llama-cpp-python", p.turns),
                 format!("{:.3} s", p.ours_p50_secs),
@@ -484,19 +537,24 @@ fn run_python_json(
     cfg: &serde_json::Value,
     what: &str,
 ) -> anyhow::Result<serde_json::Value> {
-    let dir = tempfile_dir()?;
-    let cfg_path = dir.join("input.json");
+    // A folder of our own under a random name (never a path another user could plant).
+    let dir = tempfile::tempdir()?;
+    let cfg_path = dir.path().join("input.json");
     std::fs::write(&cfg_path, serde_json::to_vec(cfg)?)?;
     let out = std::process::Command::new(python)
         .args(["-c", script])
         .arg(&cfg_path)
         .output()
         .with_context(|| format!("running {}", python.display()));
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(dir);
     let out = out?;
     if !out.status.success() {
         anyhow::bail!(
-            "{what} run failed (is it installed for {}?): {}",
+            "{what} {} (is it installed for {}?); its last line: {}",
+            match out.status.code() {
+                Some(c) => format!("exited with status {c}"),
+                None => "crashed (killed by a signal)".to_string(),
+            },
             python.display(),
             String::from_utf8_lossy(&out.stderr)
                 .lines()
@@ -505,12 +563,6 @@ fn run_python_json(
         );
     }
     serde_json::from_slice(&out.stdout).with_context(|| format!("reading the JSON {what} printed"))
-}
-
-fn tempfile_dir() -> anyhow::Result<std::path::PathBuf> {
-    let dir = std::env::temp_dir().join(format!("inteliplan-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    Ok(dir)
 }
 
 /// Runs llama.cpp's llama-bench (pp512, tg128) and returns the median tok/s of each.

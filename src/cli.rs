@@ -1178,7 +1178,7 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let Some(task_file) = &args.tasks else {
         return eval_dataset(args);
     };
-    let tasks = crate::eval::load_tasks(task_file)?;
+    let tasks = crate::eval::load_checked(&root, &args.robot, task_file)?;
     let chosen = model_and_options(&root, &args.model, None)?;
     let model_path = chosen.path.clone();
     let runtime = LlamaRuntime::start(&model_path, chosen.options.clone())

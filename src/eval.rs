@@ -279,6 +279,14 @@ type Splits = (
     Vec<std::collections::BTreeSet<usize>>,
 );
 
+/// Loads a task file and checks every task in it (scene, setup, goal) for `robot`, before any
+/// model is loaded for them; every error names the file.
+pub fn load_checked(root: &Path, robot: &str, path: &Path) -> anyhow::Result<Vec<Task>> {
+    let tasks = load_tasks(path)?;
+    check(root, robot, &tasks).map_err(|e| anyhow::anyhow!("{}: {e:#}", path.display()))?;
+    Ok(tasks)
+}
+
 /// Every task staged and its goal read, as `run` does before the first one runs: a bad task file
 /// is found without running anything.
 pub fn check(root: &Path, robot: &str, tasks: &[Task]) -> anyhow::Result<()> {

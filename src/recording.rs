@@ -901,6 +901,59 @@ fn schema_scene_update() -> Value {
 
 /// Reads a recording: its session info and the events replay re-runs. A file cut off by a
 /// killed session is read up to where it ends (`truncated`).
+/// The most a chunk of `compressed` bytes may decompress to: far above what zstd does to our
+/// JSON (about 20×), far below what a damaged size field asks for.
+fn max_uncompressed(compressed: u64) -> u64 {
+    compressed
+        .saturating_mul(1000)
+        .saturating_add(1 << 20)
+        .min(1 << 30)
+}
+
+/// A chunk the reader can be given: a sane size, its content decompressing to that size with
+/// its checksum, and records inside that stay inside it. The reader reserves what a record's
+/// length field asks for before it checks it (a flipped compressed byte asked for 8 EB).
+fn check_chunk(header: &mcap::records::ChunkHeader, data: &[u8]) -> Result<(), String> {
+    let size = header.uncompressed_size;
+    if size > max_uncompressed(data.len() as u64) {
+        return Err(format!(
+            "it says it holds {size} bytes from {} compressed",
+            data.len()
+        ));
+    }
+    let content: Cow<'_, [u8]> = match header.compression.as_str() {
+        "" => Cow::Borrowed(data),
+        "zstd" => Cow::Owned(
+            zstd::bulk::decompress(data, size as usize).map_err(|e| format!("zstd: {e}"))?,
+        ),
+        other => {
+            return Err(format!(
+                "compression \"{other}\" is not one this build reads"
+            ));
+        }
+    };
+    if content.len() as u64 != size {
+        return Err(format!(
+            "it holds {} bytes, not the {size} it says",
+            content.len()
+        ));
+    }
+    if header.uncompressed_crc != 0 && crc32fast::hash(&content) != header.uncompressed_crc {
+        return Err("its checksum does not match".into());
+    }
+    let mut at = 0usize;
+    while at < content.len() {
+        let len = content
+            .get(at + 1..at + 9)
+            .map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")));
+        match len {
+            Some(len) if len <= (content.len() - at - 9) as u64 => at += 9 + len as usize,
+            _ => return Err(format!("a record at byte {at} runs past its end")),
+        }
+    }
+    Ok(())
+}
+
 pub fn read(path: &Path) -> Result<Recording, RecordingError> {
     let bytes = std::fs::read(path).map_err(|e| RecordingError::Read {
         path: path.to_path_buf(),
@@ -910,6 +963,19 @@ pub fn read(path: &Path) -> Result<Recording, RecordingError> {
         path: path.to_path_buf(),
         message,
     };
+    // A chunk declares how large it becomes; the reader would reserve that much before it
+    // decompresses a byte, so a damaged size must be refused here (a flipped byte asked for
+    // 600 PB and aborted the process).
+    if let Ok(records) = mcap::read::LinearReader::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
+        for record in records.map_while(Result::ok) {
+            if let mcap::records::Record::Chunk { header, data } = record {
+                check_chunk(&header, &data).map_err(|e| format(format!("a damaged chunk: {e}")))?;
+            }
+        }
+    }
     let stream = mcap::MessageStream::new(&bytes).map_err(|e| format(e.to_string()))?;
     let mut info: Option<SessionInfo> = None;
     let mut joint_names = Vec::new();

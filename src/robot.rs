@@ -56,6 +56,13 @@ pub struct RobotConfig {
 /// Largest offset in a robot description (joint and collision origins), metres.
 const MAX_ROBOT_M: f64 = 10.0;
 
+/// The farthest a prismatic joint may reach either way (a virtual base joint spans the scene:
+/// at most 100 m, as scenes are).
+const MAX_PRISMATIC_M: f64 = 100.0;
+
+/// The farthest a revolute joint may turn either way: two turns.
+const MAX_REVOLUTE_RAD: f64 = 4.0 * std::f64::consts::PI;
+
 /// The numbers of `robot.toml`: finite, and positive where they are sizes.
 fn check_config(c: &RobotConfig) -> Result<(), String> {
     if !(c.base_radius_m.is_finite() && c.base_radius_m > 0.0 && c.base_radius_m <= 2.0) {
@@ -347,6 +354,17 @@ impl Robot {
                     j.name
                 )));
             }
+            // Paths are sampled and interpolated across a joint's range: it must be physical.
+            let (bound, unit) = match kind {
+                JointKind::Prismatic => (MAX_PRISMATIC_M, "m"),
+                _ => (MAX_REVOLUTE_RAD, "rad"),
+            };
+            if lower.abs() > bound || upper.abs() > bound {
+                return Err(urdf_err(format!(
+                    "joint \"{}\" has limits [{lower}, {upper}]: at most {bound:.2} {unit} either way",
+                    j.name
+                )));
+            }
             let moves = kind != JointKind::Fixed;
             let active = if moves && j.mimic.is_none() {
                 active_names.push(j.name.clone());
@@ -459,10 +477,16 @@ impl Robot {
                 )));
             }
         }
-        for name in robot.config.nominal.keys() {
-            if robot.joint_index(name).is_none() {
+        for (name, &v) in &robot.config.nominal {
+            let Some(i) = robot.joint_index(name) else {
                 return Err(cfg_err(format!(
                     "nominal pose names unknown joint \"{name}\""
+                )));
+            };
+            let (lo, hi) = robot.active_limits[i];
+            if !(lo..=hi).contains(&v) {
+                return Err(cfg_err(format!(
+                    "nominal pose: joint \"{name}\" at {v} is outside its limits [{lo}, {hi}]"
                 )));
             }
         }
@@ -664,6 +688,10 @@ mod tests {
             (
                 "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/><joint name=\"j\" type=\"revolute\"><parent link=\"a\"/><child link=\"b\"/><axis xyz=\"0 0 1\"/><limit lower=\"1\" upper=\"-1\" effort=\"1\" velocity=\"1\"/></joint></robot>",
                 "joint \"j\" has limits lower 1 > upper -1",
+            ),
+            (
+                "<robot name=\"x\"><link name=\"a\"/><link name=\"b\"/><joint name=\"j\" type=\"prismatic\"><parent link=\"a\"/><child link=\"b\"/><axis xyz=\"0 0 1\"/><limit lower=\"0\" upper=\"1e9\" effort=\"1\" velocity=\"1\"/></joint></robot>",
+                "joint \"j\" has limits [0, 1000000000]: at most 100.00 m either way",
             ),
         ];
         for (text, expected) in bad {

@@ -17,22 +17,7 @@ const ANSWERS: [&str; 3] = [
 ];
 
 fn info() -> SessionInfo {
-    let scene = root().join("datasets/scenes/home.toml");
-    SessionInfo {
-        version: recording::VERSION,
-        program: "test".into(),
-        scene_path: scene.display().to_string(),
-        scene_toml: std::fs::read_to_string(&scene).unwrap(),
-        robot: "hsr".into(),
-        model: "scripted test model".into(),
-        model_path: None,
-        model_sha256: None,
-        lora: Vec::new(),
-        prompt_set: "planner.toml".into(),
-        seed: 5,
-        max_guidance_rounds: 2,
-        autonomous_retries: false,
-    }
+    common::session_info(5)
 }
 
 fn config() -> AgentConfig {

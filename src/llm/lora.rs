@@ -111,6 +111,21 @@ fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
             ));
         }
     }
+    // llama.cpp reads these with typed getters that abort the process on another type.
+    for (key, wanted) in [("adapter.lora.alpha", "f32"), ("general.alignment", "u32")] {
+        let ok = match (g.get(key), wanted) {
+            (None, _) => true,
+            (Some(Value::F32(a)), "f32") => a.is_finite(),
+            (Some(Value::U32(a)), "u32") => a.is_power_of_two(),
+            _ => false,
+        };
+        if !ok {
+            return Err(bad(
+                path,
+                &format!("{key} must be a finite {wanted} (it is {:?})", g.get(key)),
+            ));
+        }
+    }
     Ok(g)
 }
 

@@ -7,7 +7,7 @@
 
 pub mod gguf;
 mod llama;
-mod lora;
+pub mod lora;
 mod manifest;
 mod scripted;
 

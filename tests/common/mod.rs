@@ -1,6 +1,9 @@
 //! Shared helpers for the integration tests: the home scene, the robots, and an event recorder.
 #![allow(dead_code)]
 
+pub mod mutate;
+pub mod walker;
+
 use std::path::{Path, PathBuf};
 
 use inteliplan::agent::{Agent, AgentConfig, Events};
@@ -84,5 +87,25 @@ impl Events for Recorder {
     }
     fn say(&mut self, text: &str) {
         self.lines.push(format!("robot: {text}"));
+    }
+}
+
+/// What a session on the home with the scripted test model is recorded with.
+pub fn session_info(seed: u64) -> inteliplan::recording::SessionInfo {
+    let scene = root().join("datasets/scenes/home.toml");
+    inteliplan::recording::SessionInfo {
+        version: inteliplan::recording::VERSION,
+        program: "test".into(),
+        scene_path: scene.display().to_string(),
+        scene_toml: std::fs::read_to_string(&scene).unwrap(),
+        robot: "hsr".into(),
+        model: "scripted test model".into(),
+        model_path: None,
+        model_sha256: None,
+        lora: Vec::new(),
+        prompt_set: "planner.toml".into(),
+        seed,
+        max_guidance_rounds: 2,
+        autonomous_retries: false,
     }
 }
