@@ -449,7 +449,7 @@ impl Report {
             &format!("planner latency per turn, p50 ({} turns)", self.turns),
             format!("{:.3} s", self.latency_p50_secs),
             format!(
-                "InteLiPlan onboard {INTELIPLAN_TURN_SECS} s, ratio {:.2}",
+                "InteLiPlan onboard {INTELIPLAN_TURN_SECS} s (published, not this run), ratio {:.2}",
                 self.latency_ratio_to_inteliplan
             ),
         );
@@ -559,7 +559,8 @@ fn run_python_json(
             String::from_utf8_lossy(&out.stderr)
                 .lines()
                 .last()
-                .unwrap_or("")
+                .filter(|l| !l.trim().is_empty())
+                .unwrap_or("(it printed nothing)")
         );
     }
     serde_json::from_slice(&out.stdout).with_context(|| format!("reading the JSON {what} printed"))

@@ -38,7 +38,7 @@ fn round_trip(robot: &str, base: Option<&str>, tip: &str, position_only: bool) {
             IkTarget::Pose(goal)
         };
         let options = IkOptions {
-            budget: Duration::from_secs(2),
+            budget: Some(Duration::from_secs(2)),
             max_tries: 200,
             seed: k,
             ..IkOptions::default()

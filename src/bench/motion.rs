@@ -121,7 +121,7 @@ pub fn ik(args: &IkBenchArgs<'_>) -> anyhow::Result<()> {
         for (k, goal) in goals.iter().enumerate() {
             let options = IkOptions {
                 tolerance: TOLERANCE,
-                budget: BUDGET,
+                budget: Some(BUDGET),
                 seed: args.seed ^ k as u64,
                 ..IkOptions::default()
             };

@@ -19,7 +19,6 @@ use std::collections::BinaryHeap;
 
 use rustc_hash::FxHashMap as HashMap;
 use std::sync::Arc;
-use std::time::Duration;
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
@@ -412,7 +411,7 @@ impl Graph {
             }
             let options = IkOptions {
                 tolerance: 1e-4,
-                budget: Duration::from_millis(5),
+                budget: None,
                 iterations_per_try: 60,
                 max_tries: 2,
                 nominal: Some((self.nominal.clone(), 0.1)),
@@ -1050,6 +1049,35 @@ mod tests {
         assert!(back.from_library);
         assert_eq!(back.waypoints.first(), plan.waypoints.last());
         assert_eq!(back.waypoints.last(), plan.waypoints.first());
+    }
+
+    /// The graph is a function of its inputs, not of the clock: built while two threads keep
+    /// both cores busy, it is the graph built on an idle machine (IK is bounded by tries, not
+    /// milliseconds).
+    #[test]
+    fn builds_the_same_graph_under_load() {
+        let (idle, _) = setup(3);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let busy: Vec<_> = (0..2)
+            .map(|_| {
+                let stop = stop.clone();
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                })
+            })
+            .collect();
+        let (loaded, _) = setup(3);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        for b in busy {
+            b.join().unwrap();
+        }
+        assert_eq!(idle.nodes, loaded.nodes);
+        assert_eq!(idle.edges, loaded.edges);
     }
 
     #[test]

@@ -26,8 +26,10 @@ pub enum IkTarget {
 pub struct IkOptions {
     /// Converged when the error norm (metres and radians together) is below this.
     pub tolerance: f64,
-    /// Give up after this long (restarts included).
-    pub budget: Duration,
+    /// A time limit (restarts included), for benchmarks whose protocol is timed (TRAC-IK's 5 ms).
+    /// `None` everywhere a result is used: the work is bounded by `max_tries` and
+    /// `iterations_per_try`, so the answer does not depend on how busy the machine is.
+    pub budget: Option<Duration>,
     /// Iterations of one attempt before a restart.
     pub iterations_per_try: usize,
     /// At most this many attempts (the first from the seed, then random ones).
@@ -43,7 +45,7 @@ impl Default for IkOptions {
     fn default() -> Self {
         Self {
             tolerance: 1e-5,
-            budget: Duration::from_millis(5),
+            budget: None,
             iterations_per_try: 60,
             max_tries: 1000,
             nominal: None,
@@ -226,7 +228,7 @@ impl IkSolver {
                 self.x.copy_from_slice(start);
                 Self::project(&self.chain, &mut self.x);
             } else {
-                if started.elapsed() > options.budget {
+                if options.budget.is_some_and(|b| started.elapsed() > b) {
                     break;
                 }
                 self.random_start(options.fixed_prefix);
@@ -335,7 +337,7 @@ mod tests {
             .collect();
         let mut solver = IkSolver::new(chain.clone());
         let options = IkOptions {
-            budget: Duration::from_secs(1),
+            budget: Some(Duration::from_secs(1)),
             ..IkOptions::default()
         };
         for k in 0..100 {
@@ -366,7 +368,7 @@ mod tests {
         let mut solver = IkSolver::new(chain.clone());
         let start = vec![0.0; chain.dof()];
         let options = IkOptions {
-            budget: Duration::from_millis(2),
+            budget: Some(Duration::from_millis(2)),
             ..IkOptions::default()
         };
         // 3 m up: no lift reaches it.
