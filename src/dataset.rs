@@ -978,10 +978,10 @@ mod tests {
             record(0, "none", "apple: seen on kitchen table", "apple: 1", fetch)
                 .replace("<vision>", "<vision!>"),
         ];
-        let path = std::env::temp_dir().join(format!("lint-{}.jsonl", std::process::id()));
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("lint.jsonl");
         std::fs::write(&path, lines.join("\n")).unwrap();
         let (n, problems) = lint(&path, &world).unwrap();
-        std::fs::remove_file(&path).ok();
         assert_eq!(n, lines.len());
         let by_line: Vec<(usize, &str)> = problems
             .iter()

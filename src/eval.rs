@@ -607,16 +607,14 @@ mod tests {
 
     #[test]
     fn task_files_name_their_problems() {
-        let dir = std::env::temp_dir().join(format!("eval-tasks-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let bad = dir.join("bad.toml");
+        let dir = tempfile::tempdir().unwrap();
+        let bad = dir.path().join("bad.toml");
         std::fs::write(&bad, "[[tasks]]\nid = \"a\"\nfamily = \"pick\"\ninstruction = \"x\"\ngoal = []\ncolour = \"red\"\n").unwrap();
         let e = load_tasks(&bad).unwrap_err().to_string();
         assert!(e.contains("bad.toml") && e.contains("colour"), "{e}");
         std::fs::write(&bad, "[[tasks]]\nid = \"a\"\nfamily = \"f\"\ninstruction = \"x\"\ngoal = []\n[[tasks]]\nid = \"a\"\nfamily = \"f\"\ninstruction = \"y\"\ngoal = []\n").unwrap();
         let e = load_tasks(&bad).unwrap_err().to_string();
         assert!(e.contains("task id \"a\" appears twice"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }
 
