@@ -117,27 +117,24 @@ impl Chat {
         self.stdin.flush().unwrap();
     }
 
-    /// Waits for the line that ends a turn that moved something.
-    fn wait_for_world_change(&mut self) {
+    /// Waits for a line of output that `done` accepts.
+    fn wait_for(&mut self, done: impl Fn(&str) -> bool) {
         loop {
             match self.lines.recv_timeout(Duration::from_secs(300)) {
-                Ok(l) if l.trim_start().starts_with("world:") => return,
-                Ok(_) => {}
-                Err(e) => panic!("the chat ended or stalled before the turn finished: {e}"),
-            }
-        }
-    }
-
-    /// Waits until the chat is back at its prompt, idle (the turn before is over).
-    fn wait_until_idle(&mut self) {
-        self.say("/ping");
-        loop {
-            match self.lines.recv_timeout(Duration::from_secs(300)) {
-                Ok(l) if l.contains("unknown command /ping") => return,
+                Ok(l) if done(&l) => return,
                 Ok(_) => {}
                 Err(e) => panic!("the chat ended or stalled: {e}"),
             }
         }
+    }
+
+    /// Says `line`, waits for the turn to move something and for the chat to be back at its
+    /// prompt, idle (the turn recorded).
+    fn finished_turn(&mut self, line: &str) {
+        self.say(line);
+        self.wait_for(|l| l.trim_start().starts_with("world:"));
+        self.say("/ping");
+        self.wait_for(|l| l.contains("unknown command /ping"));
     }
 
     fn signal(&mut self, name: &str) -> std::process::ExitStatus {
@@ -151,18 +148,12 @@ impl Chat {
     }
 }
 
-fn partial(path: &Path) -> PathBuf {
-    inteliplan::recording::partial_path(path)
-}
-
 #[test]
 fn kill_9_keeps_every_finished_turn_readable() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("killed.mcap");
     let mut chat = Chat::start(dir.path(), &path);
-    chat.say("bring me the apple");
-    chat.wait_for_world_change();
-    chat.wait_until_idle();
+    chat.finished_turn("bring me the apple");
     chat.child.kill().unwrap();
     chat.child.wait().unwrap();
     let (topics, summary) = read_with_python(&path);
@@ -175,7 +166,7 @@ fn kill_9_keeps_every_finished_turn_readable() {
     assert_eq!(ours.events.len(), 1);
     assert!(!ours.truncated);
     // What the writer held is left beside it (hidden), not lost.
-    assert!(partial(&path).exists());
+    assert!(inteliplan::recording::partial_path(&path).exists());
 }
 
 #[test]
@@ -183,9 +174,7 @@ fn kill_9_in_the_middle_of_a_turn_keeps_the_turns_before_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("mid-turn.mcap");
     let mut chat = Chat::start(dir.path(), &path);
-    chat.say("bring me the apple");
-    chat.wait_for_world_change();
-    chat.wait_until_idle();
+    chat.finished_turn("bring me the apple");
     chat.say("bring me the banana");
     for wait_ms in [0u64, 150, 400] {
         std::thread::sleep(Duration::from_millis(wait_ms));
@@ -205,9 +194,7 @@ fn sigterm_and_ctrl_c_finish_the_file_with_its_summary() {
     for (signal, status) in [("TERM", 143), ("INT", 130)] {
         let path = dir.path().join(format!("{signal}.mcap"));
         let mut chat = Chat::start(dir.path(), &path);
-        chat.say("bring me the apple");
-        chat.wait_for_world_change();
-        chat.wait_until_idle();
+        chat.finished_turn("bring me the apple");
         // Waiting at the prompt, input still open (a pipe: no terminal to take Ctrl-C).
         let exit = chat.signal(signal);
         assert_eq!(exit.code(), Some(status), "SIG{signal}");
@@ -215,7 +202,7 @@ fn sigterm_and_ctrl_c_finish_the_file_with_its_summary() {
         assert_eq!(topics.get("/turn"), Some(&1), "SIG{signal}: {topics:?}");
         assert!(summary, "SIG{signal}: the file has its summary and index");
         assert!(
-            !partial(&path).exists(),
+            !inteliplan::recording::partial_path(&path).exists(),
             "SIG{signal}: the partial moved into place"
         );
     }

@@ -112,17 +112,24 @@ fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
         }
     }
     // llama.cpp reads these with typed getters that abort the process on another type.
-    for (key, wanted) in [("adapter.lora.alpha", "f32"), ("general.alignment", "u32")] {
-        let ok = match (g.get(key), wanted) {
-            (None, _) => true,
-            (Some(Value::F32(a)), "f32") => a.is_finite(),
-            (Some(Value::U32(a)), "u32") => a.is_power_of_two(),
-            _ => false,
-        };
+    let alpha_ok = match g.get("adapter.lora.alpha") {
+        None => true,
+        Some(Value::F32(a)) => a.is_finite(),
+        Some(_) => false,
+    };
+    let alignment_ok = match g.get("general.alignment") {
+        None => true,
+        Some(Value::U32(a)) => a.is_power_of_two(),
+        Some(_) => false,
+    };
+    for (key, ok, wanted) in [
+        ("adapter.lora.alpha", alpha_ok, "a finite f32"),
+        ("general.alignment", alignment_ok, "a power-of-two u32"),
+    ] {
         if !ok {
             return Err(bad(
                 path,
-                &format!("{key} must be a finite {wanted} (it is {:?})", g.get(key)),
+                &format!("{key} must be {wanted} (it is {:?})", g.get(key)),
             ));
         }
     }
