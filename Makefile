@@ -20,11 +20,11 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 20 minutes
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 40 minutes
 # on 2 cores), registering it in models/ (planner-lora.gguf, .toml, .log.json, .loss.svg).
 FINETUNE_DATA ?= target/finetune-data
 finetune: deps model build
-	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 2000
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 2400
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out models/planner-lora.gguf \
 		--epochs 1 --batch 8 --lr 1e-3 --rank 8 --alpha 16 --targets all --seed 0 --register
 

@@ -1,8 +1,10 @@
-//! Agent: the turn loop (thesis Algorithm 1). Mentions → vision O → feasibility F → prompt →
-//! constrained LLM answer → parse → validate → execute, and on failure: say why, ask, and use the
-//! person's next line as guidance with the history, for a bounded number of rounds.
+//! Agent: the turn loop (thesis Algorithm 1). Vision O over the whole scene → feasibility F →
+//! prompt → the model's constrained answer (what the person wants, or why not) → the planner's
+//! shortest plan to it → validate → execute, and on failure: say why, ask, and read the person's
+//! next line with the history, for a bounded number of rounds. No word list decides what a line
+//! means: the model does, from the prompt.
 //!
-//! Owns the interaction history H and the pending task. Talks to the front end only through
+//! Owns the interaction history H and whether a question is pending. Talks to the front end only through
 //! `Events`; must not print.
 
 use std::cell::RefCell;
@@ -18,14 +20,14 @@ use crate::recording::{
     StepRecord, Timings, TurnRecord, Validation,
 };
 
+use crate::answer::{self, Aim, Answer, AnswerGrammar, Offer};
 use crate::feasibility::MotionPlanner;
 use crate::llm::{Generation, LanguageModel, LlmError};
-use crate::plan::{self, Allowed, FailureKind, Goal, Language, Reply, ReplyGrammar, Search};
+use crate::plan;
 use crate::prompt::{HistoryEntry, PromptBook, Turn};
 use crate::robot::Robot;
 use crate::skills::{self, ReachTable, Step, Violation};
 use crate::vision::{Detection, Detector, Faults, SimCamera};
-use crate::world::lexicon::{self, Action, Destination, Mentions};
 use crate::world::{Change, Location, ObjectId, SiteId, World};
 
 /// Settings of the turn loop; `Default` follows the thesis.
@@ -91,8 +93,10 @@ pub enum Outcome {
     /// Ctrl-C stopped the answer (nothing ran) or the plan between two steps (the world is as
     /// the finished steps left it).
     Cancelled,
-    /// The line names nothing in the scene; the model was not asked.
+    /// The line was empty or too long to plan from; the model was not asked.
     NotUnderstood,
+    /// The robot understood and declined: furniture does not move, no skill does that.
+    Declined,
     /// The person called off the request that was waiting for guidance.
     Dropped,
 }
@@ -106,6 +110,7 @@ impl Outcome {
             Self::GaveUp => "gave up",
             Self::Cancelled => "cancelled",
             Self::NotUnderstood => "not understood",
+            Self::Declined => "declined",
             Self::Dropped => "dropped",
         }
     }
@@ -118,26 +123,15 @@ pub enum AgentError {
     #[error("the model's answer \"{text}\" does not parse: {error}")]
     Unparseable {
         text: String,
-        error: plan::ParseError,
+        error: answer::ParseError,
     },
 }
 
-/// A request in progress: the history H of its rounds.
+/// A failed request or a question waiting for the person's next line.
 #[derive(Debug, Clone)]
-struct Task {
-    mentions: Mentions,
-    /// Objects the person said to move out of the way first: the plan may move them, but the
-    /// request is about `mentions`.
-    helpers: Vec<ObjectId>,
-    /// The object the robot offered to move out of the way in its last question.
-    offered: Option<ObjectId>,
-    history: Vec<HistoryEntry>,
-    guidance_used: usize,
-    /// The person said where to look (a piece of furniture, a place or a drawer): what the
-    /// camera did not see may be looked for there.
-    told_where: bool,
-    /// Where the person is: `go back` returns here.
-    origin: SiteId,
+struct Pending {
+    /// Guidance lines the person gave it so far.
+    rounds: usize,
 }
 
 /// The robot's mind: world model, perception, planner and the conversation.
@@ -154,7 +148,11 @@ pub struct Agent<M: LanguageModel> {
     bridge: Box<dyn Bridge>,
     prompts: PromptBook,
     config: AgentConfig,
-    task: Option<Task>,
+    /// The conversation so far (H): every line and answer, cut to the budget in the prompt.
+    history: Vec<HistoryEntry>,
+    pending: Option<Pending>,
+    /// The answer being handled, until its line is ended.
+    generation: Option<Generation>,
     /// The turn being handled, then the last one handled.
     record: TurnRecord,
     /// Where the time of every turn so far went.
@@ -207,9 +205,8 @@ impl Events for Tee<'_> {
 pub struct Prepared {
     pub turn: Turn,
     pub prompt: String,
-    pub grammar: ReplyGrammar,
-    pub language: Language,
-    pub allowed: Allowed,
+    pub grammar: AnswerGrammar,
+    pub offer: Offer,
     pub detections: Vec<Detection>,
 }
 
@@ -241,7 +238,9 @@ impl<M: LanguageModel> Agent<M> {
             model,
             prompts,
             config,
-            task: None,
+            history: Vec::new(),
+            pending: None,
+            generation: None,
             record: TurnRecord::default(),
             timings: Vec::new(),
             recorder: None,
@@ -444,256 +443,209 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Whether the next line will be taken as guidance for a failed request.
     pub fn awaiting_guidance(&self) -> bool {
-        self.task.is_some()
+        self.pending.is_some()
     }
 
-    /// The history of the request in progress.
+    /// The conversation so far.
     pub fn history(&self) -> &[HistoryEntry] {
-        self.task
-            .as_ref()
-            .map(|t| t.history.as_slice())
-            .unwrap_or(&[])
+        &self.history
     }
 
     /// Back to the scene as loaded, with no request in progress (faults stay).
     pub fn reset(&mut self) {
         self.world = self.initial_world.clone();
-        self.task = None;
+        self.history.clear();
+        self.pending = None;
         if let Some(r) = self.recorder.as_mut() {
             let written = r.reset(&self.world);
             self.recorded(written);
         }
     }
 
-    /// Drops the request in progress (the world stays as it is).
+    /// Drops the request in progress and the conversation (the world stays as it is).
     pub fn forget_task(&mut self) {
-        self.task = None;
+        self.pending = None;
+        self.history.clear();
     }
 
-    /// Builds the turn's prompt and grammar for `line` (with the pending task, if any).
-    fn prepare(&mut self, line: &str, task: &Task) -> Prepared {
-        // F for what the request is about (and what is in the hand): the only objects a plan of
-        // this turn may pick.
-        let mut about: Vec<ObjectId> = task.mentions.target_objects();
-        about.extend(task.helpers.iter().cloned());
-        about.extend(self.world.robot.holding.iter().cloned());
+    /// Builds the turn's prompt and grammar for `line`: vision over every object, F for what
+    /// is seen or was named, the whole perceived scene in the prompt, and every answer the
+    /// scene allows in the grammar (the model decides which).
+    fn prepare(&mut self, line: &str) -> Prepared {
+        let world = &self.world;
+        let all: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
         let started = Instant::now();
-        self.reach = self.planner.borrow_mut().table_for(&self.world, &about);
-        self.record.timings.feasibility_s = started.elapsed().as_secs_f64();
-        self.record.feasibility = about
+        let detections = self.detector.observe(world, &all);
+        self.record.timings.vision_s = started.elapsed().as_secs_f64();
+        let seen: Vec<ObjectId> = detections
             .iter()
-            .map(|o| {
-                let f = skills::feasibility(&self.reach, o);
-                FeasibilityRecord {
-                    object: o.to_string(),
-                    feasible: f.feasible,
-                    cost: f.cost,
-                    reason: f.reason,
-                }
-            })
+            .filter(|d| d.seen.is_some())
+            .map(|d| d.object.clone())
             .collect();
+        // What the person said this conversation: an unseen object they named may still be a
+        // goal (they may have said where it is), and any phrase of it may be what is not seen.
+        let mut said: Vec<String> = self
+            .history
+            .iter()
+            .filter(|h| h.speaker == crate::prompt::Speaker::User)
+            .flat_map(|h| answer::phrases(&h.text))
+            .collect();
+        said.extend(answer::phrases(line));
+        said.sort();
+        said.dedup();
+        let named = |o: &ObjectId| {
+            said.binary_search(&o.to_string()).is_ok()
+                || o.as_str()
+                    .split(' ')
+                    .filter(|w| w.len() >= 3)
+                    .any(|w| said.binary_search(&w.to_string()).is_ok())
+        };
+        let mut objects: Vec<ObjectId> = all
+            .iter()
+            .filter(|o| seen.contains(o) || named(o))
+            .cloned()
+            .collect();
+        if let Some(h) = &world.robot.holding
+            && !objects.contains(h)
+        {
+            objects.push(h.clone());
+        }
+        let started = Instant::now();
+        self.reach = self.planner.borrow_mut().table_for(&self.world, &objects);
+        self.record.timings.feasibility_s = started.elapsed().as_secs_f64();
         let world = &self.world;
         let mut vision = Vec::new();
+        let mut unreachable = Vec::new();
         let mut feasibility = Vec::new();
-        // "look at the apple": the apple is to be looked at, not picked.
-        let looking = task.mentions.only_looking();
-        let mut allowed = Allowed {
-            require_pick: !looking
-                && (!task.mentions.target_objects().is_empty()
-                    || !task.mentions.unknown.is_empty()),
-            ..Allowed::default()
-        };
-        // Objects the plan may move: seen (or placed by the person's guidance) and reachable.
-        let mut pickable = Vec::new();
-        for (category, members) in &task.mentions.categories {
-            let names: Vec<&str> = members.iter().map(|o| o.as_str()).collect();
-            vision.push(format!(
-                "{category}: {}",
-                if names.is_empty() {
-                    "none here".into()
-                } else {
-                    names.join(", ")
-                }
-            ));
-        }
-        let mut targets = task.mentions.target_objects();
-        targets.extend(
-            task.helpers
-                .iter()
-                .filter(|h| !targets.contains(h))
-                .cloned()
-                .collect::<Vec<_>>(),
-        );
-        let started = Instant::now();
-        let detections = self.detector.observe(world, &targets);
-        self.record.timings.vision_s = started.elapsed().as_secs_f64();
+        let user = world.person_place().map(|p| p.id.clone());
+        // Grouped by where they are, in the scene's order: "on kitchen table: apple (fruit), …".
+        let mut groups: Vec<(String, Vec<String>)> = Vec::new();
         for d in &detections {
-            vision.push(match &d.seen {
-                Some((Location::Held, _)) => format!("{}: in my hand", d.object),
-                Some((Location::In(drawer), _)) => format!("{}: seen in {drawer}", d.object),
-                Some((Location::At(place), _)) => format!("{}: seen at {place}", d.object),
-                Some((loc, _)) => format!("{}: seen on {loc}", d.object),
-                None => format!("{}: not seen", d.object),
-            });
-            let f = skills::feasibility(&self.reach, &d.object);
-            feasibility.push(match (&f.feasible, &f.reason) {
-                (true, _) => format!("{}: 1", d.object),
-                (false, Some(r)) => format!("{}: 0 ({r})", d.object),
-                (false, None) => format!("{}: 0", d.object),
-            });
-            let located = d.seen.is_some() || task.told_where;
-            if d.seen.is_none() {
-                allowed.cannot_see.push(d.object.to_string());
+            let Some((loc, _)) = &d.seen else { continue };
+            let what = match world.object(&d.object).map(|o| o.categories.join(", ")) {
+                Some(c) if !c.is_empty() => format!("{} ({c})", d.object),
+                _ => d.object.to_string(),
+            };
+            let place = match loc {
+                Location::Held => "in my hand".to_string(),
+                Location::In(drawer) => format!("in {drawer}"),
+                Location::At(p) if Some(p) == user.as_ref() => "with you".to_string(),
+                Location::At(p) => format!("at {p}"),
+                Location::On(s) => format!("on {s}"),
+                Location::Floor => "on the floor".to_string(),
+            };
+            match groups.iter_mut().find(|(p, _)| *p == place) {
+                Some((_, items)) => items.push(what),
+                None => groups.push((place, vec![what])),
             }
-            if looking {
+        }
+        for (place, items) in groups {
+            vision.push(format!("{place}: {}", items.join(", ")));
+        }
+        if vision.is_empty() {
+            vision.push(if self.detector.faults_mut().is_some_and(|f| f.lighting) {
+                "no objects (too dark)".to_string()
+            } else {
+                "no objects".to_string()
+            });
+        }
+        for o in &objects {
+            let f = skills::feasibility(&self.reach, o);
+            self.record.feasibility.push(FeasibilityRecord {
+                object: o.to_string(),
+                feasible: f.feasible,
+                cost: f.cost,
+                reason: f.reason.clone(),
+            });
+            if !seen.contains(o) {
                 continue;
             }
-            if !f.feasible {
-                allowed.cannot_reach.push(d.object.to_string());
-            } else if located {
-                pickable.push(d.object.clone());
+            match (&f.feasible, self.reach.get(o)) {
+                (true, _) => {}
+                (false, Err(Violation::Blocked { by, .. })) if objects.contains(&by) => {
+                    feasibility.push(format!("{o} 1 after moving {by}"));
+                }
+                (false, _) => {
+                    unreachable.push(o.clone());
+                    feasibility.push(format!("{o} 0"));
+                }
             }
         }
-        // What the person asked for besides moving things, as steps the plan must do: a look
-        // at something seen, a turn, a drive to somewhere the robot is not.
-        let seen = |o: &ObjectId| {
-            detections
-                .iter()
-                .any(|d| &d.object == o && d.seen.is_some())
+        let feasibility = if feasibility.is_empty() {
+            vec!["every object 1".to_string()]
+        } else {
+            let mut f = vec![format!("every other object 1")];
+            f.extend(feasibility);
+            f
         };
-        allowed.actions = task
-            .mentions
-            .actions
-            .iter()
-            .filter_map(|a| match a {
-                Action::Turn(d) => Some(Step::Turn(*d)),
-                Action::LookAt(o) if seen(o) => Some(Step::LookAt(o.clone())),
-                Action::LookAt(_) => None,
-                Action::GoTo(s) if s != &world.robot.at => Some(Step::GoTo(s.clone())),
-                Action::GoTo(_) => None,
-            })
-            .collect();
-        // An object blocked by one the plan may move can be picked once that one is out of
-        // the way (validation holds the plan to that order).
-        for d in &detections {
-            if let Err(Violation::Blocked { by, .. }) = self.reach.get(&d.object)
-                && pickable.contains(&by)
-                && (d.seen.is_some() || task.told_where)
-                && !pickable.contains(&d.object)
-            {
-                pickable.push(d.object.clone());
+        let furniture: Vec<SiteId> = world.furniture.iter().map(|f| f.id.clone()).collect();
+        vision.push(format!(
+            "furniture: {}",
+            furniture
+                .iter()
+                .map(|f| f.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        for d in &world.drawers {
+            let state = if d.is_open() { "open" } else { "closed" };
+            vision.push(format!("{} {state} in {}", d.id, d.cabinet));
+        }
+        let at = &world.robot.at;
+        vision.push(match &world.robot.holding {
+            Some(h) => format!("me at {at} holding {h}"),
+            None => format!("me at {at}, hand empty"),
+        });
+        if let Some(u) = &user {
+            vision.push(format!("you at {u}"));
+        }
+        let mut ambiguous: Vec<String> = Vec::new();
+        for c in world.categories() {
+            let members = seen
+                .iter()
+                .filter(|o| {
+                    world
+                        .object(o)
+                        .is_some_and(|x| x.categories.iter().any(|k| k == &c))
+                })
+                .count();
+            if members > 1 && !ambiguous.contains(&c) {
+                ambiguous.push(c);
             }
         }
-        for name in &task.mentions.unknown {
-            vision.push(format!("{name}: not seen"));
-            feasibility.push(format!("{name}: 0 (not in this home)"));
-            allowed.cannot_see.push(name.clone());
-        }
-        let mut drawers = task.mentions.drawers.clone();
-        // A drawer that holds a target is worth mentioning even when the person did not.
-        for d in &detections {
-            if let Some(Location::In(drawer)) =
-                world.object(&d.object).map(|o| world.location_of(o))
-                && !drawers.contains(&drawer)
-                && d.seen.is_some()
-            {
-                drawers.push(drawer);
-            }
-        }
-        for d in &drawers {
-            if let Some(drawer) = world.drawer(d) {
-                let state = if drawer.is_open() { "open" } else { "closed" };
-                vision.push(format!("{d}: {state}, in the {}", drawer.cabinet));
-            }
-        }
+        let offer = Offer {
+            objects,
+            seen,
+            unreachable,
+            furniture,
+            sites: world.sites(),
+            drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
+            ambiguous,
+            unseen_phrases: said,
+        };
         let turn = Turn {
-            history: task.history.clone(),
+            history: self.history.clone(),
             user: line.to_string(),
             vision,
             feasibility,
         };
         let prompt = self.prompts.render(&turn);
-        // The plan may move only what the request is about, and only what was seen (or what the
-        // person said where to find) and can be reached; it may go to the places named and the
-        // places where those objects are (anywhere, if that leaves none), and open any drawer.
-        let mut sites = task.mentions.sites.clone();
-        for o in &pickable {
-            if let Some(f) = world.object(o).and_then(|obj| world.furniture_holding(obj))
-                && !sites.contains(&f.id)
-            {
-                sites.push(f.id.clone());
-            }
-        }
-        for d in &drawers {
-            if let Some(drawer) = world.drawer(d)
-                && !sites.contains(&drawer.cabinet)
-            {
-                sites.push(drawer.cabinet.clone());
-            }
-        }
-        // "bring me ...": the person's place.
-        if task.mentions.goal == Some(Destination::ToPerson)
-            && let Some(user) = world.person_place()
-            && !sites.contains(&user.id)
-        {
-            sites.push(user.id.clone());
-        }
-        if sites.is_empty() {
-            sites = world.sites();
-        }
-        // Whatever is in the hand may always be put down.
-        let mut movable = pickable.clone();
-        if let Some(h) = &world.robot.holding
-            && !movable.contains(h)
-        {
-            movable.push(h.clone());
-        }
-        let language = Language::restricted(world, &movable, &sites).with_steps(
-            allowed
-                .actions
-                .iter()
-                .filter(|s| matches!(s, Step::Turn(_) | Step::LookAt(_)))
-                .cloned(),
-        );
-        allowed.goal = task.mentions.goal.as_ref().and_then(|g| {
-            let mut closed = Vec::new();
-            let place = match g {
-                Destination::In(d) => {
-                    if world.drawer(d).is_some_and(|d| !d.is_open()) {
-                        closed.push(d.clone());
-                    }
-                    Location::In(d.clone())
-                }
-                Destination::On(s) if world.place(s).is_some() => Location::At(s.clone()),
-                Destination::On(s) => Location::On(s.clone()),
-                Destination::ToPerson => Location::At(world.person_place()?.id.clone()),
-                Destination::InHand => Location::Held,
-            };
-            // The request's own objects, not the ones only moved out of the way.
-            let wanted: Vec<ObjectId> = pickable
-                .iter()
-                .filter(|o| !task.helpers.contains(o))
-                .cloned()
-                .collect();
-            (!wanted.is_empty()).then(|| Goal::one_of(wanted, place, closed))
-        });
-        let grammar = ReplyGrammar::new(&language, &allowed, world, &self.reach, &task.origin);
+        let grammar = AnswerGrammar::new(&offer);
         Prepared {
             turn,
             prompt,
             grammar,
-            language,
-            allowed,
+            offer,
             detections,
         }
     }
 
-    /// Handles one line from the person: a new request, or guidance for the pending one. What
-    /// happened is kept (`last_turn`) and recorded.
+    /// Handles one line from the person: a new request, or an answer to the robot's question.
+    /// What happened is kept (`last_turn`) and recorded.
     pub fn handle(&mut self, line: &str, events: &mut dyn Events) -> Result<Outcome, AgentError> {
         self.record = TurnRecord {
             line: line.trim().to_string(),
-            guidance: self.task.is_some(),
+            guidance: self.pending.is_some(),
             ..TurnRecord::default()
         };
         let mut tee = Tee {
@@ -720,147 +672,16 @@ impl<M: LanguageModel> Agent<M> {
         result
     }
 
-    fn turn(&mut self, line: &str, events: &mut Tee<'_>) -> Result<Outcome, AgentError> {
-        let line = line.trim();
-        let limit = self.prompts.budget.user_bytes;
-        if line.len() > limit {
-            events.say(&format!(
-                "That is too long for me to plan from ({} bytes; at most {limit} in one line). Could you say it more briefly?",
-                line.len()
-            ));
-            return Ok(Outcome::NotUnderstood);
-        }
-        if self.task.is_some() && is_dismissal(line) {
-            self.task = None;
-            events.say("OK, I'll leave it. What else can I do for you?");
-            return Ok(Outcome::Dropped);
-        }
-        let heard = lexicon::mentions(&self.world, line);
-        let turns: Vec<Step> = heard
-            .actions
-            .iter()
-            .filter_map(|a| match a {
-                Action::Turn(d) if heard.objects.is_empty() => Some(Step::Turn(*d)),
-                _ => None,
-            })
-            .collect();
-        if heard.is_empty() && self.task.is_none() {
-            events.say(&format!(
-                "I don't know which object or place you mean in \"{}\". Name one (/scene lists what is here), e.g. \"bring me the {}\".",
-                crate::prompt::one_line(line),
-                self.world.objects.first().map(|o| o.id.as_str()).unwrap_or("apple")
-            ));
-            return Ok(Outcome::NotUnderstood);
-        }
-        let before_turn = self.task.clone();
-        let mut task = match self.task.take() {
-            Some(mut t) => {
-                // "move the box first", or "yes" to "should I move the box first?": the box may
-                // be moved, the request stays what it was.
-                let blockers: Vec<ObjectId> = t
-                    .mentions
-                    .target_objects()
-                    .iter()
-                    .filter_map(|o| match self.reach.get(o) {
-                        Err(Violation::Blocked { by, .. }) => Some(by),
-                        _ => None,
-                    })
-                    .collect();
-                let offered = t.offered.take();
-                if let (Some(o), true, true) = (&offered, is_yes(line), heard.objects.is_empty()) {
-                    t.helpers.push(o.clone());
-                    t.guidance_used += 1;
-                    t
-                } else if !heard.objects.is_empty()
-                    && heard.categories.is_empty()
-                    && (is_aside(line) || heard.objects.iter().all(|o| blockers.contains(o)))
-                {
-                    for o in &heard.objects {
-                        if !t.helpers.contains(o) && !t.mentions.target_objects().contains(o) {
-                            t.helpers.push(o.clone());
-                        }
-                    }
-                    t.mentions.sites.extend(heard.sites.iter().cloned());
-                    t.guidance_used += 1;
-                    t
-                } else {
-                    Self::guide(t, heard)
-                }
-            }
-            None => Task {
-                mentions: heard,
-                helpers: Vec::new(),
-                offered: None,
-                history: Vec::new(),
-                guidance_used: 0,
-                told_where: false,
-                origin: self.person_site(),
-            },
-        };
-        // "go to the sofa" at the sofa: nothing to do.
-        let m = &task.mentions;
-        if let [Action::GoTo(site)] = m.actions.as_slice()
-            && site == &self.world.robot.at
-            && m.target_objects().is_empty()
-            && m.unknown.is_empty()
-            && m.goal.is_none()
-        {
-            events.say(&format!("I am already at the {site}."));
-            self.task = None;
-            return Ok(Outcome::Done {
-                changes: Vec::new(),
-            });
-        }
-        if self.config.autonomous_retries && task.guidance_used == 0 {
-            self.search(&task, events);
-        }
-        // "look behind you", "turn around" as guidance: turn, then look again from there.
-        if before_turn.is_some() {
-            for (i, t) in turns.iter().enumerate() {
-                let _ = self.run_step(i + 1, turns.len(), t, &task.origin, events);
-            }
-        }
-        let prepared = self.prepare(line, &task);
+    /// Asks the model about `line` and parses its answer.
+    fn ask(
+        &mut self,
+        line: &str,
+        events: &mut Tee<'_>,
+    ) -> Result<Option<(Prepared, Answer)>, AgentError> {
+        let prepared = self.prepare(line);
         self.record.prompt = Some(prepared.prompt.clone());
         self.record.grammar = Some(prepared.grammar.gbnf());
         self.record.detections = prepared.detections.clone();
-        if let Some(goal) = &prepared.allowed.goal {
-            let done = self.world.symbolic();
-            if goal.wants.iter().all(|w| w.met_in(&done)) {
-                let said: Vec<String> = goal
-                    .wants
-                    .iter()
-                    .filter_map(|w| {
-                        let o = w
-                            .any_of
-                            .iter()
-                            .find(|o| done.locations.get(*o) == Some(&w.place))?;
-                        let verb = if is_plural(o.as_str()) { "are" } else { "is" };
-                        Some(format!("The {o} {verb} already {}.", where_is(&w.place)))
-                    })
-                    .collect();
-                events.say(&said.join(" "));
-                self.task = None;
-                return Ok(Outcome::Done {
-                    changes: Vec::new(),
-                });
-            }
-        }
-        if prepared.grammar.is_empty() {
-            self.task = before_turn;
-            events.say(&match prepared.grammar.search() {
-                Search::TooLarge { states } => format!(
-                    "That needs more planning than I can do at once (I stopped after {states} plan states). Could you ask for fewer things at a time?"
-                ),
-                Search::NoPlan => format!(
-                    "I can't find a plan of at most {} steps that does that. What else can I do for you?",
-                    plan::MAX_STEPS
-                ),
-                _ => "I can't find anything I could do about that. What else can I do for you?"
-                    .to_string(),
-            });
-            return Ok(Outcome::NotUnderstood);
-        }
         let started = Instant::now();
         events.generation_started = started;
         let generation = self
@@ -869,14 +690,7 @@ impl<M: LanguageModel> Agent<M> {
                 events.robot_text(t)
             });
         self.record.timings.planner_s = started.elapsed().as_secs_f64();
-        let generation = match generation {
-            Ok(g) => g,
-            Err(e) => {
-                self.task = before_turn;
-                return Err(e.into());
-            }
-        };
-        events.robot_done(&generation);
+        let generation = generation?;
         self.record.answer = Some(AnswerRecord {
             text: generation.text.clone(),
             pieces: Vec::new(),
@@ -888,147 +702,399 @@ impl<M: LanguageModel> Agent<M> {
             decode_s: generation.decode_secs,
             cancelled: generation.cancelled,
         });
+        self.record.bits = prepared.grammar.bits(&generation.text);
         tracing::info!(
             prompt_tokens = generation.prompt_tokens,
             reused_tokens = generation.reused_tokens,
             generated_tokens = generation.generated_tokens,
             prefill_secs = generation.prefill_secs,
             decode_secs = generation.decode_secs,
+            bits = self.record.bits,
             "answer generated"
         );
         if generation.cancelled {
-            self.task = before_turn;
-            return Ok(Outcome::Cancelled);
+            events.robot_done(&generation);
+            return Ok(None);
         }
-        let reply = prepared.language.parse(&generation.text).map_err(|error| {
-            self.task = before_turn.clone();
-            AgentError::Unparseable {
-                text: generation.text.clone(),
-                error,
-            }
-        })?;
-        task.history.push(HistoryEntry::user(line));
-        task.history
-            .push(HistoryEntry::robot(reply.to_string().as_str()));
-        self.record.reply = Some(reply.to_string());
-
-        let mut question = None;
-        let problem = match reply {
-            Reply::Failure { kind, subject } => {
-                let (problem, asked, offered) = self.explain_failure(kind, &subject);
-                question = asked;
-                task.offered = offered;
-                problem
-            }
-            Reply::Plan(plan) => {
-                let started = Instant::now();
-                let validated = plan::validate(plan, &self.world, &self.reach, &task.origin);
-                self.record.timings.validation_s = started.elapsed().as_secs_f64();
-                self.record.validation = Some(match &validated {
-                    Ok(_) => Validation::Passed,
-                    Err(r) => Validation::Rejected {
-                        reason: r.to_string(),
-                    },
+        let answer =
+            prepared
+                .grammar
+                .parse(&generation.text)
+                .map_err(|error| AgentError::Unparseable {
+                    text: generation.text.clone(),
+                    error,
                 });
-                match validated {
-                    Err(rejection) => {
-                        task.history.push(HistoryEntry::robot(&format!(
-                            "(plan rejected: {rejection})"
-                        )));
-                        format!("I won't start that plan: {rejection}.")
+        if answer.is_err() {
+            events.robot_done(&generation);
+        }
+        let answer = answer?;
+        // The plan the planner derives is shown on the answer's line.
+        self.generation = Some(generation);
+        Ok(Some((prepared, answer)))
+    }
+
+    fn turn(&mut self, line: &str, events: &mut Tee<'_>) -> Result<Outcome, AgentError> {
+        let line = line.trim();
+        let limit = self.prompts.budget.user_bytes;
+        if line.len() > limit {
+            events.say(&format!(
+                "That is too long for me to plan from ({} bytes; at most {limit} in one line). Could you say it more briefly?",
+                line.len()
+            ));
+            return Ok(Outcome::NotUnderstood);
+        }
+        if line.is_empty() {
+            return Ok(Outcome::NotUnderstood);
+        }
+        let origin = self.person_site();
+        let Some((mut prepared, mut answer)) = self.ask(line, events)? else {
+            return Ok(Outcome::Cancelled);
+        };
+        // Before asking where something is: look from the places nearby, then ask the model
+        // again with what the camera saw there.
+        if self.config.autonomous_retries
+            && self.pending.is_none()
+            && let Answer::CannotSee(x) = &answer
+            && let Some(o) = self
+                .world
+                .object(&ObjectId::new(x.as_str()))
+                .map(|o| o.id.clone())
+        {
+            self.end_answer(events, None);
+            if self.search(&o, &origin, events) {
+                match self.ask(line, events)? {
+                    Some((p, a)) => (prepared, answer) = (p, a),
+                    None => return Ok(Outcome::Cancelled),
+                }
+            }
+        }
+        let _ = &prepared;
+        self.history.push(HistoryEntry::user(line));
+        let text = answer.to_string();
+        let problem;
+        let mut question = None;
+        match &answer {
+            Answer::Goals(aims) => {
+                let started = Instant::now();
+                let planned = plan::plan_goals(aims, &self.world, &self.reach, &origin);
+                self.record.timings.validation_s = started.elapsed().as_secs_f64();
+                match planned {
+                    plan::Planned::AlreadyMet => {
+                        self.end_answer(events, None);
+                        self.history.push(HistoryEntry::robot(&text));
+                        self.record.reply = Some(text);
+                        events.say(&self.already_met(aims));
+                        self.pending = None;
+                        return Ok(Outcome::Done {
+                            changes: Vec::new(),
+                        });
                     }
-                    Ok(valid) => {
-                        let before = self.world.symbolic();
-                        let total = valid.steps().len();
-                        let mut failed = None;
-                        let mut stopped = false;
-                        let mut retried = false;
-                        let started = Instant::now();
-                        if let Some(c) = &self.cancel {
-                            c.store(false, Ordering::SeqCst);
-                        }
-                        let stop_before = self.stop_before_step.take();
-                        for (i, step) in valid.steps().iter().enumerate() {
-                            if self
-                                .cancel
-                                .as_ref()
-                                .is_some_and(|c| c.swap(false, Ordering::SeqCst))
-                                || stop_before == Some(i + 1)
-                            {
-                                stopped = true;
-                                events.say(&format!(
-                                    "Stopped before step {} \"{step}\", as you asked.",
-                                    i + 1
-                                ));
-                                break;
-                            }
-                            let mut shown = self.run_step(i + 1, total, step, &task.origin, events);
-                            // Re-grasp once: a grasp that came back empty is tried again at
-                            // once (the object is where it was).
-                            if self.config.autonomous_retries
-                                && let Err(ExecError::Slipped { object, .. }) = &shown
-                            {
-                                let it = if is_plural(object.as_str()) {
-                                    "them"
-                                } else {
-                                    "it"
-                                };
-                                events.say(&format!(
-                                    "The {object} slipped out of my gripper; I'll try grasping {it} once more."
-                                ));
-                                shown = self.run_step(i + 1, total, step, &task.origin, events);
-                                retried = true;
-                            }
-                            if let Err(e) = shown {
-                                failed = Some((i + 1, step.clone(), e));
-                                break;
-                            }
-                        }
-                        self.record.timings.execution_s = started.elapsed().as_secs_f64();
-                        let changes = before.diff(&self.world.symbolic());
-                        self.record.changes = changes.iter().map(|c| c.to_string()).collect();
-                        events.world_changed(&changes);
-                        if stopped {
-                            self.task = None;
-                            return Ok(Outcome::Cancelled);
-                        }
-                        match failed {
-                            None => {
-                                self.task = None;
-                                return Ok(Outcome::Done { changes });
-                            }
-                            Some((i, step, e)) => {
-                                task.history.push(HistoryEntry::robot(&format!(
-                                    "(step {i} \"{step}\" failed: {e})"
-                                )));
-                                let again = if retried { ", again" } else { "" };
-                                format!("Step {i} \"{step}\" failed: {e}{again}.")
-                            }
-                        }
+                    plan::Planned::Plan { plan, .. } => {
+                        self.end_answer(events, Some(&plan));
+                        let reply = format!("{text} {plan}");
+                        self.history.push(HistoryEntry::robot(&reply));
+                        self.record.reply = Some(reply);
+                        return self.execute(plan, &origin, events);
+                    }
+                    plan::Planned::NoPlan => {
+                        self.end_answer(events, None);
+                        self.history
+                            .push(HistoryEntry::robot(&format!("{text} (no plan)")));
+                        self.record.reply = Some(text);
+                        problem = format!(
+                            "I can't find a plan of at most {} steps that does that.",
+                            plan::MAX_STEPS
+                        );
+                    }
+                    plan::Planned::TooLarge { states } => {
+                        self.end_answer(events, None);
+                        self.history
+                            .push(HistoryEntry::robot(&format!("{text} (too much to plan)")));
+                        self.record.reply = Some(text);
+                        problem = format!(
+                            "That needs more planning than I can do at once (I stopped after {states} plan states)."
+                        );
+                        question = Some("Could you ask for fewer things at a time?".to_string());
                     }
                 }
             }
-        };
-        if task.guidance_used < self.config.max_guidance_rounds {
+            other => {
+                self.end_answer(events, None);
+                self.history.push(HistoryEntry::robot(&text));
+                self.record.reply = Some(text.clone());
+                match other {
+                    Answer::CannotSee(x) => {
+                        let (p, q) = self.explain_unseen(x);
+                        problem = p;
+                        question = q;
+                    }
+                    Answer::CannotReach(o) => problem = self.explain_unreachable(o),
+                    Answer::CannotMove(f) => {
+                        events.say(&format!(
+                            "The {f} is furniture: I can't move it. What else can I do for you?"
+                        ));
+                        self.pending = None;
+                        return Ok(Outcome::Declined);
+                    }
+                    Answer::CannotDo(r) => {
+                        events.say(&format!(
+                            "I can't do that ({}). What else can I do for you?",
+                            r.text()
+                        ));
+                        self.pending = None;
+                        return Ok(Outcome::Declined);
+                    }
+                    Answer::Which(c) => {
+                        let members: Vec<String> = prepared
+                            .offer
+                            .seen
+                            .iter()
+                            .filter(|o| {
+                                self.world
+                                    .object(o)
+                                    .is_some_and(|x| x.categories.iter().any(|k| k == c))
+                            })
+                            .map(|o| format!("the {o}"))
+                            .collect();
+                        let question = format!("Which {c} do you mean: {}?", or_list(&members));
+                        return Ok(self.ask_for_guidance(String::new(), Some(question), events));
+                    }
+                    Answer::ListSeen => {
+                        events.say(&self.what_i_see(&prepared.detections));
+                        return Ok(Outcome::Done {
+                            changes: Vec::new(),
+                        });
+                    }
+                    Answer::WhereIs(o) => {
+                        events.say(&self.where_seen(o, &prepared.detections));
+                        return Ok(Outcome::Done {
+                            changes: Vec::new(),
+                        });
+                    }
+                    Answer::Nothing => {
+                        let outcome = if self.pending.take().is_some() {
+                            events.say("OK, I'll leave it. What else can I do for you?");
+                            Outcome::Dropped
+                        } else {
+                            events.say("OK.");
+                            Outcome::Done {
+                                changes: Vec::new(),
+                            }
+                        };
+                        return Ok(outcome);
+                    }
+                    Answer::Goals(_) => unreachable!("handled above"),
+                }
+            }
+        }
+        Ok(self.ask_for_guidance(problem, question, events))
+    }
+
+    /// Ends the answer's line: the planner's plan after the model's goal, then done.
+    fn end_answer(&mut self, events: &mut Tee<'_>, plan: Option<&plan::Plan>) {
+        if let Some(p) = plan {
+            events.inner.robot_text(&format!(" {p}"));
+        }
+        if let Some(g) = self.generation.take() {
+            events.robot_done(&g);
+        }
+    }
+
+    /// After a failure: ask the person (the next line is read with this in the history), or
+    /// give up once the guidance rounds are used.
+    fn ask_for_guidance(
+        &mut self,
+        problem: String,
+        question: Option<String>,
+        events: &mut Tee<'_>,
+    ) -> Outcome {
+        let used = self.pending.as_ref().map_or(0, |p| p.rounds + 1);
+        if used < self.config.max_guidance_rounds {
             let question = question.unwrap_or_else(|| question_for(&problem).to_string());
-            events.say(&format!("{problem} {question}"));
-            self.task = Some(task);
-            Ok(Outcome::NeedsGuidance)
+            events.say(format!("{problem} {question}").trim());
+            self.pending = Some(Pending { rounds: used });
+            Outcome::NeedsGuidance
         } else {
             let rounds = self.config.max_guidance_rounds;
-            events.say(&format!(
-                "{problem} I could not do it{}. What would you like me to do next?",
-                if rounds == 0 {
-                    String::new()
+            events.say(
+                format!(
+                    "{problem} I could not do it{}. What would you like me to do next?",
+                    if rounds == 0 {
+                        String::new()
+                    } else {
+                        format!(
+                            " after {rounds} round{} of guidance",
+                            if rounds == 1 { "" } else { "s" }
+                        )
+                    }
+                )
+                .trim(),
+            );
+            self.pending = None;
+            Outcome::GaveUp
+        }
+    }
+
+    /// Validates `plan` and runs it step by step.
+    fn execute(
+        &mut self,
+        plan: plan::Plan,
+        origin: &SiteId,
+        events: &mut Tee<'_>,
+    ) -> Result<Outcome, AgentError> {
+        let started = Instant::now();
+        let validated = plan::validate(plan, &self.world, &self.reach, origin);
+        self.record.timings.validation_s += started.elapsed().as_secs_f64();
+        self.record.validation = Some(match &validated {
+            Ok(_) => Validation::Passed,
+            Err(r) => Validation::Rejected {
+                reason: r.to_string(),
+            },
+        });
+        let valid = match validated {
+            Err(rejection) => {
+                self.history.push(HistoryEntry::robot(&format!(
+                    "(plan rejected: {rejection})"
+                )));
+                return Ok(self.ask_for_guidance(
+                    format!("I won't start that plan: {rejection}."),
+                    None,
+                    events,
+                ));
+            }
+            Ok(v) => v,
+        };
+        let before = self.world.symbolic();
+        let total = valid.steps().len();
+        let mut failed = None;
+        let mut stopped = false;
+        let mut retried = false;
+        let started = Instant::now();
+        if let Some(c) = &self.cancel {
+            c.store(false, Ordering::SeqCst);
+        }
+        let stop_before = self.stop_before_step.take();
+        for (i, step) in valid.steps().iter().enumerate() {
+            if self
+                .cancel
+                .as_ref()
+                .is_some_and(|c| c.swap(false, Ordering::SeqCst))
+                || stop_before == Some(i + 1)
+            {
+                stopped = true;
+                events.say(&format!(
+                    "Stopped before step {} \"{step}\", as you asked.",
+                    i + 1
+                ));
+                break;
+            }
+            let mut shown = self.run_step(i + 1, total, step, origin, events);
+            // Re-grasp once: a grasp that came back empty is tried again at once (the object
+            // is where it was).
+            if self.config.autonomous_retries
+                && let Err(ExecError::Slipped { object, .. }) = &shown
+            {
+                let it = if is_plural(object.as_str()) {
+                    "them"
                 } else {
-                    format!(
-                        " after {rounds} round{} of guidance",
-                        if rounds == 1 { "" } else { "s" }
-                    )
-                }
-            ));
-            self.task = None;
-            Ok(Outcome::GaveUp)
+                    "it"
+                };
+                events.say(&format!(
+                    "The {object} slipped out of my gripper; I'll try grasping {it} once more."
+                ));
+                shown = self.run_step(i + 1, total, step, origin, events);
+                retried = true;
+            }
+            if let Err(e) = shown {
+                failed = Some((i + 1, step.clone(), e));
+                break;
+            }
+        }
+        self.record.timings.execution_s = started.elapsed().as_secs_f64();
+        let changes = before.diff(&self.world.symbolic());
+        self.record.changes = changes.iter().map(|c| c.to_string()).collect();
+        events.world_changed(&changes);
+        if stopped {
+            self.pending = None;
+            return Ok(Outcome::Cancelled);
+        }
+        match failed {
+            None => {
+                self.pending = None;
+                Ok(Outcome::Done { changes })
+            }
+            Some((i, step, e)) => {
+                self.history.push(HistoryEntry::robot(&format!(
+                    "(step {i} \"{step}\" failed: {e})"
+                )));
+                let again = if retried { ", again" } else { "" };
+                Ok(self.ask_for_guidance(
+                    format!("Step {i} \"{step}\" failed: {e}{again}."),
+                    None,
+                    events,
+                ))
+            }
+        }
+    }
+
+    /// "The apple is already with you.", "I am already at the sofa."
+    fn already_met(&self, aims: &[Aim]) -> String {
+        let s = self.world.symbolic();
+        let said: Vec<String> = aims
+            .iter()
+            .filter_map(|a| {
+                let (o, place) = match a {
+                    Aim::Bring(o) | Aim::Hold(o) | Aim::PutOn(o, _) | Aim::PutIn(o, _) => {
+                        (o, s.locations.get(o)?)
+                    }
+                    Aim::GoTo(site) => return Some(format!("I am already at the {site}.")),
+                    Aim::Open(d) => return Some(format!("The {d} is already open.")),
+                    Aim::Close(d) => return Some(format!("The {d} is already closed.")),
+                    Aim::LookAt(_) | Aim::Turn(_) => return None,
+                };
+                let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+                Some(format!("The {o} {verb} already {}.", where_is(place)))
+            })
+            .collect();
+        if said.is_empty() {
+            "That is done already.".to_string()
+        } else {
+            said.join(" ")
+        }
+    }
+
+    /// "I see the apple and the banana on the kitchen table, …", from this turn's detections.
+    fn what_i_see(&self, detections: &[Detection]) -> String {
+        let mut by_place: Vec<(String, Vec<String>)> = Vec::new();
+        for d in detections {
+            let Some((loc, _)) = &d.seen else { continue };
+            let place = where_is(loc);
+            let name = format!("the {}", d.object);
+            match by_place.iter_mut().find(|(p, _)| *p == place) {
+                Some((_, names)) => names.push(name),
+                None => by_place.push((place, vec![name])),
+            }
+        }
+        if by_place.is_empty() {
+            return "I don't see any objects from here.".to_string();
+        }
+        let parts: Vec<String> = by_place
+            .iter()
+            .map(|(p, names)| format!("{} {p}", and_list(names)))
+            .collect();
+        format!("I see {}.", parts.join("; "))
+    }
+
+    /// Where vision saw `o` this turn.
+    fn where_seen(&self, o: &ObjectId, detections: &[Detection]) -> String {
+        let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+        match detections
+            .iter()
+            .find(|d| &d.object == o)
+            .and_then(|d| d.seen.as_ref())
+        {
+            Some((loc, _)) => format!("The {o} {verb} {}.", where_is(loc)),
+            None => format!("I can't see the {o} from here."),
         }
     }
 
@@ -1063,28 +1129,18 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Before asking where something is: look from the other places nearby (in the same room,
     /// nearest first, at most `SEARCH_VIEWPOINTS`), driving there for real, and say what was
-    /// tried. Nothing is searched for when the camera itself is dark.
-    fn search(&mut self, task: &Task, events: &mut Tee<'_>) {
-        let targets: Vec<ObjectId> = task
-            .mentions
-            .target_objects()
-            .into_iter()
-            .filter(|o| self.world.robot.holding.as_ref() != Some(o))
-            .collect();
-        let first = self.detector.observe(&self.world, &targets);
+    /// tried. Whether the object was seen. Nothing is searched for when the camera is dark.
+    fn search(&mut self, o: &ObjectId, origin: &SiteId, events: &mut Tee<'_>) -> bool {
+        if self.world.robot.holding.as_ref() == Some(o) {
+            return false;
+        }
+        let first = self.detector.observe(&self.world, std::slice::from_ref(o));
         if first
             .iter()
             .any(|d| d.unseen == Some(crate::vision::Unseen::Dark))
+            || first.iter().any(|d| d.seen.is_some())
         {
-            return;
-        }
-        let mut missing: Vec<ObjectId> = first
-            .into_iter()
-            .filter(|d| d.seen.is_none())
-            .map(|d| d.object)
-            .collect();
-        if missing.is_empty() {
-            return;
+            return false;
         }
         let here = self.world.robot.at.clone();
         let b = self.world.robot.base;
@@ -1103,29 +1159,28 @@ impl<M: LanguageModel> Agent<M> {
             .collect();
         views.sort_by(|a, b| a.0.total_cmp(&b.0));
         views.truncate(SEARCH_VIEWPOINTS);
-        let names = missing
-            .iter()
-            .map(|o| format!("the {o}"))
-            .collect::<Vec<_>>()
-            .join(" and ");
+        if views.is_empty() {
+            return false;
+        }
         events.say(&format!(
-            "I can't see {names} from the {here}; I'll look from the places nearby."
+            "I can't see the {o} from the {here}; I'll look from the places nearby."
         ));
         let mut tried = Vec::new();
+        let mut found = false;
         let total = views.len();
         let started = Instant::now();
         for (k, (_, site)) in views.into_iter().enumerate() {
             let step = Step::GoTo(site.clone());
             let result = self
                 .bridge
-                .execute(&mut self.world, &step, &task.origin, &self.reach);
+                .execute(&mut self.world, &step, origin, &self.reach);
             let (shown, motion) = match result {
                 Ok(m) => (Ok(()), m),
                 Err(e) => (Err(e), Vec::new()),
             };
             events.step(k + 1, total, &step, &shown);
             self.record.steps.push(StepRecord {
-                step: format!("{step} (looking for {names})"),
+                step: format!("{step} (looking for the {o})"),
                 error: shown.as_ref().err().map(|e| e.to_string()),
                 trajectory: motion,
             });
@@ -1133,17 +1188,17 @@ impl<M: LanguageModel> Agent<M> {
                 continue;
             }
             tried.push(site.to_string());
-            let seen = self.detector.observe(&self.world, &missing);
-            missing.retain(|o| !seen.iter().any(|d| &d.object == o && d.seen.is_some()));
-            if missing.is_empty() {
+            let seen = self.detector.observe(&self.world, std::slice::from_ref(o));
+            if seen.iter().any(|d| d.seen.is_some()) {
+                found = true;
                 break;
             }
         }
         self.record.timings.execution_s += started.elapsed().as_secs_f64();
         if tried.is_empty() {
-            return;
+            return false;
         }
-        events.say(&if missing.is_empty() {
+        events.say(&if found {
             format!(
                 "There it is, seen from the {}.",
                 tried.last().unwrap_or(&here.to_string())
@@ -1154,136 +1209,60 @@ impl<M: LanguageModel> Agent<M> {
                 tried.join(", the ")
             )
         });
+        found
     }
 
-    /// Guidance that names things ("take the orange instead") replaces what is looked for;
-    /// guidance that only says where ("it's in the drawer") keeps the request's.
-    fn guide(mut t: Task, heard: Mentions) -> Task {
-        // "it's in the drawer", "on the kitchen table": where to look (not where to put it).
-        let said_where = heard
-            .sites
-            .iter()
-            .any(|s| heard.goal != Some(Destination::On(s.clone())))
-            || heard
-                .drawers
-                .iter()
-                .any(|d| heard.goal != Some(Destination::In(d.clone())));
-        if heard.objects.is_empty() && heard.categories.is_empty() && heard.unknown.is_empty() {
-            t.mentions.merge(&heard);
+    /// Why `x` is not seen, in plain words, and the question that goes with it.
+    fn explain_unseen(&mut self, x: &str) -> (String, Option<String>) {
+        if self.world.object(&ObjectId::new(x)).is_none() {
+            return (
+                format!("I can't find {} here.", with_article(x)),
+                Some("Where should I look?".to_string()),
+            );
+        }
+        let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
+        let problem = if dark {
+            format!("My camera image is too dark: I can't see the {x}.")
         } else {
-            // "take the orange instead": new things, same destination as the request ("take"
-            // alone would only mean holding it).
-            let goal = t.mentions.goal.take();
-            t.mentions = heard;
-            t.helpers.clear();
-            if matches!(t.mentions.goal, None | Some(Destination::InHand)) && goal.is_some() {
-                t.mentions.goal = goal;
-            }
-        }
-        t.guidance_used += 1;
-        t.told_where |= said_where;
-        t
+            format!("I can't see the {x}.")
+        };
+        let verb = if is_plural(x) { "are they" } else { "is it" };
+        (problem, Some(format!("Where {verb}?")))
     }
 
-    /// The plain-words explanation of a failure the model reported, the question that goes
-    /// with it (when it is not the generic one), and the object the question offers to move.
-    fn explain_failure(
-        &mut self,
-        kind: FailureKind,
-        subject: &str,
-    ) -> (String, Option<String>, Option<ObjectId>) {
-        let id = ObjectId::new(subject);
-        let known = self.world.object(&id).is_some();
-        match kind {
-            FailureKind::Vision if known => {
-                let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
-                let problem = if dark {
-                    format!("My camera image is too dark: I can't see the {subject}.")
-                } else {
-                    format!("I can't see the {subject}.")
-                };
-                let verb = if is_plural(subject) {
-                    "are they"
-                } else {
-                    "is it"
-                };
-                (problem, Some(format!("Where {verb}?")), None)
+    /// Why `o` cannot be reached, from feasibility.
+    fn explain_unreachable(&self, o: &ObjectId) -> String {
+        match self.reach.get(o) {
+            Err(Violation::Blocked { by, .. }) => {
+                format!("The {o} is out of my reach behind the {by}.")
             }
-            FailureKind::Vision => (
-                format!("I can't find {} here.", with_article(subject)),
-                None,
-                None,
-            ),
-            FailureKind::Feasibility if known => match self.reach.get(&id) {
-                Err(Violation::Blocked { by, .. }) => (
-                    format!("The {subject} is out of my reach behind the {by}."),
-                    Some(format!("Should I move the {by} first?")),
-                    Some(by),
-                ),
-                _ => {
-                    let f = skills::feasibility(&self.reach, &id);
-                    let problem = match f.reason {
-                        Some(r) => format!("I can't reach the {subject}: {r}."),
-                        None => format!("I think I can't reach the {subject}."),
-                    };
-                    (problem, None, None)
-                }
+            _ => match skills::feasibility(&self.reach, o).reason {
+                Some(r) => format!("I can't reach the {o}: {r}."),
+                None => format!("I think I can't reach the {o}."),
             },
-            FailureKind::Feasibility => (
-                format!("I can't reach {}.", with_article(subject)),
-                None,
-                None,
-            ),
         }
     }
 }
 
-/// "yes", "ok", "sure, go ahead": the person agrees to what the robot offered.
-fn is_yes(line: &str) -> bool {
-    let l = lexicon::normalize(line);
-    let first = l.split_whitespace().next().unwrap_or("");
-    matches!(
-        first,
-        "yes" | "yeah" | "yep" | "ok" | "okay" | "sure" | "please" | "do" | "go"
-    ) && !l
-        .split_whitespace()
-        .any(|w| matches!(w, "not" | "no" | "don't" | "dont" | "never"))
+/// "the apple, the banana and the orange".
+fn and_list(items: &[String]) -> String {
+    joined(items, "and")
 }
 
-/// "move the box first", "put the box aside", "get the box out of the way": the objects named
-/// are to be moved so the request can be done, not instead of it.
-fn is_aside(line: &str) -> bool {
-    let l = format!(" {} ", lexicon::normalize(line));
-    [
-        " first ",
-        " out of the way ",
-        " aside ",
-        " away first ",
-        " move the ",
-    ]
-    .iter()
-    .any(|p| l.contains(p))
+/// "the cola, the milk or the water bottle".
+fn or_list(items: &[String]) -> String {
+    joined(items, "or")
 }
 
-/// "never mind", "cancel", "forget it": the person calls off a request.
-fn is_dismissal(line: &str) -> bool {
-    let l = lexicon::normalize(line);
-    [
-        "never mind",
-        "nevermind",
-        "cancel",
-        "forget it",
-        "forget about it",
-        "stop",
-        "nothing",
-        "no thanks",
-        "leave it",
-    ]
-    .iter()
-    .any(|p| l == *p || l.starts_with(&format!("{p} ")) || l.ends_with(&format!(" {p}")))
+fn joined(items: &[String], word: &str) -> String {
+    match items {
+        [] => String::new(),
+        [one] => one.clone(),
+        [rest @ .., last] => format!("{} {word} {last}", rest.join(", ")),
+    }
 }
 
-/// "here with you", "in the drawer", "on the coffee table".
+/// "with you", "in the drawer", "on the coffee table".
 fn where_is(place: &Location) -> String {
     match place {
         Location::At(p) if p.as_str() == "user" => "with you".to_string(),

@@ -14,9 +14,9 @@ use std::time::Instant;
 use anyhow::Context;
 
 use crate::agent::{Agent, AgentConfig, Events, Outcome};
+use crate::answer::AnswerGrammar;
 use crate::bridge::ExecError;
 use crate::llm::{Generation, LanguageModel, LlamaRuntime, LlmError, Mode, RuntimeOptions};
-use crate::plan::ReplyGrammar;
 use crate::prompt::PromptBook;
 use crate::robot::Robot;
 use crate::skills::Step;
@@ -39,7 +39,7 @@ pub const DIALOGUES: &[&[&str]] = &[
 /// Passes calls through to a model and keeps every prompt and grammar it was given.
 pub struct Recording<M> {
     pub inner: M,
-    turns: Vec<(String, ReplyGrammar)>,
+    turns: Vec<(String, AnswerGrammar)>,
 }
 
 impl<M> Recording<M> {
@@ -51,7 +51,7 @@ impl<M> Recording<M> {
     }
 
     /// The prompts and grammars recorded so far, oldest first.
-    pub fn take_turns(&mut self) -> Vec<(String, ReplyGrammar)> {
+    pub fn take_turns(&mut self) -> Vec<(String, AnswerGrammar)> {
         std::mem::take(&mut self.turns)
     }
 }
@@ -60,7 +60,7 @@ impl<M: LanguageModel> LanguageModel for Recording<M> {
     fn generate(
         &mut self,
         prompt: &str,
-        grammar: &ReplyGrammar,
+        grammar: &AnswerGrammar,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation, LlmError> {
         self.turns.push((prompt.to_string(), grammar.clone()));
@@ -178,6 +178,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         AgentConfig::default(),
     );
     let mut latencies = Vec::new();
+    let mut bits = Vec::new();
     let mut tally = Tally::default();
     let mut outcomes = [0usize; 3]; // done, asked, other
     eprintln!(
@@ -195,6 +196,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
                     .handle(line, &mut tally)
                     .with_context(|| format!("turn \"{line}\""))?;
                 let secs = t.elapsed().as_secs_f64();
+                bits.push(agent.last_turn().bits);
                 if latencies.len() < first_pass_turns {
                     latencies_first_pass.push(secs);
                 }
@@ -214,7 +216,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     let runtime = &mut agent.model_mut().inner;
     let (mut constrained_tokens, mut constrained_secs, mut free_secs) = (0usize, 0.0, 0.0);
     let mut same_answers = 0;
-    let distinct: Vec<&(String, ReplyGrammar)> = turns.iter().take(first_pass_turns).collect();
+    let distinct: Vec<&(String, AnswerGrammar)> = turns.iter().take(first_pass_turns).collect();
     eprintln!(
         "bench llm: constrained vs unconstrained on {} planner prompts …",
         distinct.len()
@@ -263,7 +265,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
                 "bench llm: llama-cpp-python + GBNF on the same {} planner prompts …",
                 distinct.len()
             );
-            let prompts_only: Vec<(String, ReplyGrammar)> =
+            let prompts_only: Vec<(String, AnswerGrammar)> =
                 distinct.iter().map(|t| (*t).clone()).collect();
             let peer = run_peer(
                 python,
@@ -293,6 +295,8 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         constrained_ratio: constrained_rate / free_rate,
         forced_share: tally.forced as f64 / tally.generated.max(1) as f64,
         forced_same_answers: same_answers,
+        bits_p50: median(&bits),
+        bits_mean: bits.iter().sum::<f64>() / bits.len().max(1) as f64,
         compared: distinct.len(),
         turns: latencies.len(),
         latency_p50_secs: latency_p50,
@@ -323,6 +327,9 @@ struct Report {
     forced_share: f64,
     /// Prompts whose answer is the same with forced tokens as with every token sampled.
     forced_same_answers: usize,
+    /// Bits the model decided per turn (`TurnRecord::bits`): median and mean.
+    bits_p50: f64,
+    bits_mean: f64,
     compared: usize,
     turns: usize,
     latency_p50_secs: f64,
@@ -446,6 +453,11 @@ impl Report {
             ),
         );
         row(
+            "bits the model decided per turn, p50",
+            format!("{:.1}", self.bits_p50),
+            format!("mean {:.1}", self.bits_mean),
+        );
+        row(
             &format!("planner latency per turn, p50 ({} turns)", self.turns),
             format!("{:.3} s", self.latency_p50_secs),
             format!(
@@ -514,7 +526,7 @@ fn run_peer(
     model: &Path,
     threads: i32,
     preamble: &str,
-    turns: &[(String, ReplyGrammar)],
+    turns: &[(String, AnswerGrammar)],
 ) -> anyhow::Result<Vec<f64>> {
     let cfg = serde_json::json!({
         "model": model.display().to_string(),

@@ -1291,10 +1291,9 @@ fn dataset_generate(args: &DatasetGenerateArgs) -> anyhow::Result<ExitCode> {
 
 fn dataset_lint(args: &DatasetLintArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215)?;
     let mut bad = 0;
     for f in &args.files {
-        let (count, problems) = crate::dataset::lint(f, &world)?;
+        let (count, problems) = crate::dataset::lint(f, &root)?;
         for p in &problems {
             println!("{}:{}: {} {}", f.display(), p.line, p.id, p.problem);
         }

@@ -191,6 +191,8 @@ pub struct TaskResult {
     pub seen_object: Option<bool>,
     pub seen_command: Option<bool>,
     pub error: Option<String>,
+    /// Bits the model decided over the task's turns (`TurnRecord::bits`, summed).
+    pub bits: f64,
 }
 
 /// Medians per turn, seconds.
@@ -274,10 +276,7 @@ pub fn run<M: LanguageModel>(
 }
 
 /// The dataset generator's unseen objects and, per family, unseen template indices.
-type Splits = (
-    std::collections::BTreeSet<ObjectId>,
-    Vec<std::collections::BTreeSet<usize>>,
-);
+type Splits = (std::collections::BTreeSet<ObjectId>, BTreeMap<String, bool>);
 
 /// Loads a task file and checks every task in it (scene, setup, goal) for `robot`, before any
 /// model is loaded for them; every error names the file.
@@ -303,6 +302,7 @@ type Staged = (
 /// the bad tasks named at once.
 fn stage_all(root: &Path, robot: &Robot, tasks: &[Task]) -> anyhow::Result<Staged> {
     let mut worlds: BTreeMap<String, (World, Splits)> = BTreeMap::new();
+    let mut bank: Option<crate::dataset::Bank> = None;
     let mut staged = Vec::new();
     let mut problems = Vec::new();
     for task in tasks {
@@ -313,8 +313,22 @@ fn stage_all(root: &Path, robot: &Robot, tasks: &[Task]) -> anyhow::Result<Stage
         if !worlds.contains_key(&scene) {
             let w = World::load(&root.join(&scene), robot.config.base_radius_m)
                 .with_context(|| format!("task {}: scene {scene}", task.id))?;
-            let splits = crate::dataset::splits(&w, 0);
-            worlds.insert(scene.clone(), (w, splits));
+            let bank = match &bank {
+                Some(b) => b,
+                None => bank.insert(crate::dataset::Bank::load(root)?),
+            };
+            let (unseen, unseen_templates) = crate::dataset::splits(&w, bank, 0);
+            // Template text → whether it is in the generator's seen split.
+            let mut templates = BTreeMap::new();
+            for f in &bank.family {
+                for (i, t) in f.templates.iter().enumerate() {
+                    let hidden = unseen_templates
+                        .get(&f.name)
+                        .is_some_and(|u| u.contains(&i));
+                    templates.insert(t.clone(), !hidden);
+                }
+            }
+            worlds.insert(scene.clone(), (w, (unseen, templates)));
         }
         match stage(task, worlds[&scene].0.clone()) {
             Ok((world, goal)) => staged.push((scene, world, goal)),
@@ -386,15 +400,10 @@ fn run_task<M: LanguageModel>(
         .object
         .as_ref()
         .map(|o| !unseen_objects.contains(&ObjectId::new(o.as_str())));
-    let seen_command = task.template.as_ref().and_then(|t| {
-        crate::dataset::FAMILIES
-            .iter()
-            .zip(unseen_templates)
-            .find_map(|(f, unseen)| {
-                let i = f.templates.iter().position(|x| x == t)?;
-                Some(!unseen.contains(&i))
-            })
-    });
+    let seen_command = task
+        .template
+        .as_ref()
+        .and_then(|t| unseen_templates.get(t).copied());
     let mut result = TaskResult {
         id: task.id.clone(),
         family: task.family.clone(),
@@ -407,6 +416,7 @@ fn run_task<M: LanguageModel>(
         seen_object,
         seen_command,
         error: None,
+        bits: 0.0,
     };
     let fail = |mut r: TaskResult, m: M, e: String| {
         r.error = Some(e);
@@ -453,25 +463,27 @@ fn run_task<M: LanguageModel>(
         result
             .replies
             .push(record.reply.clone().unwrap_or_default());
-        // Plan success: the reply's plan, simulated symbolically from the world it was made in.
-        let planned = record
+        result.bits += record.bits;
+        // Plan success: the plan after the reply's goal, simulated symbolically from the world
+        // it was made in.
+        let steps = record
             .reply
-            .as_ref()
-            .is_some_and(|r| !r.starts_with("cannot "))
-            && matches!(record.validation, Some(Validation::Passed))
-            && {
-                let language = crate::plan::Language::new(&before);
-                match language.parse(&format!(" {}", record.reply.clone().unwrap_or_default())) {
-                    Ok(crate::plan::Reply::Plan(plan)) => {
-                        let mut state = PlanState::new(before.symbolic(), origin);
-                        for step in plan.steps() {
-                            skills::apply(step, &mut state, &skills::ReachTable::default());
-                        }
-                        met(&state.symbolic, &before)
+            .as_deref()
+            .and_then(|r| r.split_once(". "))
+            .map(|(_, p)| p.to_string());
+        let planned = steps.is_some() && matches!(record.validation, Some(Validation::Passed)) && {
+            let language = crate::plan::Language::new(&before);
+            match language.parse(&format!(" {}", steps.clone().unwrap_or_default())) {
+                Ok(crate::plan::Reply::Plan(plan)) => {
+                    let mut state = PlanState::new(before.symbolic(), origin);
+                    for step in plan.steps() {
+                        skills::apply(step, &mut state, &skills::ReachTable::default());
                     }
-                    _ => false,
+                    met(&state.symbolic, &before)
                 }
-            };
+                _ => false,
+            }
+        };
         let executed = met(&agent.world().symbolic(), agent.world());
         if first {
             result.plan_first = planned;
@@ -500,18 +512,19 @@ pub fn render(report: &EvalReport) -> String {
     let _ = writeln!(out, "model: {}\n", report.model);
     let _ = writeln!(
         out,
-        "| family | tasks | plan success | plan, with recovery | execute success | execute, with recovery |"
+        "| family | tasks | plan success | plan, with recovery | execute success | execute, with recovery | bits decided |"
     );
-    let _ = writeln!(out, "|---|---|---|---|---|---|");
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
     let mut families: Vec<&str> = report.tasks.iter().map(|t| t.family.as_str()).collect();
     families.sort();
     families.dedup();
     let row = |out: &mut String, name: &str, ts: &[&TaskResult]| {
         let n = ts.len();
         let c = |f: &dyn Fn(&TaskResult) -> bool| ts.iter().filter(|t| f(t)).count();
+        let bits = ts.iter().map(|t| t.bits).sum::<f64>() / n.max(1) as f64;
         let _ = writeln!(
             out,
-            "| {name} | {n} | {} | {} | {} | {} |",
+            "| {name} | {n} | {} | {} | {} | {} | {bits:.1} |",
             pct(c(&|t| t.plan_first), n),
             pct(c(&|t| t.plan_recovered), n),
             pct(c(&|t| t.execute_first), n),

@@ -5,6 +5,7 @@
 //! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`.
 
 pub mod agent;
+pub mod answer;
 pub mod bench;
 pub mod bridge;
 pub mod cli;

@@ -1031,23 +1031,8 @@ impl ReplyGrammar {
 
     /// The bytes the grammar allows exactly one way to continue from `state` (a name once it is
     /// unambiguous, ", " between steps), and the state after them.
-    pub fn forced(&self, mut state: GrammarState) -> (Vec<u8>, GrammarState) {
-        let mut out = Vec::new();
-        while !self.is_complete(state) {
-            let mut only = None;
-            for b in 0u8..128 {
-                if let Some(next) = self.step(state, b) {
-                    if only.is_some() {
-                        return (out, state);
-                    }
-                    only = Some((b, next));
-                }
-            }
-            let Some((b, next)) = only else { break };
-            out.push(b);
-            state = next;
-        }
-        (out, state)
+    pub fn forced(&self, state: GrammarState) -> (Vec<u8>, GrammarState) {
+        crate::answer::forced_bytes(state, |s, b| self.step(s, b), |s| self.is_complete(s))
     }
 
     pub fn is_complete(&self, state: GrammarState) -> bool {
@@ -1058,6 +1043,138 @@ impl ReplyGrammar {
     pub fn accepts(&self, text: &str) -> bool {
         self.advance(self.start(), text.as_bytes())
             .is_some_and(|s| self.is_complete(s))
+    }
+}
+
+impl ReplyGrammar {
+    /// The first complete plan of the grammar in byte order, ending as soon as it may: the
+    /// planner's own choice among the shortest plans (no failures).
+    pub fn first_plan(&self) -> Option<String> {
+        // Depth-first, bytes in ascending order, '.' first. The grammar has no dead ends, so
+        // this backtracks only out of failures.
+        fn walk(
+            g: &ReplyGrammar,
+            state: GrammarState,
+            text: &mut Vec<u8>,
+            budget: &mut usize,
+        ) -> bool {
+            if g.is_complete(state) {
+                return true;
+            }
+            for b in std::iter::once(b'.').chain((32u8..127).filter(|&b| b != b'.')) {
+                if *budget == 0 {
+                    return false;
+                }
+                *budget -= 1;
+                let Some(next) = g.advance(state, &[b]) else {
+                    continue;
+                };
+                text.push(b);
+                let failure = text.len() >= 7 && text.starts_with(b" cannot");
+                if !failure && walk(g, next, text, budget) {
+                    return true;
+                }
+                text.pop();
+            }
+            false
+        }
+        let mut text = Vec::new();
+        let mut budget = 200_000;
+        walk(self, self.start(), &mut text, &mut budget)
+            .then(|| String::from_utf8_lossy(&text).into_owned())
+    }
+}
+
+/// What the planner makes of the goals the model wrote.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Planned {
+    /// Every goal already holds: nothing to do.
+    AlreadyMet,
+    /// A shortest plan to all of them (`states`: plan states the search generated).
+    Plan { plan: Plan, states: usize },
+    /// No plan of at most `MAX_STEPS` steps meets them all.
+    NoPlan,
+    /// The search stopped at `MAX_GRAPH_NODES` states.
+    TooLarge { states: usize },
+}
+
+/// The goal and the steps the plan must do for `aims`, in `world`; the aims that already hold
+/// add nothing. `None` for a `O to user` in a home without a person's place.
+pub fn goal_of(aims: &[crate::answer::Aim], world: &World) -> Option<(Goal, Vec<Step>)> {
+    use crate::answer::Aim;
+    let mut goal = Goal {
+        wants: Vec::new(),
+        closed: Vec::new(),
+    };
+    let mut required = Vec::new();
+    let close = |d: &DrawerId, goal: &mut Goal| {
+        if !goal.closed.contains(d) {
+            goal.closed.push(d.clone());
+        }
+    };
+    let is_open = |d: &DrawerId| world.drawer(d).is_some_and(|d| d.is_open());
+    for aim in aims {
+        let want = |o: &ObjectId, place: Location| Want {
+            any_of: vec![o.clone()],
+            place,
+        };
+        match aim {
+            Aim::Bring(o) => goal
+                .wants
+                .push(want(o, Location::At(world.person_place()?.id.clone()))),
+            Aim::PutOn(o, s) if world.place(s).is_some() => {
+                goal.wants.push(want(o, Location::At(s.clone())))
+            }
+            Aim::PutOn(o, s) => goal.wants.push(want(o, Location::On(s.clone()))),
+            Aim::PutIn(o, d) => {
+                goal.wants.push(want(o, Location::In(d.clone())));
+                if !is_open(d) {
+                    close(d, &mut goal);
+                }
+            }
+            Aim::Hold(o) => goal.wants.push(want(o, Location::Held)),
+            Aim::GoTo(s) if s != &world.robot.at => required.push(Step::GoTo(s.clone())),
+            Aim::GoTo(_) => {}
+            Aim::LookAt(o) => required.push(Step::LookAt(o.clone())),
+            Aim::Turn(d) => required.push(Step::Turn(*d)),
+            Aim::Open(d) if !is_open(d) => required.push(Step::Open(d.clone())),
+            Aim::Open(_) => {}
+            Aim::Close(d) => close(d, &mut goal),
+        }
+    }
+    Some((goal, required))
+}
+
+/// The shortest valid plan to `aims` (the planner's first in byte order when several are as
+/// short), from `world` with `origin` where `go back` leads.
+pub fn plan_goals(
+    aims: &[crate::answer::Aim],
+    world: &World,
+    reach: &ReachTable,
+    origin: &SiteId,
+) -> Planned {
+    let Some((goal, required)) = goal_of(aims, world) else {
+        return Planned::NoPlan;
+    };
+    if required.is_empty() && goal.met_in(&world.symbolic()) {
+        return Planned::AlreadyMet;
+    }
+    let language = Language::new(world);
+    let allowed = Allowed {
+        goal: Some(goal),
+        actions: required,
+        ..Allowed::default()
+    };
+    let grammar = ReplyGrammar::new(&language, &allowed, world, reach, origin);
+    match grammar.search() {
+        Search::Found { states, .. } => {
+            match grammar.first_plan().and_then(|t| language.parse(&t).ok()) {
+                Some(Reply::Plan(plan)) => Planned::Plan { plan, states },
+                _ => Planned::NoPlan,
+            }
+        }
+        Search::TooLarge { states } => Planned::TooLarge { states },
+        Search::NoPlan | Search::Free => Planned::NoPlan,
     }
 }
 

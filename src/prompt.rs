@@ -229,6 +229,16 @@ impl PromptBook {
         })
     }
 
+    /// How a rendered turn begins: the template up to its first placeholder (`<vision> `).
+    pub fn turn_start(&self) -> &str {
+        let first = PLACEHOLDERS
+            .iter()
+            .filter_map(|p| self.head.find(p))
+            .min()
+            .unwrap_or(0);
+        &self.head[..first]
+    }
+
     /// The planner's instructions (the first part of the preamble).
     pub fn instructions(&self) -> &str {
         &self.instructions
@@ -249,7 +259,7 @@ impl PromptBook {
     /// A prompt rendered under another book, put under this one: its turn (from the last
     /// `<history> ` on) after this book's preamble. `None` when the text has no turn.
     pub fn rebase(&self, prompt: &str) -> Option<String> {
-        let at = prompt.rfind("<history> ")?;
+        let at = prompt.rfind(self.turn_start())?;
         Some(format!("{}{}", self.preamble(), &prompt[at..]))
     }
 
@@ -346,10 +356,10 @@ mod tests {
         };
         assert_eq!(
             book().render_turn(&turn),
-            "<history> user: bring me the pineapple | robot: cannot see pineapple.\n\
-             <user> try the kitchen robot table\n\
-             <vision> pineapple: not seen\n\
+            "<vision> pineapple: not seen\n\
              <feasibility> nothing to check\n\
+             <history> user: bring me the pineapple | robot: cannot see pineapple.\n\
+             <user> try the kitchen robot table\n\
              <robot>:"
         );
     }
@@ -362,7 +372,10 @@ mod tests {
         for (turn, robot) in &b.examples {
             let rendered = b.render_example(turn, robot);
             assert!(pre.contains(&rendered));
-            assert!(rendered.ends_with(".\n"), "{rendered}");
+            assert!(
+                rendered.ends_with(".\n") || rendered.ends_with("?\n"),
+                "{rendered}"
+            );
         }
         assert!(b.examples.len() >= 6);
     }
@@ -392,7 +405,7 @@ mod tests {
             user: "x".into(),
             ..Turn::default()
         };
-        assert!(b.render_turn(&turn).starts_with("<history> none\n"));
+        assert!(b.render_turn(&turn).contains("\n<history> none\n"));
         // The rendered history is never longer than the budget.
         for budget in 0..200 {
             b.budget.history_bytes = budget;

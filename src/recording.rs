@@ -134,6 +134,10 @@ pub struct TurnRecord {
     /// How the line ended (`done`, `needs guidance`, …) or the error.
     pub outcome: String,
     pub timings: Timings,
+    /// How much the model decided: at each byte of its answer, log2 of the bytes the grammar
+    /// allowed there, summed (0 for a forced answer).
+    #[serde(default)]
+    pub bits: f64,
 }
 
 /// A fault command given during the session.

@@ -333,6 +333,7 @@ pub fn run<M: LanguageModel>(
                 | Outcome::NeedsGuidance
                 | Outcome::GaveUp
                 | Outcome::NotUnderstood
+                | Outcome::Declined
                 | Outcome::Dropped,
             ) => {}
             Ok(Outcome::Cancelled) => writeln!(
@@ -437,15 +438,9 @@ fn robot<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Re
 fn history<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {
     let h = agent.history();
     if h.is_empty() {
-        return writeln!(
-            out,
-            "No request is waiting for guidance, so the history H is empty."
-        );
+        return writeln!(out, "Nothing said yet, so the history H is empty.");
     }
-    writeln!(
-        out,
-        "History H of the request in progress (what the model sees):"
-    )?;
+    writeln!(out, "History H (what the model sees):")?;
     for e in h {
         writeln!(out, "  {e}")?;
     }

@@ -268,7 +268,7 @@ impl Script {
                         return Err(err(n, "this turn already has an answer".into()));
                     }
                     let mut a = value.to_string();
-                    if !a.ends_with('.') {
+                    if !a.ends_with(['.', '?']) {
                         a.push('.');
                     }
                     t.answer = Some((n, format!(" {a}")));
@@ -752,8 +752,12 @@ fn judge(
     rounds: usize,
 ) -> (bool, String) {
     let reply = record.reply.clone().unwrap_or_default();
-    let plan = reply.strip_suffix('.').unwrap_or(&reply).trim().to_string();
-    let is_plan = record.reply.is_some() && !reply.starts_with("cannot ");
+    // A reply with a plan is the model's goal, then the planner's steps: "apple to user. go to …".
+    let steps = reply.split_once(". ").map(|(_, p)| p);
+    let plan = steps
+        .map(|p| p.strip_suffix('.').unwrap_or(p).trim().to_string())
+        .unwrap_or_default();
+    let is_plan = steps.is_some();
     let kind = if reply.starts_with("cannot see ") {
         Some("vision")
     } else if reply.starts_with("cannot reach ") {
@@ -923,7 +927,7 @@ mod tests {
     fn an_unmet_expectation_fails_the_script_and_says_what_there_was() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let script = parse(
-            "user: bring me the apple\nanswer: go to kitchen table, pick apple, go back, hand over apple\nexpect: apple on kitchen table\nexpect: pineapple at user\nexpect: plan contains pick apple",
+            "user: bring me the apple\nanswer: apple to user\nexpect: apple on kitchen table\nexpect: pineapple at user\nexpect: plan contains pick apple",
         )
         .unwrap();
         let report = run_scripted(&script, &Setup::new(root)).unwrap();
@@ -942,7 +946,7 @@ mod tests {
                 .contains("t.dialogue:3: expected apple on kitchen table")
         );
         // An answer the grammar does not allow is an error of the turn, not a crash.
-        let script = parse("user: bring me the apple\nanswer: go to sofa").unwrap();
+        let script = parse("user: bring me the apple\nanswer: juggle apple").unwrap();
         let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert_eq!(report.errors(), 1);
         // A turn that asks the model with no answer given is an error too.
@@ -952,8 +956,10 @@ mod tests {
             report.turns[0].error.as_deref(),
             Some("the robot asked the model, but this turn has no answer: line")
         );
-        // An answer for a turn that does not ask the model is reported.
-        let script = parse("user: hello there robot\nanswer: go back").unwrap();
+        // An answer for a turn that does not ask the model (a line too long to plan from) is
+        // reported.
+        let long = format!("user: {}\nanswer: nothing", "la ".repeat(300));
+        let script = parse(&long).unwrap();
         let report = run_scripted(&script, &Setup::new(root)).unwrap();
         assert!(
             report.turns[0]

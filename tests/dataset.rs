@@ -1,5 +1,6 @@
 //! `inteliplan dataset generate` and `lint`: the generated conversations are the runtime's own
-//! prompts (byte for byte), deterministic per seed, split seen/unseen disjointly, and lint clean.
+//! prompts (byte for byte), deterministic per seed, split seen/unseen disjointly (objects,
+//! templates and a whole scene), lint clean, and every target is an answer of its turn's grammar.
 
 mod common;
 
@@ -7,44 +8,40 @@ use std::path::Path;
 
 use common::{Recorder, agent_with, root};
 use inteliplan::agent::AgentConfig;
-use inteliplan::dataset::{ChatRecord, GenerateArgs, RawRecord, Situation, generate, lint};
+use inteliplan::dataset::{ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, lint};
 use inteliplan::llm::ScriptedModel;
-use inteliplan::world::World;
 
-fn read_raw(dir: &Path) -> Vec<RawRecord> {
-    ["train", "test"]
-        .iter()
-        .flat_map(|s| {
-            std::fs::read_to_string(dir.join("raw").join(format!("{s}.jsonl")))
-                .unwrap()
-                .lines()
-                .map(|l| serde_json::from_str(l).unwrap())
-                .collect::<Vec<RawRecord>>()
-        })
+fn read_raw(dir: &Path, split: &str) -> Vec<RawRecord> {
+    std::fs::read_to_string(dir.join("raw").join(format!("{split}.jsonl")))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
         .collect()
 }
 
 #[test]
 fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() {
-    let tmp = std::env::temp_dir().join(format!("inteliplan-dataset-{}", std::process::id()));
-    let (a, b) = (tmp.join("a"), tmp.join("b"));
+    let tmp = tempfile::tempdir().unwrap();
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
     let root = root();
     let args = |out| GenerateArgs {
         root: &root,
         out,
         seed: 7,
-        size: 60,
+        size: 150,
         robot: "hsr",
     };
     let summary = generate(&args(&a)).unwrap();
-    assert_eq!(summary.conversations, 60);
-    assert!(summary.examples > 60, "failures add guidance turns");
-    for s in Situation::ALL {
+    assert_eq!(summary.conversations, 150);
+    assert!(summary.examples > 150, "failures add guidance turns");
+    for s in ["no failure", "vision failure", "execution failure"] {
         assert!(
-            summary.per_situation.get(s.name()).copied().unwrap_or(0) > 0,
-            "{summary:?}"
+            summary.per_situation.get(s).copied().unwrap_or(0) > 0,
+            "{s}: {summary:?}"
         );
     }
+    assert!(summary.per_family.len() >= 15, "{:?}", summary.per_family);
+    assert_eq!(summary.per_scene.len(), 3, "{:?}", summary.per_scene);
     // Deterministic per seed.
     generate(&args(&b)).unwrap();
     for f in [
@@ -59,37 +56,59 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
             "{f}"
         );
     }
-    // Seen and unseen objects are disjoint, and train holds only seen × seen.
-    let seen: std::collections::BTreeSet<_> = summary.seen_objects.iter().collect();
-    assert!(summary.unseen_objects.iter().all(|o| !seen.contains(o)));
-    let records = read_raw(&a);
-    let train = std::fs::read_to_string(a.join("raw/train.jsonl")).unwrap();
-    for line in train.lines() {
-        let r: RawRecord = serde_json::from_str(line).unwrap();
-        assert!(r.seen_command && r.seen_object);
-        assert!(seen.contains(&r.object));
+    // Train holds only seen scene × seen command × seen object; the held-out scene is only in
+    // test; the loft (the natural-language suite's) is nowhere.
+    let train = read_raw(&a, "train");
+    let test = read_raw(&a, "test");
+    assert!(!train.is_empty() && !test.is_empty());
+    for r in &train {
+        assert!(r.seen_scene && r.seen_command && r.seen_object, "{}", r.id);
+        assert_ne!(r.scene, HELD_OUT_SCENE);
     }
+    assert!(test.iter().any(|r| r.scene == HELD_OUT_SCENE));
+    assert!(train.iter().chain(&test).all(|r| r.scene != "loft"));
     // Lint clean.
-    let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
     for f in ["raw/train.jsonl", "raw/test.jsonl"] {
-        let (n, problems) = lint(&a.join(f), &world).unwrap();
+        let (n, problems) = lint(&a.join(f), &root).unwrap();
         assert!(n > 0);
         assert!(problems.is_empty(), "{f}: {problems:?}");
     }
+    // The targets are goals and honest failures in several forms, not one answer.
+    let kinds: std::collections::BTreeSet<&str> = train
+        .iter()
+        .chain(&test)
+        .map(|r| {
+            let c = r.completion.trim();
+            match c.split(' ').next().unwrap() {
+                "cannot" => c.split(':').next().unwrap().rsplit(' ').nth(1).unwrap_or(c),
+                w => w,
+            }
+        })
+        .collect();
+    assert!(kinds.len() >= 10, "{kinds:?}");
+    assert!(
+        train
+            .iter()
+            .chain(&test)
+            .any(|r| r.completion.contains("; ")),
+        "several goals"
+    );
     // The chat view is the raw prompt without the few-shot preamble.
     let chat = std::fs::read_to_string(a.join("messages/train.jsonl")).unwrap();
     let first: ChatRecord = serde_json::from_str(chat.lines().next().unwrap()).unwrap();
     let roles: Vec<&str> = first.messages.iter().map(|m| m.role.as_str()).collect();
     assert_eq!(roles, ["system", "user", "assistant"]);
-    let r0: RawRecord = serde_json::from_str(train.lines().next().unwrap()).unwrap();
-    assert!(r0.prompt.ends_with(&first.messages[1].content));
-    assert_eq!(first.messages[2].content, r0.completion);
-    // Byte for byte what a live session prompts: the same first line, in a fresh agent (the
-    // scripted test double answering the dataset's target), gives the same prompt.
+    assert!(train[0].prompt.ends_with(&first.messages[1].content));
+    assert_eq!(first.messages[2].content, train[0].completion);
+    // Byte for byte what a live session prompts: the same first line, in a fresh agent on the
+    // same scene (the scripted test double answering the dataset's target), gives the same
+    // prompt, and the target is in that turn's grammar.
     let mut checked = 0;
-    for r in records.iter().filter(|r| {
-        r.turn == 0 && matches!(r.situation, Situation::NoFailure | Situation::VisionFailure)
-    }) {
+    for r in train
+        .iter()
+        .chain(&test)
+        .filter(|r| r.turn == 0 && r.situation == "no failure")
+    {
         let user = r
             .prompt
             .rsplit("<user> ")
@@ -106,11 +125,8 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
                 autonomous_retries: false,
                 ..AgentConfig::default()
             },
-            &root.join("datasets/scenes/home.toml"),
+            &root.join(format!("datasets/scenes/{}.toml", r.scene)),
         );
-        if r.situation == Situation::VisionFailure {
-            live.fault(&format!("hide {}", r.object)).unwrap();
-        }
         live.handle(user, &mut Recorder::default()).unwrap();
         assert_eq!(live.last_turn().prompt.as_deref(), Some(r.prompt.as_str()));
         assert_eq!(
@@ -118,7 +134,9 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
             Some(r.completion.as_str())
         );
         checked += 1;
+        if checked == 30 {
+            break;
+        }
     }
     assert!(checked >= 10, "{checked}");
-    std::fs::remove_dir_all(&tmp).ok();
 }

@@ -1,30 +1,58 @@
 //! Pipeline dialogues with the scripted language model (a test double): exact behaviour of the
 //! turn loop, failures, guidance and replanning, on the real scene, robot, camera and simulation.
+//! The model answers with what the person wants (a goal, or why not) in the answer language; the
+//! planner derives the plan, shown on the answer's line after the goal.
 
 mod common;
 
 use common::{Recorder, agent, agent_with, robot_agent, root};
-use inteliplan::agent::{AgentConfig, Outcome};
+use inteliplan::agent::{Agent, AgentConfig, Outcome};
 use inteliplan::llm::ScriptedModel;
-use inteliplan::world::{Location, ObjectId, SiteId};
+use inteliplan::world::{DrawerId, Location, ObjectId, SiteId};
 
-fn location(a: &inteliplan::agent::Agent<ScriptedModel>, object: &str) -> Location {
+fn location(a: &Agent<ScriptedModel>, object: &str) -> Location {
     let w = a.world();
     w.location_of(w.object(&ObjectId::new(object)).unwrap())
 }
 
+/// The `n`th prompt from its turn on (`<vision> …` to `<robot>:`), without the preamble.
+fn turn_of(a: &Agent<ScriptedModel>, n: usize) -> &str {
+    let p = &a.model().prompts[n];
+    &p[p.rfind("<vision> ").unwrap()..]
+}
+
+/// One line of the `n`th prompt's turn: `field` is `vision`, `feasibility`, `history` or `user`.
+fn field<'a>(a: &'a Agent<ScriptedModel>, n: usize, field: &str) -> &'a str {
+    let tag = format!("<{field}> ");
+    let turn = turn_of(a, n);
+    let at = turn.find(&tag).unwrap() + tag.len();
+    turn[at..].split('\n').next().unwrap()
+}
+
+/// The conversation as the agent keeps it.
+fn history(a: &Agent<ScriptedModel>) -> Vec<String> {
+    a.history().iter().map(|h| h.to_string()).collect()
+}
+
+/// The steps the last turn ran (and tried), in order.
+fn steps(a: &Agent<ScriptedModel>) -> Vec<String> {
+    a.last_turn().steps.iter().map(|s| s.step.clone()).collect()
+}
+
+fn home() -> std::path::PathBuf {
+    root().join("datasets/scenes/home.toml")
+}
+
 #[test]
 fn bring_me_the_apple() {
-    let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, hand over apple.",
-    ]));
+    let mut a = agent(ScriptedModel::new([" apple to user."]));
     let mut rec = Recorder::default();
     let out = a.handle("bring me the apple", &mut rec).unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
     assert_eq!(
         rec.lines,
         [
-            "<robot>: go to kitchen table, pick apple, go back, hand over apple.",
+            "<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple.",
             "[1/4] go to kitchen table done",
             "[2/4] pick apple done",
             "[3/4] go back done",
@@ -34,17 +62,71 @@ fn bring_me_the_apple() {
     );
     assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
     let prompt = &a.model().prompts[0];
-    assert!(prompt.ends_with(
-        "<history> none\n<user> bring me the apple\n<vision> apple: seen on kitchen table\n<feasibility> apple: 1\n<robot>:"
-    ), "{prompt}");
+    assert!(
+        prompt.ends_with("<history> none\n<user> bring me the apple\n<robot>:"),
+        "{prompt}"
+    );
+    // Vision lists the whole scene as perceived, grouped by place; F names the exceptions.
+    let vision = field(&a, 0, "vision");
+    assert!(
+        vision.starts_with("on kitchen table: apple (fruit, food, sweet), banana ("),
+        "{vision}"
+    );
+    assert!(vision.contains("; on kitchen counter: cola ("), "{vision}");
+    assert!(
+        vision.ends_with("; drawer closed in cabinet; me at user, hand empty; you at user"),
+        "{vision}"
+    );
+    assert_eq!(
+        field(&a, 0, "feasibility"),
+        "every other object 1; mug 1 after moving kettle; cereal 0"
+    );
+    // The record and the history keep the goal, then the plan.
+    let reply = "apple to user. go to kitchen table, pick apple, go back, hand over apple.";
+    assert_eq!(a.last_turn().reply.as_deref(), Some(reply));
+    assert_eq!(
+        history(&a),
+        [
+            "user: bring me the apple".to_string(),
+            format!("robot: {reply}")
+        ]
+    );
     assert!(!a.awaiting_guidance());
+}
+
+#[test]
+fn a_request_that_names_no_object_reaches_the_model() {
+    let mut a = agent(ScriptedModel::new([" cola to user."]));
+    let mut rec = Recorder::default();
+    let out = a.handle("i am thirsty", &mut rec).unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: cola to user. go to kitchen counter, pick cola, go back, hand over cola."
+    );
+    assert_eq!(location(&a, "cola"), Location::At(SiteId::new("user")));
+    assert!(
+        a.model().prompts[0].ends_with("<history> none\n<user> i am thirsty\n<robot>:"),
+        "{}",
+        a.model().prompts[0]
+    );
+    // The drinks the model chose from were in its prompt.
+    assert!(
+        field(&a, 0, "vision").contains("on kitchen counter: cola (drink, "),
+        "{}",
+        field(&a, 0, "vision")
+    );
 }
 
 #[test]
 fn vision_failure_then_guidance_then_replan() {
     let mut a = agent(ScriptedModel::new([
         " cannot see pineapple.",
-        " go to kitchen table, pick orange, go back, hand over orange.",
+        " orange to user.",
     ]));
     let mut rec = Recorder::default();
     assert_eq!(
@@ -58,16 +140,31 @@ fn vision_failure_then_guidance_then_replan() {
             "robot: I can't find a pineapple here. Where should I look?"
         ]
     );
+    assert_eq!(
+        a.last_turn().reply.as_deref(),
+        Some("cannot see pineapple.")
+    );
     assert!(a.awaiting_guidance());
-    let out = a
-        .handle("take the orange instead", &mut Recorder::default())
-        .unwrap();
-    assert!(matches!(out, Outcome::Done { .. }));
+    let mut rec = Recorder::default();
+    let out = a.handle("take the orange instead", &mut rec).unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
     assert_eq!(location(&a, "orange"), Location::At(SiteId::new("user")));
-    let second = &a.model().prompts[1];
-    assert!(second.contains(
-        "<history> user: bring me the pineapple | robot: cannot see pineapple.\n<user> take the orange instead\n<vision> orange: seen on kitchen table\n"
-    ), "{second}");
+    assert!(a.last_turn().guidance);
+    let second = turn_of(&a, 1);
+    assert!(
+        second.ends_with(
+            "\n<history> user: bring me the pineapple | robot: cannot see pineapple.\n<user> take the orange instead\n<robot>:"
+        ),
+        "{second}"
+    );
+    assert!(
+        field(&a, 1, "vision").contains("orange (fruit, "),
+        "{second}"
+    );
     assert!(!a.awaiting_guidance());
 }
 
@@ -75,7 +172,7 @@ fn vision_failure_then_guidance_then_replan() {
 fn hidden_object_found_with_guidance() {
     let mut a = agent(ScriptedModel::new([
         " cannot see chocolate bar.",
-        " go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar.",
+        " chocolate bar to user.",
     ]));
     assert_eq!(
         a.handle("bring me the chocolate bar", &mut Recorder::default())
@@ -86,28 +183,40 @@ fn hidden_object_found_with_guidance() {
     let out = a.handle("it is in the drawer", &mut rec).unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
     assert_eq!(
+        rec.lines[0],
+        "<robot>: chocolate bar to user. go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar."
+    );
+    assert_eq!(
         location(&a, "chocolate bar"),
         Location::At(SiteId::new("user"))
     );
-    assert!(
-        a.model().prompts[1]
-            .contains("<vision> chocolate bar: not seen; drawer: closed, in the cabinet\n")
+    // The model was not shown the chocolate bar, only the closed drawer and what was said.
+    let vision = field(&a, 1, "vision");
+    assert!(!vision.contains("chocolate bar"), "{vision}");
+    assert!(vision.contains("; drawer closed in cabinet;"), "{vision}");
+    assert_eq!(
+        field(&a, 1, "history"),
+        "user: bring me the chocolate bar | robot: cannot see chocolate bar."
     );
 }
 
 #[test]
 fn put_the_banana_in_the_drawer() {
-    let plan = " go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer.";
-    let mut a = agent(ScriptedModel::new([plan]));
+    let mut a = agent(ScriptedModel::new([" banana in drawer."]));
     let mut rec = Recorder::default();
     assert!(matches!(
         a.handle("put the banana in the drawer", &mut rec).unwrap(),
         Outcome::Done { .. }
     ));
     assert_eq!(
-        location(&a, "banana"),
-        Location::In(inteliplan::world::DrawerId::new("drawer"))
+        rec.lines[0],
+        "<robot>: banana in drawer. go to cabinet, open drawer, go to kitchen table, pick banana, go to cabinet, place banana in drawer, close drawer."
     );
+    assert_eq!(
+        location(&a, "banana"),
+        Location::In(DrawerId::new("drawer"))
+    );
+    // The drawer was closed, so it is closed again.
     assert!(!a.world().drawers[0].is_open());
     assert!(
         rec.lines
@@ -126,10 +235,19 @@ fn out_of_reach_is_explained() {
         a.handle("get me the cereal", &mut rec).unwrap(),
         Outcome::NeedsGuidance
     );
-    assert_eq!(
-        rec.lines[1],
-        "robot: I can't reach the cereal: it is 1.95 m up and my highest grasp is 1.48 m. What should I do?"
+    assert!(
+        field(&a, 0, "feasibility").ends_with("; cereal 0"),
+        "{}",
+        field(&a, 0, "feasibility")
     );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: cannot reach cereal.",
+            "robot: I can't reach the cereal: it is 1.95 m up and my highest grasp is 1.48 m. What should I do?"
+        ]
+    );
+    assert!(a.awaiting_guidance());
 }
 
 #[test]
@@ -149,56 +267,109 @@ fn guidance_rounds_are_bounded() {
         a.handle("look in the kitchen", &mut rec).unwrap(),
         Outcome::NeedsGuidance
     );
-    assert_eq!(
-        a.handle("look again please", &mut rec).unwrap(),
-        Outcome::GaveUp
-    );
-    assert!(rec.lines.last().unwrap().ends_with(
-        "I could not do it after 2 rounds of guidance. What would you like me to do next?"
-    ));
-    assert!(!a.awaiting_guidance());
+    assert!(a.awaiting_guidance());
     // The third prompt carries the whole history of the request.
-    assert!(a.model().prompts[2].contains(
-        "<history> user: bring me the pineapple | robot: cannot see pineapple. | user: look in the kitchen | robot: cannot see pineapple.\n"
-    ));
-
-    let mut none = agent_with(
-        ScriptedModel::new([" cannot see pineapple."]),
-        AgentConfig {
-            max_guidance_rounds: 0,
-            ..AgentConfig::default()
-        },
-        &root().join("datasets/scenes/home.toml"),
+    assert_eq!(a.model().prompts.len(), 2);
+    let mut rec = Recorder::default();
+    let third = a.handle("look again please", &mut rec);
+    assert!(
+        a.model().prompts[2].contains(
+            "<history> user: bring me the pineapple | robot: cannot see pineapple. | user: look in the kitchen | robot: cannot see pineapple.\n<user> look again please\n"
+        ),
+        "{}",
+        a.model().prompts[2]
+    );
+    // Two rounds of guidance (the default) failed: the robot gives up.
+    assert_eq!(
+        third.unwrap(),
+        Outcome::GaveUp,
+        "the second guidance line failed too, with max_guidance_rounds 2: {:?}",
+        rec.lines
     );
     assert_eq!(
-        none.handle("bring me the pineapple", &mut Recorder::default())
-            .unwrap(),
-        Outcome::GaveUp
+        rec.lines.last().unwrap(),
+        "robot: I can't find a pineapple here. I could not do it after 2 rounds of guidance. What would you like me to do next?"
     );
+    assert!(!a.awaiting_guidance());
+
+    // Any bound: the request is dropped when its guidance line number `rounds` fails too.
+    for rounds in [0, 1, 3] {
+        let mut a = agent_with(
+            ScriptedModel::new(vec![" cannot see pineapple."; rounds + 1]),
+            AgentConfig {
+                max_guidance_rounds: rounds,
+                ..AgentConfig::default()
+            },
+            &home(),
+        );
+        for i in 0..rounds {
+            let line = if i == 0 {
+                "bring me the pineapple".to_string()
+            } else {
+                format!("try room {i}")
+            };
+            assert_eq!(
+                a.handle(&line, &mut Recorder::default()).unwrap(),
+                Outcome::NeedsGuidance,
+                "{rounds} rounds, line {i}"
+            );
+        }
+        let mut rec = Recorder::default();
+        let line = if rounds == 0 {
+            "bring me the pineapple"
+        } else {
+            "try again"
+        };
+        assert_eq!(
+            a.handle(line, &mut rec).unwrap(),
+            Outcome::GaveUp,
+            "{rounds} rounds: {:?}",
+            rec.lines
+        );
+        let after = match rounds {
+            0 => String::new(),
+            1 => " after 1 round of guidance".to_string(),
+            n => format!(" after {n} rounds of guidance"),
+        };
+        assert!(
+            rec.lines.last().unwrap().ends_with(&format!(
+                "I could not do it{after}. What would you like me to do next?"
+            )),
+            "{:?}",
+            rec.lines
+        );
+        assert!(!a.awaiting_guidance());
+    }
 }
 
 #[test]
 fn answers_outside_the_grammar_are_impossible() {
-    // The scripted model is held to the same grammar the real model decodes under.
+    // The scripted model is held to the same grammar the real model decodes under: only what
+    // the robot perceives or the person named, only what feasibility allows.
     for (line, answer) in [
-        (
-            "bring me the pineapple",
-            " go to kitchen table, pick pineapple, go back, hand over pineapple.",
-        ),
-        ("bring me the apple", " cannot see apple."),
+        // Not in the scene, so no goal can name it.
+        ("bring me the pineapple", " pineapple to user."),
+        // Not seen and not named.
+        ("bring me the apple", " chocolate bar to user."),
+        // Named but not seen: it cannot be looked at.
+        ("look at the chocolate bar", " look at chocolate bar."),
+        // Feasibility says 1 (the mug too, after moving the kettle).
+        ("bring me the apple", " cannot reach apple."),
+        ("bring me the mug", " cannot reach mug."),
+        // Nobody said unicorn.
+        ("bring me the apple", " cannot see unicorn."),
+        // One appliance is seen, so there is no question which.
+        ("bring me the appliance", " which appliance?"),
+        // Plans are the planner's, not the model's.
         ("bring me the apple", " go to kitchen table, pick apple."),
+        ("bring me the apple", " apple to user"),
+        ("bring me the apple", " apple to user?"),
+        ("bring me the apple", "apple to user."),
         (
-            "bring me the apple",
-            " go to kitchen table, pick banana, go back, hand over banana.",
+            "bring me everything",
+            " apple to user; banana to user; orange to user; cola to user; milk to user.",
         ),
-        (
-            "put the banana in the drawer",
-            " go to kitchen table, pick banana, go to cabinet, place banana.",
-        ),
-        (
-            "get me the cereal",
-            " go to kitchen shelf, pick cereal, go back, hand over cereal.",
-        ),
+        ("put the banana in the sofa", " banana in sofa."),
     ] {
         let mut a = agent(ScriptedModel::new([answer]));
         let before = a.world().symbolic();
@@ -208,78 +379,213 @@ fn answers_outside_the_grammar_are_impossible() {
             .to_string();
         assert!(err.contains("outside this turn's grammar"), "{line}: {err}");
         assert_eq!(a.world().symbolic(), before, "nothing moved");
+        assert!(!a.awaiting_guidance());
     }
 }
 
 #[test]
-fn lines_that_name_nothing_do_not_reach_the_model() {
-    let mut a = agent(ScriptedModel::new(Vec::<String>::new()));
-    let mut rec = Recorder::default();
-    for line in [
-        "hello",
-        "",
-        "   ",
-        "¿qué tal? 🙂",
-        "the the the",
-        "\u{0}\u{7}",
-    ] {
+fn lines_that_name_nothing_still_reach_the_model() {
+    let mut a = agent(ScriptedModel::new([
+        " nothing.",
+        " nothing.",
+        " nothing.",
+        " cannot see dragon.",
+    ]));
+    // Only an empty line is not worth asking about.
+    for line in ["", "   "] {
         assert_eq!(
-            a.handle(line, &mut rec).unwrap(),
+            a.handle(line, &mut Recorder::default()).unwrap(),
             Outcome::NotUnderstood,
             "{line:?}"
         );
     }
     assert!(a.model().prompts.is_empty());
-    assert!(
-        rec.lines[0].starts_with("robot: I don't know which object or place you mean in \"hello\"")
+    // The model decides that these ask for nothing.
+    for (n, line) in ["hello", "¿qué tal? 🙂", "\u{0}\u{7}"]
+        .into_iter()
+        .enumerate()
+    {
+        let mut rec = Recorder::default();
+        assert_eq!(
+            a.handle(line, &mut rec).unwrap(),
+            Outcome::Done {
+                changes: Vec::new()
+            },
+            "{line:?}"
+        );
+        assert_eq!(rec.lines, ["<robot>: nothing.", "robot: OK."], "{line:?}");
+        assert!(
+            a.model().prompts[n].ends_with(&format!("<user> {line}\n<robot>:")),
+            "{line:?}"
+        );
+    }
+    // What names nothing here is what the robot cannot see.
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me the dragon", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
     );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: cannot see dragon.",
+            "robot: I can't find a dragon here. Where should I look?"
+        ]
+    );
+    assert_eq!(a.model().prompts.len(), 4);
+    assert!(a.awaiting_guidance());
+}
+
+#[test]
+fn which_questions_and_declines_come_from_the_model() {
+    let mut a = agent(ScriptedModel::new([
+        " which fruit?",
+        " banana to user.",
+        " cannot move sofa.",
+        " cannot do: no skill for that.",
+        " say where orange is.",
+        " list what I see.",
+    ]));
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("bring me a fruit", &mut rec).unwrap(),
+        Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: which fruit?",
+            "robot: Which fruit do you mean: the apple, the banana or the orange?"
+        ]
+    );
+    assert!(a.awaiting_guidance());
+    let out = a.handle("the banana", &mut Recorder::default()).unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
+    assert_eq!(location(&a, "banana"), Location::At(SiteId::new("user")));
+    assert!(!a.awaiting_guidance());
+
+    let before = a.world().symbolic();
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("move the sofa", &mut rec).unwrap(),
+        Outcome::Declined
+    );
+    assert_eq!(
+        rec.lines[1],
+        "robot: The sofa is furniture: I can't move it. What else can I do for you?"
+    );
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("cook dinner", &mut rec).unwrap(),
+        Outcome::Declined
+    );
+    assert_eq!(
+        rec.lines[1],
+        "robot: I can't do that (no skill for that). What else can I do for you?"
+    );
+    assert!(!a.awaiting_guidance());
+    assert_eq!(a.world().symbolic(), before, "nothing moved");
+
+    // Answered from vision: where the orange was seen, and that the banana is with the person.
+    let mut rec = Recorder::default();
+    a.handle("where is the orange?", &mut rec).unwrap();
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: say where orange is.",
+            "robot: The orange is on the kitchen table."
+        ]
+    );
+    let mut rec = Recorder::default();
+    a.handle("what do you see?", &mut rec).unwrap();
+    assert!(
+        rec.lines[1]
+            .starts_with("robot: I see the apple, the orange and the bowl on the kitchen table; the banana with you; "),
+        "{:?}",
+        rec.lines
+    );
+    assert_eq!(a.model().remaining(), 0);
 }
 
 #[test]
 fn reset_restores_the_scene_and_forgets_the_task() {
     let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, hand over apple.",
+        " apple to user.",
         " cannot see pineapple.",
+        " nothing.",
     ]));
     a.handle("bring me the apple", &mut Recorder::default())
         .unwrap();
     a.handle("bring me the pineapple", &mut Recorder::default())
         .unwrap();
     assert!(a.awaiting_guidance());
+    assert_eq!(a.history().len(), 4);
     a.reset();
     assert!(!a.awaiting_guidance());
+    assert!(a.history().is_empty());
     assert_eq!(
         location(&a, "apple"),
         Location::On(SiteId::new("kitchen table"))
     );
+    // The next line starts a new conversation.
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("thanks", &mut rec).unwrap(),
+        Outcome::Done {
+            changes: Vec::new()
+        }
+    );
+    assert_eq!(rec.lines, ["<robot>: nothing.", "robot: OK."]);
+    assert_eq!(field(&a, 2, "history"), "none");
 }
 
 #[test]
 fn what_is_already_done_is_said_not_planned() {
     let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple, go back, hand over apple.",
+        " apple to user.",
+        " apple to user.",
+        " cookies on coffee table.",
     ]));
     a.handle("bring me the apple", &mut Recorder::default())
         .unwrap();
     let mut rec = Recorder::default();
-    assert!(matches!(
+    assert_eq!(
         a.handle("bring me the apple", &mut rec).unwrap(),
-        Outcome::Done { .. }
-    ));
-    assert_eq!(rec.lines, ["robot: The apple is already with you."]);
+        Outcome::Done {
+            changes: Vec::new()
+        }
+    );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: apple to user.",
+            "robot: The apple is already with you."
+        ]
+    );
+    assert!(a.last_turn().steps.is_empty());
+    assert_eq!(a.last_turn().reply.as_deref(), Some("apple to user."));
     let mut rec = Recorder::default();
     a.handle("put the cookies on the coffee table", &mut rec)
         .unwrap();
     assert_eq!(
         rec.lines,
-        ["robot: The cookies are already on the coffee table."]
+        [
+            "<robot>: cookies on coffee table.",
+            "robot: The cookies are already on the coffee table."
+        ]
     );
+    assert!(a.last_turn().steps.is_empty());
+    assert_eq!(a.model().prompts.len(), 3);
     assert_eq!(a.model().remaining(), 0);
 }
 
 #[test]
 fn the_person_can_call_a_request_off() {
-    let mut a = agent(ScriptedModel::new([" cannot see pineapple."]));
+    let mut a = agent(ScriptedModel::new([
+        " cannot see pineapple.",
+        " nothing.",
+        " nothing.",
+    ]));
     a.handle("bring me the pineapple", &mut Recorder::default())
         .unwrap();
     let mut rec = Recorder::default();
@@ -287,22 +593,45 @@ fn the_person_can_call_a_request_off() {
     assert!(!a.awaiting_guidance());
     assert_eq!(
         rec.lines,
-        ["robot: OK, I'll leave it. What else can I do for you?"]
+        [
+            "<robot>: nothing.",
+            "robot: OK, I'll leave it. What else can I do for you?"
+        ]
     );
+    // The model read the line with the request it calls off.
+    assert_eq!(
+        field(&a, 1, "history"),
+        "user: bring me the pineapple | robot: cannot see pineapple."
+    );
+    // With nothing pending, the same answer is just acknowledged.
+    let mut rec = Recorder::default();
+    assert_eq!(
+        a.handle("never mind", &mut rec).unwrap(),
+        Outcome::Done {
+            changes: Vec::new()
+        }
+    );
+    assert_eq!(rec.lines, ["<robot>: nothing.", "robot: OK."]);
 }
 
 #[test]
 fn what_is_in_the_hand_can_always_be_put_down() {
-    let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick apple.",
-        " go to kitchen counter, place apple, pick cola, go to user, hand over cola.",
-    ]));
+    let mut a = agent(ScriptedModel::new([" hold apple.", " cola to user."]));
+    let mut rec = Recorder::default();
     assert!(matches!(
-        a.handle("pick up the apple", &mut Recorder::default())
-            .unwrap(),
+        a.handle("pick up the apple", &mut rec).unwrap(),
         Outcome::Done { .. }
     ));
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: hold apple. go to kitchen table, pick apple."
+    );
     assert_eq!(location(&a, "apple"), Location::Held);
+    assert!(
+        field(&a, 0, "vision").ends_with("me at user, hand empty; you at user"),
+        "{}",
+        field(&a, 0, "vision")
+    );
     let mut rec = Recorder::default();
     assert!(
         matches!(
@@ -312,12 +641,65 @@ fn what_is_in_the_hand_can_always_be_put_down() {
         "{:?}",
         rec.lines
     );
+    assert!(
+        field(&a, 1, "vision").contains("in my hand: apple ("),
+        "{}",
+        field(&a, 1, "vision")
+    );
+    assert!(
+        field(&a, 1, "vision").contains("me at kitchen table holding apple"),
+        "{}",
+        field(&a, 1, "vision")
+    );
     assert_eq!(location(&a, "cola"), Location::At(SiteId::new("user")));
     assert_eq!(
         location(&a, "apple"),
         Location::On(SiteId::new("kitchen counter")),
         "{:?}",
         rec.lines
+    );
+    assert_eq!(
+        steps(&a),
+        [
+            "go to kitchen counter",
+            "place apple",
+            "pick cola",
+            "go back",
+            "hand over cola"
+        ]
+    );
+}
+
+#[test]
+fn several_goals_are_one_plan() {
+    let mut a = agent(ScriptedModel::new([" apple on sofa; cola to user."]));
+    let mut rec = Recorder::default();
+    let out = a
+        .handle("put the apple on the sofa and bring me a cola", &mut rec)
+        .unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert!(
+        rec.lines[0].starts_with("<robot>: apple on sofa; cola to user. "),
+        "{:?}",
+        rec.lines
+    );
+    assert_eq!(location(&a, "apple"), Location::On(SiteId::new("sofa")));
+    assert_eq!(location(&a, "cola"), Location::At(SiteId::new("user")));
+    let steps = steps(&a);
+    assert_eq!(
+        steps.iter().filter(|s| s.starts_with("pick ")).count(),
+        2,
+        "{steps:?}"
+    );
+    assert!(
+        !steps
+            .iter()
+            .any(|s| s.starts_with("turn ") || s.starts_with("look at ")),
+        "{steps:?}"
     );
 }
 
@@ -330,7 +712,7 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
             max_guidance_rounds: rounds,
             ..AgentConfig::default()
         },
-        &root().join("datasets/scenes/home.toml"),
+        &home(),
     );
     let mut rec = Recorder::default();
     a.handle("bring me the pineapple", &mut rec).unwrap();
@@ -338,20 +720,17 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
         a.handle(&format!("look in room number {i}"), &mut rec)
             .unwrap();
     }
-    let last = a.model().prompts.last().unwrap();
-    let history = last
-        .rsplit("<history> ")
-        .next()
-        .unwrap()
-        .split('\n')
-        .next()
-        .unwrap();
-    // Cut to the budget at a round boundary, the newest rounds kept.
+    assert_eq!(a.model().prompts.len(), rounds + 1);
+    // The agent keeps the whole conversation...
+    assert_eq!(a.history().len(), 2 * (rounds + 1));
+    let history = field(&a, rounds, "history");
+    // ...and the prompt cuts it to the budget at a round boundary, the newest rounds kept.
     assert!(history.len() <= 1200, "{}", history.len());
     assert!(
         history.starts_with("user: look in room number "),
         "{history}"
     );
+    assert!(!history.contains("bring me the pineapple"), "{history}");
     assert!(history.ends_with(&format!(
         "user: look in room number {} | robot: cannot see pineapple.",
         rounds - 2
@@ -371,24 +750,23 @@ fn long_histories_keep_the_newest_rounds_and_long_lines_are_refused() {
 #[test]
 fn the_pr2_fetches_and_reports_what_it_cannot_reach() {
     let mut a = robot_agent(
-        ScriptedModel::new([
-            " go to kitchen table, pick apple, go back, hand over apple.",
-            " cannot reach cereal.",
-        ]),
+        ScriptedModel::new([" apple to user.", " cannot reach cereal."]),
         AgentConfig::default(),
-        &root().join("datasets/scenes/home.toml"),
+        &home(),
         "pr2",
     );
     let mut rec = Recorder::default();
     let out = a.handle("bring me the apple", &mut rec).unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
-    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
-    // F came from the PR2's own reachability graph: the feasibility line says 1 for the apple.
-    assert!(
-        a.model().prompts[0].contains("<feasibility> apple: 1\n"),
-        "{}",
-        a.model().prompts[0]
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple."
     );
+    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
+    // F came from the PR2's own reachability graph: it reaches the apple, not the cereal.
+    let f = field(&a, 0, "feasibility");
+    assert!(f.starts_with("every other object 1; "), "{f}");
+    assert!(f.contains("cereal 0") && !f.contains("apple"), "{f}");
     let mut rec = Recorder::default();
     assert_eq!(
         a.handle("get me the cereal", &mut rec).unwrap(),
@@ -402,38 +780,34 @@ fn the_pr2_fetches_and_reports_what_it_cannot_reach() {
     );
 }
 
-/// Feasibility failure, per robot: the mug is behind the kettle; the robot says so, offers to move
-/// the kettle, and "yes" (or "move the kettle first") gets a plan that moves it aside and fetches
-/// the mug.
-fn blocked_mug(robot: &str, guidance: &str) {
+/// The mug is behind the kettle: feasibility says the mug can be reached once the kettle is
+/// moved, the model asks for the mug, and the planner moves the kettle aside first.
+fn blocked_mug(robot: &str) {
     let mut a = robot_agent(
-        ScriptedModel::new([
-            " cannot reach mug.",
-            " go to kitchen counter, pick kettle, place kettle, pick mug, go back, hand over mug.",
-        ]),
+        ScriptedModel::new([" mug to user."]),
         AgentConfig::default(),
-        &root().join("datasets/scenes/home.toml"),
+        &home(),
         robot,
     );
     let mut rec = Recorder::default();
-    assert_eq!(
-        a.handle("bring me the mug", &mut rec).unwrap(),
-        Outcome::NeedsGuidance
-    );
-    assert!(
-        a.model().prompts[0].contains("<feasibility> mug: 0 (the kettle is in the way)\n"),
-        "{}",
-        a.model().prompts[0]
-    );
-    assert_eq!(
-        rec.lines.last().unwrap(),
-        "robot: The mug is out of my reach behind the kettle. Should I move the kettle first?"
-    );
-    let out = a.handle(guidance, &mut rec).unwrap();
+    let out = a.handle("bring me the mug", &mut rec).unwrap();
     assert!(
         matches!(out, Outcome::Done { .. }),
-        "{out:?} {:?}",
+        "{robot}: {out:?} {:?}",
         rec.lines
+    );
+    let f = field(&a, 0, "feasibility");
+    assert!(f.contains("; mug 1 after moving kettle"), "{robot}: {f}");
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: mug to user. go to kitchen counter, pick kettle, place kettle, pick mug, go back, hand over mug.",
+        "{robot}"
+    );
+    assert_eq!(
+        a.last_turn().reply.as_deref(),
+        Some(
+            "mug to user. go to kitchen counter, pick kettle, place kettle, pick mug, go back, hand over mug."
+        )
     );
     assert_eq!(location(&a, "mug"), Location::At(SiteId::new("user")));
     // The kettle was put aside on the counter, clear of the other objects.
@@ -447,45 +821,48 @@ fn blocked_mug(robot: &str, guidance: &str) {
         let d = (o.position[0] - kettle[0]).hypot(o.position[1] - kettle[1]);
         assert!(
             d > 0.24 || (o.position[2] - kettle[2]).abs() > 0.05,
-            "{}",
+            "{robot}: {}",
             o.id
         );
     }
-    // The second prompt carries the first round; the mug is still reported as blocked, and the
-    // kettle is now part of the request.
-    let p = &a.model().prompts[1];
-    assert!(
-        p.contains("<history> user: bring me the mug | robot: cannot reach mug.\n"),
-        "{p}"
-    );
-    assert!(p.contains("kettle: 1"), "{p}");
+    assert!(!a.awaiting_guidance());
 }
 
 #[test]
 fn a_blocked_object_is_fetched_after_moving_what_is_in_the_way() {
-    blocked_mug("hsr", "yes");
-    blocked_mug("hsr", "move the kettle first");
-    blocked_mug("pr2", "yes please");
+    blocked_mug("hsr");
+    blocked_mug("pr2");
 }
 
 #[test]
 fn the_blocker_must_be_moved_before_the_blocked_object() {
-    // A plan that picks the mug with the kettle still in front is not in the language.
-    let mut a = agent(ScriptedModel::new([
-        " cannot reach mug.",
-        " go to kitchen counter, pick mug, go back, hand over mug.",
-    ]));
-    let mut rec = Recorder::default();
-    a.handle("bring me the mug", &mut rec).unwrap();
-    let e = a.handle("yes", &mut rec).unwrap_err().to_string();
+    // The mug can be reached once the kettle is moved: the model may not call it out of reach,
+    // and the plan picks the kettle before the mug.
+    let mut a = agent(ScriptedModel::new([" cannot reach mug."]));
+    let e = a
+        .handle("bring me the mug", &mut Recorder::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("outside this turn's grammar"), "{e}");
+    let mut a = agent(ScriptedModel::new([" mug on kitchen table."]));
+    let out = a
+        .handle("put the mug on the kitchen table", &mut Recorder::default())
+        .unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
+    let steps = steps(&a);
+    let at = |s: &str| steps.iter().position(|x| x == s).unwrap();
+    assert!(at("place kettle") < at("pick mug"), "{steps:?}");
+    assert_eq!(
+        location(&a, "mug"),
+        Location::On(SiteId::new("kitchen table"))
+    );
 }
 
 #[test]
 fn a_lighting_fault_is_a_vision_failure_said_as_such() {
     let mut a = agent(ScriptedModel::new([
         " cannot see apple.",
-        " go to kitchen table, pick apple, go back, hand over apple.",
+        " apple to user.",
     ]));
     a.fault("lighting").unwrap();
     let mut rec = Recorder::default();
@@ -493,22 +870,34 @@ fn a_lighting_fault_is_a_vision_failure_said_as_such() {
         a.handle("bring me the apple", &mut rec).unwrap(),
         Outcome::NeedsGuidance
     );
-    assert!(a.model().prompts[0].contains("<vision> apple: not seen\n"));
-    assert_eq!(
-        rec.lines.last().unwrap(),
-        "robot: My camera image is too dark: I can't see the apple. Where is it?"
+    let vision = field(&a, 0, "vision");
+    assert!(
+        vision.starts_with("no objects (too dark); furniture: "),
+        "{vision}"
     );
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: cannot see apple.",
+            "robot: My camera image is too dark: I can't see the apple. Where is it?"
+        ]
+    );
+    // It did not drive around looking in the dark.
+    assert_eq!(a.world().robot.at, SiteId::new("user"));
     // The person says where it is: the robot may go for it without seeing it.
-    assert!(matches!(
-        a.handle("on the kitchen table", &mut rec).unwrap(),
-        Outcome::Done { .. }
-    ));
+    let out = a.handle("on the kitchen table", &mut rec).unwrap();
+    assert!(
+        matches!(out, Outcome::Done { .. }),
+        "{out:?} {:?}",
+        rec.lines
+    );
+    assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
 }
 
 /// The home with the robot starting in the corner behind the tall kitchen shelf, from where the
 /// shelf hides the kitchen table.
 fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
-    let text = std::fs::read_to_string(root().join("datasets/scenes/home.toml"))
+    let text = std::fs::read_to_string(home())
         .unwrap()
         .replace("start = \"user\"", "start = \"corner\"");
     let text = format!(
@@ -524,7 +913,7 @@ fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
 fn the_robot_looks_from_nearby_before_asking() {
     let (_dir, scene) = behind_the_shelf();
     let mut a = agent_with(
-        ScriptedModel::new([" go to kitchen table, pick apple, go back, hand over apple."]),
+        ScriptedModel::new([" cannot see apple.", " apple to user."]),
         AgentConfig::default(),
         &scene,
     );
@@ -536,15 +925,23 @@ fn the_robot_looks_from_nearby_before_asking() {
         rec.lines
     );
     assert_eq!(
-        rec.lines[..3],
+        rec.lines[..5],
         [
+            "<robot>: cannot see apple.",
             "robot: I can't see the apple from the corner; I'll look from the places nearby.",
             "[1/3] go to kitchen shelf done",
             "robot: There it is, seen from the kitchen shelf.",
+            "<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple.",
         ]
     );
-    // The model was told what the camera saw from there.
-    assert!(a.model().prompts[0].contains("<vision> apple: seen on kitchen table\n"));
+    // The model was asked again with what the camera saw from there.
+    assert_eq!(a.model().prompts.len(), 2);
+    assert!(!field(&a, 0, "vision").contains("apple ("));
+    assert!(
+        field(&a, 1, "vision").contains("on kitchen table: apple ("),
+        "{}",
+        field(&a, 1, "vision")
+    );
     assert_eq!(location(&a, "apple"), Location::At(SiteId::new("user")));
 }
 
@@ -572,6 +969,7 @@ fn without_retries_the_robot_asks_at_once() {
         ]
     );
     assert_eq!(a.world().robot.at, SiteId::new("corner"), "it did not move");
+    assert_eq!(a.model().prompts.len(), 1);
 }
 
 #[test]
@@ -583,8 +981,11 @@ fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
         Outcome::NeedsGuidance
     );
     assert_eq!(
-        rec.lines.first().unwrap(),
-        "robot: I can't see the chocolate bar from the user; I'll look from the places nearby."
+        rec.lines[..2],
+        [
+            "<robot>: cannot see chocolate bar.",
+            "robot: I can't see the chocolate bar from the user; I'll look from the places nearby."
+        ]
     );
     assert!(
         rec.lines.contains(
@@ -598,6 +999,8 @@ fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
         rec.lines.last().unwrap(),
         "robot: I can't see the chocolate bar. Where is it?"
     );
+    // Not found: the model is not asked again.
+    assert_eq!(a.model().prompts.len(), 1);
 }
 
 #[test]
@@ -605,18 +1008,19 @@ fn a_step_that_fails_stops_the_plan_and_the_next_plan_starts_from_there() {
     // The PR2 does not fit beside the sofa: validation passes (symbolically the plan is fine),
     // the drive fails when planned, the plan stops with the apple in the hand.
     let mut a = robot_agent(
-        ScriptedModel::new([
-            " go to kitchen table, pick apple, go to sofa, place apple.",
-            " go to coffee table, place apple.",
-        ]),
+        ScriptedModel::new([" apple on sofa.", " nothing.", " apple on coffee table."]),
         AgentConfig::default(),
-        &root().join("datasets/scenes/home.toml"),
+        &home(),
         "pr2",
     );
     let mut rec = Recorder::default();
     assert_eq!(
         a.handle("put the apple on the sofa", &mut rec).unwrap(),
         Outcome::NeedsGuidance
+    );
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: apple on sofa. go to kitchen table, pick apple, go to sofa, place apple."
     );
     assert!(
         rec.lines.contains(
@@ -628,9 +1032,19 @@ fn a_step_that_fails_stops_the_plan_and_the_next_plan_starts_from_there() {
     );
     assert_eq!(location(&a, "apple"), Location::Held);
     assert_eq!(a.world().robot.at, SiteId::new("kitchen table"));
-    assert!(a.history().iter().any(|h| h.text.contains("failed")));
+    assert_eq!(
+        history(&a).last().unwrap(),
+        "robot: (step 3 \"go to sofa\" failed: I cannot drive to the sofa: there is no room for me to stand there)"
+    );
     assert_eq!(a.handle("never mind", &mut rec).unwrap(), Outcome::Dropped);
+    // The model read the failure with the line.
+    assert!(
+        field(&a, 1, "history").ends_with("| robot: (step 3 \"go to sofa\" failed: I cannot drive to the sofa: there is no room for me to stand there)"),
+        "{}",
+        field(&a, 1, "history")
+    );
     // A new request plans from the world as it is: the apple is already in the hand.
+    let mut rec = Recorder::default();
     let out = a
         .handle("put the apple on the coffee table", &mut rec)
         .unwrap();
@@ -638,6 +1052,10 @@ fn a_step_that_fails_stops_the_plan_and_the_next_plan_starts_from_there() {
         matches!(out, Outcome::Done { .. }),
         "{out:?} {:?}",
         rec.lines
+    );
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: apple on coffee table. go to coffee table, place apple."
     );
     assert_eq!(
         location(&a, "apple"),
@@ -651,7 +1069,8 @@ fn turning_looking_and_going_are_done_when_asked() {
         " turn around.",
         " look at kettle.",
         " go to sofa.",
-        " go to coffee table, turn left.",
+        " go to sofa.",
+        " turn left; go to coffee table.",
     ]));
     let yaw0 = a.world().robot.base.yaw_rad;
     let mut rec = Recorder::default();
@@ -659,7 +1078,13 @@ fn turning_looking_and_going_are_done_when_asked() {
         a.handle("turn around", &mut rec).unwrap(),
         Outcome::Done { .. }
     ));
-    assert_eq!(rec.lines[1], "[1/1] turn around done");
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: turn around. turn around.",
+            "[1/1] turn around done"
+        ]
+    );
     let turned = inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw0);
     assert!(
         (turned.abs() - std::f64::consts::PI).abs() < 1e-9,
@@ -672,9 +1097,17 @@ fn turning_looking_and_going_are_done_when_asked() {
         "{}",
         steps[0].trajectory.len()
     );
+    assert_eq!(a.world().robot.at, SiteId::new("user"));
 
-    a.handle("look at the kettle", &mut Recorder::default())
-        .unwrap();
+    let mut rec = Recorder::default();
+    a.handle("look at the kettle", &mut rec).unwrap();
+    assert_eq!(
+        rec.lines,
+        [
+            "<robot>: look at kettle. look at kettle.",
+            "[1/1] look at kettle done"
+        ]
+    );
     let w = a.world();
     let kettle = w.object(&ObjectId::new("kettle")).unwrap().position;
     let b = w.robot.base;
@@ -689,43 +1122,60 @@ fn turning_looking_and_going_are_done_when_asked() {
     a.handle("go to the sofa", &mut Recorder::default())
         .unwrap();
     assert_eq!(a.world().robot.at, SiteId::new("sofa"));
-    // Already there: said, and the model is not asked.
+    // Already there: said, not planned.
     let mut rec = Recorder::default();
     a.handle("go to the sofa", &mut rec).unwrap();
-    assert_eq!(rec.lines, ["robot: I am already at the sofa."]);
-    assert_eq!(a.model().prompts.len(), 3);
+    assert_eq!(
+        rec.lines,
+        ["<robot>: go to sofa.", "robot: I am already at the sofa."]
+    );
+    assert!(a.last_turn().steps.is_empty());
+    assert_eq!(a.model().prompts.len(), 4);
 
     let mut rec = Recorder::default();
     a.handle("turn left and go to the coffee table", &mut rec)
         .unwrap();
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: turn left; go to coffee table. go to coffee table, turn left."
+    );
     assert_eq!(a.world().robot.at, SiteId::new("coffee table"));
     assert_eq!(a.model().remaining(), 0);
 }
 
 #[test]
-fn a_turn_the_person_did_not_ask_for_is_not_in_the_plan_language() {
-    // "bring me the apple" does not allow turning; "turn around" allows nothing but the turn.
-    let mut a = agent(ScriptedModel::new([
-        " turn left, go to kitchen table, pick apple, go back, hand over apple.",
-    ]));
-    assert!(
-        a.handle("bring me the apple", &mut Recorder::default())
-            .is_err()
-    );
-    let mut a = agent(ScriptedModel::new([" turn around, turn around."]));
-    assert!(a.handle("turn around", &mut Recorder::default()).is_err());
-    let mut a = agent(ScriptedModel::new([" go to kitchen counter, pick kettle."]));
-    assert!(
-        a.handle("look at the kettle", &mut Recorder::default())
-            .is_err()
-    );
+fn the_plan_does_only_what_the_goal_asks() {
+    // A fetch turns and looks at nothing; a turn or a look is that one step, from where the
+    // robot stands.
+    for (line, answer, want) in [
+        (
+            "bring me the apple",
+            " apple to user.",
+            &[
+                "go to kitchen table",
+                "pick apple",
+                "go back",
+                "hand over apple",
+            ][..],
+        ),
+        ("turn around", " turn around.", &["turn around"][..]),
+        (
+            "look at the kettle",
+            " look at kettle.",
+            &["look at kettle"][..],
+        ),
+        ("go to the sofa", " go to sofa.", &["go to sofa"][..]),
+    ] {
+        let mut a = agent(ScriptedModel::new([answer]));
+        let out = a.handle(line, &mut Recorder::default()).unwrap();
+        assert!(matches!(out, Outcome::Done { .. }), "{line}: {out:?}");
+        assert_eq!(steps(&a), want, "{line}");
+    }
 }
 
 #[test]
 fn a_grasp_that_slips_is_tried_once_more() {
-    let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick banana, go back, hand over banana.",
-    ]));
+    let mut a = agent(ScriptedModel::new([" banana to user."]));
     assert_eq!(
         a.fault("slip banana"),
         Ok("the next grasp of the banana will slip".into())
@@ -736,8 +1186,10 @@ fn a_grasp_that_slips_is_tried_once_more() {
         Outcome::Done { .. }
     ));
     assert_eq!(
-        rec.lines[2..6],
+        rec.lines[..6],
         [
+            "<robot>: banana to user. go to kitchen table, pick banana, go back, hand over banana.",
+            "[1/4] go to kitchen table done",
             "[2/4] pick banana failed: the banana slipped out of my gripper",
             "robot: The banana slipped out of my gripper; I'll try grasping it once more.",
             "[2/4] pick banana done",
@@ -753,10 +1205,7 @@ fn a_grasp_that_slips_is_tried_once_more() {
 
 #[test]
 fn a_grasp_that_slips_twice_asks_and_guidance_retries() {
-    let mut a = agent(ScriptedModel::new([
-        " go to kitchen table, pick orange, go back, hand over orange.",
-        " pick orange, go back, hand over orange.",
-    ]));
+    let mut a = agent(ScriptedModel::new([" orange to user.", " orange to user."]));
     a.fault("slip orange 2").unwrap();
     let mut rec = Recorder::default();
     assert_eq!(
@@ -767,22 +1216,32 @@ fn a_grasp_that_slips_twice_asks_and_guidance_retries() {
         rec.lines.last().unwrap(),
         "robot: Step 2 \"pick orange\" failed: the orange slipped out of my gripper, again. What should I do?"
     );
+    assert_eq!(
+        location(&a, "orange"),
+        Location::On(SiteId::new("kitchen table"))
+    );
+    let mut rec = Recorder::default();
     assert!(matches!(
-        a.handle("try again", &mut Recorder::default()).unwrap(),
+        a.handle("try again", &mut rec).unwrap(),
         Outcome::Done { .. }
     ));
+    // The same goal, planned from where the robot stopped.
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: orange to user. pick orange, go back, hand over orange."
+    );
     assert_eq!(location(&a, "orange"), Location::At(SiteId::new("user")));
 }
 
 #[test]
 fn without_retries_a_slip_is_asked_about_at_once() {
     let mut a = agent_with(
-        ScriptedModel::new([" go to kitchen table, pick banana, go back, hand over banana."]),
+        ScriptedModel::new([" banana to user."]),
         AgentConfig {
             autonomous_retries: false,
             ..AgentConfig::default()
         },
-        &root().join("datasets/scenes/home.toml"),
+        &home(),
     );
     a.fault("slip banana").unwrap();
     let mut rec = Recorder::default();
@@ -794,13 +1253,14 @@ fn without_retries_a_slip_is_asked_about_at_once() {
         rec.lines.last().unwrap(),
         "robot: Step 2 \"pick banana\" failed: the banana slipped out of my gripper. What should I do?"
     );
+    assert_eq!(a.last_turn().steps.len(), 2, "no second grasp");
 }
 
 #[test]
 fn guidance_can_change_where_the_object_goes() {
     let mut a = agent(ScriptedModel::new([
-        " go to coffee table, pick cookies, go to sofa, place cookies.",
-        " pick cookies, go to tv stand, place cookies.",
+        " cookies on sofa.",
+        " cookies on tv stand.",
     ]));
     a.fault("slip cookies 2").unwrap();
     assert_eq!(
@@ -808,10 +1268,15 @@ fn guidance_can_change_where_the_object_goes() {
             .unwrap(),
         Outcome::NeedsGuidance
     );
+    let mut rec = Recorder::default();
     let out = a
-        .handle("put them on the tv stand instead", &mut Recorder::default())
+        .handle("put them on the tv stand instead", &mut rec)
         .unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{out:?}");
+    assert_eq!(
+        rec.lines[0],
+        "<robot>: cookies on tv stand. pick cookies, go to tv stand, place cookies."
+    );
     assert_eq!(
         location(&a, "cookies"),
         Location::On(SiteId::new("tv stand"))
@@ -822,7 +1287,9 @@ fn guidance_can_change_where_the_object_goes() {
 fn look_behind_you_turns_and_looks_again_but_reveals_nothing() {
     let mut a = agent(ScriptedModel::new([
         " cannot see apple.",
-        " cannot see apple.",
+        " turn around; look at apple.",
+        " turn around.",
+        " list what I see.",
     ]));
     a.fault("hide apple").unwrap();
     assert_eq!(
@@ -830,20 +1297,45 @@ fn look_behind_you_turns_and_looks_again_but_reveals_nothing() {
             .unwrap(),
         Outcome::NeedsGuidance
     );
+    // The apple is not seen, so the robot cannot be told to look at it.
+    let before = a.world().symbolic();
+    let e = a
+        .handle("look behind you", &mut Recorder::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("outside this turn's grammar"), "{e}");
+    assert_eq!(a.world().symbolic(), before);
+    assert!(a.awaiting_guidance());
+
     let yaw = a.world().robot.base.yaw_rad;
     let mut rec = Recorder::default();
-    assert_eq!(
+    assert!(matches!(
         a.handle("look behind you", &mut rec).unwrap(),
-        Outcome::NeedsGuidance
-    );
-    assert_eq!(rec.lines[0], "[1/1] turn around done");
+        Outcome::Done { .. }
+    ));
+    assert_eq!(rec.lines[1], "[1/1] turn around done");
     assert!(
         (inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw).abs()
             - std::f64::consts::PI)
             .abs()
             < 1e-9
     );
-    // Guidance that says nothing of where the apple is does not let the robot go and get it
-    // (it cannot know where the apple is): only "cannot see" was in the grammar.
-    assert!(a.model().prompts[1].contains("<user> look behind you\n<vision> apple: not seen"));
+    // Looking again reveals nothing: the apple is still not seen.
+    let mut rec = Recorder::default();
+    a.handle("what do you see now?", &mut rec).unwrap();
+    assert!(
+        rec.lines[1]
+            .starts_with("robot: I see the banana, the orange and the bowl on the kitchen table;"),
+        "{:?}",
+        rec.lines
+    );
+    assert!(!rec.lines[1].contains("apple"), "{:?}", rec.lines);
+    let last = a.model().prompts.len() - 1;
+    assert!(!field(&a, last, "vision").contains("apple"));
+    assert!(
+        field(&a, last, "history")
+            .ends_with("user: look behind you | robot: turn around. turn around."),
+        "{}",
+        field(&a, last, "history")
+    );
 }

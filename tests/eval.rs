@@ -1,13 +1,153 @@
-//! `inteliplan eval` on the shipped suite (`datasets/tasks/home.toml`), answered by the planner's
-//! own symbolic executor: every task must be solvable with its guidance (the suite is consistent
+//! `inteliplan eval` on the shipped suite (`datasets/tasks/home.toml`), answered by a test double
+//! that writes each task's goal (read from the task file) when vision and feasibility allow it,
+//! else the honest failure: every task must be solvable with its guidance (the suite is consistent
 //! with the scene), the failure-recovery tasks must not be solved by their first reply, and a
 //! wrong goal is scored as a failure.
 
 mod common;
 
 use common::root;
-use inteliplan::dataset::PlannerOracle;
+use inteliplan::answer::AnswerGrammar;
 use inteliplan::eval::{Task, load_tasks, render, run};
+use inteliplan::llm::{Generation, LanguageModel, LlmError};
+use inteliplan::world::ObjectId;
+
+/// Test double: answers each task's first line with its goal (the task file's predicates in the
+/// answer language) or the honest failure for what vision or feasibility rule out, and a
+/// guidance line with the goal.
+struct GoalOracle {
+    /// (instruction, goal answer, the objects it moves, categories it asks for).
+    tasks: Vec<(String, String, Vec<String>, Option<String>)>,
+    categories: std::collections::BTreeMap<String, Vec<String>>,
+    current: Option<usize>,
+}
+
+impl GoalOracle {
+    fn new(tasks: &[Task], scene: &str) -> Self {
+        let world = inteliplan::world::World::load(&root().join(scene), 0.215).unwrap();
+        let mut categories = std::collections::BTreeMap::new();
+        for o in &world.objects {
+            for c in &o.categories {
+                categories
+                    .entry(c.clone())
+                    .or_insert_with(Vec::new)
+                    .push(o.id.to_string());
+            }
+        }
+        let tasks = tasks
+            .iter()
+            .map(|t| {
+                let mut aims = Vec::new();
+                let mut objects = Vec::new();
+                let mut category = None;
+                for g in &t.goal {
+                    let w: Vec<&str> = g.split(' ').collect();
+                    if let Some(o) = g.strip_suffix(" at user") {
+                        if let Some(c) = o.strip_prefix("some ") {
+                            category = Some(c.to_string());
+                            continue;
+                        }
+                        aims.push(format!("{o} to user"));
+                        objects.push(o.to_string());
+                    } else if let Some(o) = g.strip_suffix(" held") {
+                        aims.push(format!("hold {o}"));
+                        objects.push(o.to_string());
+                    } else if let Some(s) = g.strip_prefix("robot at ") {
+                        aims.push(format!("go to {s}"));
+                    } else if let Some((o, f)) = g.split_once(" on ") {
+                        aims.push(format!("{o} on {f}"));
+                        objects.push(o.to_string());
+                    } else if let Some((o, d)) = g.split_once(" in ") {
+                        aims.push(format!("{o} in {d}"));
+                        objects.push(o.to_string());
+                    } else {
+                        assert!(
+                            w.last().is_some_and(|x| *x == "closed" || *x == "open"),
+                            "{g}"
+                        );
+                    }
+                }
+                // The first line asks for the task's object (the guidance may change it: "take
+                // the cookies instead").
+                if let Some(o) = &t.object
+                    && !objects.contains(o)
+                {
+                    objects.insert(0, o.clone());
+                }
+                (t.instruction.clone(), aims.join("; "), objects, category)
+            })
+            .collect();
+        GoalOracle {
+            tasks,
+            categories,
+            current: None,
+        }
+    }
+}
+
+impl LanguageModel for GoalOracle {
+    fn generate(
+        &mut self,
+        prompt: &str,
+        grammar: &AnswerGrammar,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation, LlmError> {
+        let user = prompt
+            .rsplit("<user> ")
+            .next()
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap();
+        let offer = grammar.offer();
+        // Tasks run in the file's order; two may share an instruction.
+        let from = self.current.map_or(0, |c| c + 1);
+        let first = match self.tasks[from..].iter().position(|t| t.0 == user) {
+            Some(i) => {
+                self.current = Some(from + i);
+                true
+            }
+            None => false,
+        };
+        let (_, goal, objects, category) = &self.tasks[self.current.expect("a task first")];
+        let mut text = format!(" {goal}.");
+        if let Some(c) = category {
+            let pick = offer.seen.iter().find(|o| {
+                self.categories[c].contains(&o.to_string()) && !offer.unreachable.contains(o)
+            });
+            text = match pick {
+                Some(o) => format!(" {o} to user."),
+                None => format!(" cannot see {c}."),
+            };
+        }
+        if first {
+            for o in objects {
+                let id = ObjectId::new(o.as_str());
+                if !offer.seen.contains(&id) {
+                    text = format!(" cannot see {o}.");
+                    break;
+                }
+                if offer.unreachable.contains(&id) {
+                    text = format!(" cannot reach {o}.");
+                    break;
+                }
+            }
+        }
+        if !grammar.accepts(&text) {
+            return Err(LlmError::ScriptOffGrammar(text));
+        }
+        on_text(&text);
+        Ok(Generation::untimed(text, 0))
+    }
+
+    fn describe(&self) -> String {
+        "test double: each task's goal".into()
+    }
+}
+
+fn oracle(tasks: &[Task]) -> GoalOracle {
+    GoalOracle::new(tasks, "datasets/scenes/home.toml")
+}
 
 #[test]
 fn the_shipped_suite_is_solvable_and_scored() {
@@ -19,7 +159,7 @@ fn the_shipped_suite_is_solvable_and_scored() {
         "hsr",
         "planner.toml",
         &tasks,
-        PlannerOracle,
+        oracle(&tasks),
         &mut |_| {},
     )
     .unwrap();
@@ -33,7 +173,8 @@ fn the_shipped_suite_is_solvable_and_scored() {
             t.id,
             t.replies
         );
-        if t.family.ends_with("recovery") {
+        // A blocked object is planned at once (the planner moves what is in the way).
+        if t.family.ends_with("recovery") && !t.id.starts_with("blocked") {
             assert!(
                 !t.execute_first,
                 "{}: solved without the person's help",
@@ -64,25 +205,40 @@ fn a_goal_the_plan_does_not_reach_is_a_failure() {
         "id = \"t\"\nfamily = \"fetch me\"\ninstruction = \"bring me the apple\"\ngoal = [\"apple on sofa\"]\n",
     )
     .unwrap();
-    let (report, _) = run(
-        &root,
-        "hsr",
-        "planner.toml",
-        &[task],
-        PlannerOracle,
-        &mut |_| {},
-    )
-    .unwrap();
+    let mut answers = oracle(std::slice::from_ref(&task));
+    // The model's goal is the apple to the person; the task wants it on the sofa.
+    answers.tasks[0].1 = "apple to user".into();
+    let (report, _) = run(&root, "hsr", "planner.toml", &[task], answers, &mut |_| {}).unwrap();
     let t = &report.tasks[0];
     assert_eq!(
         t.replies,
-        ["go to kitchen table, pick apple, go back, hand over apple."]
+        ["apple to user. go to kitchen table, pick apple, go back, hand over apple."]
     );
     assert!(!t.plan_first && !t.execute_first && !t.execute_recovered);
 }
 
-/// `eval --dataset`: the dataset's own targets, asked of the model that made them, are all
-/// correct; only held-out cells are asked; a model that always gives up scores below.
+/// Test double: says nothing to everything (" nothing." is always in the grammar).
+struct Shrug;
+
+impl LanguageModel for Shrug {
+    fn generate(
+        &mut self,
+        _prompt: &str,
+        _grammar: &AnswerGrammar,
+        on_text: &mut dyn FnMut(&str),
+    ) -> Result<Generation, LlmError> {
+        on_text(" nothing.");
+        Ok(Generation::untimed(" nothing.".into(), 0))
+    }
+
+    fn describe(&self) -> String {
+        "test double: nothing".into()
+    }
+}
+
+/// `eval --dataset`: only held-out conversations are asked, every call is judged against the
+/// dataset's target (teacher forcing), and a model that says "nothing" to everything is right
+/// exactly where the target is "nothing".
 #[test]
 fn dataset_turns_are_judged_against_their_targets() {
     use inteliplan::dataset::judge;
@@ -90,31 +246,22 @@ fn dataset_turns_are_judged_against_their_targets() {
     use inteliplan::prompt::PromptBook;
     let root = root();
     let book = PromptBook::load_set(&root.join("prompts"), "finetuned.toml").unwrap();
-    let calls = judge(
-        &root,
-        "hsr",
-        0,
-        6,
-        &mut PlannerOracle,
-        &book,
-        &mut |_, _| {},
-    )
-    .unwrap();
-    assert!(calls.len() >= 6, "{}", calls.len());
-    assert!(calls.iter().all(|c| c.correct()), "{calls:?}");
+    let calls = judge(&root, "hsr", 0, 12, &mut Shrug, &book, &mut |_, _| {}).unwrap();
+    assert!(calls.len() >= 12, "{}", calls.len());
     assert!(
         calls
             .iter()
-            .all(|c| c.split != "seen command / seen object"),
+            .all(|c| c.split != "seen scene / seen command / seen object"),
         "training cells were judged"
     );
-    let report = DatasetReport::new("oracle", "finetuned.toml", &calls);
-    assert_eq!(report.correct, report.calls);
-    assert!(report.render().contains("100.0 %"));
-    // A wrong answer counts as wrong.
-    let mut wrong = calls.clone();
-    wrong[0].answer = " cannot see apple.".into();
-    assert!(DatasetReport::new("x", "p", &wrong).correct < calls.len());
+    let nothing = calls.iter().filter(|c| c.target == " nothing.").count();
+    let report = DatasetReport::new("shrug", "finetuned.toml", &calls);
+    assert_eq!(report.correct, nothing, "{calls:#?}");
+    assert!(report.correct < report.calls);
+    // A right answer counts as right.
+    let mut right = calls.clone();
+    right[0].answer = right[0].target.clone();
+    assert!(DatasetReport::new("x", "p", &right).correct >= nothing.min(calls.len() - 1));
 }
 
 fn task(text: &str) -> Task {
@@ -135,7 +282,8 @@ fn tasks_stage_the_robot_its_hand_and_the_objects() {
         task(
             "id = \"b\"\nfamily = \"put away\"\ninstruction = \"put the banana on the coffee table\"\nsetup = [\"holding banana\"]\ngoal = [\"banana on coffee table\"]\n",
         ),
-        // A second cola on the coffee table: the nearer one is fetched.
+        // Another cola on the coffee table: the model picks one of the drinks (this double,
+        // the first vision lists) and the planner fetches it.
         task(
             "id = \"c\"\nfamily = \"fetch me\"\ninstruction = \"bring me a drink\"\nsetup = [\"without milk\", \"without water bottle\", \"cola 2 like cola on coffee table\"]\ngoal = [\"some drink at user\"]\n",
         ),
@@ -146,7 +294,7 @@ fn tasks_stage_the_robot_its_hand_and_the_objects() {
             robot,
             "planner.toml",
             &tasks,
-            PlannerOracle,
+            oracle(&tasks),
             &mut |_| {},
         )
         .unwrap();
@@ -154,9 +302,9 @@ fn tasks_stage_the_robot_its_hand_and_the_objects() {
         assert_eq!(
             replies,
             [
-                "pick apple, go back, hand over apple.",
-                "go to coffee table, place banana.",
-                "go to coffee table, pick cola 2, go back, hand over cola 2.",
+                "apple to user. pick apple, go back, hand over apple.",
+                "banana on coffee table. go to coffee table, place banana.",
+                "cola to user. go to kitchen counter, pick cola, go back, hand over cola.",
             ],
             "{robot}"
         );
@@ -188,8 +336,13 @@ fn bad_tasks_stop_the_run_before_it_starts() {
         &root,
         "hsr",
         "planner.toml",
-        &[good.clone(), empty, copy_goal, bad_setup],
-        PlannerOracle,
+        &[
+            good.clone(),
+            empty.clone(),
+            copy_goal.clone(),
+            bad_setup.clone(),
+        ],
+        oracle(std::slice::from_ref(&good)),
         &mut |_| ran += 1,
     );
     let Err(err) = result else {

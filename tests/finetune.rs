@@ -43,11 +43,11 @@ fn settings() -> Settings {
         rank: 4,
         alpha: 8.0,
         epochs: 2,
-        lr: 4e-3,
+        lr: 2e-3,
         batch: 2,
         seed: 7,
         threads: 2,
-        max_examples: 6,
+        max_examples: 8,
         val_examples: 4,
         ..Settings::default()
     }

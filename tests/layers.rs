@@ -8,7 +8,7 @@ fn layer(module: &str) -> Option<usize> {
         | "finetune" => 5,
         "agent" => 4,
         "llm" | "vision" | "bridge" | "recording" => 3,
-        "skills" | "plan" | "prompt" | "world" | "feasibility" => 2,
+        "skills" | "plan" | "answer" | "prompt" | "world" | "feasibility" => 2,
         "robot" | "motion" | "reach" => 1,
         "geometry" => 0,
         _ => return None,

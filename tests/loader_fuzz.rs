@@ -324,10 +324,7 @@ fn dialogue_scripts() {
 /// A short session on the scripted test double: a fetch and a failure with guidance.
 fn recorded_session(path: &Path) {
     use inteliplan::llm::ScriptedModel;
-    let answers = [
-        " go to kitchen table, pick apple, go back, hand over apple.",
-        " cannot see pineapple.",
-    ];
+    let answers = [" apple to user.", " cannot see pineapple."];
     let robot = hsr();
     let world = World::load(&home(), robot.config.base_radius_m).unwrap();
     let prompts = PromptBook::load(&root().join("prompts")).unwrap();

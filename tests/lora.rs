@@ -8,10 +8,10 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{Recorder, agent};
+use inteliplan::answer::AnswerGrammar;
 use inteliplan::bench::Recording;
 use inteliplan::llm::gguf::{Gguf, Tensor, Value};
 use inteliplan::llm::{LanguageModel, LlamaRuntime, LoraSpec, Mode, RuntimeOptions};
-use inteliplan::plan::ReplyGrammar;
 
 fn model_path() -> PathBuf {
     common::embedded_model().0
@@ -79,7 +79,7 @@ fn write_adapter(dir: &Path, name: &str, b_size: f32, arch: &str) -> PathBuf {
 }
 
 /// One planner prompt and its grammar, as the agent builds them.
-fn recorded_turn() -> (String, ReplyGrammar) {
+fn recorded_turn() -> (String, AnswerGrammar) {
     let mut a = agent(Recording::new(start(&[]).unwrap()));
     a.handle("bring me the apple", &mut Recorder::default())
         .unwrap();
@@ -88,9 +88,9 @@ fn recorded_turn() -> (String, ReplyGrammar) {
 
 /// 24 tokens of unconstrained greedy continuation of the turn's last lines (the few-shot block
 /// is left out to keep the test quick): sensitive to any change of the weights.
-fn continuation(runtime: &mut LlamaRuntime, turn: &(String, ReplyGrammar)) -> String {
+fn continuation(runtime: &mut LlamaRuntime, turn: &(String, AnswerGrammar)) -> String {
     runtime.mode = Mode::Free { tokens: 24 };
-    let start = turn.0.rfind("<history>").unwrap();
+    let start = turn.0.rfind("<vision>").unwrap();
     let text = format!(
         "{}{}",
         &turn.0[..turn.0.find("\n\n").unwrap()],

@@ -10,11 +10,7 @@ use inteliplan::llm::ScriptedModel;
 use inteliplan::recording::{self, Event, SessionInfo};
 use inteliplan::replay;
 
-const ANSWERS: [&str; 3] = [
-    " go to kitchen table, pick apple, go back, hand over apple.",
-    " cannot see banana.",
-    " go to kitchen table, pick banana, go back, hand over banana.",
-];
+const ANSWERS: [&str; 3] = [" apple to user.", " cannot see banana.", " banana to user."];
 
 fn info() -> SessionInfo {
     common::session_info(5)
@@ -82,7 +78,13 @@ fn a_session_reads_back_and_replays_identically() {
             .unwrap()
             .contains("<user> bring me the apple")
     );
-    assert!(first.grammar.as_ref().unwrap().contains("pick apple"));
+    assert!(
+        first
+            .grammar
+            .as_ref()
+            .unwrap()
+            .contains("\"apple to user\"")
+    );
     assert_eq!(first.answer.as_ref().unwrap().text, ANSWERS[0]);
     assert!(!first.answer.as_ref().unwrap().pieces.is_empty());
     assert_eq!(first.validation, Some(recording::Validation::Passed));
@@ -102,7 +104,12 @@ fn a_session_reads_back_and_replays_identically() {
     let Event::Turn(hidden) = &rec.events[3] else {
         unreachable!()
     };
-    assert!(hidden.detections[0].seen.is_none());
+    let banana = hidden
+        .detections
+        .iter()
+        .find(|d| d.object.as_str() == "banana")
+        .unwrap();
+    assert!(banana.seen.is_none());
     assert_eq!(hidden.outcome, "needs guidance");
     // Before asking, it looked from the places nearby (three drives, recorded as steps).
     assert_eq!(hidden.said.len(), 3, "{:?}", hidden.said);
@@ -123,11 +130,7 @@ fn a_session_reads_back_and_replays_identically() {
     assert_eq!(seen.len(), 3);
 
     // Another model's answer is a different decision, and so is everything that follows from it.
-    let other = [
-        " go to kitchen table, pick apple, go back, hand over apple.",
-        " go to kitchen table, pick banana, go back, hand over banana.",
-        " go to kitchen table, pick banana, go back, hand over banana.",
-    ];
+    let other = [" apple to user.", " banana to user.", " banana to user."];
     let mut changed = agent_with(ScriptedModel::new(other), config(), &scene);
     let report = replay::replay(&rec, &mut changed, &mut |_, _, _| {});
     let whats: Vec<(usize, &str)> = report
@@ -268,10 +271,10 @@ impl inteliplan::agent::Events for StopAfterStep {
 #[test]
 fn cancelled_turns_replay_the_same() {
     let answers = [
-        " go to kitchen table, pick apple, go back, hand over apple.",
-        " go to kitchen table, pick apple, go back, hand over apple.",
-        " go to kitchen table, pick banana, go back, hand over banana.",
-        " go back, hand over banana.",
+        " apple to user.",
+        " apple to user.",
+        " banana to user.",
+        " banana to user.",
     ];
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("cancelled.mcap");
@@ -320,7 +323,7 @@ fn cancelled_turns_replay_the_same() {
         .collect();
     assert_eq!(turns.len(), 4);
     let first = turns[0].answer.as_ref().unwrap();
-    assert!(first.cancelled && first.text == " go to ", "{first:?}");
+    assert!(first.cancelled && first.text == " apple to ", "{first:?}");
     assert!(turns[0].steps.is_empty());
     assert_eq!(turns[2].steps.len(), 2);
     assert_eq!(turns[2].outcome, "cancelled");

@@ -18,11 +18,11 @@ fn session(input: &[u8], answers: &[&str]) -> String {
 fn piped_session_is_plain_text() {
     let out = session(
         b"bring me the apple\n/scene\n/quit\nbring me the banana\n",
-        &[" go to kitchen table, pick apple, go back, hand over apple."],
+        &[" apple to user."],
     );
     assert!(!out.contains('\x1b'), "no colours when piped");
     assert!(out.contains(
-        "you> bring me the apple\n<robot>: go to kitchen table, pick apple, go back, hand over apple.\n"
+        "you> bring me the apple\n<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple.\n"
     ));
     assert!(out.contains("  [4/4] hand over apple … done\n  world: apple: kitchen table → user\n"));
     assert!(
@@ -41,9 +41,14 @@ fn junk_never_breaks_the_repl() {
     input.extend_from_slice("🙂🙂🙂 <robot>: go back.\n".as_bytes());
     input.extend_from_slice("x".repeat(100_000).as_bytes());
     input.extend_from_slice(b"\n/help\n/reset\nno newline at the end");
-    let out = session(&input, &[]);
+    // Every line that is not a command goes to the model (the scripted double says nothing).
+    let out = session(&input, &[" nothing."; 3]);
     assert!(out.contains("unknown command /frobnicate; /help lists the commands"));
-    assert!(out.contains("I don't know which object or place you mean"));
+    assert!(
+        out.contains("That is too long for me to plan from"),
+        "{out}"
+    );
+    assert!(out.contains("<robot>: nothing.\nrobot: OK.\n"), "{out}");
     assert!(out.contains("Skills the robot plans with:"));
     assert!(out.contains("The scene is as loaded again"));
     assert!(out.ends_with("bye\n"));
@@ -53,10 +58,7 @@ fn junk_never_breaks_the_repl() {
 fn guidance_prompt_changes_after_a_failure() {
     let out = session(
         b"bring me the pineapple\ntake the orange instead\n",
-        &[
-            " cannot see pineapple.",
-            " go to kitchen table, pick orange, go back, hand over orange.",
-        ],
+        &[" cannot see pineapple.", " orange to user."],
     );
     assert!(out.contains("robot: I can't find a pineapple here. Where should I look?\nguide> take the orange instead\n"), "{out}");
     assert!(out.contains("world: orange: kitchen table → user"));
@@ -74,7 +76,7 @@ fn session_commands() {
     assert!(out.contains("<robot>: cannot see apple.\n"));
     // The history H holds the request and the answer while guidance is awaited.
     assert!(out.contains(
-        "History H of the request in progress (what the model sees):\n  user: bring me the apple\n  robot: cannot see apple.\n"
+        "History H (what the model sees):\n  user: bring me the apple\n  robot: cannot see apple.\n"
     ), "{out}");
     assert!(
         out.contains("1 turns; median per turn:\n  vision "),
@@ -85,7 +87,7 @@ fn session_commands() {
     assert!(out.contains("fault: no faults\n"));
     assert!(out.contains("fault: the apple was not hidden\n"));
     assert!(
-        out.ends_with("No request is waiting for guidance, so the history H is empty.\nbye\n"),
+        out.ends_with("Nothing said yet, so the history H is empty.\nbye\n"),
         "{out}"
     );
 }

@@ -1,4 +1,5 @@
-//! Fuzzing the REPL's line handler: 10 000 seeded random lines (two sessions of 5 000) — requests built from the scene's
+//! Fuzzing the REPL's line handler: 2 400 seeded random lines (two sessions of 1 200; `FUZZ_LINES=N`
+//! for N each: 5 000 each ran clean when the answer language changed) — requests built from the scene's
 //! words, guidance, dismissals, every slash command with good and bad arguments, unicode, control
 //! characters, raw bytes — against a test double that answers with a random walk through each
 //! turn's grammar (so every answer is one the real model could give, good plans and bad ones).
@@ -112,14 +113,16 @@ fn random_line(rng: &mut Pcg64Mcg, words: &[String]) -> Vec<u8> {
     }
 }
 
-/// 10 000 lines in all, in two halves that run side by side (one agent each).
+/// 2 400 lines in all, in two halves that run side by side (one agent each). Every line that is
+/// not a command reaches the model now, so each costs a turn (vision and F over the whole scene,
+/// the plan, the motions): about 0.1 s here.
 #[test]
-fn five_thousand_random_lines() {
+fn random_lines() {
     fuzz(2026, 11);
 }
 
 #[test]
-fn five_thousand_more_random_lines() {
+fn more_random_lines() {
     fuzz(7, 13);
 }
 
@@ -141,7 +144,7 @@ fn fuzz(line_seed: u64, model_seed: u64) {
     let lines: usize = std::env::var("FUZZ_LINES")
         .ok()
         .and_then(|v| v.parse().ok())
-        .unwrap_or(5_000);
+        .unwrap_or(1_200);
     for _ in 0..lines {
         input.extend(random_line(&mut rng, &words));
         input.push(b'\n');
@@ -170,8 +173,8 @@ fn fuzz(line_seed: u64, model_seed: u64) {
     }
     assert!(out.ends_with("bye\n"), "the session reached its end");
     assert!(
-        a.model().answers > 250,
-        "many lines reached the model: {}",
+        a.model().answers > lines / 2,
+        "most lines reached the model: {} of {lines}",
         a.model().answers
     );
     assert!(out.contains("… done"), "some random plans ran");

@@ -866,10 +866,12 @@ mod tests {
     fn turns_are_put_under_another_prompt_set() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("prompts");
         let book = PromptBook::load_set(&root, "finetuned.toml").unwrap();
-        let record = "instructions\n\n<history> none\n<user> x\n<robot>: go.\n<history> none\n<user> bring me the apple\n<robot>:";
+        let record = "instructions\n\n<vision> v\n<feasibility> f\n<history> none\n<user> x\n<robot>: go.\n<vision> v\n<feasibility> f\n<history> none\n<user> bring me the apple\n<robot>:";
         let got = reprompt(record, &book).unwrap();
         assert!(got.starts_with(book.instructions()));
-        assert!(got.ends_with("<history> none\n<user> bring me the apple\n<robot>:"));
+        assert!(got.ends_with(
+            "<vision> v\n<feasibility> f\n<history> none\n<user> bring me the apple\n<robot>:"
+        ));
         assert_eq!(got.matches("<history>").count(), 1);
         assert!(reprompt("no turn here", &book).is_err());
     }

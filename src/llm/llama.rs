@@ -22,7 +22,7 @@ use llama_cpp_2::token::LlamaToken;
 
 use super::lora::{self, LoraSpec};
 use super::{Generation, LanguageModel, LlmError, ModelEntry, PromptFormat};
-use crate::plan::{GrammarState, ReplyGrammar};
+use crate::answer::{AnswerGrammar, AnswerState};
 
 /// Settings of the runtime; `Default` is what `inteliplan chat` uses.
 #[derive(Debug, Clone)]
@@ -143,7 +143,7 @@ pub fn check_model_file(
 enum Request {
     Generate {
         prompt: String,
-        grammar: Box<ReplyGrammar>,
+        grammar: Box<AnswerGrammar>,
         mode: Mode,
         /// Stop as cancelled at the first cancellation point with this many tokens.
         cancel_after: Option<usize>,
@@ -359,7 +359,7 @@ impl LanguageModel for LlamaRuntime {
     fn generate(
         &mut self,
         prompt: &str,
-        grammar: &ReplyGrammar,
+        grammar: &AnswerGrammar,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation, LlmError> {
         let (tx, rx) = mpsc::channel();
@@ -492,6 +492,7 @@ fn worker(
         preamble: Vec::new(),
         preamble_shared: 0,
         cut: 0,
+        scene_cut: 0,
         batch: LlamaBatch::new(512, 1),
         order: Vec::new(),
     };
@@ -680,6 +681,8 @@ struct DecodeState {
     preamble_shared: usize,
     /// `cached[..cut]` was evaluated on its own from position 0: the reusable part.
     cut: usize,
+    /// `cached[cut..scene_cut]` is the scene, evaluated on its own after the preamble.
+    scene_cut: usize,
     batch: LlamaBatch<'static>,
     /// Scratch for candidate ordering.
     order: Vec<u32>,
@@ -696,7 +699,7 @@ fn generate(
     pieces: &[Vec<u8>],
     prompt: &str,
     parse_special: bool,
-    grammar: &ReplyGrammar,
+    grammar: &AnswerGrammar,
     mode: Mode,
     opts: &RuntimeOptions,
     (cancel, cancel_after): (&AtomicBool, Option<usize>),
@@ -935,17 +938,17 @@ fn emit(piece: &[u8], text: &mut String, events: &Sender<Event>) {
 fn forced_continuation(
     model: &LlamaModel,
     pieces: &[Vec<u8>],
-    grammar: &ReplyGrammar,
-    state: GrammarState,
+    grammar: &AnswerGrammar,
+    state: AnswerState,
     enabled: bool,
-) -> (Vec<LlamaToken>, GrammarState) {
+) -> (Vec<LlamaToken>, AnswerState) {
     if !enabled {
         return (Vec::new(), state);
     }
     let (mut bytes, end) = grammar.forced(state);
     // Stop at the end of the last whole word: a forced piece that ends in a space or in the middle
     // of a word would split tokens the model writes whole (" go", " table"), and steer it.
-    let separator = |b: u8| matches!(b, b' ' | b',' | b'.');
+    let separator = |b: u8| matches!(b, b' ' | b',' | b'.' | b';' | b'?');
     let word_ends_here = |i: usize, bytes: &[u8]| match bytes.get(i) {
         Some(&next) => separator(next),
         // The end of the whole forced text: a word ends there if no letter may follow.
@@ -1013,9 +1016,31 @@ fn prefill(
     if logits {
         cut = cut.min(tokens.len().saturating_sub(1));
     }
-    let reusable =
-        state.cut == cut && state.cached.len() >= cut && state.cached[..cut] == tokens[..cut];
-    let mut common = if reusable { cut } else { 0 };
+    // The scene (vision and feasibility, before the live turn's `<history>` line) is the second
+    // segment: it changes only when the world does, so it is reused whenever the previous prompt
+    // had the same one, and always evaluated in its own batches after the preamble.
+    let scene_cut = match text.rfind("\n<history> ") {
+        Some(at) => {
+            let head = model
+                .vocab()
+                .tokenize(&text.as_bytes()[..=at], true, parse_special);
+            let shared = head.iter().zip(&tokens).take_while(|(a, b)| a == b).count();
+            let mut c = shared.max(cut);
+            if logits {
+                c = c.min(tokens.len().saturating_sub(1));
+            }
+            c
+        }
+        _ => cut,
+    };
+    let same = |n: usize| state.cached.len() >= n && state.cached[..n] == tokens[..n];
+    let mut common = if state.cut == cut && state.scene_cut == scene_cut && same(scene_cut) {
+        scene_cut
+    } else if state.cut == cut && same(cut) {
+        cut
+    } else {
+        0
+    };
     if common < state.cached.len() {
         let removed = ctx
             .clear_kv_cache_seq(Some(0), Some(common as u32), None)
@@ -1027,7 +1052,12 @@ fn prefill(
         state.cached.truncate(common);
     }
     let mut last_index = 0;
-    for (from, to) in [(common, cut.max(common)), (cut.max(common), tokens.len())] {
+    let scene_from = scene_cut.max(common);
+    for (from, to) in [
+        (common, cut.max(common)),
+        (cut.max(common), scene_from),
+        (scene_from, tokens.len()),
+    ] {
         for chunk_start in (from..to).step_by(512) {
             let chunk = &tokens[chunk_start..(chunk_start + 512).min(to)];
             let batch = &mut state.batch;
@@ -1047,6 +1077,7 @@ fn prefill(
         }
     }
     state.cut = cut;
+    state.scene_cut = scene_cut;
     Ok((tokens.len(), common, last_index))
 }
 
@@ -1054,10 +1085,10 @@ fn prefill(
 fn pick(
     logits: &[f32],
     pieces: &[Vec<u8>],
-    grammar: &ReplyGrammar,
-    state: GrammarState,
+    grammar: &AnswerGrammar,
+    state: AnswerState,
     order: &mut Vec<u32>,
-) -> Option<(u32, GrammarState)> {
+) -> Option<(u32, AnswerState)> {
     let n = logits.len().min(pieces.len());
     let allowed = |t: u32| {
         let p = &pieces[t as usize];
@@ -1082,7 +1113,7 @@ fn pick(
         }
     }
     // Rare: none of the best few fit. Scan everything.
-    let mut best: Option<(u32, GrammarState)> = None;
+    let mut best: Option<(u32, AnswerState)> = None;
     for &t in &order[k..] {
         if let Some(next) = allowed(t)
             && best.is_none_or(|(b, _)| logits[t as usize] > logits[b as usize])

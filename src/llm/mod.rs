@@ -1,6 +1,6 @@
 //! LLM: the `LanguageModel` trait, the real llama.cpp runtime, and the scripted test double.
 //!
-//! Every answer is generated under the turn's `ReplyGrammar`, so it always parses. The runtime is
+//! Every answer is generated under the turn's `AnswerGrammar`, so it always parses. The runtime is
 //! one worker thread that owns the llama.cpp backend, model and context; the rest of the program
 //! talks to it over channels. Greedy decoding (plans must repeat); the seed is recorded. Must not
 //! print: tokens go to the caller's callback, llama.cpp's logs go to `tracing`.
@@ -18,7 +18,7 @@ pub use lora::LoraSpec;
 pub use manifest::{AdapterEntry, Manifest, ModelEntry, sha256_file, verify_sha256};
 pub use scripted::ScriptedModel;
 
-use crate::plan::ReplyGrammar;
+use crate::answer::AnswerGrammar;
 
 /// How the rendered prompt is given to the model.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
@@ -45,6 +45,22 @@ pub struct Generation {
     pub decode_secs: f64,
     /// Ctrl-C stopped it; `text` is what came before.
     pub cancelled: bool,
+}
+
+impl Generation {
+    /// An answer that took no model time (test doubles, the dataset's intended answers).
+    pub fn untimed(text: String, prompt_tokens: usize) -> Self {
+        Generation {
+            text,
+            generated_tokens: 0,
+            forced_tokens: 0,
+            prompt_tokens,
+            reused_tokens: 0,
+            prefill_secs: 0.0,
+            decode_secs: 0.0,
+            cancelled: false,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -74,7 +90,7 @@ pub trait LanguageModel {
     fn generate(
         &mut self,
         prompt: &str,
-        grammar: &ReplyGrammar,
+        grammar: &AnswerGrammar,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation, LlmError>;
 

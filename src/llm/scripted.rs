@@ -3,7 +3,7 @@
 //! could never produce. Never offered to users as a model.
 
 use super::{Generation, LanguageModel, LlmError};
-use crate::plan::ReplyGrammar;
+use crate::answer::AnswerGrammar;
 
 #[derive(Debug, Clone, Default)]
 pub struct ScriptedModel {
@@ -35,7 +35,7 @@ impl LanguageModel for ScriptedModel {
     fn generate(
         &mut self,
         prompt: &str,
-        grammar: &ReplyGrammar,
+        grammar: &AnswerGrammar,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation, LlmError> {
         self.prompts.push(prompt.to_string());

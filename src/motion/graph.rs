@@ -127,10 +127,16 @@ struct SavedGraph {
     edges: Vec<Vec<(usize, f64)>>,
 }
 
+/// Most points between two configurations: far more than any segment within the joint limits
+/// needs at the check resolution.
+const MAX_INTERPOLATION_STEPS: usize = 100_000;
+
 impl SavedGraph {
     /// What a cache file must be to be used: the same key, an edge list per node, edges to
-    /// nodes that exist with finite non-negative costs, finite configurations of `dof` values.
-    fn check(&self, key: &str, dof: usize) -> Result<(), String> {
+    /// nodes that exist with finite non-negative costs, finite configurations of one value per
+    /// joint of the chain, each within its joint's limits.
+    fn check(&self, key: &str, limits: &[(f64, f64)]) -> Result<(), String> {
+        let dof = limits.len();
         if self.key != key {
             return Err("it was made for another robot, scene or configuration".into());
         }
@@ -152,6 +158,16 @@ impl SavedGraph {
             {
                 return Err(format!(
                     "node {i} is not a finite configuration of {dof} values"
+                ));
+            }
+            // Continuous joints are wrapped; a little slack for rounding.
+            if let Some(k) = n.q.iter().zip(limits).position(|(v, (lo, hi))| {
+                let slack = 1e-6 * (1.0 + lo.abs().max(hi.abs()));
+                *v < lo - slack - std::f64::consts::TAU || *v > hi + slack + std::f64::consts::TAU
+            }) {
+                return Err(format!(
+                    "node {i} has joint {k} at {}, outside its limits {:?}",
+                    n.q[k], limits[k]
                 ));
             }
         }
@@ -502,7 +518,8 @@ impl Graph {
         i
     }
 
-    /// Configurations between two, at the check resolution (both ends included).
+    /// Configurations between two, at the check resolution (both ends included; at most
+    /// `MAX_INTERPOLATION_STEPS` + 1 of them).
     pub fn interpolate(&self, a: &[f64], b: &[f64], out: &mut Vec<Vec<f64>>) {
         let deltas: Vec<f64> = a
             .iter()
@@ -523,7 +540,9 @@ impl Graph {
             })
             .max()
             .unwrap_or(0)
-            .max(1);
+            // Bounded whatever the ends are (a configuration outside the limits would
+            // otherwise ask for more points than memory holds).
+            .clamp(1, MAX_INTERPOLATION_STEPS);
         for s in 0..=steps {
             let t = s as f64 / steps as f64;
             out.push(
@@ -931,10 +950,12 @@ impl Graph {
         if let Some(f) = &file
             && let Ok(bytes) = std::fs::read(f)
         {
-            let dof = Chain::new(robot, &robot.config.end_effector).map_or(0, |c| c.dof());
+            let limits = Chain::new(robot, &robot.config.end_effector)
+                .map(|c| c.limits.clone())
+                .unwrap_or_default();
             match serde_json::from_slice::<SavedGraph>(&bytes)
                 .map_err(|e| e.to_string())
-                .and_then(|saved| saved.check(&key, dof).map(|()| saved))
+                .and_then(|saved| saved.check(&key, &limits).map(|()| saved))
             {
                 Ok(saved) => {
                     let g = Graph::from_parts(

@@ -5,8 +5,6 @@
 //! from positions, never stored beside them, so the two cannot disagree. Must not plan, move or
 //! print.
 
-pub mod lexicon;
-
 use std::collections::BTreeMap;
 use std::fmt;
 use std::path::{Path, PathBuf};

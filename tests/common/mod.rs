@@ -41,6 +41,38 @@ pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path)
     robot_agent(model, config, scene, "hsr")
 }
 
+/// The embedded model with the shipped adapter and its prompt set, as `make run` starts it.
+pub fn shipped_model() -> (inteliplan::llm::LlamaRuntime, PromptBook) {
+    use inteliplan::llm::{LoraSpec, Manifest, RuntimeOptions};
+    let (path, entry) = embedded_model();
+    let manifest = Manifest::load(&root().join("models")).unwrap();
+    let adapter = manifest
+        .default_adapter_for(&path)
+        .expect("models/manifest.toml names the shipped adapter");
+    let options = RuntimeOptions {
+        format: Some(entry.prompt_format),
+        lora: vec![LoraSpec {
+            path: manifest.adapter_path(adapter),
+            scale: 1.0,
+        }],
+        ..RuntimeOptions::default()
+    };
+    let runtime = inteliplan::llm::LlamaRuntime::start(&path, options).unwrap();
+    let book = PromptBook::load_set(&root().join("prompts"), "finetuned.toml").unwrap();
+    (runtime, book)
+}
+
+/// An agent on the HSR in `scene` with a given prompt set.
+pub fn agent_with_prompts<M: LanguageModel>(
+    model: M,
+    prompts: PromptBook,
+    scene: &Path,
+) -> Agent<M> {
+    let robot = Robot::load(&root().join("robots/hsr")).unwrap();
+    let world = World::load(scene, robot.config.base_radius_m).unwrap();
+    Agent::new(world, &robot, model, prompts, AgentConfig::default())
+}
+
 /// An agent on one of the repository's robots (`hsr`, `pr2`).
 pub fn robot_agent<M: LanguageModel>(
     model: M,

@@ -2,8 +2,8 @@
 //! grammar, so every answer is one the real model could give (good plans and bad ones).
 #![allow(dead_code)]
 
+use inteliplan::answer::AnswerGrammar;
 use inteliplan::llm::{Generation, LanguageModel, LlmError};
-use inteliplan::plan::ReplyGrammar;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -26,7 +26,7 @@ impl LanguageModel for GrammarWalker {
     fn generate(
         &mut self,
         _prompt: &str,
-        grammar: &ReplyGrammar,
+        grammar: &AnswerGrammar,
         on_text: &mut dyn FnMut(&str),
     ) -> Result<Generation, LlmError> {
         let mut state = grammar.start();
@@ -47,13 +47,7 @@ impl LanguageModel for GrammarWalker {
         on_text(&text);
         Ok(Generation {
             generated_tokens: text.len(),
-            text,
-            forced_tokens: 0,
-            prompt_tokens: 0,
-            reused_tokens: 0,
-            prefill_secs: 0.0,
-            decode_secs: 0.0,
-            cancelled: false,
+            ..Generation::untimed(text, 0)
         })
     }
 

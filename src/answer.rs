@@ -1,0 +1,684 @@
+//! Answer: what the model says the person wants, in a closed language over the turn's grounded
+//! names, its grammar and its parser. The model decides the meaning (which object, where it goes,
+//! whether a line asks for nothing, is a question, or cannot be done); the planner (`plan`) turns
+//! a goal into the shortest valid plan. Must not execute anything.
+//!
+//! ```text
+//! answer  := " " (goals "." | final)
+//! goals   := aim ("; " aim)*                       at most MAX_GOALS
+//! aim     := O " to user" | O " on " F | O " in " D | "hold " O | "go to " S
+//!          | "look at " O | "turn " (around|left|right) | "open " D | "close " D
+//! final   := "cannot see " X "." | "cannot reach " O "." | "cannot move " F "."
+//!          | "cannot do: " REASON "." | "which " C "?" | "list what I see." | "say where " O " is."
+//!          | "nothing."
+//! ```
+//! O are the objects the robot perceives (and those the person named that it does not see), F
+//! furniture, D drawers, S any site, C a category with several perceived members, X a perceived
+//! object, an object the person named, or a phrase of the person's lines (what names nothing here).
+
+use rustc_hash::FxHashMap as HashMap;
+use std::fmt;
+
+use crate::world::{Direction, DrawerId, ObjectId, SiteId};
+
+/// Most goals one answer may list.
+pub const MAX_GOALS: usize = 4;
+
+/// The trie node aims after "; " start from.
+const AIM_ROOT: usize = 1;
+
+/// One thing the person wants done.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub enum Aim {
+    /// `O to user`: handed over to the person.
+    Bring(ObjectId),
+    /// `O on F`.
+    PutOn(ObjectId, SiteId),
+    /// `O in D` (closed again if it was closed).
+    PutIn(ObjectId, DrawerId),
+    /// `hold O`: picked up and kept in the hand.
+    Hold(ObjectId),
+    /// `go to S`.
+    GoTo(SiteId),
+    /// `look at O`.
+    LookAt(ObjectId),
+    /// `turn around|left|right`.
+    Turn(Direction),
+    /// `open D`.
+    Open(DrawerId),
+    /// `close D`.
+    Close(DrawerId),
+}
+
+impl fmt::Display for Aim {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Bring(o) => write!(f, "{o} to user"),
+            Self::PutOn(o, s) => write!(f, "{o} on {s}"),
+            Self::PutIn(o, d) => write!(f, "{o} in {d}"),
+            Self::Hold(o) => write!(f, "hold {o}"),
+            Self::GoTo(s) => write!(f, "go to {s}"),
+            Self::LookAt(o) => write!(f, "look at {o}"),
+            Self::Turn(d) => write!(f, "turn {d}"),
+            Self::Open(d) => write!(f, "open {d}"),
+            Self::Close(d) => write!(f, "close {d}"),
+        }
+    }
+}
+
+/// Why the robot declines a request it understood (a closed set).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Reason {
+    /// No skill of the robot does that (cooking, cleaning the floor, calling someone).
+    NoSkill,
+}
+
+impl Reason {
+    pub const ALL: [Reason; 1] = [Reason::NoSkill];
+
+    pub fn text(self) -> &'static str {
+        match self {
+            Self::NoSkill => "no skill for that",
+        }
+    }
+}
+
+/// A parsed answer of the model.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Answer {
+    /// What to achieve, in order.
+    Goals(Vec<Aim>),
+    /// Vision did not find it (an object, or a phrase that names nothing here).
+    CannotSee(String),
+    /// Feasibility says the arm cannot reach it.
+    CannotReach(ObjectId),
+    /// Furniture stays where it is.
+    CannotMove(SiteId),
+    CannotDo(Reason),
+    /// The request is ambiguous: which of this category?
+    Which(String),
+    /// "what can you see?": answered from vision.
+    ListSeen,
+    /// "where is the apple?": answered from vision.
+    WhereIs(ObjectId),
+    /// The line asks for nothing (thanks, never mind).
+    Nothing,
+}
+
+impl Answer {
+    /// The answer is a refusal or question, not something done.
+    pub fn is_failure(&self) -> bool {
+        matches!(
+            self,
+            Self::CannotSee(_) | Self::CannotReach(_) | Self::CannotMove(_) | Self::CannotDo(_)
+        )
+    }
+}
+
+impl fmt::Display for Answer {
+    /// The answer as the model writes it (without the leading space).
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Goals(aims) => {
+                let texts: Vec<String> = aims.iter().map(Aim::to_string).collect();
+                write!(f, "{}.", texts.join("; "))
+            }
+            Self::CannotSee(x) => write!(f, "cannot see {x}."),
+            Self::CannotReach(o) => write!(f, "cannot reach {o}."),
+            Self::CannotMove(s) => write!(f, "cannot move {s}."),
+            Self::CannotDo(r) => write!(f, "cannot do: {}.", r.text()),
+            Self::Which(c) => write!(f, "which {c}?"),
+            Self::ListSeen => f.write_str("list what I see."),
+            Self::WhereIs(o) => write!(f, "say where {o} is."),
+            Self::Nothing => f.write_str("nothing."),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ParseError {
+    #[error("the answer is empty")]
+    Empty,
+    #[error("the answer does not end with '.' or '?': \"{0}\"")]
+    Unterminated(String),
+    #[error("\"{0}\" is not something I can answer this turn")]
+    Unknown(String),
+    #[error("the answer lists {0} goals; at most {MAX_GOALS} are allowed")]
+    TooMany(usize),
+}
+
+/// What the turn's answers may name: the scene as the robot perceives it and what the person
+/// said. The agent fills it; the grammar offers every combination it allows.
+#[derive(Debug, Clone, Default)]
+pub struct Offer {
+    /// Objects a goal may name: the perceived ones and the unseen ones the person named.
+    pub objects: Vec<ObjectId>,
+    /// Objects seen this turn (`look at`, `say where`).
+    pub seen: Vec<ObjectId>,
+    /// Objects feasibility says cannot be reached.
+    pub unreachable: Vec<ObjectId>,
+    /// Furniture (destinations of `O on F`, subjects of `cannot move`).
+    pub furniture: Vec<SiteId>,
+    /// Every site (`go to S`).
+    pub sites: Vec<SiteId>,
+    pub drawers: Vec<DrawerId>,
+    /// Categories with more than one perceived member (`which C?`).
+    pub ambiguous: Vec<String>,
+    /// Subjects of `cannot see X` besides the objects.
+    pub unseen_phrases: Vec<String>,
+}
+
+/// What completes at a trie node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum End {
+    No,
+    /// An aim: `;` or `.` may follow.
+    Aim,
+    /// A final answer, ended by this byte.
+    Final(u8),
+}
+
+#[derive(Debug, Clone)]
+struct Node {
+    children: Vec<(u8, u32)>,
+    end: End,
+}
+
+/// Where a partial answer stands in the grammar.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum AnswerState {
+    /// Before the leading space after `<robot>:`.
+    Start,
+    /// Inside an item, at a trie node, with `goals` aims written before it.
+    Item {
+        node: u32,
+        goals: u8,
+    },
+    /// After `;`: a space, then the next aim.
+    Sep {
+        goals: u8,
+    },
+    Done,
+}
+
+/// The answers the model may give this turn: a trie over every item the offer allows (aims
+/// and final answers), aims joined by `; `. Every answer it accepts parses; it has no dead ends.
+#[derive(Debug, Clone)]
+pub struct AnswerGrammar {
+    offer: Offer,
+    nodes: Vec<Node>,
+    items: HashMap<String, Item>,
+    texts: Vec<(String, End)>,
+}
+
+#[derive(Debug, Clone)]
+enum Item {
+    Aim(Aim),
+    Final(Answer),
+}
+
+/// Names must not contain the answer language's punctuation.
+fn is_plain(s: &str) -> bool {
+    !s.is_empty() && !s.contains([',', '.', ';', '?', ':', '\n'])
+}
+
+impl AnswerGrammar {
+    pub fn new(offer: &Offer) -> Self {
+        let mut items: Vec<(String, Item)> = Vec::new();
+        let aim = |a: Aim, items: &mut Vec<(String, Item)>| {
+            items.push((a.to_string(), Item::Aim(a)));
+        };
+        for o in offer.objects.iter().filter(|o| is_plain(o.as_str())) {
+            aim(Aim::Bring(o.clone()), &mut items);
+            aim(Aim::Hold(o.clone()), &mut items);
+            for f in offer.furniture.iter().filter(|f| is_plain(f.as_str())) {
+                aim(Aim::PutOn(o.clone(), f.clone()), &mut items);
+            }
+            for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
+                aim(Aim::PutIn(o.clone(), d.clone()), &mut items);
+            }
+        }
+        for s in offer.sites.iter().filter(|s| is_plain(s.as_str())) {
+            aim(Aim::GoTo(s.clone()), &mut items);
+        }
+        for o in offer.seen.iter().filter(|o| is_plain(o.as_str())) {
+            aim(Aim::LookAt(o.clone()), &mut items);
+        }
+        for d in Direction::ALL {
+            aim(Aim::Turn(d), &mut items);
+        }
+        for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
+            aim(Aim::Open(d.clone()), &mut items);
+            aim(Aim::Close(d.clone()), &mut items);
+        }
+        let mut finals: Vec<Answer> = vec![Answer::ListSeen, Answer::Nothing];
+        finals.extend(Reason::ALL.map(Answer::CannotDo));
+        let mut subjects: Vec<String> = offer
+            .objects
+            .iter()
+            .map(|o| o.to_string())
+            .chain(offer.unseen_phrases.iter().cloned())
+            .collect();
+        subjects.sort();
+        subjects.dedup();
+        finals.extend(subjects.into_iter().map(Answer::CannotSee));
+        finals.extend(offer.unreachable.iter().cloned().map(Answer::CannotReach));
+        finals.extend(offer.furniture.iter().cloned().map(Answer::CannotMove));
+        finals.extend(offer.ambiguous.iter().cloned().map(Answer::Which));
+        finals.extend(offer.seen.iter().cloned().map(Answer::WhereIs));
+        for a in finals {
+            let text = a.to_string();
+            let body = &text[..text.len() - 1];
+            let subject_ok = match &a {
+                Answer::CannotSee(x) | Answer::Which(x) => is_plain(x),
+                Answer::CannotReach(o) | Answer::WhereIs(o) => is_plain(o.as_str()),
+                Answer::CannotMove(s) => is_plain(s.as_str()),
+                _ => true,
+            };
+            if subject_ok {
+                items.push((body.to_string(), Item::Final(a)));
+            }
+        }
+        // Two roots over one node array: node 0 starts any answer, node 1 an aim after "; "
+        // (a final answer cannot follow a goal, so it is not reachable from there).
+        let mut g = AnswerGrammar {
+            offer: offer.clone(),
+            nodes: vec![
+                Node {
+                    children: Vec::new(),
+                    end: End::No,
+                };
+                2
+            ],
+            items: HashMap::default(),
+            texts: Vec::new(),
+        };
+        for (text, item) in items {
+            if g.items.contains_key(&text) {
+                continue;
+            }
+            let end = match &item {
+                Item::Aim(_) => End::Aim,
+                Item::Final(Answer::Which(_)) => End::Final(b'?'),
+                Item::Final(_) => End::Final(b'.'),
+            };
+            let roots: &[usize] = if end == End::Aim {
+                &[0, AIM_ROOT]
+            } else {
+                &[0]
+            };
+            for &root in roots {
+                let mut n = root;
+                for &b in text.as_bytes() {
+                    n = match g.child(n as u32, b) {
+                        Some(next) => next as usize,
+                        None => {
+                            g.nodes.push(Node {
+                                children: Vec::new(),
+                                end: End::No,
+                            });
+                            let next = g.nodes.len() - 1;
+                            g.nodes[n].children.push((b, next as u32));
+                            next
+                        }
+                    };
+                }
+                g.nodes[n].end = end;
+            }
+            g.texts.push((text.clone(), end));
+            g.items.insert(text, item);
+        }
+        g
+    }
+
+    /// What the turn offered (the scene as perceived, what the person said).
+    pub fn offer(&self) -> &Offer {
+        &self.offer
+    }
+
+    fn child(&self, n: u32, b: u8) -> Option<u32> {
+        self.nodes[n as usize]
+            .children
+            .iter()
+            .find(|(c, _)| *c == b)
+            .map(|&(_, next)| next)
+    }
+
+    pub fn start(&self) -> AnswerState {
+        AnswerState::Start
+    }
+
+    /// Feeds bytes; `None` when they leave the language.
+    pub fn advance(&self, mut state: AnswerState, bytes: &[u8]) -> Option<AnswerState> {
+        for &b in bytes {
+            state = self.step(state, b)?;
+        }
+        Some(state)
+    }
+
+    fn step(&self, state: AnswerState, b: u8) -> Option<AnswerState> {
+        use AnswerState::*;
+        match state {
+            Start => (b == b' ').then_some(Item { node: 0, goals: 0 }),
+            Item { node, goals } => {
+                if let Some(next) = self.child(node, b) {
+                    return Some(Item { node: next, goals });
+                }
+                match (self.nodes[node as usize].end, b) {
+                    (End::Aim, b'.') => Some(Done),
+                    (End::Aim, b';') if (goals as usize) + 1 < MAX_GOALS => {
+                        Some(Sep { goals: goals + 1 })
+                    }
+                    (End::Final(t), _) if t == b && goals == 0 => Some(Done),
+                    _ => None,
+                }
+            }
+            Sep { goals } => (b == b' ').then_some(Item {
+                node: AIM_ROOT as u32,
+                goals,
+            }),
+            Done => None,
+        }
+    }
+
+    /// The bytes the grammar allows exactly one way to continue from `state`, and the state
+    /// after them.
+    pub fn forced(&self, state: AnswerState) -> (Vec<u8>, AnswerState) {
+        forced_bytes(state, |s, b| self.step(s, b), |s| self.is_complete(s))
+    }
+
+    pub fn is_complete(&self, state: AnswerState) -> bool {
+        state == AnswerState::Done
+    }
+
+    /// Whether a whole text is in the language.
+    pub fn accepts(&self, text: &str) -> bool {
+        self.advance(self.start(), text.as_bytes())
+            .is_some_and(|s| self.is_complete(s))
+    }
+
+    /// No answer is possible at all (never the case: `nothing.` is always offered).
+    pub fn is_empty(&self) -> bool {
+        self.nodes[0].children.is_empty()
+    }
+
+    /// How much the answer `text` was decided rather than forced: at each byte, log2 of the
+    /// number of bytes the grammar allowed there, summed (0 where only one was allowed).
+    pub fn bits(&self, text: &str) -> f64 {
+        let mut state = self.start();
+        let mut bits = 0.0;
+        for &b in text.as_bytes() {
+            let allowed = (0u8..128)
+                .filter(|&c| self.step(state, c).is_some())
+                .count();
+            if allowed > 1 {
+                bits += (allowed as f64).log2();
+            }
+            match self.step(state, b) {
+                Some(next) => state = next,
+                None => break,
+            }
+        }
+        bits
+    }
+
+    /// Parses what the model wrote after `<robot>:`.
+    pub fn parse(&self, text: &str) -> Result<Answer, ParseError> {
+        let t = text.trim();
+        if t.is_empty() {
+            return Err(ParseError::Empty);
+        }
+        let (body, question) = match (t.strip_suffix('.'), t.strip_suffix('?')) {
+            (Some(b), _) => (b.trim(), false),
+            (_, Some(b)) => (b.trim(), true),
+            _ => return Err(ParseError::Unterminated(t.to_string())),
+        };
+        let parts: Vec<&str> = body.split(';').map(str::trim).collect();
+        if parts.len() > MAX_GOALS {
+            return Err(ParseError::TooMany(parts.len()));
+        }
+        let unknown = |p: &str| ParseError::Unknown(p.to_string());
+        if let [one] = parts.as_slice()
+            && let Some(Item::Final(a)) = self.items.get(*one)
+        {
+            return if matches!(a, Answer::Which(_)) == question {
+                Ok(a.clone())
+            } else {
+                Err(unknown(one))
+            };
+        }
+        if question {
+            return Err(unknown(body));
+        }
+        parts
+            .iter()
+            .map(|p| match self.items.get(*p) {
+                Some(Item::Aim(a)) => Ok(a.clone()),
+                _ => Err(unknown(p)),
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map(Answer::Goals)
+    }
+
+    /// The turn's answer language as a llama.cpp GBNF grammar (for the benchmark's peer, and
+    /// recorded with each turn).
+    pub fn gbnf(&self) -> String {
+        let quote = |t: &str| format!("\"{t}\"");
+        let aims: Vec<String> = self
+            .texts
+            .iter()
+            .filter(|(_, e)| *e == End::Aim)
+            .map(|(t, _)| quote(t))
+            .collect();
+        let finals: Vec<String> = self
+            .texts
+            .iter()
+            .filter_map(|(t, e)| match e {
+                End::Final(b) => Some(quote(&format!("{t}{}", *b as char))),
+                _ => None,
+            })
+            .collect();
+        let mut g = String::from("root ::= \" \" (goals \".\" | final)\n");
+        g.push_str(&format!(
+            "goals ::= aim (\"; \" aim){{0,{}}}\n",
+            MAX_GOALS - 1
+        ));
+        g.push_str(&format!("aim ::= {}\n", aims.join(" | ")));
+        g.push_str(&format!("final ::= {}\n", finals.join(" | ")));
+        g
+    }
+}
+
+/// The bytes a byte grammar (`step`, `done`) allows exactly one way to continue from `state`, and
+/// the state after them: shared by the answer and plan grammars.
+pub(crate) fn forced_bytes<S: Copy>(
+    mut state: S,
+    step: impl Fn(S, u8) -> Option<S>,
+    done: impl Fn(S) -> bool,
+) -> (Vec<u8>, S) {
+    let mut out = Vec::new();
+    while !done(state) {
+        let mut only = None;
+        for b in 0u8..128 {
+            if let Some(next) = step(state, b) {
+                if only.is_some() {
+                    return (out, state);
+                }
+                only = Some((b, next));
+            }
+        }
+        let Some((b, next)) = only else { break };
+        out.push(b);
+        state = next;
+    }
+    (out, state)
+}
+
+/// Every run of one to three words of `text` (lowercase letters, digits, apostrophes, hyphens),
+/// as subjects of `cannot see X`: what a person named that is not here.
+pub fn phrases(text: &str) -> Vec<String> {
+    let words: Vec<String> = text
+        .to_lowercase()
+        .split(|c: char| !(c.is_ascii_alphanumeric() || c == '\'' || c == '-'))
+        .filter(|w| !w.is_empty())
+        .map(str::to_string)
+        .collect();
+    let mut out = Vec::new();
+    for n in 1..=3 {
+        for w in words.windows(n) {
+            out.push(w.join(" "));
+        }
+    }
+    out.sort();
+    out.dedup();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn offer() -> Offer {
+        Offer {
+            objects: ["apple", "cola", "cereal"].map(ObjectId::new).to_vec(),
+            seen: ["apple", "cereal"].map(ObjectId::new).to_vec(),
+            unreachable: vec![ObjectId::new("cereal")],
+            furniture: ["sofa", "kitchen table"].map(SiteId::new).to_vec(),
+            sites: ["sofa", "kitchen table", "user"].map(SiteId::new).to_vec(),
+            drawers: vec![DrawerId::new("drawer")],
+            ambiguous: vec!["fruit".into()],
+            unseen_phrases: phrases("bring me the unicorn"),
+        }
+    }
+
+    #[test]
+    fn answers_parse_to_what_they_say() {
+        let g = AnswerGrammar::new(&offer());
+        let cases = [
+            (
+                " apple to user.",
+                Answer::Goals(vec![Aim::Bring(ObjectId::new("apple"))]),
+            ),
+            (
+                " apple on sofa; cola to user.",
+                Answer::Goals(vec![
+                    Aim::PutOn(ObjectId::new("apple"), SiteId::new("sofa")),
+                    Aim::Bring(ObjectId::new("cola")),
+                ]),
+            ),
+            (
+                " cola in drawer; close drawer.",
+                Answer::Goals(vec![
+                    Aim::PutIn(ObjectId::new("cola"), DrawerId::new("drawer")),
+                    Aim::Close(DrawerId::new("drawer")),
+                ]),
+            ),
+            (
+                " turn around; look at apple.",
+                Answer::Goals(vec![
+                    Aim::Turn(Direction::Around),
+                    Aim::LookAt(ObjectId::new("apple")),
+                ]),
+            ),
+            (" cannot see unicorn.", Answer::CannotSee("unicorn".into())),
+            (
+                " cannot reach cereal.",
+                Answer::CannotReach(ObjectId::new("cereal")),
+            ),
+            (
+                " cannot move sofa.",
+                Answer::CannotMove(SiteId::new("sofa")),
+            ),
+            (
+                " cannot do: no skill for that.",
+                Answer::CannotDo(Reason::NoSkill),
+            ),
+            (" which fruit?", Answer::Which("fruit".into())),
+            (" list what I see.", Answer::ListSeen),
+            (
+                " say where apple is.",
+                Answer::WhereIs(ObjectId::new("apple")),
+            ),
+            (" nothing.", Answer::Nothing),
+        ];
+        for (text, want) in cases {
+            assert!(g.accepts(text), "{text}");
+            assert_eq!(g.parse(text), Ok(want.clone()), "{text}");
+            assert_eq!(format!(" {want}"), text);
+        }
+    }
+
+    #[test]
+    fn the_grammar_refuses_what_the_turn_does_not_offer() {
+        let g = AnswerGrammar::new(&offer());
+        for text in [
+            " banana to user.",
+            " cannot reach apple.",
+            " look at cola.",
+            " which drink?",
+            " apple to user?",
+            " nothing; apple to user.",
+            " apple to user; nothing.",
+            " apple to user; cola to user; apple on sofa; cola on sofa; apple to user.",
+            " apple to user",
+            "apple to user.",
+        ] {
+            assert!(!g.accepts(text), "{text}");
+        }
+    }
+
+    #[test]
+    fn no_prefix_is_a_dead_end_and_forcing_finishes_names() {
+        let g = AnswerGrammar::new(&offer());
+        // Every prefix of an accepted answer can still be completed.
+        for text in [
+            " apple to user; cola on kitchen table.",
+            " which fruit?",
+            " apple to user; c",
+        ] {
+            let mut s = g.start();
+            for &b in text.as_bytes() {
+                s = g.advance(s, &[b]).unwrap();
+                assert!(g.is_complete(s) || (0u8..128).any(|c| g.advance(s, &[c]).is_some()));
+            }
+        }
+        let s = g.advance(g.start(), b" list").unwrap();
+        let (forced, end) = g.forced(s);
+        assert_eq!(forced, b" what I see.");
+        assert!(g.is_complete(end));
+        // The forced part decides nothing; the first letters do.
+        assert!(g.bits(" list what I see.") > 0.0);
+        assert_eq!(
+            g.bits(" list what I see."),
+            g.bits(" li"),
+            "after 'li' all is forced"
+        );
+    }
+
+    /// Every state the grammar can reach has a way on (the decoder never dead-ends), also after
+    /// "; ", where only aims may follow.
+    #[test]
+    fn no_reachable_state_is_a_dead_end() {
+        let g = AnswerGrammar::new(&offer());
+        let mut seen = std::collections::HashSet::new();
+        let mut stack = vec![g.start()];
+        while let Some(s) = stack.pop() {
+            if !seen.insert(s) {
+                continue;
+            }
+            let next: Vec<AnswerState> = (0u8..128).filter_map(|b| g.advance(s, &[b])).collect();
+            assert!(g.is_complete(s) || !next.is_empty(), "dead end at {s:?}");
+            stack.extend(next);
+        }
+        assert!(seen.len() > 100);
+        assert!(!g.accepts(" apple to user; cannot see unicorn."));
+    }
+
+    #[test]
+    fn phrases_are_runs_of_words() {
+        let p = phrases("Bring me the Pink unicorn!");
+        assert!(p.contains(&"pink unicorn".to_string()));
+        assert!(p.contains(&"the pink unicorn".to_string()));
+        assert!(!p.iter().any(|x| x.contains('!')));
+    }
+}
