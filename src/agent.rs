@@ -205,8 +205,8 @@ impl Events for Tee<'_> {
 pub struct Prepared {
     pub turn: Turn,
     pub prompt: String,
+    /// Holds the turn's `Offer` (`AnswerGrammar::offer`).
     pub grammar: AnswerGrammar,
-    pub offer: Offer,
     pub detections: Vec<Detection>,
 }
 
@@ -635,7 +635,6 @@ impl<M: LanguageModel> Agent<M> {
             turn,
             prompt,
             grammar,
-            offer,
             detections,
         }
     }
@@ -768,7 +767,6 @@ impl<M: LanguageModel> Agent<M> {
                 }
             }
         }
-        let _ = &prepared;
         self.history.push(HistoryEntry::user(line));
         let text = answer.to_string();
         let problem;
@@ -846,7 +844,8 @@ impl<M: LanguageModel> Agent<M> {
                     }
                     Answer::Which(c) => {
                         let members: Vec<String> = prepared
-                            .offer
+                            .grammar
+                            .offer()
                             .seen
                             .iter()
                             .filter(|o| {

@@ -1380,8 +1380,6 @@ pub fn judge(
         book,
         calls: Vec::new(),
     };
-    let mut agents: Vec<Option<Agent<Judged<'_>>>> = Vec::new();
-    let _ = &mut agents;
     for (scene, family) in plan_families(seed, conversations * 40) {
         if done >= conversations {
             break;
