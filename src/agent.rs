@@ -803,6 +803,8 @@ impl<M: LanguageModel> Agent<M> {
                             "I can't find a plan of at most {} steps that does that.",
                             plan::MAX_STEPS
                         );
+                        // Not "where should I look?": nothing is missing, the goals are.
+                        question = Some("What should I do?".to_string());
                     }
                     plan::Planned::TooLarge { states } => {
                         self.end_answer(events, None);
