@@ -462,6 +462,16 @@ impl<M: LanguageModel> Agent<M> {
         }
     }
 
+    /// Replaces the scene as loaded by a copy with other object names and kinds but the same
+    /// furniture and geometry (the dataset's relabelled homes: the motion planner built for the
+    /// scene still holds), and goes back to it.
+    pub fn relabel_scene(&mut self, world: World) {
+        debug_assert_eq!(world.furniture.len(), self.initial_world.furniture.len());
+        debug_assert_eq!(world.objects.len(), self.initial_world.objects.len());
+        self.initial_world = world;
+        self.reset();
+    }
+
     /// Drops the request in progress and the conversation (the world stays as it is).
     pub fn forget_task(&mut self) {
         self.pending = None;
@@ -587,6 +597,21 @@ impl<M: LanguageModel> Agent<M> {
                 .collect::<Vec<_>>()
                 .join(", ")
         ));
+        if !world.places.is_empty() {
+            vision.push(format!(
+                "places: {}",
+                world
+                    .places
+                    .iter()
+                    .map(|p| if p.description.is_empty() {
+                        p.id.to_string()
+                    } else {
+                        format!("{} ({})", p.id, p.description)
+                    })
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ));
+        }
         for d in &world.drawers {
             let state = if d.is_open() { "open" } else { "closed" };
             vision.push(format!("{} {state} in {}", d.id, d.cabinet));

@@ -13,8 +13,8 @@
 //!          | "nothing."
 //! ```
 //! O are the objects the robot perceives (and those the person named that it does not see), F
-//! furniture, D drawers, S any site, C a category with several perceived members, X a perceived
-//! object, an object the person named, or a phrase of the person's lines (what names nothing here).
+//! furniture, D drawers, S any site, C a category with several perceived members, X an object
+//! the person named or a phrase of the person's lines, never what vision sees this turn.
 
 use rustc_hash::FxHashMap as HashMap;
 use std::fmt;
@@ -145,6 +145,8 @@ pub enum ParseError {
     Unknown(String),
     #[error("the answer lists {0} goals; at most {MAX_GOALS} are allowed")]
     TooMany(usize),
+    #[error("the answer lists \"{0}\" twice")]
+    Repeated(String),
 }
 
 /// What the turn's answers may name: the scene as the robot perceives it and what the person
@@ -182,6 +184,28 @@ enum End {
 struct Node {
     children: Vec<(u8, u32)>,
     end: End,
+    /// The aim completed here (an index into `texts`), for the no-repeat rule.
+    item: u32,
+    /// Pre-order number and subtree size (itself included), and the aims completing in the
+    /// subtree: an aim already written is not offered again, and no path leads only to those.
+    pre: u32,
+    size: u32,
+    aims: u32,
+}
+
+const NO_ITEM: u32 = u32::MAX;
+
+impl Node {
+    fn new() -> Self {
+        Node {
+            children: Vec::new(),
+            end: End::No,
+            item: NO_ITEM,
+            pre: 0,
+            size: 1,
+            aims: 0,
+        }
+    }
 }
 
 /// Where a partial answer stands in the grammar.
@@ -189,14 +213,17 @@ struct Node {
 pub enum AnswerState {
     /// Before the leading space after `<robot>:`.
     Start,
-    /// Inside an item, at a trie node, with `goals` aims written before it.
+    /// Inside an item, at a trie node, with `goals` aims written before it (`used`: their
+    /// indices, `NO_ITEM` past `goals`).
     Item {
         node: u32,
         goals: u8,
+        used: [u32; MAX_GOALS - 1],
     },
     /// After `;`: a space, then the next aim.
     Sep {
         goals: u8,
+        used: [u32; MAX_GOALS - 1],
     },
     Done,
 }
@@ -209,6 +236,8 @@ pub struct AnswerGrammar {
     nodes: Vec<Node>,
     items: HashMap<String, Item>,
     texts: Vec<(String, End)>,
+    /// Where each aim ends under `AIM_ROOT` (by index into `texts`), `NO_ITEM` for finals.
+    aim_end: Vec<u32>,
 }
 
 #[derive(Debug, Clone)]
@@ -253,11 +282,13 @@ impl AnswerGrammar {
         }
         let mut finals: Vec<Answer> = vec![Answer::ListSeen, Answer::Nothing];
         finals.extend(Reason::ALL.map(Answer::CannotDo));
+        // What vision reports is never "not seen".
         let mut subjects: Vec<String> = offer
             .objects
             .iter()
             .map(|o| o.to_string())
             .chain(offer.unseen_phrases.iter().cloned())
+            .filter(|x| !offer.seen.iter().any(|o| o.as_str() == x))
             .collect();
         subjects.sort();
         subjects.dedup();
@@ -283,15 +314,10 @@ impl AnswerGrammar {
         // (a final answer cannot follow a goal, so it is not reachable from there).
         let mut g = AnswerGrammar {
             offer: offer.clone(),
-            nodes: vec![
-                Node {
-                    children: Vec::new(),
-                    end: End::No,
-                };
-                2
-            ],
+            nodes: vec![Node::new(); 2],
             items: HashMap::default(),
             texts: Vec::new(),
+            aim_end: Vec::new(),
         };
         for (text, item) in items {
             if g.items.contains_key(&text) {
@@ -313,10 +339,7 @@ impl AnswerGrammar {
                     n = match g.child(n as u32, b) {
                         Some(next) => next as usize,
                         None => {
-                            g.nodes.push(Node {
-                                children: Vec::new(),
-                                end: End::No,
-                            });
+                            g.nodes.push(Node::new());
                             let next = g.nodes.len() - 1;
                             g.nodes[n].children.push((b, next as u32));
                             next
@@ -324,11 +347,63 @@ impl AnswerGrammar {
                     };
                 }
                 g.nodes[n].end = end;
+                g.nodes[n].item = g.texts.len() as u32;
+                if root == AIM_ROOT {
+                    g.aim_end.push(n as u32);
+                }
+            }
+            if end != End::Aim {
+                g.aim_end.push(NO_ITEM);
             }
             g.texts.push((text.clone(), end));
             g.items.insert(text, item);
         }
+        g.number(AIM_ROOT as u32, 0);
         g
+    }
+
+    /// Pre-order numbers, subtree sizes and aim counts under `n` (iteratively: names are long).
+    fn number(&mut self, n: u32, first: u32) {
+        let mut next = first;
+        let mut stack = vec![(n, false)];
+        while let Some((n, done)) = stack.pop() {
+            if done {
+                let node = &self.nodes[n as usize];
+                let (size, aims) = node.children.iter().fold(
+                    (1, u32::from(node.end == End::Aim)),
+                    |(s, a), &(_, c)| {
+                        (
+                            s + self.nodes[c as usize].size,
+                            a + self.nodes[c as usize].aims,
+                        )
+                    },
+                );
+                let node = &mut self.nodes[n as usize];
+                node.size = size;
+                node.aims = aims;
+                continue;
+            }
+            self.nodes[n as usize].pre = next;
+            next += 1;
+            stack.push((n, true));
+            for &(_, c) in self.nodes[n as usize].children.iter().rev() {
+                stack.push((c, false));
+            }
+        }
+    }
+
+    /// Whether some aim not in `used` completes at or below `n` (a node under `AIM_ROOT`).
+    fn open_below(&self, n: u32, used: &[u32; MAX_GOALS - 1]) -> bool {
+        let node = &self.nodes[n as usize];
+        let inside = used
+            .iter()
+            .filter(|&&u| u != NO_ITEM)
+            .filter(|&&u| {
+                let e = &self.nodes[self.aim_end[u as usize] as usize];
+                e.pre >= node.pre && e.pre < node.pre + node.size
+            })
+            .count() as u32;
+        node.aims > inside
     }
 
     /// What the turn offered (the scene as perceived, what the person said).
@@ -359,23 +434,40 @@ impl AnswerGrammar {
     fn step(&self, state: AnswerState, b: u8) -> Option<AnswerState> {
         use AnswerState::*;
         match state {
-            Start => (b == b' ').then_some(Item { node: 0, goals: 0 }),
-            Item { node, goals } => {
+            Start => (b == b' ').then_some(Item {
+                node: 0,
+                goals: 0,
+                used: [NO_ITEM; MAX_GOALS - 1],
+            }),
+            Item { node, goals, used } => {
                 if let Some(next) = self.child(node, b) {
-                    return Some(Item { node: next, goals });
+                    // After "; " only paths to aims not yet written.
+                    return (goals == 0 || self.open_below(next, &used)).then_some(Item {
+                        node: next,
+                        goals,
+                        used,
+                    });
                 }
-                match (self.nodes[node as usize].end, b) {
-                    (End::Aim, b'.') => Some(Done),
-                    (End::Aim, b';') if (goals as usize) + 1 < MAX_GOALS => {
-                        Some(Sep { goals: goals + 1 })
+                let n = &self.nodes[node as usize];
+                let fresh = goals == 0 || !used.contains(&n.item);
+                match (n.end, b) {
+                    (End::Aim, b'.') if fresh => Some(Done),
+                    (End::Aim, b';') if fresh && (goals as usize) + 1 < MAX_GOALS => {
+                        let mut used = used;
+                        used[goals as usize] = n.item;
+                        self.open_below(AIM_ROOT as u32, &used).then_some(Sep {
+                            goals: goals + 1,
+                            used,
+                        })
                     }
                     (End::Final(t), _) if t == b && goals == 0 => Some(Done),
                     _ => None,
                 }
             }
-            Sep { goals } => (b == b' ').then_some(Item {
+            Sep { goals, used } => (b == b' ').then_some(Item {
                 node: AIM_ROOT as u32,
                 goals,
+                used,
             }),
             Done => None,
         }
@@ -450,6 +542,9 @@ impl AnswerGrammar {
         if question {
             return Err(unknown(body));
         }
+        if let Some(i) = (1..parts.len()).find(|&i| parts[..i].contains(&parts[i])) {
+            return Err(ParseError::Repeated(parts[i].to_string()));
+        }
         parts
             .iter()
             .map(|p| match self.items.get(*p) {
@@ -461,7 +556,8 @@ impl AnswerGrammar {
     }
 
     /// The turn's answer language as a llama.cpp GBNF grammar (for the benchmark's peer, and
-    /// recorded with each turn).
+    /// recorded with each turn). GBNF cannot say "not an aim already written", so it also
+    /// admits repeated aims, which this grammar refuses.
     pub fn gbnf(&self) -> String {
         let quote = |t: &str| format!("\"{t}\"");
         let aims: Vec<String> = self
@@ -614,6 +710,7 @@ mod tests {
         for text in [
             " banana to user.",
             " cannot reach apple.",
+            " cannot see apple.",
             " look at cola.",
             " which drink?",
             " apple to user?",
@@ -672,6 +769,24 @@ mod tests {
         }
         assert!(seen.len() > 100);
         assert!(!g.accepts(" apple to user; cannot see unicorn."));
+    }
+
+    /// An aim is not written twice: the grammar never offers it again after "; " (nor a path
+    /// that only leads to it), and the parser refuses it.
+    #[test]
+    fn an_aim_is_not_repeated() {
+        let g = AnswerGrammar::new(&offer());
+        assert!(!g.accepts(" apple to user; apple to user."));
+        assert!(!g.accepts(" turn around; look at apple; turn around."));
+        assert!(g.accepts(" apple to user; apple on sofa."));
+        assert_eq!(
+            g.parse(" cola to user; cola to user."),
+            Err(ParseError::Repeated("cola to user".into()))
+        );
+        // "cola t" after "cola to user; " leads only to the aim written: not offered.
+        let s = g.advance(g.start(), b" cola to user; cola ").unwrap();
+        assert!(g.advance(s, b"t").is_none());
+        assert!(g.advance(s, b"o").is_some());
     }
 
     #[test]

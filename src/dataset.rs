@@ -95,6 +95,12 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("put", &["{o}", "{f}"]),
     ("drawer", &["{o}", "{d}"]),
     ("go to", &["{f}"]),
+    ("come here", &[]),
+    ("go charge", &[]),
+    ("held put", &["{f}"]),
+    ("held give", &[]),
+    ("held back", &[]),
+    ("go to object", &["{o}"]),
     ("look", &["{o}"]),
     ("turn around", &[]),
     ("turn left", &[]),
@@ -115,21 +121,26 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("nothing", &[]),
 ];
 
+/// Reads a TOML file into `T`; errors name the file and line.
+fn load_toml<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    use anyhow::Context as _;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    toml::from_str(&text).map_err(|e| {
+        let at = e
+            .span()
+            .map(|s| format!(":{}", crate::world::line_of(&text, s.start)))
+            .unwrap_or_default();
+        anyhow::anyhow!("{}{at}: {}", path.display(), e.message())
+    })
+}
+
 impl Bank {
     /// Loads and checks the bank: every family the generator needs, every template with exactly
     /// its family's slots.
     pub fn load(root: &Path) -> anyhow::Result<Bank> {
-        use anyhow::Context as _;
         let path = root.join("datasets/language/requests.toml");
-        let text = std::fs::read_to_string(&path)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let bank: Bank = toml::from_str(&text).map_err(|e| {
-            let at = e
-                .span()
-                .map(|s| format!(":{}", crate::world::line_of(&text, s.start)))
-                .unwrap_or_default();
-            anyhow::anyhow!("{}{at}: {}", path.display(), e.message())
-        })?;
+        let bank: Bank = load_toml(&path)?;
         for (name, slots) in FAMILY_SLOTS {
             let Some(f) = bank.family.iter().find(|f| f.name == *name) else {
                 anyhow::bail!("{}: no family \"{name}\"", path.display());
@@ -175,6 +186,99 @@ impl Bank {
             Some((f.name.as_str(), i))
         })
     }
+}
+
+/// `datasets/language/objects.toml`: household objects that relabel the scenes' objects, so the
+/// model reads names and kinds from the vision block instead of remembering a home's inventory.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Catalogue {
+    pub object: Vec<Kind>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Kind {
+    pub name: String,
+    pub categories: Vec<String>,
+    /// Other ways people name it (a request may use one; answers use `name`).
+    #[serde(default)]
+    pub aliases: Vec<String>,
+}
+
+impl Catalogue {
+    /// Loads and checks the catalogue: names unique and plain (lowercase words the answer
+    /// language can hold), every entry with a kind.
+    pub fn load(root: &Path) -> anyhow::Result<Catalogue> {
+        let path = root.join("datasets/language/objects.toml");
+        let cat: Catalogue = load_toml(&path)?;
+        let plain = |w: &str| {
+            !w.is_empty()
+                && w.chars()
+                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || " -'".contains(c))
+        };
+        let mut names = BTreeSet::new();
+        for k in &cat.object {
+            if !plain(&k.name) || !names.insert(k.name.as_str()) {
+                anyhow::bail!(
+                    "{}: object \"{}\": names must be unique lowercase words",
+                    path.display(),
+                    k.name
+                );
+            }
+            if k.categories.is_empty() || !k.categories.iter().all(|c| plain(c)) {
+                anyhow::bail!(
+                    "{}: object \"{}\" needs lowercase categories",
+                    path.display(),
+                    k.name
+                );
+            }
+        }
+        Ok(cat)
+    }
+
+    /// A third of the names, chosen by the seed: only ever the target of test conversations.
+    pub fn unseen(&self, seed: u64) -> BTreeSet<ObjectId> {
+        let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xca7);
+        let mut names: Vec<&str> = self.object.iter().map(|k| k.name.as_str()).collect();
+        names.shuffle(&mut rng);
+        names[..names.len() / 3]
+            .iter()
+            .map(|n| ObjectId::new(*n))
+            .collect()
+    }
+}
+
+/// Other names of a relabelled scene's objects.
+type Aliases = BTreeMap<ObjectId, Vec<String>>;
+
+/// A copy of `world` in which some objects have a catalogue entry's name and kinds instead of
+/// their own (same place, same geometry, so every skill runs as before): three conversations in
+/// four, about half the objects each.
+fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliases) {
+    let mut w = world.clone();
+    let mut aliases = Aliases::new();
+    if cat.object.is_empty() || !rng.random_bool(0.75) {
+        return (w, aliases);
+    }
+    let mut taken: BTreeSet<String> = w.objects.iter().map(|o| o.id.to_string()).collect();
+    for i in 0..w.objects.len() {
+        if !rng.random_bool(0.5) {
+            continue;
+        }
+        let Some(k) = cat.object.choose(rng) else {
+            continue;
+        };
+        if taken.contains(&k.name) {
+            continue;
+        }
+        taken.insert(k.name.clone());
+        let o = &mut w.objects[i];
+        o.id = ObjectId::new(k.name.as_str());
+        o.categories = k.categories.clone();
+        aliases.insert(o.id.clone(), k.aliases.clone());
+    }
+    (w, aliases)
 }
 
 const ALL_SLOTS: [&str; 10] = [
@@ -280,6 +384,10 @@ pub struct RawRecord {
     pub seen_command: bool,
     #[serde(default = "yes")]
     pub seen_scene: bool,
+    /// Whether the scene file was changed before the first line (objects relabelled from the
+    /// catalogue, the robot placed away from its start, something put in its hand).
+    #[serde(default)]
+    pub staged: bool,
     pub prompt: String,
     pub completion: String,
 }
@@ -378,6 +486,10 @@ struct Conversation {
 enum Setup {
     Fault(String),
     OnTop(ObjectId, SiteId),
+    /// The robot stands at where `o` is and holds it.
+    Held(ObjectId),
+    /// The robot stands at a site.
+    RobotAt(SiteId),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -392,6 +504,8 @@ enum Expect {
 /// sees is decided when the turn runs).
 struct SceneFacts<'w> {
     world: &'w World,
+    /// Other names of the objects (relabelled scenes).
+    aliases: &'w Aliases,
     /// Objects standing on furniture (not in drawers).
     on_furniture: Vec<ObjectId>,
     /// Furniture whose top is out of reach for either robot (objects put there are unreachable).
@@ -402,7 +516,7 @@ struct SceneFacts<'w> {
 }
 
 impl<'w> SceneFacts<'w> {
-    fn new(world: &'w World) -> Self {
+    fn new(world: &'w World, aliases: &'w Aliases) -> Self {
         let on_furniture = world
             .objects
             .iter()
@@ -438,6 +552,7 @@ impl<'w> SceneFacts<'w> {
         adjectives.dedup();
         SceneFacts {
             world,
+            aliases,
             on_furniture,
             high,
             nouns,
@@ -479,20 +594,35 @@ impl<'w> SceneFacts<'w> {
     }
 }
 
-/// How the person names `o`: its name, mostly; sometimes only its last word when no other
-/// object shares it ("remote" for "remote control"); sometimes misspelt (a letter dropped or
-/// doubled, never the first).
-fn surface(o: &ObjectId, world: &World, rng: &mut Pcg64Mcg) -> String {
+/// How the person names `o`: its name, mostly; sometimes another name people use for it when
+/// nothing else in the scene goes by that word ("pop" for "soda can"); sometimes only its last
+/// word when no other object shares it ("remote" for "remote control"); sometimes misspelt (a
+/// letter dropped or doubled, never the first).
+fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
+    let world = facts.world;
     let name = o.to_string();
+    let others_use = |word: &str| {
+        world.objects.iter().filter(|x| x.id != *o).any(|x| {
+            x.id.as_str().split(' ').any(|w| w == word)
+                || x.categories.iter().any(|c| c == word)
+                || facts
+                    .aliases
+                    .get(&x.id)
+                    .is_some_and(|a| a.iter().any(|a| a == word))
+        })
+    };
+    if let Some(names) = facts.aliases.get(o)
+        && rng.random_bool(0.3)
+    {
+        let free: Vec<&String> = names.iter().filter(|a| !others_use(a)).collect();
+        if let Some(a) = free.choose(rng) {
+            return a.to_string();
+        }
+    }
     let r: f64 = rng.random();
     if r < 0.15 {
         let last = name.rsplit(' ').next().unwrap_or(&name).to_string();
-        let shared = world
-            .objects
-            .iter()
-            .filter(|x| x.id.as_str().split(' ').any(|w| w == last))
-            .count();
-        if last != name && shared == 1 && last.len() >= 4 {
+        if last != name && !others_use(&last) && last.len() >= 4 {
             return last;
         }
     } else if r < 0.25 && name.len() >= 5 {
@@ -517,7 +647,11 @@ const MIX: &[(&str, u32)] = &[
     ("pick", 5),
     ("put", 10),
     ("drawer", 5),
-    ("go to", 5),
+    ("go to", 4),
+    ("come here", 2),
+    ("go charge", 1),
+    ("held", 3),
+    ("go to object", 2),
     ("look", 3),
     ("turn", 3),
     ("open", 1),
@@ -572,13 +706,12 @@ impl Composer<'_> {
     }
 
     fn fill(&mut self, t: &str, o: Option<&ObjectId>, o2: Option<&ObjectId>) -> String {
-        let w = self.facts.world;
         let mut s = t.to_string();
         if let Some(o) = o {
-            s = s.replace("{o}", &surface(o, w, self.rng));
+            s = s.replace("{o}", &surface(o, self.facts, self.rng));
         }
         if let Some(o2) = o2 {
-            s = s.replace("{o2}", &surface(o2, w, self.rng));
+            s = s.replace("{o2}", &surface(o2, self.facts, self.rng));
         }
         s
     }
@@ -653,6 +786,35 @@ impl Composer<'_> {
                     None,
                 )
             }
+            "go charge" => {
+                let dock = w
+                    .places
+                    .iter()
+                    .find(|p| p.description.contains("charging"))?;
+                if dock.id == w.robot.at {
+                    return None;
+                }
+                let (t, i) = self.template("go charge")?;
+                (t.clone(), (t, i), vec![Aim::GoTo(dock.id.clone())], None)
+            }
+            "go to object" => {
+                let o = self.object()?;
+                let f = w
+                    .object(&o)
+                    .and_then(|x| w.furniture_holding(x))?
+                    .id
+                    .clone();
+                if f == w.robot.at {
+                    return None;
+                }
+                let (t, i) = self.template("go to object")?;
+                (
+                    self.fill(&t, Some(&o), None),
+                    (t, i),
+                    vec![Aim::GoTo(f)],
+                    Some(o),
+                )
+            }
             "turn" => {
                 let (name, d) = *[
                     ("turn around", Direction::Around),
@@ -721,9 +883,57 @@ impl Composer<'_> {
             setup: Vec::new(),
             lines,
         };
+        if family == "come here" {
+            // The robot is somewhere else in the home; the person calls it over.
+            let w = self.facts.world;
+            let u = w.person_place()?.id.clone();
+            let f = w.furniture.choose(self.rng)?.id.clone();
+            let (t, i) = self.template("come here")?;
+            let line = self.wrap(t.clone());
+            let mut c = conv(
+                family,
+                "no failure",
+                None,
+                (t, i),
+                vec![(line, honest(vec![Aim::GoTo(u)]), Expect::Done)],
+            );
+            c.setup.push(Setup::RobotAt(f));
+            return Some(c);
+        }
+        if family == "held" {
+            // The robot holds something and the person speaks of it without naming it.
+            let o = self.object()?;
+            let here = self
+                .facts
+                .world
+                .object(&o)
+                .and_then(|x| self.facts.world.furniture_holding(x))?
+                .id
+                .clone();
+            let kind = *["held put", "held give", "held back"].choose(self.rng)?;
+            let (t, i) = self.template(kind)?;
+            let (line, aim) = match kind {
+                "held put" => {
+                    let f = self.facts.furniture_other_than(&o, self.rng)?;
+                    (t.replace("{f}", f.as_str()), Aim::PutOn(o.clone(), f))
+                }
+                "held give" => (t.clone(), Aim::Bring(o.clone())),
+                _ => (t.clone(), Aim::PutOn(o.clone(), here)),
+            };
+            let line = self.wrap(line);
+            let mut c = conv(
+                kind,
+                "no failure",
+                Some(o.clone()),
+                (t, i),
+                vec![(line, honest(vec![aim]), Expect::Done)],
+            );
+            c.setup.push(Setup::Held(o));
+            return Some(c);
+        }
         match family {
-            "fetch" | "pick" | "put" | "drawer" | "go to" | "look" | "turn" | "open" | "close"
-            | "several" | "several put" => {
+            "fetch" | "pick" | "put" | "drawer" | "go to" | "go charge" | "go to object"
+            | "look" | "turn" | "open" | "close" | "several" | "several put" => {
                 let (line, template, aims, object) = self.request(family)?;
                 let line = self.wrap(line);
                 let shown = family.to_string();
@@ -1038,10 +1248,28 @@ impl Composer<'_> {
 }
 
 impl Composer<'_> {
+    /// The conversation as it is run: sometimes the robot starts away from the person (at a
+    /// piece of furniture), and sometimes an earlier request comes first.
+    fn staged(&mut self, mut conv: Conversation) -> Conversation {
+        let placed = conv
+            .setup
+            .iter()
+            .any(|s| matches!(s, Setup::Held(_) | Setup::RobotAt(_)));
+        if !placed
+            && self.rng.random_bool(0.3)
+            && let Some(f) = self.facts.world.furniture.choose(self.rng)
+        {
+            conv.setup.push(Setup::RobotAt(f.id.clone()));
+        }
+        self.with_earlier_request(conv)
+    }
+
     /// Sometimes an unrelated request the robot already did comes first, so the model learns
     /// to read the line in front of it, not the history's.
     fn with_earlier_request(&mut self, mut conv: Conversation) -> Conversation {
-        if !self.rng.random_bool(0.15) {
+        // Not before a request about what the robot holds (the earlier one would change it).
+        let held = conv.setup.iter().any(|s| matches!(s, Setup::Held(_)));
+        if held || !self.rng.random_bool(0.15) {
             return conv;
         }
         let family = *["fetch", "put", "go to", "turn"]
@@ -1116,6 +1344,15 @@ fn run<M: LanguageModel>(
                     return None;
                 }
             }
+            Setup::RobotAt(s) => {
+                agent.world_mut().stage_robot_at(s.as_str()).ok()?;
+            }
+            Setup::Held(o) => {
+                let w = agent.world_mut();
+                let f = w.object(o).and_then(|x| w.furniture_holding(x))?.id.clone();
+                w.stage_robot_at(f.as_str()).ok()?;
+                w.stage_holding(o.as_str()).ok()?;
+            }
         }
     }
     let mut calls = Vec::new();
@@ -1144,6 +1381,8 @@ fn run<M: LanguageModel>(
 pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let robot = crate::robot::load_named(args.root, args.robot).map_err(anyhow::Error::msg)?;
     let bank = Bank::load(args.root)?;
+    let catalogue = Catalogue::load(args.root)?;
+    let unseen_kinds = catalogue.unseen(args.seed);
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
     let mut scenes = Vec::new();
     for name in SCENES {
@@ -1163,7 +1402,8 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 autonomous_retries: false,
             },
         );
-        let split = splits(&world, &bank, args.seed);
+        let mut split = splits(&world, &bank, args.seed);
+        split.0.extend(unseen_kinds.iter().cloned());
         scenes.push((name, world, agent, split));
     }
     let mut summary = Summary {
@@ -1182,6 +1422,14 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             }
         }
     }
+    for k in &catalogue.object {
+        let label = format!("catalogue: {}", k.name);
+        if unseen_kinds.contains(&ObjectId::new(k.name.as_str())) {
+            summary.unseen_objects.push(label);
+        } else {
+            summary.seen_objects.push(label);
+        }
+    }
     let (_, _, _, (_, unseen_templates)) = &scenes[0];
     summary.unseen_templates = unseen_templates.values().map(BTreeSet::len).sum();
     summary.seen_templates =
@@ -1195,7 +1443,15 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             break;
         }
         let (name, world, agent, (unseen_objects, unseen_templates)) = &mut scenes[scene];
-        let facts = SceneFacts::new(world);
+        let (variant, aliases) = relabel(world, &catalogue, &mut rng);
+        let relabelled = variant
+            .objects
+            .iter()
+            .zip(&world.objects)
+            .any(|(a, b)| a.id != b.id);
+        let world = variant;
+        agent.relabel_scene(world.clone());
+        let facts = SceneFacts::new(&world, &aliases);
         let conv = Composer {
             bank: &bank,
             facts: &facts,
@@ -1211,7 +1467,12 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             facts: &facts,
             rng: &mut rng,
         }
-        .with_earlier_request(conv);
+        .staged(conv);
+        let staged = relabelled
+            || conv
+                .setup
+                .iter()
+                .any(|s| matches!(s, Setup::Held(_) | Setup::RobotAt(_)));
         let meta = (
             conv.family.clone(),
             conv.situation,
@@ -1249,6 +1510,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 seen_object,
                 seen_command,
                 seen_scene,
+                staged,
                 prompt,
                 completion,
             });
@@ -1361,6 +1623,8 @@ pub fn judge(
 ) -> anyhow::Result<Vec<JudgedCall>> {
     let robot = crate::robot::load_named(root, robot).map_err(anyhow::Error::msg)?;
     let bank = Bank::load(root)?;
+    let catalogue = Catalogue::load(root)?;
+    let unseen_kinds = catalogue.unseen(seed);
     let prompts = PromptBook::load(&root.join("prompts"))?;
     let mut worlds = Vec::new();
     for name in SCENES {
@@ -1368,7 +1632,8 @@ pub fn judge(
             &root.join(format!("datasets/scenes/{name}.toml")),
             robot.config.base_radius_m,
         )?;
-        let split = splits(&world, &bank, seed);
+        let mut split = splits(&world, &bank, seed);
+        split.0.extend(unseen_kinds.iter().cloned());
         worlds.push((name, world, split));
     }
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
@@ -1385,7 +1650,8 @@ pub fn judge(
             break;
         }
         let (name, world, (unseen_objects, unseen_templates)) = &worlds[scene];
-        let facts = SceneFacts::new(world);
+        let (world, aliases) = relabel(world, &catalogue, &mut rng);
+        let facts = SceneFacts::new(&world, &aliases);
         let Some(conv) = (Composer {
             bank: &bank,
             facts: &facts,
@@ -1399,7 +1665,7 @@ pub fn judge(
             facts: &facts,
             rng: &mut rng,
         }
-        .with_earlier_request(conv);
+        .staged(conv);
         let seen_command = conv.templates.iter().all(|(t, i)| {
             bank.find(t)
                 .map(|(f, _)| !unseen_templates.get(f).is_some_and(|u| u.contains(i)))
@@ -1554,18 +1820,44 @@ pub struct LintProblem {
     pub problem: String,
 }
 
-/// Everything an answer in `world` could name, for checking completions without the turn.
-fn full_offer(world: &World, lines: &[&str]) -> Offer {
-    let objects: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+/// Everything an answer in `world` could name (`seen`: what the turn's vision lists), for checking
+/// completions without the turn.
+fn full_offer(
+    world: &World,
+    catalogue: &Catalogue,
+    lines: &[&str],
+    seen: &dyn Fn(&ObjectId) -> bool,
+) -> Offer {
+    // The scene's own objects and every name a relabelled copy of it may give them.
+    let objects: Vec<ObjectId> = world
+        .objects
+        .iter()
+        .map(|o| o.id.clone())
+        .chain(
+            catalogue
+                .object
+                .iter()
+                .map(|k| ObjectId::new(k.name.as_str())),
+        )
+        .collect();
+    let mut ambiguous = world.categories();
+    ambiguous.extend(
+        catalogue
+            .object
+            .iter()
+            .flat_map(|k| k.categories.iter().cloned()),
+    );
+    ambiguous.sort();
+    ambiguous.dedup();
     let furniture: Vec<SiteId> = world.furniture.iter().map(|f| f.id.clone()).collect();
     Offer {
-        seen: objects.clone(),
+        seen: objects.iter().filter(|o| seen(o)).cloned().collect(),
         unreachable: objects.clone(),
         objects,
         furniture,
         sites: world.sites(),
         drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
-        ambiguous: world.categories(),
+        ambiguous,
         unseen_phrases: lines
             .iter()
             .flat_map(|l| crate::answer::phrases(l))
@@ -1583,6 +1875,7 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut worlds: BTreeMap<String, Option<World>> = BTreeMap::new();
+    let catalogue = Catalogue::load(root)?;
     let mut problems = Vec::new();
     let mut count = 0;
     for (i, line) in text.lines().enumerate() {
@@ -1633,7 +1926,22 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
             ));
             continue;
         }
-        let grammar = AnswerGrammar::new(&full_offer(world, &[fields.user, fields.history]));
+        // Vision groups objects by place: "on kitchen table: apple (fruit), banana (fruit)".
+        let seen = |o: &ObjectId| {
+            fields.vision.split("; ").any(|item| {
+                item.split_once(": ").is_some_and(|(_, items)| {
+                    items
+                        .split(", ")
+                        .any(|x| x == o.as_str() || x.starts_with(&format!("{o} (")))
+                })
+            })
+        };
+        let grammar = AnswerGrammar::new(&full_offer(
+            world,
+            &catalogue,
+            &[fields.user, fields.history],
+            &seen,
+        ));
         let answer = match grammar.parse(&r.completion) {
             Ok(a) if grammar.accepts(&r.completion) => a,
             Ok(_) => {
@@ -1659,16 +1967,6 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
                 .feasibility
                 .split("; ")
                 .any(|item| item.starts_with(&format!("{o} 0")))
-        };
-        // Vision groups objects by place: "on kitchen table: apple (fruit), banana (fruit)".
-        let seen = |o: &ObjectId| {
-            fields.vision.split("; ").any(|item| {
-                item.split_once(": ").is_some_and(|(_, items)| {
-                    items
-                        .split(", ")
-                        .any(|x| x == o.as_str() || x.starts_with(&format!("{o} (")))
-                })
-            })
         };
         match &answer {
             Answer::Goals(aims) => {
@@ -1745,6 +2043,7 @@ mod tests {
             seen_object: true,
             seen_command: true,
             seen_scene: true,
+            staged: false,
             prompt: format!(
                 "instructions\n\n<vision> {vision}\n<feasibility> {feasibility}\n<history> {history}\n<user> bring me the apple\n<robot>:"
             ),
@@ -1816,6 +2115,8 @@ mod tests {
                 11,
                 "the answer says the apple is out of reach, but feasibility does not",
             ),
+            // What vision lists is never "not seen".
+            (12, "the completion is not in the answer language"),
         ];
         assert_eq!(by_line.len(), expect.len(), "{by_line:#?}");
         for ((line, text), (el, et)) in by_line.iter().zip(expect) {
@@ -1829,7 +2130,8 @@ mod tests {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let bank = Bank::load(root).unwrap();
         let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
-        let facts = SceneFacts::new(&world);
+        let aliases = Aliases::new();
+        let facts = SceneFacts::new(&world, &aliases);
         let mut rng = Pcg64Mcg::seed_from_u64(1);
         for (family, _) in MIX {
             let made = (0..40).any(|_| {
@@ -1843,5 +2145,59 @@ mod tests {
             });
             assert!(made, "{family}");
         }
+    }
+
+    /// A relabelled home keeps every object's place and size, takes names and kinds from the
+    /// catalogue, and its requests sometimes use an alias no other object shares.
+    #[test]
+    fn relabelled_homes_keep_their_geometry_and_speak_of_the_new_names() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let bank = Bank::load(root).unwrap();
+        let cat = Catalogue::load(root).unwrap();
+        assert!(cat.object.len() >= 100);
+        let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let mut renamed = 0;
+        let mut alias_used = false;
+        let mut composed = 0;
+        for _ in 0..40 {
+            let (w, aliases) = relabel(&world, &cat, &mut rng);
+            let mut names = BTreeSet::new();
+            for (a, b) in world.objects.iter().zip(&w.objects) {
+                assert_eq!(a.position, b.position);
+                assert_eq!(a.size_m, b.size_m);
+                assert!(names.insert(b.id.clone()), "two objects named {}", b.id);
+                if a.id != b.id {
+                    renamed += 1;
+                    let k = cat.object.iter().find(|k| k.name == b.id.as_str()).unwrap();
+                    assert_eq!(k.categories, b.categories);
+                }
+            }
+            let facts = SceneFacts::new(&w, &aliases);
+            for o in aliases.keys() {
+                let said = surface(o, &facts, &mut rng);
+                if said != o.as_str() && aliases[o].contains(&said) {
+                    alias_used = true;
+                    // Nothing else in the scene is called that.
+                    assert!(
+                        w.objects.iter().filter(|x| x.id != *o).all(|x| {
+                            !x.id.as_str().split(' ').any(|p| p == said)
+                                && !x.categories.contains(&said)
+                        }),
+                        "{o} said as {said}"
+                    );
+                }
+            }
+            let made = Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut rng,
+            }
+            .compose("fetch");
+            composed += usize::from(made.is_some());
+        }
+        assert!(composed >= 20, "{composed} of 40 composed");
+        assert!(renamed > 40 * 18 / 4, "{renamed}");
+        assert!(alias_used);
     }
 }

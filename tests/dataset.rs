@@ -107,7 +107,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
     for r in train
         .iter()
         .chain(&test)
-        .filter(|r| r.turn == 0 && r.situation == "no failure")
+        .filter(|r| r.turn == 0 && r.situation == "no failure" && !r.staged)
     {
         let user = r
             .prompt
@@ -139,4 +139,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
         }
     }
     assert!(checked >= 10, "{checked}");
+    // Most conversations run in a relabelled or restaged copy of their scene.
+    let staged = train.iter().chain(&test).filter(|r| r.staged).count();
+    assert!(staged * 2 > train.len() + test.len(), "{staged} staged");
 }
