@@ -20,7 +20,7 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 40 minutes
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 42 minutes
 # on 2 cores), registering it in models/ (planner-lora.gguf, .toml, .log.json, .loss.svg).
 FINETUNE_DATA ?= target/finetune-data
 finetune: deps model build
