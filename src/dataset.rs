@@ -1443,13 +1443,9 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             break;
         }
         let (name, world, agent, (unseen_objects, unseen_templates)) = &mut scenes[scene];
-        let (variant, aliases) = relabel(world, &catalogue, &mut rng);
-        let relabelled = variant
-            .objects
-            .iter()
-            .zip(&world.objects)
-            .any(|(a, b)| a.id != b.id);
-        let world = variant;
+        let (world, aliases) = relabel(world, &catalogue, &mut rng);
+        // `relabel` names the other names of every object it renamed.
+        let relabelled = !aliases.is_empty();
         agent.relabel_scene(world.clone());
         let facts = SceneFacts::new(&world, &aliases);
         let conv = Composer {
