@@ -1315,9 +1315,33 @@ fn is_plural(noun: &str) -> bool {
 
 /// "a pineapple", "an apple", "any cookies".
 pub fn with_article(noun: &str) -> String {
+    // A phrase that has its own determiner ("the red one", "my keys") keeps it.
+    let first = noun.split(' ').next().unwrap_or("");
+    if [
+        "a", "an", "the", "my", "your", "our", "this", "that", "some", "any",
+    ]
+    .contains(&first)
+    {
+        return noun.to_string();
+    }
     if is_plural(noun) {
         return format!("any {noun}");
     }
     let vowel = noun.chars().next().is_some_and(|c| "aeiou".contains(c));
     format!("{} {noun}", if vowel { "an" } else { "a" })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_article;
+
+    #[test]
+    fn articles_are_added_once() {
+        assert_eq!(with_article("apple"), "an apple");
+        assert_eq!(with_article("pineapple"), "a pineapple");
+        assert_eq!(with_article("potato chips"), "any potato chips");
+        assert_eq!(with_article("glass"), "a glass");
+        assert_eq!(with_article("the red one"), "the red one");
+        assert_eq!(with_article("my keys"), "my keys");
+    }
 }

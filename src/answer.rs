@@ -191,7 +191,12 @@ struct Node {
     pre: u32,
     size: u32,
     aims: u32,
+    /// Which kinds of answer complete at or below this node (`GOALS`, `FINAL` bits).
+    kinds: u8,
 }
+
+const GOALS: u8 = 1;
+const FINAL: u8 = 2;
 
 const NO_ITEM: u32 = u32::MAX;
 
@@ -204,6 +209,7 @@ impl Node {
             pre: 0,
             size: 1,
             aims: 0,
+            kinds: 0,
         }
     }
 }
@@ -226,6 +232,44 @@ pub enum AnswerState {
         used: [u32; MAX_GOALS - 1],
     },
     Done,
+}
+
+/// The two kinds of answer: goals for the robot, or a final answer (a question, a refusal,
+/// "nothing"). A prefix such as " co" may still lead to either.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Kind {
+    Goals,
+    Final,
+    Either,
+}
+
+impl Kind {
+    /// Greedy decoding's first decision, made on the kind rather than the single best token:
+    /// given the allowed candidates (logit, kind after the token), the kind whose tokens hold
+    /// the most probability, so that one likely final answer does not win over goals whose
+    /// mass is spread over many object names. Tokens that leave the kind open count for
+    /// neither; `Either` when no token decides it.
+    pub fn likeliest(candidates: &[(f32, Kind)]) -> Kind {
+        let top = candidates
+            .iter()
+            .map(|&(l, _)| l)
+            .fold(f32::NEG_INFINITY, f32::max);
+        let mass = |kind: Kind| -> f64 {
+            candidates
+                .iter()
+                .filter(|&&(_, k)| k == kind)
+                .map(|&(l, _)| f64::from(l - top).exp())
+                .sum()
+        };
+        let (goals, finals) = (mass(Kind::Goals), mass(Kind::Final));
+        if goals == 0.0 && finals == 0.0 {
+            Kind::Either
+        } else if goals >= finals {
+            Kind::Goals
+        } else {
+            Kind::Final
+        }
+    }
 }
 
 /// The answers the model may give this turn: a trie over every item the offer allows (aims
@@ -282,13 +326,14 @@ impl AnswerGrammar {
         }
         let mut finals: Vec<Answer> = vec![Answer::ListSeen, Answer::Nothing];
         finals.extend(Reason::ALL.map(Answer::CannotDo));
-        // What vision reports is never "not seen".
+        // What vision reports is never "not seen", nor a phrase of the person's that holds its
+        // name ("red apple please" when it sees the apple).
         let mut subjects: Vec<String> = offer
             .objects
             .iter()
             .map(|o| o.to_string())
             .chain(offer.unseen_phrases.iter().cloned())
-            .filter(|x| !offer.seen.iter().any(|o| o.as_str() == x))
+            .filter(|x| !offer.seen.iter().any(|o| contains_words(x, o.as_str())))
             .collect();
         subjects.sort();
         subjects.dedup();
@@ -359,7 +404,41 @@ impl AnswerGrammar {
             g.items.insert(text, item);
         }
         g.number(AIM_ROOT as u32, 0);
+        // A child is always pushed after its parent, so one reverse pass sees children first.
+        for n in (0..g.nodes.len()).rev() {
+            let own = match g.nodes[n].end {
+                End::No => 0,
+                End::Aim => GOALS,
+                End::Final(_) => FINAL,
+            };
+            let below = g.nodes[n]
+                .children
+                .iter()
+                .fold(own, |k, &(_, c)| k | g.nodes[c as usize].kinds);
+            g.nodes[n].kinds = below;
+        }
         g
+    }
+
+    /// Which kind of answer a partial answer can still become: goals, a final answer, or
+    /// either (the first words leave it open); `None` once complete.
+    pub fn kind(&self, state: AnswerState) -> Option<Kind> {
+        match state {
+            AnswerState::Start => Some(self.kind_of(self.nodes[0].kinds)),
+            AnswerState::Item { node, goals: 0, .. } => {
+                Some(self.kind_of(self.nodes[node as usize].kinds))
+            }
+            AnswerState::Item { .. } | AnswerState::Sep { .. } => Some(Kind::Goals),
+            AnswerState::Done => None,
+        }
+    }
+
+    fn kind_of(&self, bits: u8) -> Kind {
+        match bits {
+            GOALS => Kind::Goals,
+            FINAL => Kind::Final,
+            _ => Kind::Either,
+        }
     }
 
     /// Pre-order numbers, subtree sizes and aim counts under `n` (iteratively: names are long).
@@ -610,6 +689,26 @@ pub(crate) fn forced_bytes<S: Copy>(
     (out, state)
 }
 
+/// Words a name of a thing neither starts nor ends with ("the", "up", "me"): the phrase
+/// "pick up the" names nothing. This only shapes the subjects `cannot see` may take; which one
+/// the person meant is the model's decision.
+const FUNCTION_WORDS: &[&str] = &[
+    "a", "an", "the", "this", "that", "these", "those", "my", "your", "our", "his", "her", "their",
+    "its", "some", "any", "of", "to", "in", "on", "at", "from", "for", "with", "by", "into",
+    "onto", "up", "down", "out", "off", "over", "and", "or", "but", "not", "no", "me", "you", "it",
+    "him", "them", "us", "i", "we", "they", "he", "she", "is", "are", "was", "be", "do", "does",
+    "did", "could", "would", "will", "should", "please", "there", "here", "where", "what", "which",
+    "just", "so", "too", "very", "i'd", "i'm", "it's", "let's",
+];
+
+/// Whether `phrase` holds `name` as whole words ("the red apple" holds "apple", "pineapple"
+/// does not).
+fn contains_words(phrase: &str, name: &str) -> bool {
+    let words: Vec<&str> = phrase.split(' ').collect();
+    let name: Vec<&str> = name.split(' ').collect();
+    words.windows(name.len()).any(|w| w == name.as_slice())
+}
+
 /// Every run of one to three words of `text` (lowercase letters, digits, apostrophes, hyphens),
 /// as subjects of `cannot see X`: what a person named that is not here.
 pub fn phrases(text: &str) -> Vec<String> {
@@ -622,7 +721,10 @@ pub fn phrases(text: &str) -> Vec<String> {
     let mut out = Vec::new();
     for n in 1..=3 {
         for w in words.windows(n) {
-            out.push(w.join(" "));
+            let edge = |x: &String| FUNCTION_WORDS.contains(&x.as_str());
+            if !edge(&w[0]) && !edge(&w[n - 1]) {
+                out.push(w.join(" "));
+            }
         }
     }
     out.sort();
@@ -793,7 +895,53 @@ mod tests {
     fn phrases_are_runs_of_words() {
         let p = phrases("Bring me the Pink unicorn!");
         assert!(p.contains(&"pink unicorn".to_string()));
-        assert!(p.contains(&"the pink unicorn".to_string()));
+        assert!(p.contains(&"unicorn".to_string()));
         assert!(!p.iter().any(|x| x.contains('!')));
+        // No subject starts or ends with a word that names nothing.
+        for bad in ["the pink unicorn", "me the", "the", "bring me", "me"] {
+            assert!(!p.contains(&bad.to_string()), "{bad}");
+        }
+    }
+
+    #[test]
+    fn cannot_see_never_names_what_vision_sees() {
+        let mut o = offer();
+        o.unseen_phrases = phrases("pick up the red apple now and the pineapple");
+        let g = AnswerGrammar::new(&o);
+        assert!(!g.accepts(" cannot see apple."));
+        assert!(!g.accepts(" cannot see red apple."));
+        assert!(!g.accepts(" cannot see apple now."));
+        assert!(g.accepts(" cannot see pineapple."));
+        assert!(g.accepts(" cannot see cola."));
+    }
+
+    #[test]
+    fn the_kind_of_answer_is_known_as_soon_as_the_words_decide_it() {
+        let g = AnswerGrammar::new(&offer());
+        let at = |text: &str| g.kind(g.advance(g.start(), text.as_bytes()).unwrap());
+        assert_eq!(at(""), Some(Kind::Either));
+        assert_eq!(at(" c"), Some(Kind::Either), "cola… or cannot…");
+        assert_eq!(at(" co"), Some(Kind::Goals));
+        assert_eq!(at(" ca"), Some(Kind::Final));
+        assert_eq!(at(" apple to user; "), Some(Kind::Goals));
+        assert_eq!(at(" nothing."), None);
+    }
+
+    #[test]
+    fn the_likeliest_kind_sums_its_tokens() {
+        use Kind::*;
+        // One final token is the single best, but the goals together outweigh it.
+        let spread = [
+            (2.0, Final),
+            (1.5, Goals),
+            (1.5, Goals),
+            (1.5, Goals),
+            (0.0, Either),
+        ];
+        assert_eq!(Kind::likeliest(&spread), Goals);
+        let peaked = [(4.0, Final), (1.5, Goals), (1.5, Goals)];
+        assert_eq!(Kind::likeliest(&peaked), Final);
+        assert_eq!(Kind::likeliest(&[(1.0, Either)]), Either);
+        assert_eq!(Kind::likeliest(&[]), Either);
     }
 }

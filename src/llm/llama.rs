@@ -22,7 +22,7 @@ use llama_cpp_2::token::LlamaToken;
 
 use super::lora::{self, LoraSpec};
 use super::{Generation, LanguageModel, LlmError, ModelEntry, PromptFormat};
-use crate::answer::{AnswerGrammar, AnswerState};
+use crate::answer::{AnswerGrammar, AnswerState, Kind};
 
 /// Settings of the runtime; `Default` is what `inteliplan chat` uses.
 #[derive(Debug, Clone)]
@@ -1107,6 +1107,26 @@ fn pick(
     let by_logit = |a: &u32, b: &u32| logits[*b as usize].total_cmp(&logits[*a as usize]);
     order.select_nth_unstable_by(k - 1, by_logit);
     order[..k].sort_by(by_logit);
+    if grammar.kind(state) == Some(Kind::Either) {
+        // Goals or a final answer: decided by where the probability lies, not the single best
+        // token (see `Kind::likeliest`).
+        let fits: Vec<(u32, AnswerState, Kind)> = order[..k]
+            .iter()
+            .filter_map(|&t| allowed(t).map(|next| (t, next, grammar.kind(next))))
+            .map(|(t, next, kind)| (t, next, kind.unwrap_or(Kind::Final)))
+            .collect();
+        let scored: Vec<(f32, Kind)> = fits
+            .iter()
+            .map(|&(t, _, kind)| (logits[t as usize], kind))
+            .collect();
+        let wanted = Kind::likeliest(&scored);
+        if let Some(&(t, next, _)) = fits
+            .iter()
+            .find(|&&(_, _, kind)| wanted == Kind::Either || kind == wanted || kind == Kind::Either)
+        {
+            return Some((t, next));
+        }
+    }
     for &t in &order[..k] {
         if let Some(next) = allowed(t) {
             return Some((t, next));
