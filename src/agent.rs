@@ -1316,12 +1316,7 @@ fn is_plural(noun: &str) -> bool {
 /// "a pineapple", "an apple", "any cookies".
 pub fn with_article(noun: &str) -> String {
     // A phrase that has its own determiner ("the red one", "my keys") keeps it.
-    let first = noun.split(' ').next().unwrap_or("");
-    if [
-        "a", "an", "the", "my", "your", "our", "this", "that", "some", "any",
-    ]
-    .contains(&first)
-    {
+    if answer::is_function_word(noun.split(' ').next().unwrap_or("")) {
         return noun.to_string();
     }
     if is_plural(noun) {

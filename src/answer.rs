@@ -244,6 +244,15 @@ pub enum Kind {
 }
 
 impl Kind {
+    /// From a node's `kinds` bits.
+    fn of_bits(bits: u8) -> Kind {
+        match bits {
+            GOALS => Kind::Goals,
+            FINAL => Kind::Final,
+            _ => Kind::Either,
+        }
+    }
+
     /// Greedy decoding's first decision, made on the kind rather than the single best token:
     /// given the allowed candidates (logit, kind after the token), the kind whose tokens hold
     /// the most probability, so that one likely final answer does not win over goals whose
@@ -424,20 +433,12 @@ impl AnswerGrammar {
     /// either (the first words leave it open); `None` once complete.
     pub fn kind(&self, state: AnswerState) -> Option<Kind> {
         match state {
-            AnswerState::Start => Some(self.kind_of(self.nodes[0].kinds)),
+            AnswerState::Start => Some(Kind::of_bits(self.nodes[0].kinds)),
             AnswerState::Item { node, goals: 0, .. } => {
-                Some(self.kind_of(self.nodes[node as usize].kinds))
+                Some(Kind::of_bits(self.nodes[node as usize].kinds))
             }
             AnswerState::Item { .. } | AnswerState::Sep { .. } => Some(Kind::Goals),
             AnswerState::Done => None,
-        }
-    }
-
-    fn kind_of(&self, bits: u8) -> Kind {
-        match bits {
-            GOALS => Kind::Goals,
-            FINAL => Kind::Final,
-            _ => Kind::Either,
         }
     }
 
@@ -701,6 +702,11 @@ const FUNCTION_WORDS: &[&str] = &[
     "just", "so", "too", "very", "i'd", "i'm", "it's", "let's",
 ];
 
+/// Whether a word is one a name neither starts nor ends with (`FUNCTION_WORDS`).
+pub fn is_function_word(word: &str) -> bool {
+    FUNCTION_WORDS.contains(&word)
+}
+
 /// Whether `phrase` holds `name` as whole words ("the red apple" holds "apple", "pineapple"
 /// does not).
 fn contains_words(phrase: &str, name: &str) -> bool {
@@ -721,8 +727,7 @@ pub fn phrases(text: &str) -> Vec<String> {
     let mut out = Vec::new();
     for n in 1..=3 {
         for w in words.windows(n) {
-            let edge = |x: &String| FUNCTION_WORDS.contains(&x.as_str());
-            if !edge(&w[0]) && !edge(&w[n - 1]) {
+            if !is_function_word(&w[0]) && !is_function_word(&w[n - 1]) {
                 out.push(w.join(" "));
             }
         }
