@@ -7,6 +7,7 @@
 //! planner latency per turn (user line → parsed, checked reply) over a fixed dialogue set.
 
 pub mod motion;
+pub mod startup;
 
 use std::path::Path;
 use std::time::Instant;

@@ -267,6 +267,24 @@ pub enum BenchCommand {
     Graph(BenchGraphArgs),
     /// Trajectory optimisation on random reach tasks among the furniture and objects.
     Traj(BenchTrajArgs),
+    /// Time from starting `inteliplan chat` to its first answer: first-ever start, later starts
+    /// with the saved prompt state, and starts without it (the same-run anchor).
+    Startup(BenchStartupArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchStartupArgs {
+    #[command(flatten)]
+    pub model: ModelArgs,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Starts with the saved state, and as many for the anchor.
+    #[arg(long, default_value_t = 7)]
+    pub starts: usize,
+    /// The request typed into each chat.
+    #[arg(long, default_value = "bring me the apple")]
+    pub line: String,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -421,6 +439,32 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
+        Some(Command::Bench(BenchCommand::Startup(a))) => {
+            let m = &a.model;
+            let mut chat_args = Vec::new();
+            if let Some(p) = &m.model {
+                chat_args.extend(["--model".to_string(), p.display().to_string()]);
+            }
+            for l in &m.lora {
+                chat_args.extend([
+                    "--lora".to_string(),
+                    format!("{}:{}", l.path.display(), l.scale),
+                ]);
+            }
+            if let Some(t) = m.threads {
+                chat_args.extend(["--threads".to_string(), t.to_string()]);
+            }
+            if m.no_adapter {
+                chat_args.push("--no-adapter".to_string());
+            }
+            crate::bench::startup::startup(&crate::bench::startup::StartupBenchArgs {
+                chat_args,
+                line: &a.line,
+                starts: a.starts,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Replay(a)) => replay(&a),
         Some(Command::Script(ScriptCommand::Run(a))) => script_run(&a),
@@ -487,6 +531,15 @@ struct Chosen {
     default_adapter: Option<String>,
 }
 
+/// Where the evaluated prompt prefix is kept between runs: `prompt/` in the cache folder, unless
+/// `INTELIPLAN_PROMPT_CACHE=off` (the startup benchmark's anchor).
+fn prompt_cache_dir() -> Option<PathBuf> {
+    if std::env::var_os("INTELIPLAN_PROMPT_CACHE").is_some_and(|v| v == "off") {
+        return None;
+    }
+    crate::feasibility::cache_dir().map(|d| d.join("prompt"))
+}
+
 /// The model file to run (`--model`, else the manifest's default), checked, and runtime options
 /// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given; the
 /// `--lora` adapters, else the manifest's default adapter for that model unless `--no-adapter`.
@@ -525,6 +578,7 @@ fn model_and_options(
     let mut options = RuntimeOptions {
         format,
         lora,
+        prefix_cache: prompt_cache_dir(),
         ..RuntimeOptions::default()
     };
     if let Some(t) = args.threads {
@@ -1026,6 +1080,25 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
                 "built now"
             }
         );
+    }
+    if let Some(w) = agent.model_mut().warmth() {
+        if w.from_cache {
+            println!(
+                "prompt: instructions{} from the cache ({} tokens)",
+                if w.with_scene {
+                    " and the scene of the last start"
+                } else {
+                    ""
+                },
+                w.tokens
+            );
+        } else {
+            println!(
+                "prompt: warming up — the model reads its instructions ({} tokens) once; later \
+                 starts load them from the cache",
+                w.tokens
+            );
+        }
     }
     agent.set_session_info(info.clone());
     let started = if args.no_record {

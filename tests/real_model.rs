@@ -276,3 +276,55 @@ fn a_model_with_a_chat_template_is_prompted_through_it() {
         "raw {raw}, chat {chat}"
     );
 }
+
+/// The evaluated prompt prefix is saved in the cache folder and loaded by the next start, with
+/// the first turn's scene; the answers are the same as evaluating it afresh, and a saved state
+/// that fails its checksum is evaluated again, never loaded.
+#[test]
+fn the_saved_prompt_state_is_reused_only_when_it_checks_out() {
+    use inteliplan::llm::{LoraSpec, Warmth};
+    let dir = tempfile::tempdir().unwrap();
+    let (path, entry) = common::embedded_model();
+    let manifest = Manifest::load(&root().join("models")).unwrap();
+    let adapter = manifest.default_adapter_for(&path).unwrap();
+    let start = || {
+        let options = RuntimeOptions {
+            format: Some(entry.prompt_format),
+            lora: vec![LoraSpec {
+                path: manifest.adapter_path(adapter),
+                scale: 1.0,
+            }],
+            prefix_cache: Some(dir.path().to_path_buf()),
+            ..RuntimeOptions::default()
+        };
+        let runtime = LlamaRuntime::start(&path, options).unwrap();
+        let book =
+            inteliplan::prompt::PromptBook::load_set(&root().join("prompts"), "finetuned.toml")
+                .unwrap();
+        let mut a =
+            common::agent_with_prompts(runtime, book, &root().join("datasets/scenes/home.toml"));
+        let warmth: Warmth = a.model_mut().warmth().expect("the agent warms the prefix");
+        let mut rec = Recorder::default();
+        a.handle("bring me the apple", &mut rec).unwrap();
+        (warmth, rec.lines[0].clone())
+    };
+    let (first, answer) = start();
+    assert!(!first.from_cache, "{first:?}");
+    let (second, again) = start();
+    assert!(second.from_cache && second.with_scene, "{second:?}");
+    assert!(second.tokens > first.tokens, "{first:?} {second:?}");
+    assert_eq!(answer, again);
+    // One byte of the saved keys and values changed: refused, evaluated again, same answer.
+    let state = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "state"))
+        .unwrap();
+    let mut bytes = std::fs::read(&state).unwrap();
+    let at = bytes.len() - 100;
+    bytes[at] ^= 0x55;
+    std::fs::write(&state, bytes).unwrap();
+    let (third, once_more) = start();
+    assert!(!third.from_cache, "{third:?}");
+    assert_eq!(answer, once_more);
+}

@@ -21,6 +21,7 @@ use llama_cpp_2::model::{LlamaChatMessage, LlamaModel};
 use llama_cpp_2::token::LlamaToken;
 
 use super::lora::{self, LoraSpec};
+use super::prefix;
 use super::{Generation, LanguageModel, LlmError, ModelEntry, PromptFormat};
 use crate::answer::{AnswerGrammar, AnswerState, Kind};
 
@@ -38,6 +39,8 @@ pub struct RuntimeOptions {
     pub format: Option<PromptFormat>,
     /// LoRA adapters applied on top of the model (combined into one when several).
     pub lora: Vec<LoraSpec>,
+    /// Keep the evaluated prompt prefix in this folder between runs (`prefix::PrefixStore`).
+    pub prefix_cache: Option<PathBuf>,
 }
 
 impl Default for RuntimeOptions {
@@ -50,6 +53,7 @@ impl Default for RuntimeOptions {
             force: true,
             format: None,
             lora: Vec::new(),
+            prefix_cache: None,
         }
     }
 }
@@ -149,8 +153,12 @@ enum Request {
         cancel_after: Option<usize>,
         events: Sender<Event>,
     },
-    /// Evaluate a prefix into the cache; nothing is generated.
-    Warm { prefix: String },
+    /// Evaluate a prefix into the cache (or load its saved state); nothing is generated. Says
+    /// which on `report` before it starts.
+    Warm {
+        prefix: String,
+        report: Sender<Warmth>,
+    },
     /// Forget the prompt cache: the next prompt is evaluated from scratch.
     Clear,
     /// Tokens of each text, as prompts are tokenized (`bos`: with the model's start token).
@@ -173,6 +181,18 @@ enum Request {
         reps: usize,
         reply: Sender<Result<Throughput, LlmError>>,
     },
+}
+
+/// How the prompt prefix is being made ready (`LlamaRuntime::warmth`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Warmth {
+    /// Tokens ready in the cache once done: the prefix's, or a loaded state's (which may hold
+    /// a scene after the prefix).
+    pub tokens: usize,
+    /// Loaded from the state a run before this one saved, rather than evaluated now.
+    pub from_cache: bool,
+    /// The loaded state also holds the scene of that run's first turn.
+    pub with_scene: bool,
 }
 
 /// Raw speed of the runtime, measured the way llama-bench measures: `pp` prompt tokens decoded
@@ -216,9 +236,13 @@ pub struct LlamaRuntime {
     requests: Option<Sender<Request>>,
     worker: Option<std::thread::JoinHandle<()>>,
     cancel: Arc<AtomicBool>,
+    /// Set when the runtime is dropped: the worker stops evaluating at its next batch.
+    stop: Arc<AtomicBool>,
     /// For the next request: `LanguageModel::cancel_after`.
     cancel_after: Option<usize>,
     description: String,
+    /// The report of the last `warm_up`, until read.
+    warmth: Option<Receiver<Warmth>>,
 }
 
 impl LlamaRuntime {
@@ -230,12 +254,13 @@ impl LlamaRuntime {
         let (req_tx, req_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel();
         let cancel = Arc::new(AtomicBool::new(false));
+        let stop = Arc::new(AtomicBool::new(false));
         let path_buf = path.to_path_buf();
-        let worker_cancel = cancel.clone();
+        let flags = (cancel.clone(), stop.clone());
         let opts = options.clone();
         let worker = std::thread::Builder::new()
             .name("llm".into())
-            .spawn(move || worker(path_buf, opts, ready_tx, req_rx, worker_cancel))
+            .spawn(move || worker(path_buf, opts, ready_tx, req_rx, flags))
             .map_err(|e| LlmError::Load {
                 path: path.display().to_string(),
                 message: e.to_string(),
@@ -248,7 +273,9 @@ impl LlamaRuntime {
             requests: Some(req_tx),
             worker: Some(worker),
             cancel,
+            stop,
             cancel_after: None,
+            warmth: None,
             description: format!(
                 "{} ({info}; greedy, seed {}, {} threads, {} format{})",
                 path.display(),
@@ -335,6 +362,14 @@ impl LlamaRuntime {
     pub fn cancel_flag(&self) -> Arc<AtomicBool> {
         self.cancel.clone()
     }
+
+    /// How the last `warm_up`'s prefix is being made ready: loaded from a saved state or
+    /// evaluated now. Waits for the worker's word (it comes before any evaluation); `None` when
+    /// nothing was warmed, the word was read already, or the worker stopped.
+    pub fn warmth(&mut self) -> Option<Warmth> {
+        let rx = self.warmth.take()?;
+        rx.recv_timeout(std::time::Duration::from_secs(30)).ok()
+    }
 }
 
 impl std::fmt::Debug for LlamaRuntime {
@@ -348,6 +383,9 @@ impl std::fmt::Debug for LlamaRuntime {
 
 impl Drop for LlamaRuntime {
     fn drop(&mut self) {
+        // Whatever the worker is evaluating (a prefix warming up, say) is no longer wanted.
+        self.stop.store(true, Ordering::SeqCst);
+        self.cancel.store(true, Ordering::SeqCst);
         self.requests.take();
         if let Some(w) = self.worker.take() {
             let _ = w.join();
@@ -394,9 +432,15 @@ impl LanguageModel for LlamaRuntime {
 
     fn warm_up(&mut self, prefix: &str) {
         if let Some(r) = &self.requests {
-            let _ = r.send(Request::Warm {
+            let (tx, rx) = mpsc::channel();
+            if r.send(Request::Warm {
                 prefix: prefix.to_string(),
-            });
+                report: tx,
+            })
+            .is_ok()
+            {
+                self.warmth = Some(rx);
+            }
         }
     }
 }
@@ -406,7 +450,7 @@ fn worker(
     opts: RuntimeOptions,
     ready: Sender<Result<(String, PromptFormat), LlmError>>,
     requests: Receiver<Request>,
-    cancel: Arc<AtomicBool>,
+    (cancel, stop): (Arc<AtomicBool>, Arc<AtomicBool>),
 ) {
     let load_err = |message: String| LlmError::Load {
         path: path.display().to_string(),
@@ -487,14 +531,39 @@ fn worker(
         return;
     }
 
+    // Everything the evaluated state of a prefix depends on besides its text: this build, the
+    // model and adapter files, the context's settings.
+    let identity: Vec<String> = {
+        let mut parts = vec![
+            format!("inteliplan {}", env!("CARGO_PKG_VERSION")),
+            std::env::current_exe()
+                .map(|p| prefix::file_identity(&p))
+                .unwrap_or_default(),
+            prefix::file_identity(&path),
+            format!(
+                "n_ctx {} n_batch 512 threads {threads} swa_full",
+                opts.n_ctx
+            ),
+        ];
+        parts.extend(
+            opts.lora
+                .iter()
+                .map(|l| format!("lora {} scale {}", prefix::file_identity(&l.path), l.scale)),
+        );
+        parts
+    };
     let mut state = DecodeState {
         cached: Vec::new(),
         preamble: Vec::new(),
         preamble_shared: 0,
         cut: 0,
         scene_cut: 0,
+        reused: 0,
         batch: LlamaBatch::new(512, 1),
         order: Vec::new(),
+        stop,
+        store: None,
+        scene_saved: true,
     };
     for request in requests {
         let (prompt, grammar, mode, cancel_after, events) = match request {
@@ -551,43 +620,17 @@ fn worker(
                 let _ = reply.send(result);
                 continue;
             }
-            Request::Warm { prefix } => {
-                // Under a chat template the prefix is wrapped like a prompt: the tokens up to the
-                // end of the prefix are the same, and only those are reused. The probe is the
-                // prefix with a turn after it.
-                let probe = in_template(&model, chat_template.as_ref(), format!("{prefix}x\ny"));
-                let text = in_template(&model, chat_template.as_ref(), prefix);
-                if let (Ok(text), Ok(probe)) = (&text, &probe) {
-                    let special = chat_template.is_some();
-                    let tokens = model.vocab().tokenize(text.as_bytes(), true, special);
-                    let longer = model.vocab().tokenize(probe.as_bytes(), true, special);
-                    // What every prompt starting with the prefix shares with it, less one token
-                    // for a merge with what follows; under a chat template the prefix's own
-                    // wrapping ends sooner.
-                    state.preamble_shared = tokens
-                        .iter()
-                        .zip(&longer)
-                        .take_while(|(a, b)| a == b)
-                        .count()
-                        .saturating_sub(1);
-                    state.preamble = tokens;
-                }
-                if let Err(e) = text.and_then(|text| {
-                    prefill(
-                        &model,
-                        &mut ctx,
-                        &mut state,
-                        &text,
-                        chat_template.is_some(),
-                        &opts,
-                        false,
-                    )
-                }) {
-                    tracing::warn!("warming the prompt cache failed: {e}");
-                    ctx.clear_kv_cache();
-                    state.cached.clear();
-                }
-                tracing::debug!(tokens = state.cached.len(), "prompt cache warmed");
+            Request::Warm { prefix, report } => {
+                warm(
+                    &model,
+                    &mut ctx,
+                    &mut state,
+                    chat_template.as_ref(),
+                    &prefix,
+                    &opts,
+                    &identity,
+                    &report,
+                );
                 continue;
             }
         };
@@ -607,12 +650,134 @@ fn worker(
                 &events,
             )
         });
-        if result.is_err() {
+        let ok = result.is_ok();
+        if !ok {
             // The cache may hold a half-decoded prompt: start clean next time.
             ctx.clear_kv_cache();
             state.cached.clear();
         }
         let _ = events.send(Event::Done(result));
+        if ok {
+            save_scene(&mut ctx, &mut state);
+        }
+    }
+}
+
+/// Makes the prefix every prompt starts with ready in the cache: the state a run before saved,
+/// when there is one that passes its checks, else evaluated now (and saved). Says which on
+/// `report` before any evaluation.
+#[allow(clippy::too_many_arguments)]
+fn warm(
+    model: &LlamaModel,
+    ctx: &mut llama_cpp_2::context::LlamaContext<'_>,
+    state: &mut DecodeState,
+    chat_template: Option<&llama_cpp_2::model::LlamaChatTemplate>,
+    prefix: &str,
+    opts: &RuntimeOptions,
+    identity: &[String],
+    report: &Sender<Warmth>,
+) {
+    // Under a chat template the prefix is wrapped like a prompt: the tokens up to the end of the
+    // prefix are the same, and only those are reused. The probe is the prefix with a turn after
+    // it.
+    let probe = in_template(model, chat_template, format!("{prefix}x\ny"));
+    let text = match in_template(model, chat_template, prefix.to_string()) {
+        Ok(t) => t,
+        Err(e) => {
+            tracing::warn!("warming the prompt cache failed: {e}");
+            return;
+        }
+    };
+    let special = chat_template.is_some();
+    let tokens = model.vocab().tokenize(text.as_bytes(), true, special);
+    if let Ok(probe) = &probe {
+        let longer = model.vocab().tokenize(probe.as_bytes(), true, special);
+        // What every prompt starting with the prefix shares with it, less one token for a merge
+        // with what follows; under a chat template the prefix's own wrapping ends sooner.
+        state.preamble_shared = tokens
+            .iter()
+            .zip(&longer)
+            .take_while(|(a, b)| a == b)
+            .count()
+            .saturating_sub(1);
+    }
+    state.preamble = tokens;
+    let shared = state.preamble_shared;
+    let ready = state.cut == shared
+        && state.cached.len() >= shared
+        && state.cached[..shared] == state.preamble[..shared];
+    state.store = opts.prefix_cache.as_ref().map(|dir| {
+        let mut parts = identity.to_vec();
+        parts.push(text.clone());
+        prefix::PrefixStore::new(dir, &parts)
+    });
+    let mut loaded = None;
+    if !ready && let Some(store) = &state.store {
+        ctx.clear_kv_cache();
+        state.cached.clear();
+        match store.load(ctx, &state.preamble, opts.n_ctx as usize) {
+            Ok(saved) if saved.cut == shared => loaded = Some(saved),
+            Ok(_) => {
+                ctx.clear_kv_cache();
+                tracing::debug!("the saved prefix state cuts elsewhere");
+            }
+            Err(e) => tracing::debug!("no saved prefix state used: {e}"),
+        }
+    }
+    let _ = report.send(Warmth {
+        tokens: loaded
+            .as_ref()
+            .map_or(state.preamble.len(), |l| l.tokens.len()),
+        from_cache: ready || loaded.is_some(),
+        with_scene: loaded.as_ref().is_some_and(|l| l.scene_cut > l.cut),
+    });
+    if let Some(saved) = loaded {
+        tracing::debug!(tokens = saved.tokens.len(), "prompt cache loaded");
+        state.cached = saved.tokens;
+        state.cut = saved.cut;
+        state.scene_cut = saved.scene_cut;
+        // The loaded scene may not be this run's: its first one is saved again when it differs.
+        state.scene_saved = false;
+        return;
+    }
+    if let Err(e) = prefill(model, ctx, state, &text, special, opts, false) {
+        tracing::warn!("warming the prompt cache failed: {e}");
+        ctx.clear_kv_cache();
+        state.cached.clear();
+        return;
+    }
+    tracing::debug!(tokens = state.cached.len(), "prompt cache warmed");
+    state.scene_saved = ready;
+    if !ready && let Some(store) = &state.store {
+        match store.save(ctx, &state.cached, state.cut, state.scene_cut) {
+            Ok(bytes) => tracing::debug!(bytes, "prompt cache saved"),
+            Err(e) => tracing::warn!("saving the prompt cache failed: {e}"),
+        }
+    }
+}
+
+/// After the first answer of a run whose scene was evaluated (not reused), saves the
+/// instructions with that scene, so that a chat started again in the same home reuses both. The
+/// answer's own tokens are dropped first: no later prompt reuses them.
+fn save_scene(ctx: &mut llama_cpp_2::context::LlamaContext<'_>, state: &mut DecodeState) {
+    // Only the first answer's scene: the one a chat started again in the same home begins with.
+    if std::mem::replace(&mut state.scene_saved, true)
+        || state.scene_cut <= state.cut
+        || state.reused >= state.scene_cut
+    {
+        return;
+    }
+    let Some(store) = state.store.clone() else {
+        return;
+    };
+    let at = state.scene_cut;
+    match ctx.clear_kv_cache_seq(Some(0), Some(at as u32), None) {
+        Ok(true) => state.cached.truncate(at),
+        _ => return,
+    }
+    match store.save(ctx, &state.cached, state.cut, at) {
+        Ok(bytes) => tracing::debug!(bytes, "prompt cache with the scene saved"),
+        Err(e) => tracing::warn!("saving the prompt cache failed: {e}"),
     }
 }
 
@@ -683,9 +848,17 @@ struct DecodeState {
     cut: usize,
     /// `cached[cut..scene_cut]` is the scene, evaluated on its own after the preamble.
     scene_cut: usize,
+    /// How many tokens of the last prompt were reused from the cache.
+    reused: usize,
     batch: LlamaBatch<'static>,
     /// Scratch for candidate ordering.
     order: Vec<u32>,
+    /// Set when the runtime is dropped: evaluation stops at the next batch.
+    stop: Arc<AtomicBool>,
+    /// Where this prefix's evaluated state is kept between runs, when it is.
+    store: Option<prefix::PrefixStore>,
+    /// Whether this run's first scene is saved already (or needs no saving).
+    scene_saved: bool,
 }
 
 /// How many of the best-scored tokens to try before scanning the whole vocabulary.
@@ -1059,6 +1232,9 @@ fn prefill(
         (scene_from, tokens.len()),
     ] {
         for chunk_start in (from..to).step_by(512) {
+            if state.stop.load(Ordering::SeqCst) {
+                return Err(LlmError::WorkerGone);
+            }
             let chunk = &tokens[chunk_start..(chunk_start + 512).min(to)];
             let batch = &mut state.batch;
             batch.clear();
@@ -1078,6 +1254,7 @@ fn prefill(
     }
     state.cut = cut;
     state.scene_cut = scene_cut;
+    state.reused = common;
     Ok((tokens.len(), common, last_index))
 }
 

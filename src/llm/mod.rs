@@ -9,10 +9,12 @@ pub mod gguf;
 mod llama;
 pub mod lora;
 mod manifest;
+pub mod prefix;
 mod scripted;
 
 pub use llama::{
-    LlamaRuntime, Mode, RuntimeOptions, Scored, Throughput, check_model_file, physical_cores,
+    LlamaRuntime, Mode, RuntimeOptions, Scored, Throughput, Warmth, check_model_file,
+    physical_cores,
 };
 pub use lora::LoraSpec;
 pub use manifest::{AdapterEntry, Manifest, ModelEntry, sha256_file, verify_sha256};
