@@ -249,12 +249,8 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         Some(bin) => {
             eprintln!("bench llm: llama-bench pp512 / tg128 …");
             Some(Measured::from(
-                run_llama_bench(bin, args.model, threads, args.reps).map(|(lpp, ltg)| Anchor {
-                    pp512_tps: lpp,
-                    tg128_tps: ltg,
-                    pp_ratio: pp / lpp,
-                    tg_ratio: tg / ltg,
-                }),
+                run_llama_bench(bin, args.model, threads, args.reps)
+                    .map(|(lpp, ltg)| Anchor::new(&pp_rate, &tg_rate, &lpp, &ltg)),
             ))
         }
         None => None,
@@ -291,6 +287,9 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         load_secs,
         pp512_tps: pp,
         tg128_tps: tg,
+        pp512_iqr_tps: quartiles(&pp_rate),
+        tg128_iqr_tps: quartiles(&tg_rate),
+        reps: pp_rate.len(),
         constrained_tps: constrained_rate,
         unconstrained_tps: free_rate,
         constrained_ratio: constrained_rate / free_rate,
@@ -322,6 +321,10 @@ struct Report {
     load_secs: f64,
     pp512_tps: f64,
     tg128_tps: f64,
+    /// The middle half of the repetitions (25th and 75th percentiles), tok/s.
+    pp512_iqr_tps: [f64; 2],
+    tg128_iqr_tps: [f64; 2],
+    reps: usize,
     constrained_tps: f64,
     unconstrained_tps: f64,
     constrained_ratio: f64,
@@ -391,12 +394,39 @@ struct Peer {
     ratio: f64,
 }
 
+/// llama-bench in the same run: its medians, the ratios of ours to them, and how far the ratio
+/// can move within the middle half of both sides' repetitions (ours at its 25th percentile over
+/// theirs at its 75th, and the other way round).
 #[derive(Debug, serde::Serialize)]
 struct Anchor {
     pp512_tps: f64,
     tg128_tps: f64,
     pp_ratio: f64,
     tg_ratio: f64,
+    pp_ratio_range: [f64; 2],
+    tg_ratio_range: [f64; 2],
+}
+
+impl Anchor {
+    fn new(pp: &[f64], tg: &[f64], their_pp: &[f64], their_tg: &[f64]) -> Anchor {
+        let range = |ours: &[f64], theirs: &[f64]| {
+            let (o, t) = (quartiles(ours), quartiles(theirs));
+            [o[0] / t[1], o[1] / t[0]]
+        };
+        Anchor {
+            pp512_tps: median(their_pp),
+            tg128_tps: median(their_tg),
+            pp_ratio: median(pp) / median(their_pp),
+            tg_ratio: median(tg) / median(their_tg),
+            pp_ratio_range: range(pp, their_pp),
+            tg_ratio_range: range(tg, their_tg),
+        }
+    }
+}
+
+/// The 25th and 75th percentiles.
+fn quartiles(xs: &[f64]) -> [f64; 2] {
+    [percentile(xs, 25.0), percentile(xs, 75.0)]
 }
 
 /// InteLiPlan's planner query on the robot (thesis): 1.5 s per turn for a 7B model.
@@ -415,28 +445,36 @@ impl Report {
             format!("{:.2} s", self.load_secs),
             String::new(),
         );
-        row(
-            "pp512 (prompt processing)",
-            format!("{:.1} tok/s", self.pp512_tps),
-            lb.map(|a| {
+        for (name, value, iqr, anchor) in [
+            (
+                "pp512 (prompt processing)",
+                self.pp512_tps,
+                self.pp512_iqr_tps,
+                lb.map(|a| (a.pp512_tps, a.pp_ratio, a.pp_ratio_range)),
+            ),
+            (
+                "tg128 (generation)",
+                self.tg128_tps,
+                self.tg128_iqr_tps,
+                lb.map(|a| (a.tg128_tps, a.tg_ratio, a.tg_ratio_range)),
+            ),
+        ] {
+            row(
+                &format!("{name}, median of {}", self.reps),
+                format!("{value:.1} tok/s"),
                 format!(
-                    "llama-bench {:.1} tok/s, ratio {:.2}",
-                    a.pp512_tps, a.pp_ratio
-                )
-            })
-            .unwrap_or_default(),
-        );
-        row(
-            "tg128 (generation)",
-            format!("{:.1} tok/s", self.tg128_tps),
-            lb.map(|a| {
-                format!(
-                    "llama-bench {:.1} tok/s, ratio {:.2}",
-                    a.tg128_tps, a.tg_ratio
-                )
-            })
-            .unwrap_or_default(),
-        );
+                    "middle half {:.1}–{:.1}{}",
+                    iqr[0],
+                    iqr[1],
+                    anchor
+                        .map(|(t, r, range)| format!(
+                            "; llama-bench {t:.1} tok/s, ratio {r:.2} ({:.2}–{:.2})",
+                            range[0], range[1]
+                        ))
+                        .unwrap_or_default()
+                ),
+            );
+        }
         row(
             "constrained generation",
             format!("{:.1} tok/s", self.constrained_tps),
@@ -579,13 +617,13 @@ fn run_python_json(
     serde_json::from_slice(&out.stdout).with_context(|| format!("reading the JSON {what} printed"))
 }
 
-/// Runs llama.cpp's llama-bench (pp512, tg128) and returns the median tok/s of each.
+/// Runs llama.cpp's llama-bench (pp512, tg128) and returns the tok/s of each repetition of each.
 fn run_llama_bench(
     bin: &Path,
     model: &Path,
     threads: i32,
     reps: usize,
-) -> anyhow::Result<(f64, f64)> {
+) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     let out = std::process::Command::new(bin)
         .args([
             "-m",
@@ -612,7 +650,7 @@ fn run_llama_bench(
     }
     let rows: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout)
         .with_context(|| format!("reading the JSON {} printed", bin.display()))?;
-    let rate = |prompt: u64, gen_tokens: u64| -> anyhow::Result<f64> {
+    let rate = |prompt: u64, gen_tokens: u64| -> anyhow::Result<Vec<f64>> {
         let row = rows
             .iter()
             .find(|r| {
@@ -624,9 +662,9 @@ fn run_llama_bench(
             .map(|a| a.iter().filter_map(|v| v.as_f64()).collect())
             .unwrap_or_default();
         if samples.is_empty() {
-            row["avg_ts"].as_f64().context("no avg_ts")
+            Ok(vec![row["avg_ts"].as_f64().context("no avg_ts")?])
         } else {
-            Ok(median(&samples))
+            Ok(samples)
         }
     };
     Ok((rate(512, 0)?, rate(0, 128)?))

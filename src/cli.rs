@@ -365,8 +365,8 @@ pub struct BenchLlmArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
-    /// Repetitions of pp512 / tg128 after the warm-up run.
-    #[arg(long, default_value_t = 5)]
+    /// Repetitions of pp512 / tg128 after the warm-up run (and of llama-bench's).
+    #[arg(long, default_value_t = 10)]
     pub reps: usize,
     /// Planner turns to time (the dialogue set is repeated to reach it).
     #[arg(long, default_value_t = 50)]
