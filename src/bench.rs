@@ -147,6 +147,7 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         "bench llm: {} (loaded in {load_secs:.2} s)",
         runtime.describe()
     );
+    eprintln!("bench llm: {}", crate::llm::cpu::report());
 
     // 1. Raw speed, llama-bench's protocol.
     eprintln!(

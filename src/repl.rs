@@ -432,7 +432,8 @@ fn robot<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Re
         graph.built_nodes,
         graph.edge_count()
     )?;
-    writeln!(out, "Model: {}", agent.model().describe())
+    writeln!(out, "Model: {}", agent.model().describe())?;
+    writeln!(out, "CPU: {}", crate::llm::cpu::report())
 }
 
 fn history<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Result<()> {

@@ -5,6 +5,7 @@
 //! talks to it over channels. Greedy decoding (plans must repeat); the seed is recorded. Must not
 //! print: tokens go to the caller's callback, llama.cpp's logs go to `tracing`.
 
+pub mod cpu;
 pub mod gguf;
 mod llama;
 pub mod lora;
