@@ -612,6 +612,10 @@ impl<M: LanguageModel> Agent<M> {
                     .join(", ")
             ));
         }
+        if !world.rooms.is_empty() {
+            let rooms: Vec<&str> = world.rooms.iter().map(|r| r.name.as_str()).collect();
+            vision.push(format!("rooms: {}", rooms.join(", ")));
+        }
         for d in &world.drawers {
             let state = if d.is_open() { "open" } else { "closed" };
             vision.push(format!("{} {state} in {}", d.id, d.cabinet));
@@ -644,6 +648,7 @@ impl<M: LanguageModel> Agent<M> {
             unreachable,
             furniture,
             sites: world.sites(),
+            rooms: world.rooms.iter().map(|r| r.name.clone()).collect(),
             drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
             ambiguous,
             unseen_phrases: said,
@@ -1074,6 +1079,7 @@ impl<M: LanguageModel> Agent<M> {
                         (o, s.locations.get(o)?)
                     }
                     Aim::GoTo(site) => return Some(format!("I am already at the {site}.")),
+                    Aim::GoToRoom(r) => return Some(format!("I am already in the {r}.")),
                     Aim::Open(d) => return Some(format!("The {d} is already open.")),
                     Aim::Close(d) => return Some(format!("The {d} is already closed.")),
                     Aim::LookAt(_) | Aim::Turn(_) => return None,

@@ -6,14 +6,14 @@
 //! ```text
 //! answer  := " " (goals "." | final)
 //! goals   := aim ("; " aim)*                       at most MAX_GOALS
-//! aim     := O " to user" | O " on " F | O " in " D | "hold " O | "go to " S
+//! aim     := O " to user" | O " on " F | O " in " D | "hold " O | "go to " (S | R)
 //!          | "look at " O | "turn " (around|left|right) | "open " D | "close " D
 //! final   := "cannot see " X "." | "cannot reach " O "." | "cannot move " F "."
 //!          | "cannot do: " REASON "." | "which " C "?" | "list what I see." | "say where " O " is."
 //!          | "nothing."
 //! ```
 //! O are the objects the robot perceives (and those the person named that it does not see), F
-//! furniture, D drawers, S any site, C a category with several perceived members, X an object
+//! furniture, D drawers, S any site, R a room, C a category with several perceived members, X an object
 //! the person named or a phrase of the person's lines, never what vision sees this turn.
 
 use rustc_hash::FxHashMap as HashMap;
@@ -40,6 +40,8 @@ pub enum Aim {
     Hold(ObjectId),
     /// `go to S`.
     GoTo(SiteId),
+    /// `go to R`: into a room (to the site standing nearest its middle, unless already in it).
+    GoToRoom(String),
     /// `look at O`.
     LookAt(ObjectId),
     /// `turn around|left|right`.
@@ -58,6 +60,7 @@ impl fmt::Display for Aim {
             Self::PutIn(o, d) => write!(f, "{o} in {d}"),
             Self::Hold(o) => write!(f, "hold {o}"),
             Self::GoTo(s) => write!(f, "go to {s}"),
+            Self::GoToRoom(r) => write!(f, "go to {r}"),
             Self::LookAt(o) => write!(f, "look at {o}"),
             Self::Turn(d) => write!(f, "turn {d}"),
             Self::Open(d) => write!(f, "open {d}"),
@@ -163,6 +166,8 @@ pub struct Offer {
     pub furniture: Vec<SiteId>,
     /// Every site (`go to S`).
     pub sites: Vec<SiteId>,
+    /// The rooms (`go to R`).
+    pub rooms: Vec<String>,
     pub drawers: Vec<DrawerId>,
     /// Categories with more than one perceived member (`which C?`).
     pub ambiguous: Vec<String>,
@@ -322,6 +327,9 @@ impl AnswerGrammar {
         }
         for s in offer.sites.iter().filter(|s| is_plain(s.as_str())) {
             aim(Aim::GoTo(s.clone()), &mut items);
+        }
+        for r in offer.rooms.iter().filter(|r| is_plain(r)) {
+            aim(Aim::GoToRoom(r.clone()), &mut items);
         }
         for o in offer.seen.iter().filter(|o| is_plain(o.as_str())) {
             aim(Aim::LookAt(o.clone()), &mut items);
@@ -748,6 +756,7 @@ mod tests {
             unreachable: vec![ObjectId::new("cereal")],
             furniture: ["sofa", "kitchen table"].map(SiteId::new).to_vec(),
             sites: ["sofa", "kitchen table", "user"].map(SiteId::new).to_vec(),
+            rooms: vec!["kitchen".into()],
             drawers: vec![DrawerId::new("drawer")],
             ambiguous: vec!["fruit".into()],
             unseen_phrases: phrases("bring me the unicorn"),
@@ -782,6 +791,10 @@ mod tests {
                     Aim::Turn(Direction::Around),
                     Aim::LookAt(ObjectId::new("apple")),
                 ]),
+            ),
+            (
+                " go to kitchen.",
+                Answer::Goals(vec![Aim::GoToRoom("kitchen".into())]),
             ),
             (" cannot see unicorn.", Answer::CannotSee("unicorn".into())),
             (

@@ -95,6 +95,7 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("put", &["{o}", "{f}"]),
     ("drawer", &["{o}", "{d}"]),
     ("go to", &["{f}"]),
+    ("go to room", &["{r}"]),
     ("come here", &[]),
     ("go charge", &[]),
     ("held put", &["{f}"]),
@@ -281,8 +282,8 @@ fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliase
     (w, aliases)
 }
 
-const ALL_SLOTS: [&str; 10] = [
-    "{o}", "{o2}", "{f}", "{d}", "{c}", "{a}", "{x}", "{where}", "{first}", "{then}",
+const ALL_SLOTS: [&str; 11] = [
+    "{o}", "{o2}", "{f}", "{d}", "{r}", "{c}", "{a}", "{x}", "{where}", "{first}", "{then}",
 ];
 
 /// Category words that are properties ("something salty"), not kinds of things.
@@ -648,6 +649,7 @@ const MIX: &[(&str, u32)] = &[
     ("put", 10),
     ("drawer", 5),
     ("go to", 4),
+    ("go to room", 3),
     ("come here", 2),
     ("go charge", 1),
     ("held", 3),
@@ -785,6 +787,19 @@ impl Composer<'_> {
                     vec![Aim::GoTo(f)],
                     None,
                 )
+            }
+            "go to room" => {
+                // A room the robot is not in, with somewhere to stand.
+                let here = w.room_of_site(&w.robot.at).map(|r| r.name.clone());
+                let r = w
+                    .rooms
+                    .iter()
+                    .filter(|r| Some(&r.name) != here.as_ref() && w.room_site(&r.name).is_some())
+                    .collect::<Vec<_>>()
+                    .choose(self.rng)
+                    .map(|r| r.name.clone())?;
+                let (t, i) = self.template("go to room")?;
+                (t.replace("{r}", &r), (t, i), vec![Aim::GoToRoom(r)], None)
             }
             "go charge" => {
                 let dock = w
@@ -932,8 +947,8 @@ impl Composer<'_> {
             return Some(c);
         }
         match family {
-            "fetch" | "pick" | "put" | "drawer" | "go to" | "go charge" | "go to object"
-            | "look" | "turn" | "open" | "close" | "several" | "several put" => {
+            "fetch" | "pick" | "put" | "drawer" | "go to" | "go to room" | "go charge"
+            | "go to object" | "look" | "turn" | "open" | "close" | "several" | "several put" => {
                 let (line, template, aims, object) = self.request(family)?;
                 let line = self.wrap(line);
                 let shown = family.to_string();
@@ -1852,6 +1867,7 @@ fn full_offer(
         objects,
         furniture,
         sites: world.sites(),
+        rooms: world.rooms.iter().map(|r| r.name.clone()).collect(),
         drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
         ambiguous,
         unseen_phrases: lines

@@ -71,6 +71,8 @@ enum Pred {
     Drawer(DrawerId, bool),
     HoldingNothing,
     RobotAt(SiteId),
+    /// The robot stands at a site in this room.
+    RobotIn(String),
 }
 
 fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
@@ -84,6 +86,13 @@ fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
             return Err(format!("no place \"{s}\" in the scene"));
         }
         return Ok(Pred::RobotAt(SiteId::new(s)));
+    }
+    if let Some(r) = t.strip_prefix("robot in ") {
+        let r = r.trim().trim_start_matches("the ");
+        if world.room(r).is_none() {
+            return Err(format!("no room \"{r}\" in the scene"));
+        }
+        return Ok(Pred::RobotIn(r.to_string()));
     }
     if let Some(o) = t.strip_suffix(" held") {
         let o = ObjectId::new(o.trim().trim_start_matches("the "));
@@ -149,7 +158,7 @@ fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
         return Ok(Pred::At(subject, loc));
     }
     Err(format!(
-        "\"{t}\" is not a goal (OBJECT at|on|in PLACE, OBJECT held, some/no CATEGORY at|on PLACE, DRAWER open|closed, holding nothing, robot at PLACE)"
+        "\"{t}\" is not a goal (OBJECT at|on|in PLACE, OBJECT held, some/no CATEGORY at|on PLACE, DRAWER open|closed, holding nothing, robot at PLACE, robot in ROOM)"
     ))
 }
 
@@ -166,6 +175,9 @@ fn holds(p: &Pred, s: &Symbolic, world: &World) -> bool {
     match p {
         Pred::HoldingNothing => s.holding.is_none(),
         Pred::RobotAt(site) => &s.robot_at == site,
+        Pred::RobotIn(room) => world
+            .room_of_site(&s.robot_at)
+            .is_some_and(|r| &r.name == room),
         Pred::Drawer(d, open) => s.drawers_open.get(d).copied().unwrap_or(false) == *open,
         Pred::At(Subject::Object(o), l) => s.locations.get(o) == Some(l),
         Pred::At(Subject::Some(c), l) => members(c).iter().any(|o| s.locations.get(o) == Some(l)),

@@ -1099,7 +1099,8 @@ pub enum Planned {
 }
 
 /// The goal and the steps the plan must do for `aims`, in `world`; the aims that already hold
-/// add nothing. `None` for a `O to user` in a home without a person's place.
+/// add nothing. `None` for a `O to user` in a home without a person's place, or a room no
+/// site stands in.
 pub fn goal_of(aims: &[crate::answer::Aim], world: &World) -> Option<(Goal, Vec<Step>)> {
     use crate::answer::Aim;
     let mut goal = Goal {
@@ -1135,6 +1136,14 @@ pub fn goal_of(aims: &[crate::answer::Aim], world: &World) -> Option<(Goal, Vec<
             Aim::Hold(o) => goal.wants.push(want(o, Location::Held)),
             Aim::GoTo(s) if s != &world.robot.at => required.push(Step::GoTo(s.clone())),
             Aim::GoTo(_) => {}
+            Aim::GoToRoom(r) => {
+                let inside = world
+                    .room_of_site(&world.robot.at)
+                    .is_some_and(|x| &x.name == r);
+                if !inside {
+                    required.push(Step::GoTo(world.room_site(r)?));
+                }
+            }
             Aim::LookAt(o) => required.push(Step::LookAt(o.clone())),
             Aim::Turn(d) => required.push(Step::Turn(*d)),
             Aim::Open(d) if !is_open(d) => required.push(Step::Open(d.clone())),
@@ -1285,6 +1294,32 @@ mod tests {
         };
         let g = ReplyGrammar::new(&lang, &allowed, world, env, &world.robot.at);
         (lang, g)
+    }
+
+    #[test]
+    fn a_room_is_a_destination_and_being_in_it_is_enough() {
+        use crate::answer::Aim;
+        let (mut world, env) = setup();
+        let origin = world.robot.at.clone();
+        let go =
+            |world: &World| plan_goals(&[Aim::GoToRoom("kitchen".into())], world, &env, &origin);
+        let kitchen = world.room_site("kitchen").unwrap();
+        match go(&world) {
+            Planned::Plan { plan, .. } => assert_eq!(plan.steps, vec![Step::GoTo(kitchen.clone())]),
+            other => panic!("{other:?}"),
+        }
+        // Anywhere in the kitchen already is there.
+        world.robot.at = SiteId::new("kitchen counter");
+        assert_ne!(world.robot.at, kitchen);
+        assert!(
+            matches!(go(&world), Planned::AlreadyMet),
+            "{:?}",
+            go(&world)
+        );
+        assert!(matches!(
+            plan_goals(&[Aim::GoToRoom("attic".into())], &world, &env, &origin),
+            Planned::NoPlan
+        ));
     }
 
     #[test]

@@ -603,6 +603,9 @@ impl World {
             check_size("size", &o.size, MAX_OBJECT_M).map_err(&at)?;
         }
 
+        for r in &file.rooms {
+            claim(&r.name, "room")?;
+        }
         let mut places = Vec::new();
         for p in &file.places {
             claim(&p.name, "place")?;
@@ -1140,6 +1143,37 @@ impl World {
         Ok(())
     }
 
+    pub fn room(&self, name: &str) -> Option<&Room> {
+        self.rooms.iter().find(|r| r.name == name)
+    }
+
+    /// The room a site lies in (where the robot stands at it), if any.
+    pub fn room_of_site(&self, site: &SiteId) -> Option<&Room> {
+        let p = self.stand_pose(site)?;
+        self.room_of([p.x_m, p.y_m])
+    }
+
+    /// Where "go to ROOM" takes the robot: of the sites standing in the room, the one nearest
+    /// its middle (the first in site order when as near). `None` when no site stands in it.
+    pub fn room_site(&self, room: &str) -> Option<SiteId> {
+        let r = self.room(room)?;
+        let mid = [(r.min[0] + r.max[0]) / 2.0, (r.min[1] + r.max[1]) / 2.0];
+        let mut best: Option<(f64, SiteId)> = None;
+        for s in self.sites() {
+            let Some(p) = self.stand_pose(&s) else {
+                continue;
+            };
+            if self.room_of([p.x_m, p.y_m]).map(|x| x.name.as_str()) != Some(room) {
+                continue;
+            }
+            let d = (p.x_m - mid[0]).hypot(p.y_m - mid[1]);
+            if best.as_ref().is_none_or(|(b, _)| d < *b) {
+                best = Some((d, s));
+            }
+        }
+        best.map(|(_, s)| s)
+    }
+
     /// The room a point lies in, if any.
     pub fn room_of(&self, xy: [f64; 2]) -> Option<&Room> {
         self.rooms.iter().find(|r| {
@@ -1345,6 +1379,29 @@ mod tests {
                 .any(|o| w.location_of(o) == Location::In(drawer.id.clone()))
         );
         assert_eq!(w.rooms.len(), 2);
+    }
+
+    #[test]
+    fn a_room_is_reached_at_the_site_nearest_its_middle() {
+        let w = home();
+        let user = SiteId::new("user");
+        assert_eq!(w.room_of_site(&user).unwrap().name, "living room");
+        let kitchen = w
+            .room_site("kitchen")
+            .expect("a site stands in the kitchen");
+        assert_eq!(w.room_of_site(&kitchen).unwrap().name, "kitchen");
+        let r = w.room("kitchen").unwrap();
+        let mid = [(r.min[0] + r.max[0]) / 2.0, (r.min[1] + r.max[1]) / 2.0];
+        let d = |s: &SiteId| {
+            let p = w.stand_pose(s).unwrap();
+            (p.x_m - mid[0]).hypot(p.y_m - mid[1])
+        };
+        for s in w.sites() {
+            if w.room_of_site(&s).is_some_and(|x| x.name == "kitchen") {
+                assert!(d(&kitchen) <= d(&s), "{s} is nearer the kitchen's middle");
+            }
+        }
+        assert_eq!(w.room_site("attic"), None);
     }
 
     #[test]
@@ -1574,6 +1631,10 @@ mod tests {
             (
                 "[[places]]\nname = \"user\"\nxy = [1.0, 1.0]\n",
                 "place \"user\" has the same name as a place in scene bad.toml:8",
+            ),
+            (
+                "[[rooms]]\nname = \"user\"\nmin = [0.0, 0.0]\nmax = [1.0, 1.0]\n",
+                "place \"user\" has the same name as a room in scene bad.toml:5",
             ),
             (
                 "[[places]]\nname = \"Big Room\"\nxy = [1.0, 1.0]\n",
