@@ -645,7 +645,7 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
 /// The families and how often each is composed (out of the sum).
 const MIX: &[(&str, u32)] = &[
     ("fetch", 14),
-    ("pick", 5),
+    ("pick", 8),
     ("put", 10),
     ("drawer", 5),
     ("go to", 4),
