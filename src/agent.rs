@@ -219,11 +219,21 @@ impl<M: LanguageModel> Agent<M> {
         prompts: PromptBook,
         config: AgentConfig,
     ) -> Self {
-        let planner = Rc::new(RefCell::new(MotionPlanner::new(
-            robot,
-            &world,
-            crate::feasibility::cache_dir().as_deref(),
-        )));
+        let planner = MotionPlanner::new(robot, &world, crate::feasibility::cache_dir().as_deref());
+        Self::with_planner(world, robot, model, prompts, config, planner)
+    }
+
+    /// `new` with the motion planner made already (`MotionPlanner::new` for this robot and world),
+    /// so that a caller can make it while the model loads.
+    pub fn with_planner(
+        world: World,
+        robot: &Robot,
+        model: M,
+        prompts: PromptBook,
+        config: AgentConfig,
+        planner: MotionPlanner,
+    ) -> Self {
+        let planner = Rc::new(RefCell::new(planner));
         // The fixed part of every prompt: evaluated now, before the first request, and the only
         // evaluated state the model reuses between turns (so an answer never depends on them).
         let mut model = model;

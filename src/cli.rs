@@ -1027,7 +1027,16 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         let (p, known) = (model_path.clone(), chosen.sha256.clone());
         std::thread::spawn(move || known.or_else(|| sha256_file(&p)))
     };
-    let runtime = LlamaRuntime::start(&model_path, options)
+    // The model loads on its worker thread while the motion planner is made here.
+    let loading = LlamaRuntime::spawn(&model_path, options)
+        .with_context(|| format!("loading {}", model_path.display()))?;
+    let planner = crate::feasibility::MotionPlanner::new(
+        &robot,
+        &world,
+        crate::feasibility::cache_dir().as_deref(),
+    );
+    let runtime = loading
+        .wait()
         .with_context(|| format!("loading {}", model_path.display()))?;
     let cancel = runtime.cancel_flag();
     let description = runtime.describe();
@@ -1051,7 +1060,7 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         max_guidance_rounds: config.max_guidance_rounds,
         autonomous_retries: config.autonomous_retries,
     };
-    let mut agent = Agent::new(world, &robot, runtime, prompts, config);
+    let mut agent = Agent::with_planner(world, &robot, runtime, prompts, config, planner);
     agent.set_cancel_flag(cancel.clone());
     println!(
         "model: {description}, ready in {:.1} s",

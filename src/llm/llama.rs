@@ -245,9 +245,53 @@ pub struct LlamaRuntime {
     warmth: Option<Receiver<Warmth>>,
 }
 
+/// A runtime whose worker is still loading the model (`LlamaRuntime::spawn`): the caller can do
+/// other work meanwhile, then `wait`.
+pub struct Loading {
+    runtime: LlamaRuntime,
+    ready: Receiver<Result<(String, PromptFormat), LlmError>>,
+    path: PathBuf,
+    options: RuntimeOptions,
+}
+
+impl Loading {
+    /// Waits until the model is loaded (or failed to load).
+    pub fn wait(self) -> Result<LlamaRuntime, LlmError> {
+        let Loading {
+            mut runtime,
+            ready,
+            path,
+            options,
+        } = self;
+        let (info, format) = ready.recv().map_err(|_| LlmError::WorkerGone)??;
+        runtime.description = format!(
+            "{} ({info}; greedy, seed {}, {} threads, {} format{})",
+            path.display(),
+            options.seed,
+            options.threads,
+            match format {
+                PromptFormat::Raw => "raw",
+                PromptFormat::Chat => "chat",
+            },
+            if options.lora.is_empty() {
+                String::new()
+            } else {
+                let l: Vec<String> = options.lora.iter().map(|l| l.to_string()).collect();
+                format!(", LoRA {}", l.join(" + "))
+            }
+        );
+        Ok(runtime)
+    }
+}
+
 impl LlamaRuntime {
     /// Loads the model on a new worker thread and waits until it is ready.
     pub fn start(path: &Path, options: RuntimeOptions) -> Result<LlamaRuntime, LlmError> {
+        Self::spawn(path, options)?.wait()
+    }
+
+    /// Starts loading the model on a new worker thread and returns at once.
+    pub fn spawn(path: &Path, options: RuntimeOptions) -> Result<Loading, LlmError> {
         // llama.cpp logs heavily to stderr; route it through `tracing` (once per process).
         static LOGS: std::sync::Once = std::sync::Once::new();
         LOGS.call_once(|| llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default()));
@@ -265,33 +309,22 @@ impl LlamaRuntime {
                 path: path.display().to_string(),
                 message: e.to_string(),
             })?;
-        let (info, format) = ready_rx.recv().map_err(|_| LlmError::WorkerGone)??;
-        Ok(LlamaRuntime {
-            mode: Mode::Constrained {
-                force: options.force,
-            },
-            requests: Some(req_tx),
-            worker: Some(worker),
-            cancel,
-            stop,
-            cancel_after: None,
-            warmth: None,
-            description: format!(
-                "{} ({info}; greedy, seed {}, {} threads, {} format{})",
-                path.display(),
-                options.seed,
-                options.threads,
-                match format {
-                    PromptFormat::Raw => "raw",
-                    PromptFormat::Chat => "chat",
+        Ok(Loading {
+            runtime: LlamaRuntime {
+                mode: Mode::Constrained {
+                    force: options.force,
                 },
-                if options.lora.is_empty() {
-                    String::new()
-                } else {
-                    let l: Vec<String> = options.lora.iter().map(|l| l.to_string()).collect();
-                    format!(", LoRA {}", l.join(" + "))
-                }
-            ),
+                requests: Some(req_tx),
+                worker: Some(worker),
+                cancel,
+                stop,
+                cancel_after: None,
+                description: String::new(),
+                warmth: None,
+            },
+            ready: ready_rx,
+            path: path.to_path_buf(),
+            options,
         })
     }
 

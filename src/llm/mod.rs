@@ -14,7 +14,7 @@ pub mod prefix;
 mod scripted;
 
 pub use llama::{
-    LlamaRuntime, Mode, RuntimeOptions, Scored, Throughput, Warmth, check_model_file,
+    LlamaRuntime, Loading, Mode, RuntimeOptions, Scored, Throughput, Warmth, check_model_file,
     physical_cores,
 };
 pub use lora::LoraSpec;
