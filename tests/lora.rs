@@ -86,17 +86,44 @@ fn recorded_turn() -> (String, AnswerGrammar) {
     a.model_mut().take_turns().remove(0)
 }
 
-/// 24 tokens of unconstrained greedy continuation of the turn's last lines (the few-shot block
-/// is left out to keep the test quick): sensitive to any change of the weights.
-fn continuation(runtime: &mut LlamaRuntime, turn: &(String, AnswerGrammar)) -> String {
-    runtime.mode = Mode::Free { tokens: 24 };
+/// The turn's last lines (the few-shot block is left out to keep the test quick).
+fn short_prompt(turn: &(String, AnswerGrammar)) -> String {
     let start = turn.0.rfind("<vision>").unwrap();
-    let text = format!(
+    format!(
         "{}{}",
         &turn.0[..turn.0.find("\n\n").unwrap()],
         &turn.0[start..]
-    );
-    runtime.generate(&text, &turn.1, &mut |_| {}).unwrap().text
+    )
+}
+
+/// 24 tokens of unconstrained greedy continuation of the short prompt: sensitive to any change
+/// of the weights.
+fn continuation(runtime: &mut LlamaRuntime, turn: &(String, AnswerGrammar)) -> String {
+    runtime.mode = Mode::Free { tokens: 24 };
+    runtime
+        .generate(&short_prompt(turn), &turn.1, &mut |_| {})
+        .unwrap()
+        .text
+}
+
+/// The log-probabilities of the token after the short prompt and `then`, over the whole
+/// vocabulary.
+fn next_logprobs(runtime: &LlamaRuntime, turn: &(String, AnswerGrammar), then: &str) -> Vec<f32> {
+    let tokens = runtime
+        .tokenize(vec![format!("{}{then}", short_prompt(turn))], true)
+        .unwrap()
+        .remove(0);
+    runtime.score(tokens, 1).unwrap().logprobs.remove(0)
+}
+
+/// The largest difference between two log-probability vectors over the tokens either gives at
+/// least 1e-4.
+fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
+    a.iter()
+        .zip(b)
+        .filter(|(x, y)| x.max(**y) > (1e-4f32).ln())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
 }
 
 #[test]
@@ -123,11 +150,29 @@ fn adapters_load_and_combine() {
     let twice = continuation(&mut start(&[(&strong, 2.0)]).unwrap(), &turn);
     assert_ne!(twice, base, "a strong adapter did not change the output");
     println!("base: {base:?}\nLoRA×2: {twice:?}");
-    // Two adapters are combined into one: strong×1 + strong×1 is strong×2 (up to float
-    // rounding, which greedy text does not see here), and the zero one adds nothing.
+    // Two adapters are combined into one: strong×1 + strong×1 is strong×2 up to float rounding,
+    // and the zero one adds nothing. Compared on the next token's log-probabilities (greedy text
+    // can flip at a near-tie under rounding): far closer to strong×2 than strong×2 is to the base.
     let combined = start(&[(&strong, 1.0), (&strong, 1.0), (&zero, 5.0)]).unwrap();
-    let mut combined = combined;
-    assert_eq!(continuation(&mut combined, &turn), twice);
+    let strong_twice = start(&[(&strong, 2.0)]).unwrap();
+    let plain = start(&[]).unwrap();
+    // At four points along strong×2's own continuation, the same text for all three.
+    let (mut rounding, mut effect) = (0.0f32, 0.0f32);
+    for cut in [0, twice.len() / 4, twice.len() / 2, 3 * twice.len() / 4] {
+        let then = &twice[..twice.floor_char_boundary(cut)];
+        let (c, t, b) = (
+            next_logprobs(&combined, &turn, then),
+            next_logprobs(&strong_twice, &turn, then),
+            next_logprobs(&plain, &turn, then),
+        );
+        rounding = rounding.max(largest_difference(&c, &t));
+        effect = effect.max(largest_difference(&t, &b));
+    }
+    println!("combined vs strong×2: {rounding:.4} nats; strong×2 vs base: {effect:.4} nats");
+    assert!(
+        rounding < 0.05 && effect > 20.0 * rounding,
+        "combined vs strong×2 {rounding}, strong×2 vs base {effect}"
+    );
     // A scale of 0 switches an adapter off.
     assert_eq!(
         continuation(&mut start(&[(&strong, 0.0)]).unwrap(), &turn),
