@@ -358,6 +358,29 @@ pub struct ModelArgs {
     pub no_adapter: bool,
 }
 
+impl ModelArgs {
+    /// The same choice as command-line flags, for a child `inteliplan` process.
+    fn as_flags(&self) -> Vec<String> {
+        let mut flags = Vec::new();
+        if let Some(p) = &self.model {
+            flags.extend(["--model".to_string(), p.display().to_string()]);
+        }
+        for l in &self.lora {
+            flags.extend([
+                "--lora".to_string(),
+                format!("{}:{}", l.path.display(), l.scale),
+            ]);
+        }
+        if let Some(t) = self.threads {
+            flags.extend(["--threads".to_string(), t.to_string()]);
+        }
+        if self.no_adapter {
+            flags.push("--no-adapter".to_string());
+        }
+        flags
+    }
+}
+
 #[derive(Debug, Clone, Args)]
 pub struct BenchLlmArgs {
     #[command(flatten)]
@@ -440,25 +463,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Chat(a)) => chat(&a),
         Some(Command::Bench(BenchCommand::Llm(a))) => bench_llm(&a),
         Some(Command::Bench(BenchCommand::Startup(a))) => {
-            let m = &a.model;
-            let mut chat_args = Vec::new();
-            if let Some(p) = &m.model {
-                chat_args.extend(["--model".to_string(), p.display().to_string()]);
-            }
-            for l in &m.lora {
-                chat_args.extend([
-                    "--lora".to_string(),
-                    format!("{}:{}", l.path.display(), l.scale),
-                ]);
-            }
-            if let Some(t) = m.threads {
-                chat_args.extend(["--threads".to_string(), t.to_string()]);
-            }
-            if m.no_adapter {
-                chat_args.push("--no-adapter".to_string());
-            }
             crate::bench::startup::startup(&crate::bench::startup::StartupBenchArgs {
-                chat_args,
+                chat_args: a.model.as_flags(),
                 line: &a.line,
                 starts: a.starts,
                 json: a.json,

@@ -13,8 +13,7 @@ struct Feature {
 
 fn features() -> Vec<Feature> {
     use llama_cpp_sys_2 as sys;
-    // SAFETY: these ggml functions only return compile-time constants of the linked build.
-    let built = |f: unsafe extern "C" fn() -> std::os::raw::c_int| unsafe { f() } != 0;
+    type Flag = unsafe extern "C" fn() -> std::os::raw::c_int;
     #[cfg(target_arch = "x86_64")]
     macro_rules! allowed {
         ($f:tt) => {
@@ -27,60 +26,43 @@ fn features() -> Vec<Feature> {
             None
         };
     }
-    vec![
-        Feature {
-            name: "AVX",
-            built: built(sys::ggml_cpu_has_avx),
-            allowed: allowed!("avx"),
-        },
-        Feature {
-            name: "AVX2",
-            built: built(sys::ggml_cpu_has_avx2),
-            allowed: allowed!("avx2"),
-        },
-        Feature {
-            name: "FMA",
-            built: built(sys::ggml_cpu_has_fma),
-            allowed: allowed!("fma"),
-        },
-        Feature {
-            name: "F16C",
-            built: built(sys::ggml_cpu_has_f16c),
-            allowed: allowed!("f16c"),
-        },
-        Feature {
-            name: "AVX-512",
-            built: built(sys::ggml_cpu_has_avx512),
-            allowed: allowed!("avx512f"),
-        },
-        Feature {
-            name: "AVX-512 VBMI",
-            built: built(sys::ggml_cpu_has_avx512_vbmi),
-            allowed: allowed!("avx512vbmi"),
-        },
-        Feature {
-            name: "AVX-512 VNNI",
-            built: built(sys::ggml_cpu_has_avx512_vnni),
-            allowed: allowed!("avx512vnni"),
-        },
-        Feature {
-            name: "AVX-512 BF16",
-            built: built(sys::ggml_cpu_has_avx512_bf16),
-            allowed: allowed!("avx512bf16"),
-        },
-        Feature {
-            name: "AVX-VNNI",
-            built: built(sys::ggml_cpu_has_avx_vnni),
-            allowed: allowed!("avxvnni"),
-        },
-        Feature {
-            name: "AMX-INT8",
-            built: built(sys::ggml_cpu_has_amx_int8),
-            // Whether the OS lets a process use the tile registers is not detectable without
-            // asking the kernel for them; the build never enables AMX unless told.
-            allowed: None,
-        },
-    ]
+    // (name, ggml's compile-time flag, whether this machine allows it)
+    let table: [(&'static str, Flag, Option<bool>); 10] = [
+        ("AVX", sys::ggml_cpu_has_avx, allowed!("avx")),
+        ("AVX2", sys::ggml_cpu_has_avx2, allowed!("avx2")),
+        ("FMA", sys::ggml_cpu_has_fma, allowed!("fma")),
+        ("F16C", sys::ggml_cpu_has_f16c, allowed!("f16c")),
+        ("AVX-512", sys::ggml_cpu_has_avx512, allowed!("avx512f")),
+        (
+            "AVX-512 VBMI",
+            sys::ggml_cpu_has_avx512_vbmi,
+            allowed!("avx512vbmi"),
+        ),
+        (
+            "AVX-512 VNNI",
+            sys::ggml_cpu_has_avx512_vnni,
+            allowed!("avx512vnni"),
+        ),
+        (
+            "AVX-512 BF16",
+            sys::ggml_cpu_has_avx512_bf16,
+            allowed!("avx512bf16"),
+        ),
+        ("AVX-VNNI", sys::ggml_cpu_has_avx_vnni, allowed!("avxvnni")),
+        // Whether the OS lets a process use the tile registers is not detectable without asking
+        // the kernel for them; the build never enables AMX unless told.
+        ("AMX-INT8", sys::ggml_cpu_has_amx_int8, None),
+    ];
+    table
+        .into_iter()
+        .map(|(name, flag, allowed)| Feature {
+            name,
+            // SAFETY: these ggml functions only return compile-time constants of the linked
+            // build.
+            built: unsafe { flag() } != 0,
+            allowed,
+        })
+        .collect()
 }
 
 /// One line: what the CPU backend runs, and what the machine would allow besides.
