@@ -2,11 +2,9 @@
 //! prompts (byte for byte), deterministic per seed, split seen/unseen disjointly (objects,
 //! templates and a whole scene), lint clean, and every target is an answer of its turn's grammar.
 
-mod common;
-
 use std::path::Path;
 
-use common::{Recorder, agent_with, root};
+use crate::common::{Recorder, agent_with, root};
 use inteliplan::agent::AgentConfig;
 use inteliplan::dataset::{ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, lint};
 use inteliplan::llm::ScriptedModel;

@@ -3,9 +3,9 @@
 //! must hold; those that do not on the real embedded model, scored (accuracy printed, not
 //! asserted: a 270M base model), where no turn may err.
 
-mod common;
+use crate::common;
 
-use common::root;
+use crate::common::root;
 use inteliplan::llm::{LlamaRuntime, RuntimeOptions};
 use inteliplan::script::{Script, Setup, run_on, run_scripted};
 

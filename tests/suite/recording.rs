@@ -2,9 +2,9 @@
 //! (the scripted test model answers the same), with no decision differing; a changed answer or a
 //! changed scene is reported.
 
-mod common;
+use crate::common;
 
-use common::{Recorder, agent_with, root};
+use crate::common::{Recorder, agent_with, root};
 use inteliplan::agent::{AgentConfig, Outcome};
 use inteliplan::llm::ScriptedModel;
 use inteliplan::recording::{self, Event, SessionInfo};

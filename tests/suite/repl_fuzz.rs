@@ -5,10 +5,8 @@
 //! turn's grammar (so every answer is one the real model could give, good plans and bad ones).
 //! Nothing may panic, the session must reach its end, and the world must stay consistent.
 
-mod common;
-
-use common::agent;
-use common::walker::GrammarWalker;
+use crate::common::agent;
+use crate::common::walker::GrammarWalker;
 use inteliplan::repl::{self, PlainLines, Style};
 use inteliplan::world::Location;
 use rand::{Rng, SeedableRng};

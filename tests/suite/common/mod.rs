@@ -14,8 +14,19 @@ use inteliplan::robot::Robot;
 use inteliplan::skills::Step;
 use inteliplan::world::{Change, World};
 
+/// The project's root. The first call also points the caches (reachability graphs, verified
+/// models, saved prompt states) at `target/test-cache` for the whole test binary and the chats
+/// it starts, so tests neither read nor fill the user's `~/.cache/inteliplan`.
 pub fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // SAFETY: every test reaches `root()` (directly or through the helpers here) before it
+        // makes an agent or a model, which are what read the variable; `call_once` makes a
+        // second caller wait until it is set.
+        unsafe { std::env::set_var("INTELIPLAN_CACHE", root.join("target/test-cache")) };
+    });
+    root
 }
 
 /// The embedded model's file and its manifest entry; panics with the install hint when missing.

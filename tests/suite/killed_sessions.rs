@@ -4,15 +4,13 @@
 //! `inteliplan chat` on the embedded model (needs `make model`, which `make test` runs) and
 //! installs the reader (PyPI `mcap`, wheels only) into a venv under `target/` once.
 
-mod common;
-
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::Duration;
 
-use common::root;
+use crate::common::root;
 
 const READER: &str = "mcap==1.6.0";
 

@@ -9,33 +9,23 @@
 //! the file, or it loads and its turn ends; nothing panics (a panic is caught and reported with
 //! the variant), nothing aborts (an abort fails the whole test binary).
 
-mod common;
+use crate::common;
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use common::mutate::{self, Variant};
-use common::root;
-use common::walker::GrammarWalker;
+use crate::common::mutate::{self, Variant};
+use crate::common::root;
+use crate::common::walker::GrammarWalker;
 use inteliplan::agent::{Agent, AgentConfig, Silent};
+use inteliplan::feasibility::MotionPlanner;
 use inteliplan::prompt::PromptBook;
 use inteliplan::robot::Robot;
 use inteliplan::world::World;
 
 /// Accepted variants that also run a turn, per loader, in `make test`.
 const TURNS: usize = 24;
-
-/// The graphs the fuzzers' agents build go to a folder of their own (never the user's cache).
-fn isolated_cache() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        let dir = root().join("target/loader-fuzz-cache");
-        // SAFETY: set once, before any agent of this test binary reads it (every test calls
-        // this first; `call_once` makes the others wait).
-        unsafe { std::env::set_var("INTELIPLAN_CACHE", &dir) };
-    });
-}
 
 /// What one fuzzer found.
 #[derive(Default)]
@@ -51,7 +41,6 @@ struct Tally {
 
 impl Tally {
     fn new(loader: &'static str) -> Tally {
-        isolated_cache();
         Tally {
             loader,
             started: Some(Instant::now()),
@@ -125,14 +114,22 @@ fn home() -> PathBuf {
     root().join("datasets/scenes/home.toml")
 }
 
+/// The graphs the fuzzers' agents build (and the damaged graph files `graph_caches` writes) stay
+/// in a folder of their own, apart from the other tests' cache.
+fn fuzz_cache() -> PathBuf {
+    root().join("target/loader-fuzz-cache")
+}
+
 fn agent(world: World, robot: &Robot, seed: u64) -> Agent<GrammarWalker> {
     let prompts = PromptBook::load(&root().join("prompts")).unwrap();
-    Agent::new(
+    let planner = MotionPlanner::new(robot, &world, Some(&fuzz_cache()));
+    Agent::with_planner(
         world,
         robot,
         GrammarWalker::new(seed),
         prompts,
         AgentConfig::default(),
+        planner,
     )
 }
 
@@ -328,12 +325,14 @@ fn recorded_session(path: &Path) {
     let robot = hsr();
     let world = World::load(&home(), robot.config.base_radius_m).unwrap();
     let prompts = PromptBook::load(&root().join("prompts")).unwrap();
-    let mut a = Agent::new(
+    let planner = MotionPlanner::new(&robot, &world, Some(&fuzz_cache()));
+    let mut a = Agent::with_planner(
         world,
         &robot,
         ScriptedModel::new(answers),
         prompts,
         AgentConfig::default(),
+        planner,
     );
     let info = common::session_info(0);
     a.record_to(path, &info, false).unwrap();
@@ -581,7 +580,7 @@ fn graph_caches() {
     let world = World::load(&home(), robot.config.base_radius_m).unwrap();
     // The cache the home's graph is in (built by the first agent if it is not there yet).
     drop(agent(world.clone(), &robot, 0));
-    let cache = root().join("target/loader-fuzz-cache");
+    let cache = fuzz_cache();
     let statics = world.static_obstacles();
     let key = inteliplan::motion::graph::Graph::content_key(
         &robot,

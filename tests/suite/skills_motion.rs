@@ -3,12 +3,10 @@
 //! the robot now is, and the world is updated. Picks and put-downs go out along a planned
 //! whole-body path and back; drawers are taken by the handle and pulled or pushed with the body.
 
-mod common;
-
 use std::cell::RefCell;
 use std::rc::Rc;
 
-use common::root;
+use crate::common::root;
 use inteliplan::bridge::{Bridge, Motion, SimBridge};
 use inteliplan::feasibility::MotionPlanner;
 use inteliplan::geometry::wrap_angle;

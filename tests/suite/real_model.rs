@@ -3,9 +3,9 @@
 //! the answers are printed so a run shows what the model said. Needs `make model` (run by
 //! `make test`).
 
-mod common;
+use crate::common;
 
-use common::{Recorder, agent, root};
+use crate::common::{Recorder, agent, root};
 use inteliplan::agent::Outcome;
 use inteliplan::llm::{LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions};
 use inteliplan::world::{Location, ObjectId, SiteId};

@@ -4,9 +4,7 @@
 //! with the scene), the failure-recovery tasks must not be solved by their first reply, and a
 //! wrong goal is scored as a failure.
 
-mod common;
-
-use common::root;
+use crate::common::root;
 use inteliplan::answer::AnswerGrammar;
 use inteliplan::eval::{Task, load_tasks, render, run};
 use inteliplan::llm::{Generation, LanguageModel, LlmError};

@@ -3,11 +3,11 @@
 //! llama.cpp; a zero update changes nothing, a strong one changes the answer, two adapters
 //! combined equal one at the summed scale, and wrong files get errors that name them.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 
-use common::{Recorder, agent};
+use crate::common::{Recorder, agent};
 use inteliplan::answer::AnswerGrammar;
 use inteliplan::bench::Recording;
 use inteliplan::llm::gguf::{Gguf, Tensor, Value};

@@ -3,9 +3,7 @@
 //! The model answers with what the person wants (a goal, or why not) in the answer language; the
 //! planner derives the plan, shown on the answer's line after the goal.
 
-mod common;
-
-use common::{Recorder, agent, agent_with, robot_agent, root};
+use crate::common::{Recorder, agent, agent_with, robot_agent, root};
 use inteliplan::agent::{Agent, AgentConfig, Outcome};
 use inteliplan::llm::ScriptedModel;
 use inteliplan::world::{DrawerId, Location, ObjectId, SiteId};

@@ -1,8 +1,6 @@
 //! The REPL driven like a pipe: plain text, commands, junk input, end of input.
 
-mod common;
-
-use common::agent;
+use crate::common::agent;
 use inteliplan::llm::ScriptedModel;
 use inteliplan::repl::{self, PlainLines, Style};
 

@@ -3,7 +3,7 @@
 //! `--lora`, gives the same greedy continuation and next-token log-probabilities (within a stated
 //! tolerance) as the training side's own forward pass with the same LoRA; a checkpoint resumes.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::sync::Arc;
