@@ -1,7 +1,8 @@
 //! Evaluation: the thesis's protocol over a task file. Each task is a request in a staged home
 //! (initial-state changes, injected faults), goal predicates, and the guidance lines a person
 //! gives when the robot asks. Reported per family and overall: plan success (the first reply is
-//! a plan that reaches the goal, checked symbolically before anything moves), execute success
+//! a plan that reaches the goal, checked symbolically before anything moves; a reply without a
+//! plan is the empty plan), execute success
 //! (the plan ran on the motion planner in simulation and the goal holds after it), both without
 //! and with the guidance rounds; the Table I view (seen / unseen command × object, by the
 //! dataset generator's splits for seed 0); the Table IV view (median time per turn of vision,
@@ -477,23 +478,30 @@ fn run_task<M: LanguageModel>(
             .push(record.reply.clone().unwrap_or_default());
         result.bits += record.bits;
         // Plan success: the plan after the reply's goal, simulated symbolically from the world
-        // it was made in.
+        // it was made in. A reply with no plan (a refusal, "cannot see X", a question) is the
+        // empty plan: it succeeds exactly when the goal already holds, which is what a refusal
+        // task's goal ("holding nothing", things where they were) asks.
         let steps = record
             .reply
             .as_deref()
             .and_then(|r| r.split_once(". "))
             .map(|(_, p)| p.to_string());
-        let planned = steps.is_some() && matches!(record.validation, Some(Validation::Passed)) && {
-            let language = crate::plan::Language::new(&before);
-            match language.parse(&format!(" {}", steps.clone().unwrap_or_default())) {
-                Ok(crate::plan::Reply::Plan(plan)) => {
-                    let mut state = PlanState::new(before.symbolic(), origin);
-                    for step in plan.steps() {
-                        skills::apply(step, &mut state, &skills::ReachTable::default());
+        let planned = match steps {
+            None => record.reply.is_some() && met(&before.symbolic(), &before),
+            Some(steps) => {
+                matches!(record.validation, Some(Validation::Passed)) && {
+                    let language = crate::plan::Language::new(&before);
+                    match language.parse(&format!(" {steps}")) {
+                        Ok(crate::plan::Reply::Plan(plan)) => {
+                            let mut state = PlanState::new(before.symbolic(), origin);
+                            for step in plan.steps() {
+                                skills::apply(step, &mut state, &skills::ReachTable::default());
+                            }
+                            met(&state.symbolic, &before)
+                        }
+                        _ => false,
                     }
-                    met(&state.symbolic, &before)
                 }
-                _ => false,
             }
         };
         let executed = met(&agent.world().symbolic(), agent.world());

@@ -234,6 +234,35 @@ impl LanguageModel for Shrug {
     }
 }
 
+/// A reply without a plan is the empty plan: it succeeds where the goal already holds (a request
+/// to refuse, which must leave things as they are) and fails where something had to be done.
+#[test]
+fn a_reply_without_a_plan_is_judged_as_the_empty_plan() {
+    let root = root();
+    let refuse = task(
+        "id = \"r\"\nfamily = \"refusal\"\ninstruction = \"pick up the sofa\"\ngoal = [\"holding nothing\", \"book on coffee table\"]\n",
+    );
+    let fetch = task(
+        "id = \"f\"\nfamily = \"fetch me\"\ninstruction = \"bring me the apple\"\ngoal = [\"apple at user\"]\n",
+    );
+    let (report, _) = run(
+        &root,
+        "hsr",
+        "planner.toml",
+        &[refuse, fetch],
+        Shrug,
+        &mut |_| {},
+    )
+    .unwrap();
+    let (r, f) = (&report.tasks[0], &report.tasks[1]);
+    assert_eq!(r.replies, ["nothing."]);
+    assert!(r.plan_first && r.execute_first, "{r:?}");
+    assert!(
+        !f.plan_first && !f.plan_recovered && !f.execute_first,
+        "{f:?}"
+    );
+}
+
 /// `eval --dataset`: only held-out conversations are asked, every call is judged against the
 /// dataset's target (teacher forcing), and a model that says "nothing" to everything is right
 /// exactly where the target is "nothing".
