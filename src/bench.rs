@@ -6,6 +6,7 @@
 //! turns, the share of answer tokens that were forced (appended without sampling), and the
 //! planner latency per turn (user line → parsed, checked reply) over a fixed dialogue set.
 
+pub mod komo;
 pub mod motion;
 pub mod startup;
 
@@ -593,9 +594,11 @@ fn run_python_json(
     let dir = tempfile::tempdir()?;
     let cfg_path = dir.path().join("input.json");
     std::fs::write(&cfg_path, serde_json::to_vec(cfg)?)?;
+    // Run inside that folder: some packages write logs into the working directory.
     let out = std::process::Command::new(python)
         .args(["-c", script])
         .arg(&cfg_path)
+        .current_dir(dir.path())
         .output()
         .with_context(|| format!("running {}", python.display()));
     drop(dir);
@@ -615,7 +618,14 @@ fn run_python_json(
                 .unwrap_or("(it printed nothing)")
         );
     }
-    serde_json::from_slice(&out.stdout).with_context(|| format!("reading the JSON {what} printed"))
+    // The JSON is the last line: some packages print warnings to standard output before it.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let last = stdout
+        .lines()
+        .rev()
+        .find(|l| !l.trim().is_empty())
+        .unwrap_or("");
+    serde_json::from_str(last).with_context(|| format!("reading the JSON {what} printed"))
 }
 
 /// Runs llama.cpp's llama-bench (pp512, tg128) and returns the tok/s of each repetition of each.

@@ -297,6 +297,9 @@ pub struct BenchTrajArgs {
     pub tasks: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Also solve the same tasks with KOMO, using this Python (which must have `robotic`).
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub vs_komo: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -484,6 +487,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 tasks: a.tasks.max(1),
                 seed: a.seed,
                 json: a.json,
+                vs_komo: a.vs_komo.as_deref(),
             })?;
             Ok(ExitCode::SUCCESS)
         }

@@ -559,6 +559,8 @@ pub struct TrajBenchArgs<'a> {
     pub tasks: usize,
     pub seed: u64,
     pub json: bool,
+    /// A Python with the `robotic` package: KOMO solves the same tasks in the same run.
+    pub vs_komo: Option<&'a Path>,
 }
 
 #[derive(Debug, Serialize)]
@@ -573,6 +575,12 @@ struct TrajRow {
     mean_iterations: f64,
     /// KOMO on this machine, from the issue: 17 ms (7 DoF), 75 ms (10 DoF mobile).
     komo_anchor_ms: f64,
+    /// KOMO on the same tasks in this run (`--vs-komo`), judged by our check.
+    komo: Option<super::komo::Figures>,
+    /// Why KOMO did not run, when it was asked to.
+    komo_error: Option<String>,
+    /// Our median ÷ KOMO's (solve alone), when it ran.
+    ratio_to_komo: Option<f64>,
 }
 
 /// Trajectory optimisation on random reach tasks in the home scene: from a random reachability
@@ -610,6 +618,7 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
         let mut feasible = 0;
         let mut iterations = 0;
         let mut attempts = 0;
+        let mut tasks = Vec::new();
         while times.len() < args.tasks && attempts < args.tasks * 20 {
             attempts += 1;
             let a = rng.random_range(0..built);
@@ -637,19 +646,38 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
             let started = Instant::now();
             let t = opt.optimize(&na.q, &goal, &init, &obstacles, &options);
             times.push(started.elapsed().as_secs_f64() * 1e3);
+            tasks.push(super::komo::Task {
+                start: na.q.clone(),
+                init: init.clone(),
+                goal: nb.x,
+            });
             feasible += usize::from(t.feasible);
             iterations += t.iterations;
         }
+        let median_ms = median(&times);
+        let (komo, komo_error) = match args.vs_komo {
+            None => (None, None),
+            Some(python) => {
+                let problem = super::komo::problem(&robot, &opt, &obstacles, &options);
+                match super::komo::run(python, &problem, &tasks, &mut opt, &obstacles, &options) {
+                    Ok(f) => (Some(f), None),
+                    Err(e) => (None, Some(format!("{e:#}"))),
+                }
+            }
+        };
         rows.push(TrajRow {
             robot: name.to_string(),
             dof: opt.chain().dof(),
             steps: options.steps,
             tasks: times.len(),
             feasible_pct: 100.0 * feasible as f64 / times.len().max(1) as f64,
-            median_ms: median(&times),
+            median_ms,
             p95_ms: percentile(&times, 95.0),
             mean_iterations: iterations as f64 / times.len().max(1) as f64,
             komo_anchor_ms: anchor,
+            ratio_to_komo: komo.as_ref().map(|k| median_ms / k.median_ms),
+            komo,
+            komo_error,
         });
     }
     let polish = polish_rows(args.root)?;
@@ -677,6 +705,19 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
             r.komo_anchor_ms,
             r.median_ms / r.komo_anchor_ms
         );
+        match (&r.komo, &r.komo_error, r.ratio_to_komo) {
+            (Some(k), _, Some(ratio)) => println!(
+                "  KOMO (robotic {}, same tasks, start and initial path, same run): {:.1} % feasible by our check ({:.1} % by its own; median violation {:.1e}), median {:.2} ms solving, {:.2} ms with building the problem; ours ÷ KOMO's solve {ratio:.2}",
+                k.version,
+                k.feasible_pct,
+                k.komo_feasible_pct,
+                k.median_violation,
+                k.median_ms,
+                k.median_with_setup_ms
+            ),
+            (_, Some(e), _) => println!("  KOMO did not run: {e}"),
+            _ => {}
+        }
     }
     println!(
         "the chat's picks, polished: every object on furniture, from its stand pose; graph path vs the optimised trajectory that replaces it when feasible and collision-free pose by pose"
