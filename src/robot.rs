@@ -117,6 +117,23 @@ pub struct Joint {
     pub mimic: Option<(usize, f64, f64)>,
 }
 
+impl Joint {
+    /// The joint's own motion at `value` (radians or metres), applied after its origin.
+    pub fn motion(&self, value: f64) -> Isometry3<f64> {
+        match self.kind {
+            JointKind::Fixed => Isometry3::identity(),
+            JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&self.axis, value),
+            ),
+            JointKind::Prismatic => Isometry3::from_parts(
+                Translation3::from(self.axis.into_inner() * value),
+                UnitQuaternion::identity(),
+            ),
+        }
+    }
+}
+
 /// A collision primitive of a link, in the link's frame (cylinders and capsules along local z,
 /// `length` between the end caps' centres for capsules, overall for cylinders).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -555,18 +572,7 @@ impl Robot {
                 (None, Some((i, mult, off))) => q.get(i).copied().unwrap_or(0.0) * mult + off,
                 (None, None) => 0.0,
             };
-            let motion = match j.kind {
-                JointKind::Fixed => Isometry3::identity(),
-                JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
-                    Translation3::identity(),
-                    UnitQuaternion::from_axis_angle(&j.axis, value),
-                ),
-                JointKind::Prismatic => Isometry3::from_parts(
-                    Translation3::from(j.axis.into_inner() * value),
-                    UnitQuaternion::identity(),
-                ),
-            };
-            poses[j.child_link] = poses[j.parent_link] * j.origin * motion;
+            poses[j.child_link] = poses[j.parent_link] * j.origin * j.motion(value);
         }
     }
 

@@ -95,17 +95,7 @@ pub fn problem(
             if !moving {
                 // Fixed here: the joint's motion at the nominal configuration folded in.
                 let value = source.map_or(0.0, |(a, m, o)| nominal[a] * m + o);
-                let motion = match j.kind {
-                    JointKind::Fixed => Isometry3::identity(),
-                    JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
-                        nalgebra::Translation3::identity(),
-                        UnitQuaternion::from_axis_angle(&j.axis, value),
-                    ),
-                    JointKind::Prismatic => Isometry3::from_parts(
-                        nalgebra::Translation3::from(j.axis.into_inner() * value),
-                        UnitQuaternion::identity(),
-                    ),
-                };
+                let motion = j.motion(value);
                 return serde_json::json!({
                     "name": format!("joint_{}", j.name),
                     "parent": link(j.parent_link),
