@@ -118,6 +118,15 @@ pub struct Joint {
 }
 
 impl Joint {
+    /// Where the joint's value comes from: (active index, multiplier, offset) — itself for an
+    /// active joint (1, 0), its source for a mimic; `None` for a joint with no value.
+    pub fn source(&self) -> Option<(usize, f64, f64)> {
+        match (self.active, self.mimic) {
+            (Some(a), _) => Some((a, 1.0, 0.0)),
+            (None, m) => m,
+        }
+    }
+
     /// The joint's own motion at `value` (radians or metres), applied after its origin.
     pub fn motion(&self, value: f64) -> Isometry3<f64> {
         match self.kind {
@@ -142,6 +151,22 @@ pub enum Geometry {
     Capsule { radius: f64, length: f64 },
     Cylinder { radius: f64, length: f64 },
     Box { size: [f64; 3] },
+}
+
+impl Geometry {
+    /// The segment-swept sphere collision takes the shape as — (half length along local z,
+    /// radius): a sphere has half length 0, a cylinder becomes the capsule inside it; `None` for
+    /// a box.
+    pub fn swept(&self) -> Option<(f64, f64)> {
+        match *self {
+            Geometry::Sphere { radius } => Some((0.0, radius)),
+            Geometry::Capsule { radius, length } => Some((length / 2.0, radius)),
+            Geometry::Cylinder { radius, length } => {
+                Some(((length / 2.0 - radius).max(0.0), radius))
+            }
+            Geometry::Box { .. } => None,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -567,11 +592,9 @@ impl Robot {
             poses[first.parent_link] = Isometry3::identity();
         }
         for j in &self.joints {
-            let value = match (j.active, j.mimic) {
-                (Some(i), _) => q.get(i).copied().unwrap_or(0.0),
-                (None, Some((i, mult, off))) => q.get(i).copied().unwrap_or(0.0) * mult + off,
-                (None, None) => 0.0,
-            };
+            let value = j.source().map_or(0.0, |(i, mult, off)| {
+                q.get(i).copied().unwrap_or(0.0) * mult + off
+            });
             poses[j.child_link] = poses[j.parent_link] * j.origin * j.motion(value);
         }
     }

@@ -16,7 +16,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 use super::median;
@@ -68,7 +68,7 @@ fn x_to(axis: &Vector3<f64>) -> UnitQuaternion<f64> {
 }
 
 /// The problem's fixed part, as the script reads it.
-pub fn problem(
+fn problem(
     robot: &Robot,
     opt: &TrajOptimizer,
     obstacles: &[Aabb],
@@ -82,11 +82,7 @@ pub fn problem(
         .joints
         .iter()
         .map(|j| {
-            let source = match (j.active, j.mimic) {
-                (Some(a), _) => Some((a, 1.0, 0.0)),
-                (None, Some(m)) => Some(m),
-                (None, None) => None,
-            };
+            let source = j.source();
             // rai's mimic copies its source's value unscaled, so a mimic with a multiplier or an
             // offset (the HSR's torso, half the arm lift) stays at its nominal value there.
             let copies = j.mimic.is_none_or(|(_, m, o)| m == 1.0 && o == 0.0);
@@ -106,8 +102,8 @@ pub fn problem(
                 });
             }
             let r = x_to(&j.axis.into_inner());
-            let pre = j.origin * Isometry3::from_parts(nalgebra::Translation3::identity(), r);
-            let post = Isometry3::from_parts(nalgebra::Translation3::identity(), r.inverse());
+            let pre = j.origin * Isometry3::from_parts(Translation3::identity(), r);
+            let post = Isometry3::from_parts(Translation3::identity(), r.inverse());
             let active = source.map_or(0, |(a, _, _)| a);
             let mimic = j.mimic.and_then(|_| {
                 robot
@@ -136,19 +132,12 @@ pub fn problem(
         .shapes
         .iter()
         .map(|s| {
-            let (kind, size) = match s.geometry {
-                Geometry::Sphere { radius } => ("sphere", vec![radius]),
-                Geometry::Capsule { radius, length } => ("capsule", vec![length, radius]),
-                // As our collision model takes it: the capsule inside the cylinder.
-                Geometry::Cylinder { radius, length } => {
-                    let l = (length - 2.0 * radius).max(0.0);
-                    if l == 0.0 {
-                        ("sphere", vec![radius])
-                    } else {
-                        ("capsule", vec![l, radius])
-                    }
-                }
-                Geometry::Box { size } => ("box", size.to_vec()),
+            // As our collision model takes it (a cylinder is the capsule inside it).
+            let (kind, size) = match (s.geometry, s.geometry.swept()) {
+                (Geometry::Box { size }, _) => ("box", size.to_vec()),
+                (_, Some((half, radius))) if half > 0.0 => ("capsule", vec![2.0 * half, radius]),
+                (_, Some((_, radius))) => ("sphere", vec![radius]),
+                (_, None) => unreachable!("only a box is not swept"),
             };
             serde_json::json!({
                 "link": link(s.link),
@@ -241,16 +230,16 @@ version = ry.version() if callable(ry.version) else ry.version
 print(json.dumps({"version": str(version), "tasks": out}))
 "#;
 
-/// Runs KOMO on `tasks` with `python` and judges its paths with `opt`.
+/// Runs KOMO on `tasks` with `python` and judges its paths with `opt` (made for `robot`).
 pub fn run(
     python: &Path,
-    problem: &serde_json::Value,
+    robot: &Robot,
     tasks: &[Task],
     opt: &mut TrajOptimizer,
     obstacles: &[Aabb],
     options: &TrajOptions,
 ) -> anyhow::Result<Figures> {
-    let mut cfg = problem.clone();
+    let mut cfg = problem(robot, opt, obstacles, options);
     cfg["tasks"] = serde_json::to_value(tasks)?;
     let v = super::run_python_json(python, SCRIPT, &cfg, "KOMO (robotic)")?;
     let done = v["tasks"].as_array().cloned().unwrap_or_default();

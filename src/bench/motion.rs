@@ -647,8 +647,8 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
             let t = opt.optimize(&na.q, &goal, &init, &obstacles, &options);
             times.push(started.elapsed().as_secs_f64() * 1e3);
             tasks.push(super::komo::Task {
-                start: na.q.clone(),
-                init: init.clone(),
+                start: na.q,
+                init,
                 goal: nb.x,
             });
             feasible += usize::from(t.feasible);
@@ -658,8 +658,7 @@ pub fn traj(args: &TrajBenchArgs<'_>) -> anyhow::Result<()> {
         let (komo, komo_error) = match args.vs_komo {
             None => (None, None),
             Some(python) => {
-                let problem = super::komo::problem(&robot, &opt, &obstacles, &options);
-                match super::komo::run(python, &problem, &tasks, &mut opt, &obstacles, &options) {
+                match super::komo::run(python, &robot, &tasks, &mut opt, &obstacles, &options) {
                     Ok(f) => (Some(f), None),
                     Err(e) => (None, Some(format!("{e:#}"))),
                 }

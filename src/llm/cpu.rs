@@ -27,7 +27,7 @@ fn features() -> Vec<Feature> {
         };
     }
     // (name, ggml's compile-time flag, whether this machine allows it)
-    let table: [(&'static str, Flag, Option<bool>); 10] = [
+    let table: &[(&'static str, Flag, Option<bool>)] = &[
         ("AVX", sys::ggml_cpu_has_avx, allowed!("avx")),
         ("AVX2", sys::ggml_cpu_has_avx2, allowed!("avx2")),
         ("FMA", sys::ggml_cpu_has_fma, allowed!("fma")),
@@ -54,8 +54,8 @@ fn features() -> Vec<Feature> {
         ("AMX-INT8", sys::ggml_cpu_has_amx_int8, None),
     ];
     table
-        .into_iter()
-        .map(|(name, flag, allowed)| Feature {
+        .iter()
+        .map(|&(name, flag, allowed)| Feature {
             name,
             // SAFETY: these ggml functions only return compile-time constants of the linked
             // build.

@@ -96,22 +96,15 @@ impl Body {
             .shapes
             .iter()
             .map(|s| {
-                let kind = match s.geometry {
-                    Geometry::Sphere { radius } => Kind::Swept {
-                        half_length: 0.0,
+                let kind = match (s.geometry.swept(), s.geometry) {
+                    (Some((half_length, radius)), _) => Kind::Swept {
+                        half_length,
                         radius,
                     },
-                    Geometry::Capsule { radius, length } => Kind::Swept {
-                        half_length: length / 2.0,
-                        radius,
-                    },
-                    Geometry::Cylinder { radius, length } => Kind::Swept {
-                        half_length: (length / 2.0 - radius).max(0.0),
-                        radius,
-                    },
-                    Geometry::Box { size } => Kind::Box {
+                    (None, Geometry::Box { size }) => Kind::Box {
                         half: Vector3::from(size) / 2.0,
                     },
+                    (None, _) => unreachable!("only a box is not swept"),
                 };
                 Part {
                     link: s.link,

@@ -79,12 +79,8 @@ impl Chain {
         let mut pending = Isometry3::identity();
         for &k in &path {
             let j = &robot.joints[k];
-            let source = match (j.active, j.mimic) {
-                (Some(a), _) => Some((a, 1.0, 0.0)),
-                (None, Some(m)) => Some(m),
-                (None, None) => None,
-            };
-            let Some((active, mult, add)) = source.filter(|_| j.kind != JointKind::Fixed) else {
+            let Some((active, mult, add)) = j.source().filter(|_| j.kind != JointKind::Fixed)
+            else {
                 pending *= j.origin;
                 continue;
             };
