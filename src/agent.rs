@@ -549,6 +549,7 @@ impl<M: LanguageModel> Agent<M> {
             let place = match loc {
                 Location::Held => "in my hand".to_string(),
                 Location::In(drawer) => format!("in {drawer}"),
+                Location::Inside(c) => format!("in {c}"),
                 Location::At(p) if Some(p) == user.as_ref() => "with you".to_string(),
                 Location::At(p) => format!("at {p}"),
                 Location::On(s) => format!("on {s}"),
@@ -598,12 +599,16 @@ impl<M: LanguageModel> Agent<M> {
             f.extend(feasibility);
             f
         };
-        let furniture: Vec<SiteId> = world.furniture.iter().map(|f| f.id.clone()).collect();
         vision.push(format!(
             "furniture: {}",
-            furniture
+            world
+                .furniture
                 .iter()
-                .map(|f| f.to_string())
+                .map(|f| if f.container {
+                    format!("{} (container)", f.id)
+                } else {
+                    f.id.to_string()
+                })
                 .collect::<Vec<_>>()
                 .join(", ")
         ));
@@ -656,12 +661,9 @@ impl<M: LanguageModel> Agent<M> {
             objects,
             seen,
             unreachable,
-            furniture,
-            sites: world.sites(),
-            rooms: world.rooms.iter().map(|r| r.name.clone()).collect(),
-            drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
             ambiguous,
             unseen_phrases: said,
+            ..Offer::scene(world)
         };
         let turn = Turn {
             history: self.history.clone(),
@@ -839,10 +841,25 @@ impl<M: LanguageModel> Agent<M> {
                         self.history
                             .push(HistoryEntry::robot(&format!("{text} (no plan)")));
                         self.record.reply = Some(text);
-                        problem = format!(
-                            "I can't find a plan of at most {} steps that does that.",
-                            plan::MAX_STEPS
-                        );
+                        // An object the goals move that the arm cannot get to says why; else
+                        // the plan is too long.
+                        let unreachable =
+                            aims.iter().filter_map(Aim::moved).find_map(|o| {
+                                match self.reach.get(o) {
+                                    Err(Violation::Blocked { .. }) | Ok(_) => None,
+                                    Err(v) if self.world.robot.holding.as_ref() != Some(o) => {
+                                        Some(v)
+                                    }
+                                    Err(_) => None,
+                                }
+                            });
+                        problem = match unreachable {
+                            Some(v) => format!("{v}."),
+                            None => format!(
+                                "I can't find a plan of at most {} steps that does that.",
+                                plan::MAX_STEPS
+                            ),
+                        };
                         // Not "where should I look?": nothing is missing, the goals are.
                         question = Some("What should I do?".to_string());
                     }
@@ -1084,16 +1101,16 @@ impl<M: LanguageModel> Agent<M> {
         let said: Vec<String> = aims
             .iter()
             .filter_map(|a| {
-                let (o, place) = match a {
-                    Aim::Bring(o) | Aim::Hold(o) | Aim::PutOn(o, _) | Aim::PutIn(o, _) => {
-                        (o, s.locations.get(o)?)
-                    }
-                    Aim::GoTo(site) => return Some(format!("I am already at the {site}.")),
-                    Aim::GoToRoom(r) => return Some(format!("I am already in the {r}.")),
-                    Aim::Open(d) => return Some(format!("The {d} is already open.")),
-                    Aim::Close(d) => return Some(format!("The {d} is already closed.")),
-                    Aim::LookAt(_) | Aim::Turn(_) => return None,
+                let Some(o) = a.moved() else {
+                    return match a {
+                        Aim::GoTo(site) => Some(format!("I am already at the {site}.")),
+                        Aim::GoToRoom(r) => Some(format!("I am already in the {r}.")),
+                        Aim::Open(d) => Some(format!("The {d} is already open.")),
+                        Aim::Close(d) => Some(format!("The {d} is already closed.")),
+                        _ => None,
+                    };
                 };
+                let place = s.locations.get(o)?;
                 let verb = if is_plural(o.as_str()) { "are" } else { "is" };
                 Some(format!("The {o} {verb} already {}.", where_is(place)))
             })
@@ -1310,6 +1327,7 @@ fn where_is(place: &Location) -> String {
         Location::At(p) if p.as_str() == "user" => "with you".to_string(),
         Location::At(p) => format!("at the {p}"),
         Location::In(d) => format!("in the {d}"),
+        Location::Inside(c) => format!("in the {c}"),
         Location::On(f) => format!("on the {f}"),
         Location::Held => "in my hand".to_string(),
         Location::Floor => "on the floor".to_string(),

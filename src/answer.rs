@@ -6,14 +6,14 @@
 //! ```text
 //! answer  := " " (goals "." | final)
 //! goals   := aim ("; " aim)*                       at most MAX_GOALS
-//! aim     := O " to user" | O " on " F | O " in " D | "hold " O | "go to " (S | R)
+//! aim     := O " to user" | O " on " F | O " in " (D | C) | "hold " O | "go to " (S | R)
 //!          | "look at " O | "turn " (around|left|right) | "open " D | "close " D
 //! final   := "cannot see " X "." | "cannot reach " O "." | "cannot move " F "."
 //!          | "cannot do: " REASON "." | "which " C "?" | "list what I see." | "say where " O " is."
 //!          | "nothing."
 //! ```
 //! O are the objects the robot perceives (and those the person named that it does not see), F
-//! furniture, D drawers, S any site, R a room, C a category with several perceived members, X an object
+//! furniture with a top, D drawers, C open-top containers (trash can, basket), S any site, R a room, C a category with several perceived members, X an object
 //! the person named or a phrase of the person's lines, never what vision sees this turn.
 
 use rustc_hash::FxHashMap as HashMap;
@@ -36,6 +36,8 @@ pub enum Aim {
     PutOn(ObjectId, SiteId),
     /// `O in D` (closed again if it was closed).
     PutIn(ObjectId, DrawerId),
+    /// `O in C`: into an open-top container.
+    PutInto(ObjectId, SiteId),
     /// `hold O`: picked up and kept in the hand.
     Hold(ObjectId),
     /// `go to S`.
@@ -52,12 +54,24 @@ pub enum Aim {
     Close(DrawerId),
 }
 
+impl Aim {
+    /// The object the aim moves (brought, held, put somewhere), if any.
+    pub fn moved(&self) -> Option<&ObjectId> {
+        match self {
+            Self::Bring(o) | Self::Hold(o) | Self::PutOn(o, _) | Self::PutIn(o, _) => Some(o),
+            Self::PutInto(o, _) => Some(o),
+            _ => None,
+        }
+    }
+}
+
 impl fmt::Display for Aim {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::Bring(o) => write!(f, "{o} to user"),
             Self::PutOn(o, s) => write!(f, "{o} on {s}"),
             Self::PutIn(o, d) => write!(f, "{o} in {d}"),
+            Self::PutInto(o, c) => write!(f, "{o} in {c}"),
             Self::Hold(o) => write!(f, "hold {o}"),
             Self::GoTo(s) => write!(f, "go to {s}"),
             Self::GoToRoom(r) => write!(f, "go to {r}"),
@@ -164,6 +178,8 @@ pub struct Offer {
     pub unreachable: Vec<ObjectId>,
     /// Furniture (destinations of `O on F`, subjects of `cannot move`).
     pub furniture: Vec<SiteId>,
+    /// The furniture among them that is an open-top container (`O in C`, not `O on C`).
+    pub containers: Vec<SiteId>,
     /// Every site (`go to S`).
     pub sites: Vec<SiteId>,
     /// The rooms (`go to R`).
@@ -173,6 +189,26 @@ pub struct Offer {
     pub ambiguous: Vec<String>,
     /// Subjects of `cannot see X` besides the objects.
     pub unseen_phrases: Vec<String>,
+}
+
+impl Offer {
+    /// The scene's part of an offer: its furniture (and which of it are containers), sites,
+    /// rooms and drawers; the objects, what is seen and what the person said are the turn's.
+    pub fn scene(world: &crate::world::World) -> Offer {
+        Offer {
+            furniture: world.furniture.iter().map(|f| f.id.clone()).collect(),
+            containers: world
+                .furniture
+                .iter()
+                .filter(|f| f.container)
+                .map(|f| f.id.clone())
+                .collect(),
+            sites: world.sites(),
+            rooms: world.rooms.iter().map(|r| r.name.clone()).collect(),
+            drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
+            ..Offer::default()
+        }
+    }
 }
 
 /// What completes at a trie node.
@@ -319,7 +355,11 @@ impl AnswerGrammar {
             aim(Aim::Bring(o.clone()), &mut items);
             aim(Aim::Hold(o.clone()), &mut items);
             for f in offer.furniture.iter().filter(|f| is_plain(f.as_str())) {
-                aim(Aim::PutOn(o.clone(), f.clone()), &mut items);
+                if offer.containers.contains(f) {
+                    aim(Aim::PutInto(o.clone(), f.clone()), &mut items);
+                } else {
+                    aim(Aim::PutOn(o.clone(), f.clone()), &mut items);
+                }
             }
             for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
                 aim(Aim::PutIn(o.clone(), d.clone()), &mut items);
@@ -754,8 +794,13 @@ mod tests {
             objects: ["apple", "cola", "cereal"].map(ObjectId::new).to_vec(),
             seen: ["apple", "cereal"].map(ObjectId::new).to_vec(),
             unreachable: vec![ObjectId::new("cereal")],
-            furniture: ["sofa", "kitchen table"].map(SiteId::new).to_vec(),
-            sites: ["sofa", "kitchen table", "user"].map(SiteId::new).to_vec(),
+            furniture: ["sofa", "kitchen table", "trash can"]
+                .map(SiteId::new)
+                .to_vec(),
+            containers: vec![SiteId::new("trash can")],
+            sites: ["sofa", "kitchen table", "trash can", "user"]
+                .map(SiteId::new)
+                .to_vec(),
             rooms: vec!["kitchen".into()],
             drawers: vec![DrawerId::new("drawer")],
             ambiguous: vec!["fruit".into()],
@@ -784,6 +829,13 @@ mod tests {
                     Aim::PutIn(ObjectId::new("cola"), DrawerId::new("drawer")),
                     Aim::Close(DrawerId::new("drawer")),
                 ]),
+            ),
+            (
+                " cola in trash can.",
+                Answer::Goals(vec![Aim::PutInto(
+                    ObjectId::new("cola"),
+                    SiteId::new("trash can"),
+                )]),
             ),
             (
                 " turn around; look at apple.",
@@ -839,6 +891,9 @@ mod tests {
             " apple to user; cola to user; apple on sofa; cola on sofa; apple to user.",
             " apple to user",
             "apple to user.",
+            // A container is not a surface, nor a drawer to open.
+            " apple on trash can.",
+            " open trash can.",
         ] {
             assert!(!g.accepts(text), "{text}");
         }

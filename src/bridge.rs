@@ -15,14 +15,17 @@ use crate::feasibility::MotionPlanner;
 use crate::geometry::{Pose2, dist_xy};
 use crate::motion::graph::PathPlan;
 use crate::skills::{self, PlanState, ReachTable, Step, Violation};
-use crate::world::{DrawerId, ObjectId, SiteId, World};
+use crate::world::{DrawerId, Location, ObjectId, SiteId, World};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExecError {
     #[error("{0}")]
     Precondition(#[from] Violation),
-    #[error("there is no free spot for the {object} on the {site}")]
-    NoFreeSpot { object: ObjectId, site: String },
+    /// `place`: where it was to go ("on the kitchen table", "in the drawer").
+    #[error("there is no free spot for the {object} {place}")]
+    NoFreeSpot { object: ObjectId, place: String },
+    #[error("the {container} is full: the {object} would stick out of it")]
+    Full { object: ObjectId, container: SiteId },
     #[error("I cannot put the {object} down there: {why}")]
     CannotPlace { object: ObjectId, why: String },
     #[error("I cannot {verb} the {drawer}: {why}")]
@@ -291,6 +294,13 @@ impl Bridge for SimBridge {
                 motion = self.place_motion(world, o, spot)?;
                 put(world, o, spot);
             }
+            Step::PlaceInto(o, c) => {
+                // Let go above the opening: the object drops to the container's floor.
+                let (spot, rim) = free_spot_inside(world, o, c)?;
+                let over = [spot[0], spot[1], rim + DROP_HEIGHT_M];
+                motion = self.place_motion(world, o, over)?;
+                put(world, o, spot);
+            }
             Step::Open(d) | Step::Close(d) => {
                 motion = self.slide(world, d, matches!(step, Step::Open(_)))?;
             }
@@ -497,7 +507,7 @@ const ASIDE_CLEARANCE_M: f64 = 0.25;
 fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], ExecError> {
     let no_spot = || ExecError::NoFreeSpot {
         object: o.clone(),
-        site: site.to_string(),
+        place: format!("on the {site}"),
     };
     let f = world.furniture_by_name(site.as_str()).ok_or_else(no_spot)?;
     let n = f.facing.normal();
@@ -545,14 +555,75 @@ fn spot_along(
     None
 }
 
+/// How far above a container's rim the held object's bottom is when it is let go.
+const DROP_HEIGHT_M: f64 = 0.05;
+
+/// Where the object lands in an open-top container, and the rim's height: a free spot on its
+/// floor nearest the middle, else on top of what is already in it (things pile up in a bin), as
+/// long as it stays below the rim.
+fn free_spot_inside(world: &World, o: &ObjectId, c: &SiteId) -> Result<([f64; 3], f64), ExecError> {
+    let no_spot = || ExecError::NoFreeSpot {
+        object: o.clone(),
+        place: format!("in the {c}"),
+    };
+    let f = world
+        .furniture_by_name(c.as_str())
+        .filter(|f| f.container)
+        .ok_or_else(no_spot)?;
+    let size = world.object(o).map_or([0.0; 3], |obj| obj.size_m);
+    let mut inner = f.support();
+    // The object's footprint stays inside the walls.
+    for (i, extent) in size.iter().take(2).enumerate() {
+        let half = (extent / 2.0).min((inner.max[i] - inner.min[i]) / 2.0);
+        inner.min[i] += half;
+        inner.max[i] -= half;
+    }
+    let middle = [f.center_xy[0], f.center_xy[1]];
+    if let Some(spot) = free_spot_among(world, o, inner, middle) {
+        return Ok((spot, f.top_m()));
+    }
+    let pile = world
+        .objects
+        .iter()
+        .filter(|x| &x.id != o && world.location_of(x) == Location::Inside(c.clone()))
+        .map(|x| x.position[2] + x.size_m[2])
+        .fold(inner.min[2], f64::max);
+    if pile + size[2] > f.top_m() {
+        return Err(ExecError::Full {
+            object: o.clone(),
+            container: c.clone(),
+        });
+    }
+    Ok(([middle[0], middle[1], pile], f.top_m()))
+}
+
 /// A free spot inside a drawer.
 fn free_spot_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<[f64; 3], ExecError> {
     let no_spot = || ExecError::NoFreeSpot {
         object: o.clone(),
-        site: d.to_string(),
+        place: format!("in the {d}"),
     };
     let drawer = world.drawer(d).ok_or_else(no_spot)?;
     let b = world.drawer_box(drawer);
+    // Nearest the middle of the drawer's outer half: the part pulled out of the cabinet, where
+    // the hand has room above it.
+    let mut c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+    if let Some(f) = world.furniture_by_name(drawer.cabinet.as_str()) {
+        let n = f.facing.normal();
+        c[0] += n[0] * drawer.depth_m / 4.0;
+        c[1] += n[1] * drawer.depth_m / 4.0;
+    }
+    free_spot_among(world, o, b, c).ok_or_else(no_spot)
+}
+
+/// The spot on the floor of box `b` (a grid of the objects' clearance, and its middle) nearest
+/// `c` that is clear of every other object.
+fn free_spot_among(
+    world: &World,
+    o: &ObjectId,
+    b: crate::geometry::Aabb,
+    c: [f64; 2],
+) -> Option<[f64; 3]> {
     let step = OBJECT_CLEARANCE_M;
     let nx = (((b.max[0] - b.min[0]) / step).floor() as usize).max(1);
     let ny = (((b.max[1] - b.min[1]) / step).floor() as usize).max(1);
@@ -566,25 +637,18 @@ fn free_spot_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<[f64; 3], E
             ]);
         }
     }
-    // Nearest the middle of the drawer's outer half: the part pulled out of the cabinet, where
-    // the hand has room above it.
-    let mut c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
-    if let Some(f) = world.furniture_by_name(drawer.cabinet.as_str()) {
-        let n = f.facing.normal();
-        c[0] += n[0] * drawer.depth_m / 4.0;
-        c[1] += n[1] * drawer.depth_m / 4.0;
-    }
     spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
+    // The middle itself when the box is narrower than the grid.
+    spots.push([c[0], c[1], b.min[2]]);
     spots
         .into_iter()
-        .find(|&p| is_free(world, o, p, OBJECT_CLEARANCE_M))
-        .ok_or_else(no_spot)
+        .find(|&p| b.contains_xy([p[0], p[1]], 1e-9) && is_free(world, o, p, OBJECT_CLEARANCE_M))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::{DrawerId, Location};
+    use crate::world::DrawerId;
 
     fn setup() -> (World, SimBridge) {
         let world = crate::testing::home().0;
@@ -702,6 +766,57 @@ mod tests {
         let b = world.robot.base;
         assert!((last[0] - b.x_m).abs() < 1e-12 && (last[1] - b.y_m).abs() < 1e-12);
         assert_eq!(world.robot.holding, Some(ObjectId::new("apple")));
+    }
+
+    #[test]
+    fn things_go_into_a_container_pile_up_and_come_out_again() {
+        let (mut world, mut bridge) = setup();
+        let table = SiteId::new("kitchen table");
+        let can = SiteId::new("trash can");
+        let inside = Location::Inside(can.clone());
+        let mut steps = Vec::new();
+        for o in ["banana", "apple", "orange"].map(ObjectId::new) {
+            steps.extend([
+                Step::GoTo(table.clone()),
+                Step::Pick(o.clone()),
+                Step::GoTo(can.clone()),
+                Step::PlaceInto(o.clone(), can.clone()),
+            ]);
+        }
+        run(&mut world, &mut bridge, &steps).unwrap();
+        let f = world.furniture_by_name("trash can").unwrap().clone();
+        let b = f.support();
+        for name in ["banana", "apple", "orange"] {
+            let o = world.object(&ObjectId::new(name)).unwrap();
+            assert_eq!(world.location_of(o), inside, "{name}");
+            let p = o.position;
+            assert!(b.contains_xy([p[0], p[1]], 1e-9), "{name} within the walls");
+            assert!(p[2] + o.size_m[2] <= f.top_m(), "{name} below the rim");
+        }
+        // A container is not a surface: "place" is not "place in" there.
+        let reach = crate::testing::home().1;
+        let user = SiteId::new("user");
+        let (cola, state) = (
+            ObjectId::new("cola"),
+            PlanState::new(world.symbolic(), user.clone()),
+        );
+        let mut holding = state.clone();
+        holding.symbolic.holding = Some(cola.clone());
+        let on = skills::check(&Step::Place(cola), &holding, &world, &reach);
+        assert!(matches!(on, Err(Violation::IntoContainer { .. })), "{on:?}");
+        // The home's can is deep and narrow: the hand cannot get down to what lies in it, and
+        // the pick says so (nothing moves).
+        let banana = ObjectId::new("banana");
+        let before = world.symbolic();
+        let pick = bridge.execute(&mut world, &Step::Pick(banana), &user, &reach);
+        assert!(
+            matches!(
+                pick,
+                Err(ExecError::Precondition(Violation::Unreachable { .. }))
+            ),
+            "{pick:?}"
+        );
+        assert_eq!(world.symbolic(), before);
     }
 
     #[test]

@@ -286,6 +286,10 @@ const ALL_SLOTS: [&str; 11] = [
     "{o}", "{o2}", "{f}", "{d}", "{r}", "{c}", "{a}", "{x}", "{where}", "{first}", "{then}",
 ];
 
+/// Words in the names of containers for rubbish: the generator's labels for "throw it away"
+/// (which container the data teaches it means), never read at run time.
+const RUBBISH_WORDS: [&str; 4] = ["trash", "bin", "garbage", "waste"];
+
 /// Category words that are properties ("something salty"), not kinds of things.
 const ADJECTIVES: [&str; 5] = ["sweet", "salty", "sour", "soft", "fragile"];
 
@@ -340,9 +344,11 @@ fn honest(aims: Vec<Aim>) -> Intent {
     Box::new(move |offer: &Offer| {
         for a in &aims {
             let o = match a {
-                Aim::Bring(o) | Aim::Hold(o) | Aim::PutOn(o, _) | Aim::PutIn(o, _) => o,
                 Aim::LookAt(o) => o,
-                _ => continue,
+                a => match a.moved() {
+                    Some(o) => o,
+                    None => continue,
+                },
             };
             if !offer.seen.contains(o) {
                 return Some(Answer::CannotSee(o.to_string()));
@@ -570,7 +576,29 @@ impl<'w> SceneFacts<'w> {
             .collect()
     }
 
+    /// A piece of furniture with a top (not a container, not the high shelf) the object is not
+    /// on.
     fn furniture_other_than(&self, o: &ObjectId, rng: &mut Pcg64Mcg) -> Option<SiteId> {
+        self.furniture_for(o, rng, |f| {
+            !f.container && Some(&f.id) != self.high.as_ref()
+        })
+    }
+
+    /// An open-top container the object is not in; for `rubbish`, one for rubbish (a trash
+    /// can, a bin: what "throw it away" means in this home).
+    fn container_for(&self, o: &ObjectId, rubbish: bool, rng: &mut Pcg64Mcg) -> Option<SiteId> {
+        self.furniture_for(o, rng, |f| {
+            f.container && (!rubbish || RUBBISH_WORDS.iter().any(|w| f.id.as_str().contains(w)))
+        })
+    }
+
+    /// One of the furniture `keep` allows, other than where the object is now.
+    fn furniture_for(
+        &self,
+        o: &ObjectId,
+        rng: &mut Pcg64Mcg,
+        keep: impl Fn(&crate::world::Furniture) -> bool,
+    ) -> Option<SiteId> {
         let here = self
             .world
             .object(o)
@@ -580,7 +608,7 @@ impl<'w> SceneFacts<'w> {
             .world
             .furniture
             .iter()
-            .filter(|f| Some(&f.id) != here.as_ref() && Some(&f.id) != self.high.as_ref())
+            .filter(|f| Some(&f.id) != here.as_ref() && keep(f))
             .map(|f| f.id.clone())
             .collect();
         choices.choose(rng).cloned()
@@ -589,6 +617,7 @@ impl<'w> SceneFacts<'w> {
     fn where_phrase(&self, o: &ObjectId) -> Option<String> {
         match self.world.location_of(self.world.object(o)?) {
             Location::In(d) => Some(format!("in the {d}")),
+            Location::Inside(c) => Some(format!("in the {c}")),
             Location::On(s) => Some(format!("on the {s}")),
             _ => None,
         }
@@ -648,6 +677,8 @@ const MIX: &[(&str, u32)] = &[
     ("pick", 8),
     ("put", 10),
     ("drawer", 5),
+    ("container", 3),
+    ("throw away", 3),
     ("go to", 4),
     ("go to room", 3),
     ("come here", 2),
@@ -771,6 +802,15 @@ impl Composer<'_> {
                 let (t, i) = self.template("drawer")?;
                 let line = self.fill(&t, Some(&o), None).replace("{d}", d.as_str());
                 (line, (t, i), vec![Aim::PutIn(o.clone(), d)], Some(o))
+            }
+            "container" | "throw away" => {
+                let o = self.object()?;
+                let c = self
+                    .facts
+                    .container_for(&o, family == "throw away", self.rng)?;
+                let (t, i) = self.template(family)?;
+                let line = self.fill(&t, Some(&o), None).replace("{f}", c.as_str());
+                (line, (t, i), vec![Aim::PutInto(o.clone(), c)], Some(o))
             }
             "go to" => {
                 let f = w
@@ -947,13 +987,17 @@ impl Composer<'_> {
             return Some(c);
         }
         match family {
-            "fetch" | "pick" | "put" | "drawer" | "go to" | "go to room" | "go charge"
-            | "go to object" | "look" | "turn" | "open" | "close" | "several" | "several put" => {
+            "fetch" | "pick" | "put" | "drawer" | "container" | "throw away" | "go to"
+            | "go to room" | "go charge" | "go to object" | "look" | "turn" | "open" | "close"
+            | "several" | "several put" => {
                 let (line, template, aims, object) = self.request(family)?;
                 let line = self.wrap(line);
                 let shown = family.to_string();
                 let r: f64 = self.rng.random();
-                let movable = matches!(family, "fetch" | "pick" | "put" | "drawer");
+                let movable = matches!(
+                    family,
+                    "fetch" | "pick" | "put" | "drawer" | "container" | "throw away"
+                );
                 let Some(o) = object.clone().filter(|_| movable) else {
                     return Some(conv(
                         &shown,
@@ -990,6 +1034,7 @@ impl Composer<'_> {
                         Aim::Hold(x) if x == &o => Aim::Hold(other.clone()),
                         Aim::PutOn(x, f) if x == &o => Aim::PutOn(other.clone(), f.clone()),
                         Aim::PutIn(x, d) if x == &o => Aim::PutIn(other.clone(), d.clone()),
+                        Aim::PutInto(x, c) if x == &o => Aim::PutInto(other.clone(), c.clone()),
                         a => a.clone(),
                     };
                     let instead: Vec<Aim> = aims.iter().map(swap).collect();
@@ -1860,20 +1905,16 @@ fn full_offer(
     );
     ambiguous.sort();
     ambiguous.dedup();
-    let furniture: Vec<SiteId> = world.furniture.iter().map(|f| f.id.clone()).collect();
     Offer {
         seen: objects.iter().filter(|o| seen(o)).cloned().collect(),
         unreachable: objects.clone(),
         objects,
-        furniture,
-        sites: world.sites(),
-        rooms: world.rooms.iter().map(|r| r.name.clone()).collect(),
-        drawers: world.drawers.iter().map(|d| d.id.clone()).collect(),
         ambiguous,
         unseen_phrases: lines
             .iter()
             .flat_map(|l| crate::answer::phrases(l))
             .collect(),
+        ..Offer::scene(world)
     }
 }
 
@@ -1983,8 +2024,7 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
         match &answer {
             Answer::Goals(aims) => {
                 for a in aims {
-                    let (Aim::Bring(o) | Aim::Hold(o) | Aim::PutOn(o, _) | Aim::PutIn(o, _)) = a
-                    else {
+                    let Some(o) = a.moved() else {
                         continue;
                     };
                     if unreachable(o) {

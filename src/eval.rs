@@ -119,10 +119,13 @@ fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
         let loc = match kind {
             'i' => {
                 let d = DrawerId::new(place);
-                if world.drawer(&d).is_none() {
-                    return Err(format!("no drawer \"{place}\" in the scene"));
+                if world.drawer(&d).is_some() {
+                    Location::In(d)
+                } else if world.furniture_by_name(place).is_some_and(|f| f.container) {
+                    Location::Inside(SiteId::new(place))
+                } else {
+                    return Err(format!("no drawer or container \"{place}\" in the scene"));
                 }
-                Location::In(d)
             }
             _ => {
                 if !world.is_site(place) {

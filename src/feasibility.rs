@@ -172,7 +172,9 @@ impl MotionPlanner {
                     }),
                 });
             }
-            Location::On(_) | Location::At(_) => std::borrow::Cow::Borrowed(world),
+            Location::On(_) | Location::At(_) | Location::Inside(_) => {
+                std::borrow::Cow::Borrowed(world)
+            }
             Location::In(d) => {
                 let mut opened = world.clone();
                 let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);

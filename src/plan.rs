@@ -410,7 +410,7 @@ impl Shared {
     /// The site a location is reached from (`None`: in the hand).
     fn site_of(&self, loc: &Location) -> Option<SiteId> {
         match loc {
-            Location::On(s) | Location::At(s) => Some(s.clone()),
+            Location::On(s) | Location::At(s) | Location::Inside(s) => Some(s.clone()),
             Location::In(d) => self.world.drawer(d).map(|d| d.cabinet.clone()),
             Location::Held | Location::Floor => None,
         }
@@ -751,6 +751,15 @@ fn relevant_steps(shared: &Shared, goal: &Goal, world: &World, symbolic: &Symbol
                     Step::GoBack => true,
                     Step::Pick(o) | Step::Place(o) | Step::HandOver(o) => objects.contains(o),
                     Step::PlaceIn(o, d) => objects.contains(o) && drawers.contains(d),
+                    // Into a container only where a want puts something: the hand is never
+                    // emptied into a bin.
+                    Step::PlaceInto(o, c) => {
+                        objects.contains(o)
+                            && goal
+                                .wants
+                                .iter()
+                                .any(|w| matches!(&w.place, Location::Inside(x) if x == c))
+                    }
                     Step::Open(d) | Step::Close(d) => drawers.contains(d),
                     Step::Turn(_) | Step::LookAt(_) => false,
                 }
@@ -1127,6 +1136,7 @@ pub fn goal_of(aims: &[crate::answer::Aim], world: &World) -> Option<(Goal, Vec<
                 goal.wants.push(want(o, Location::At(s.clone())))
             }
             Aim::PutOn(o, s) => goal.wants.push(want(o, Location::On(s.clone()))),
+            Aim::PutInto(o, c) => goal.wants.push(want(o, Location::Inside(c.clone()))),
             Aim::PutIn(o, d) => {
                 goal.wants.push(want(o, Location::In(d.clone())));
                 if !is_open(d) {

@@ -628,10 +628,15 @@ impl Writer {
         let mut entities = Vec::new();
         let wood = [0.55, 0.4, 0.25, 1.0];
         for f in &world.furniture {
-            let b = f.aabb();
+            // A container as its floor and walls, so what is in it shows.
+            let cubes = f
+                .solid_boxes()
+                .iter()
+                .map(|b| cube(b.min, b.max, wood))
+                .collect();
             entities.push(entity(
                 &format!("furniture/{}", f.id),
-                vec![cube(b.min, b.max, wood)],
+                cubes,
                 vec![],
                 vec![],
             ));

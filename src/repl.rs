@@ -538,6 +538,7 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
                 crate::skills::ArgKind::Site => "<place>",
                 crate::skills::ArgKind::Object => "<object>",
                 crate::skills::ArgKind::Drawer => "<drawer>",
+                crate::skills::ArgKind::Container => "<container>",
                 crate::skills::ArgKind::Direction => "left|right|around",
             })
             .collect();
@@ -546,7 +547,7 @@ fn help<M: LanguageModel>(agent: &Agent<M>, out: &mut dyn Write) -> std::io::Res
             [a] => format!("{} {a}", s.verb),
             _ => s.verb.to_string(),
         };
-        writeln!(out, "  {usage:<28} {}", s.summary)?;
+        writeln!(out, "  {usage:<30} {}", s.summary)?;
     }
     writeln!(out, "Model: {}", agent.model().describe())
 }
@@ -565,14 +566,20 @@ fn scene(world: &World, out: &mut dyn Write) -> std::io::Result<()> {
             .room_of(f.center_xy)
             .map(|r| format!(" ({})", r.name))
             .unwrap_or_default();
-        let on = world.objects_at(&Location::On(f.id.clone()));
+        let (on, kind, empty) = if f.container {
+            let inside = world.objects_at(&Location::Inside(f.id.clone()));
+            (inside, "high container", "empty")
+        } else {
+            let on = world.objects_at(&Location::On(f.id.clone()));
+            (on, "high", "nothing on it")
+        };
         writeln!(
             out,
-            "  {}{room}, {:.2} m high: {}",
+            "  {}{room}, {:.2} m {kind}: {}",
             f.id,
             f.top_m(),
             if on.is_empty() {
-                "nothing on it".into()
+                empty.into()
             } else {
                 on.join(", ")
             }

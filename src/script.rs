@@ -138,6 +138,7 @@ fn located(o: &ObjectId, l: &Location) -> String {
         Location::On(s) => format!("{o} on {s}"),
         Location::At(s) => format!("{o} at {s}"),
         Location::In(d) => format!("{o} in {d}"),
+        Location::Inside(c) => format!("{o} in {c}"),
         Location::Floor => format!("{o} on the floor"),
     }
 }
@@ -389,8 +390,9 @@ fn parse_expect(v: &str) -> Result<Expect, String> {
     })
 }
 
-/// Checks that an expectation names things the scene has.
-fn resolve(e: &Expect, world: &World) -> Result<(), String> {
+/// Checks that an expectation names things the scene has, and returns it with `in` read as
+/// the scene means it (a drawer, or an open-top container).
+fn resolve(e: &Expect, world: &World) -> Result<Expect, String> {
     let object = |o: &ObjectId| {
         world
             .object(o)
@@ -414,16 +416,28 @@ fn resolve(e: &Expect, world: &World) -> Result<(), String> {
         Expect::Located(o, l) => {
             object(o)?;
             match l {
-                Location::At(s) | Location::On(s) => site(s),
-                Location::In(d) => drawer(d),
-                _ => Ok(()),
+                Location::At(s) | Location::On(s) | Location::Inside(s) => site(s)?,
+                Location::In(d) if world.drawer(d).is_none() => {
+                    let c = SiteId::new(d.as_str());
+                    if world
+                        .furniture_by_name(c.as_str())
+                        .is_some_and(|f| f.container)
+                    {
+                        return Ok(Expect::Located(o.clone(), Location::Inside(c)));
+                    }
+                    return Err(format!(
+                        "there is no drawer or container \"{d}\" in the scene"
+                    ));
+                }
+                _ => {}
             }
         }
-        Expect::Drawer(d, _) => drawer(d),
-        Expect::Holding(Some(o)) => object(o),
-        Expect::RobotAt(s) => site(s),
-        _ => Ok(()),
+        Expect::Drawer(d, _) => drawer(d)?,
+        Expect::Holding(Some(o)) => object(o)?,
+        Expect::RobotAt(s) => site(s)?,
+        _ => {}
     }
+    Ok(e.clone())
 }
 
 /// One expectation's verdict.
@@ -726,7 +740,7 @@ fn run_turns<M: LanguageModel>(
         for (line, e) in &turn.expects {
             let (ok, got) = match resolve(e, agent.world()) {
                 Err(why) => (false, why),
-                Ok(()) => judge(e, &outcome, &record, agent.world(), rounds),
+                Ok(e) => judge(&e, &outcome, &record, agent.world(), rounds),
             };
             out.checks.push(Check {
                 line: *line,

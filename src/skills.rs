@@ -27,6 +27,8 @@ pub enum ArgKind {
     Site,
     Object,
     Drawer,
+    /// An open-top container (trash can, basket).
+    Container,
     Direction,
 }
 
@@ -55,6 +57,12 @@ pub const SKILLS: &[SkillSpec] = &[
         args: &[ArgKind::Object, ArgKind::Drawer],
         joiner: "in",
         summary: "put the held object into an open drawer here",
+    },
+    SkillSpec {
+        verb: "place",
+        args: &[ArgKind::Object, ArgKind::Container],
+        joiner: "in",
+        summary: "drop the held object into the container here (trash can, basket)",
     },
     SkillSpec {
         verb: "place",
@@ -102,6 +110,8 @@ pub enum Step {
     Pick(ObjectId),
     Place(ObjectId),
     PlaceIn(ObjectId, DrawerId),
+    /// Into an open-top container the robot stands at.
+    PlaceInto(ObjectId, SiteId),
     HandOver(ObjectId),
     Open(DrawerId),
     Close(DrawerId),
@@ -117,6 +127,7 @@ impl fmt::Display for Step {
             Self::Pick(o) => write!(f, "pick {o}"),
             Self::Place(o) => write!(f, "place {o}"),
             Self::PlaceIn(o, d) => write!(f, "place {o} in {d}"),
+            Self::PlaceInto(o, c) => write!(f, "place {o} in {c}"),
             Self::HandOver(o) => write!(f, "hand over {o}"),
             Self::Open(d) => write!(f, "open {d}"),
             Self::Close(d) => write!(f, "close {d}"),
@@ -134,12 +145,13 @@ impl Step {
             Self::GoBack => 1,
             Self::Pick(_) => 2,
             Self::PlaceIn(..) => 3,
-            Self::Place(_) => 4,
-            Self::HandOver(_) => 5,
-            Self::Open(_) => 6,
-            Self::Close(_) => 7,
-            Self::Turn(_) => 8,
-            Self::LookAt(_) => 9,
+            Self::PlaceInto(..) => 4,
+            Self::Place(_) => 5,
+            Self::HandOver(_) => 6,
+            Self::Open(_) => 7,
+            Self::Close(_) => 8,
+            Self::Turn(_) => 9,
+            Self::LookAt(_) => 10,
         };
         &SKILLS[i]
     }
@@ -159,9 +171,24 @@ pub fn all_steps(world: &World) -> Vec<Step> {
 /// are not among them: a plan does those only when the person asks (the agent adds them).
 pub fn steps_for(world: &World, objects: &[ObjectId], sites: &[SiteId]) -> Vec<Step> {
     let drawers: Vec<DrawerId> = world.drawers.iter().map(|d| d.id.clone()).collect();
+    let containers: Vec<&SiteId> = world
+        .furniture
+        .iter()
+        .filter(|f| f.container && sites.contains(&f.id))
+        .map(|f| &f.id)
+        .collect();
     let mut out = Vec::new();
     for spec in SKILLS {
         match (spec.verb, spec.args) {
+            ("place", [_, ArgKind::Container]) => {
+                for o in objects {
+                    out.extend(
+                        containers
+                            .iter()
+                            .map(|&c| Step::PlaceInto(o.clone(), c.clone())),
+                    );
+                }
+            }
             ("go to", _) => out.extend(sites.iter().cloned().map(Step::GoTo)),
             ("go back", _) => out.push(Step::GoBack),
             ("pick", _) => out.extend(objects.iter().cloned().map(Step::Pick)),
@@ -207,6 +234,12 @@ pub enum Violation {
     },
     #[error("there is nothing to put the {object} on at the {at}")]
     NoSurface { object: ObjectId, at: SiteId },
+    #[error("the {at} is a container: I put the {object} in it, not on it")]
+    IntoContainer { object: ObjectId, at: SiteId },
+    #[error("I am at the {at}, not at the {container}")]
+    NotAtContainer { container: SiteId, at: SiteId },
+    #[error("the {0} is not a container")]
+    NotAContainer(SiteId),
     #[error("there is no one to hand the {object} to at the {at}")]
     NoPerson { object: ObjectId, at: SiteId },
     #[error("I cannot turn here: {why}")]
@@ -292,7 +325,7 @@ pub fn check(
                 location: loc.to_string(),
             };
             match loc {
-                Location::On(f) | Location::At(f) if f == at => {}
+                Location::On(f) | Location::At(f) | Location::Inside(f) if f == at => {}
                 Location::In(d) => {
                     let cabinet = drawer_cabinet(world, d)?;
                     if &cabinet != at {
@@ -321,9 +354,31 @@ pub fn check(
             if s.holding.as_ref() != Some(o) {
                 return Err(Violation::NotHolding(o.clone()));
             }
-            if world.furniture_by_name(at.as_str()).is_none() {
-                return Err(Violation::NoSurface {
+            match world.furniture_by_name(at.as_str()) {
+                None => Err(Violation::NoSurface {
                     object: o.clone(),
+                    at: at.clone(),
+                }),
+                Some(f) if f.container => Err(Violation::IntoContainer {
+                    object: o.clone(),
+                    at: at.clone(),
+                }),
+                Some(_) => Ok(()),
+            }
+        }
+        Step::PlaceInto(o, c) => {
+            if s.holding.as_ref() != Some(o) {
+                return Err(Violation::NotHolding(o.clone()));
+            }
+            if !world
+                .furniture_by_name(c.as_str())
+                .is_some_and(|f| f.container)
+            {
+                return Err(Violation::NotAContainer(c.clone()));
+            }
+            if c != at {
+                return Err(Violation::NotAtContainer {
+                    container: c.clone(),
                     at: at.clone(),
                 });
             }
@@ -414,6 +469,10 @@ pub fn apply(step: &Step, state: &mut PlanState, reach: &ReachTable) {
         Step::PlaceIn(o, d) => {
             s.holding = None;
             s.locations.insert(o.clone(), Location::In(d.clone()));
+        }
+        Step::PlaceInto(o, c) => {
+            s.holding = None;
+            s.locations.insert(o.clone(), Location::Inside(c.clone()));
         }
         Step::Open(d) => {
             s.drawers_open.insert(d.clone(), true);

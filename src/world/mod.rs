@@ -154,6 +154,9 @@ struct FurnitureFile {
     center: [f64; 2],
     size: Spanned<[f64; 3]>,
     facing: Spanned<String>,
+    /// An open-top receptacle (trash can, basket, box): things go `in` it, not on it.
+    #[serde(default)]
+    container: bool,
     #[serde(default)]
     drawers: Vec<DrawerFile>,
 }
@@ -240,7 +243,13 @@ pub struct Furniture {
     /// [x, y, height]; the top at `size[2]` is the surface objects stand on.
     pub size_m: [f64; 3],
     pub facing: Facing,
+    /// An open-top receptacle (trash can, basket, box): a floor and four walls of
+    /// `CONTAINER_WALL_M`, the height of `size_m[2]`; things are put in it, not on it.
+    pub container: bool,
 }
+
+/// Thickness of a container's floor and walls.
+pub const CONTAINER_WALL_M: f64 = 0.02;
 
 impl Furniture {
     pub fn aabb(&self) -> Aabb {
@@ -261,6 +270,41 @@ impl Furniture {
 
     pub fn top_m(&self) -> f64 {
         self.size_m[2]
+    }
+
+    /// Where things rest: the top, or a container's inside (floor to rim, within its walls).
+    pub fn support(&self) -> Aabb {
+        let mut b = self.aabb();
+        if self.container {
+            for i in 0..2 {
+                b.min[i] += CONTAINER_WALL_M;
+                b.max[i] -= CONTAINER_WALL_M;
+            }
+            b.min[2] = CONTAINER_WALL_M;
+        } else {
+            b.min[2] = b.max[2];
+        }
+        b
+    }
+
+    /// What is solid of it: its whole box, or a container's floor and four walls (so the hand
+    /// can reach in from above).
+    pub fn solid_boxes(&self) -> Vec<Aabb> {
+        let b = self.aabb();
+        if !self.container {
+            return vec![b];
+        }
+        let w = CONTAINER_WALL_M;
+        let [x0, y0, _] = b.min;
+        let [x1, y1, h] = b.max;
+        let slab = |min: [f64; 3], max: [f64; 3]| Aabb { min, max };
+        vec![
+            slab([x0, y0, 0.0], [x1, y1, w]),
+            slab([x0, y0, w], [x0 + w, y1, h]),
+            slab([x1 - w, y0, w], [x1, y1, h]),
+            slab([x0 + w, y0, w], [x1 - w, y0 + w, h]),
+            slab([x0 + w, y1 - w, w], [x1 - w, y1, h]),
+        ]
     }
 
     /// Half the furniture's extent along its facing normal.
@@ -325,6 +369,8 @@ pub enum Location {
     Held,
     On(SiteId),
     In(DrawerId),
+    /// In an open-top container (furniture with `container`).
+    Inside(SiteId),
     /// Handed over at a place (`user`).
     At(SiteId),
     Floor,
@@ -336,6 +382,7 @@ impl fmt::Display for Location {
             Self::Held => f.write_str("in the robot's hand"),
             Self::On(s) => write!(f, "{s}"),
             Self::In(d) => write!(f, "in the {d}"),
+            Self::Inside(s) => write!(f, "in the {s}"),
             Self::At(s) => write!(f, "{s}"),
             Self::Floor => f.write_str("on the floor"),
         }
@@ -515,6 +562,17 @@ impl World {
             } else {
                 size[1]
             };
+            if f.container {
+                if !f.drawers.is_empty() {
+                    return Err(at("a container has no drawers".into()));
+                }
+                let inner = size.iter().take(2).fold(f64::INFINITY, |m, &x| m.min(x));
+                if inner <= 2.0 * CONTAINER_WALL_M + 0.05 || size[2] <= CONTAINER_WALL_M + 0.05 {
+                    return Err(at(format!(
+                        "size {size:?} is too small for a container (its walls are {CONTAINER_WALL_M} m thick)"
+                    )));
+                }
+            }
             for d in &f.drawers {
                 let at = entry("drawer", &d.name);
                 check_finite("floor_m", &[d.floor_m]).map_err(&at)?;
@@ -654,6 +712,7 @@ impl World {
                 center_xy: f.center,
                 size_m: *f.size.get_ref(),
                 facing,
+                container: f.container,
             });
         }
 
@@ -688,6 +747,16 @@ impl World {
                     let f = world.furniture_by_name(on.get_ref()).ok_or_else(|| {
                         invalid(format!("unknown furniture \"{}\"", on.get_ref()), on.span())
                     })?;
+                    if f.container {
+                        return Err(invalid(
+                            format!(
+                                "{} is a container: put object \"{}\" `in` it",
+                                f.id,
+                                o.name.get_ref()
+                            ),
+                            on.span(),
+                        ));
+                    }
                     let p = [
                         f.center_xy[0] + o.at[0],
                         f.center_xy[1] + o.at[1],
@@ -706,12 +775,42 @@ impl World {
                     }
                     p
                 }
+                (None, Some(inside)) if world.furniture_by_name(inside.get_ref()).is_some() => {
+                    let f = world.furniture_by_name(inside.get_ref()).expect("checked");
+                    if !f.container {
+                        return Err(invalid(
+                            format!(
+                                "{} is not a container (`container = true`): put object \"{}\" `on` it",
+                                f.id,
+                                o.name.get_ref()
+                            ),
+                            inside.span(),
+                        ));
+                    }
+                    let b = f.support();
+                    let p = [f.center_xy[0] + o.at[0], f.center_xy[1] + o.at[1], b.min[2]];
+                    let half = [o.size[0] / 2.0, o.size[1] / 2.0];
+                    if !(b.contains_xy([p[0] - half[0], p[1] - half[1]], 0.0)
+                        && b.contains_xy([p[0] + half[0], p[1] + half[1]], 0.0))
+                    {
+                        return Err(invalid(
+                            format!(
+                                "object \"{}\" at {:?} does not fit in {}",
+                                o.name.get_ref(),
+                                o.at,
+                                f.id
+                            ),
+                            o.name.span(),
+                        ));
+                    }
+                    p
+                }
                 (None, Some(inside)) => {
                     let d = world
                         .drawer(&DrawerId::new(inside.get_ref()))
                         .ok_or_else(|| {
                             invalid(
-                                format!("unknown drawer \"{}\"", inside.get_ref()),
+                                format!("unknown drawer or container \"{}\"", inside.get_ref()),
                                 inside.span(),
                             )
                         })?;
@@ -849,7 +948,7 @@ impl World {
         let mut out: Vec<(String, Aabb)> = self
             .furniture
             .iter()
-            .map(|f| (f.id.as_str().to_string(), f.aabb()))
+            .flat_map(|f| f.solid_boxes().into_iter().map(|b| (f.id.to_string(), b)))
             .collect();
         out.extend(self.movable_obstacles());
         out
@@ -857,7 +956,10 @@ impl World {
 
     /// The furniture's boxes: what never moves (the motion planner's static obstacles).
     pub fn static_obstacles(&self) -> Vec<Aabb> {
-        self.furniture.iter().map(|f| f.aabb()).collect()
+        self.furniture
+            .iter()
+            .flat_map(Furniture::solid_boxes)
+            .collect()
     }
 
     /// The obstacles that come and go: open drawers and objects not in the hand.
@@ -996,8 +1098,15 @@ impl World {
             }
         }
         for f in &self.furniture {
-            if f.aabb().contains_xy([p[0], p[1]], 1e-6) && (p[2] - f.top_m()).abs() < SURFACE_TOL_M
-            {
+            let support = f.support();
+            if !support.contains_xy([p[0], p[1]], 1e-6) {
+                continue;
+            }
+            // In a container anywhere from its floor to its rim (things pile up in it).
+            if f.container && p[2] > support.min[2] - SURFACE_TOL_M && p[2] < support.max[2] {
+                return Location::Inside(f.id.clone());
+            }
+            if !f.container && (p[2] - f.top_m()).abs() < SURFACE_TOL_M {
                 return Location::On(f.id.clone());
             }
         }
@@ -1022,7 +1131,7 @@ impl World {
     /// The furniture an object's drawer belongs to, or the furniture it stands on.
     pub fn furniture_holding(&self, o: &Object) -> Option<&Furniture> {
         match self.location_of(o) {
-            Location::On(s) => self.furniture_by_name(s.as_str()),
+            Location::On(s) | Location::Inside(s) => self.furniture_by_name(s.as_str()),
             Location::In(d) => self
                 .drawer(&d)
                 .and_then(|d| self.furniture_by_name(d.cabinet.as_str())),
@@ -1030,15 +1139,16 @@ impl World {
         }
     }
 
-    /// Puts `o` on top of the furniture `site`, at the middle of its top (an object already
+    /// Puts `o` on top of the furniture `site` (in it, for a container), at the middle of its
+    /// top (an object already
     /// there is not checked for). False when there is no such object or furniture.
     pub fn put_on_top(&mut self, o: &ObjectId, site: &str) -> bool {
         let Some(top) = self.furniture_by_name(site).map(|f| {
-            let b = f.aabb();
+            let b = f.support();
             [
                 (b.min[0] + b.max[0]) / 2.0,
                 (b.min[1] + b.max[1]) / 2.0,
-                b.max[2],
+                b.min[2],
             ]
         }) else {
             return false;
@@ -1335,7 +1445,21 @@ mod tests {
     fn obstacles_are_furniture_objects_and_open_drawers() {
         let mut w = home();
         let closed = w.obstacles();
-        assert_eq!(closed.len(), w.furniture.len() + w.objects.len());
+        // A container is a floor and four walls, the rest one box each.
+        let containers = w.furniture.iter().filter(|f| f.container).count();
+        assert_eq!(containers, 1, "the home's trash can");
+        assert_eq!(
+            closed.len(),
+            w.furniture.len() + 4 * containers + w.objects.len()
+        );
+        let can = w.furniture.iter().find(|f| f.container).unwrap();
+        let inside = can.support();
+        for (_, b) in closed.iter().filter(|(n, _)| n == can.id.as_str()) {
+            assert!(
+                !(0..3).all(|i| b.min[i] < inside.max[i] && inside.min[i] < b.max[i]),
+                "a wall or the floor reaches into the can: {b:?}"
+            );
+        }
         // An open drawer adds a floor and three walls outside its cabinet, open at the top.
         let d = w.drawers[0].clone();
         w.drawer_mut(&d.id).unwrap().opening_m = d.travel_m;
@@ -1649,12 +1773,70 @@ mod tests {
             let msg = error_of(&format!("{base}{extra}"));
             assert!(msg.contains(expected), "got: {msg}\nexpected: {expected}");
         }
+        // Containers: things go in them, never on; one without room inside is refused.
+        let bin = "[[furniture]]\nname = \"bin\"\ncenter = [2.0, 2.0]\nsize = [0.4, 0.4, 0.5]\nfacing = \"+x\"\ncontainer = true\n";
+        let table = "[[furniture]]\nname = \"table\"\ncenter = [4.0, 4.0]\nsize = [1.0, 1.0, 0.7]\nfacing = \"+x\"\n";
+        for (extra, expected) in [
+            (
+                format!(
+                    "{bin}[[objects]]\nname = \"apple\"\non = \"bin\"\nsize = [0.1, 0.1, 0.1]\n"
+                ),
+                "bin is a container: put object \"apple\" `in` it in scene bad.toml:15",
+            ),
+            (
+                format!(
+                    "{table}[[objects]]\nname = \"apple\"\nin = \"table\"\nsize = [0.1, 0.1, 0.1]\n"
+                ),
+                "table is not a container (`container = true`): put object \"apple\" `on` it in scene bad.toml:14",
+            ),
+            (
+                format!("{bin}[[objects]]\nname = \"rug\"\nin = \"bin\"\nsize = [0.6, 0.1, 0.1]\n"),
+                "object \"rug\" at [0.0, 0.0] does not fit in bin in scene bad.toml:14",
+            ),
+            (
+                format!(
+                    "{bin}[[objects]]\nname = \"apple\"\nin = \"box\"\nsize = [0.1, 0.1, 0.1]\n"
+                ),
+                "unknown drawer or container \"box\" in scene bad.toml:15",
+            ),
+            (
+                bin.replace("[0.4, 0.4, 0.5]", "[0.05, 0.4, 0.5]"),
+                "furniture \"bin\": size [0.05, 0.4, 0.5] is too small for a container",
+            ),
+        ] {
+            let msg = error_of(&format!("{base}{extra}"));
+            assert!(msg.contains(expected), "got: {msg}\nexpected: {expected}");
+        }
         assert!(
             error_of("name = \"t\"\n[robot]\nstart = \"nowhere\"\n").contains(
                 "robot start \"nowhere\" is not a place or furniture in scene bad.toml:3"
             )
         );
         assert!(error_of("name = [").contains("bad.toml:1"));
+    }
+
+    #[test]
+    fn things_in_a_container_are_in_it_up_to_its_rim() {
+        let mut w = home();
+        let apple = ObjectId::new("apple");
+        assert!(w.put_on_top(&apple, "trash can"));
+        let can = w.furniture_by_name("trash can").unwrap().clone();
+        let inside = Location::Inside(can.id.clone());
+        let at = |w: &World| w.location_of(w.object(&apple).unwrap());
+        assert_eq!(at(&w), inside);
+        assert_eq!(inside.to_string(), "in the trash can");
+        // On top of something else in the can, still in it; above the rim, not.
+        w.object_mut(&apple).unwrap().position[2] = 0.3;
+        assert_eq!(at(&w), inside);
+        w.object_mut(&apple).unwrap().position[2] = can.top_m() + 0.01;
+        assert_eq!(at(&w), Location::Floor);
+        // The can's walls are not where things stand: its rim is not a surface.
+        w.object_mut(&apple).unwrap().position = [
+            can.center_xy[0] + can.size_m[0] / 2.0 - 0.005,
+            can.center_xy[1],
+            can.top_m(),
+        ];
+        assert_eq!(at(&w), Location::Floor);
     }
 
     #[test]
