@@ -125,7 +125,13 @@ struct SavedGraph {
     key: String,
     nodes: Vec<Node>,
     edges: Vec<Vec<(usize, f64)>>,
+    /// Samples the build drew: a graph read back draws them again, so that its generator (which
+    /// Gaussian enhancement goes on drawing from) stands where the built graph's stood.
+    samples: usize,
 }
+
+/// Most positions a build samples per node it keeps.
+const ATTEMPTS_PER_NODE: usize = 20;
 
 /// Most points between two configurations: far more than any segment within the joint limits
 /// needs at the check resolution.
@@ -135,10 +141,17 @@ impl SavedGraph {
     /// What a cache file must be to be used: the same key, an edge list per node, edges to
     /// nodes that exist with finite non-negative costs, finite configurations of one value per
     /// joint of the chain, each within its joint's limits.
-    fn check(&self, key: &str, limits: &[(f64, f64)]) -> Result<(), String> {
+    fn check(&self, key: &str, limits: &[(f64, f64)], max_samples: usize) -> Result<(), String> {
         let dof = limits.len();
         if self.key != key {
             return Err("it was made for another robot, scene or configuration".into());
+        }
+        if self.samples > max_samples || self.samples < self.nodes.len() {
+            return Err(format!(
+                "{} samples for {} nodes (a build draws at least one a node, at most {max_samples})",
+                self.samples,
+                self.nodes.len()
+            ));
         }
         if self.edges.len() != self.nodes.len() {
             return Err(format!(
@@ -226,6 +239,8 @@ pub struct Graph {
     library: HashMap<(EndpointKey, EndpointKey), (u64, Arc<PathPlan>)>,
     /// Number of nodes the graph was built with (later ones come from enhancement or queries).
     pub built_nodes: usize,
+    /// Positions the build sampled (one per attempt).
+    samples: usize,
     statics: Vec<Aabb>,
     robot: Robot,
     chain: Chain,
@@ -284,6 +299,7 @@ impl Graph {
             dynamic_key: 0,
             library: HashMap::default(),
             built_nodes: 0,
+            samples: 0,
             statics: statics.to_vec(),
             solver: Some(IkSolver::new(chain.clone())),
             placement: body.placement(),
@@ -297,7 +313,7 @@ impl Graph {
             config,
         };
         let mut attempts = 0;
-        while g.nodes.len() < g.config.nodes && attempts < g.config.nodes * 20 {
+        while g.nodes.len() < g.config.nodes && attempts < g.config.nodes * ATTEMPTS_PER_NODE {
             attempts += 1;
             let p = [0, 1, 2].map(|i| g.rng.random_range(workspace.min[i]..=workspace.max[i]));
             let seed = g.nominal.clone();
@@ -306,6 +322,7 @@ impl Graph {
             }
         }
         g.built_nodes = g.nodes.len();
+        g.samples = attempts;
         g.edges = vec![Vec::new(); g.nodes.len()];
         for i in 0..g.nodes.len() {
             g.connect_nearest(i);
@@ -313,14 +330,25 @@ impl Graph {
         g
     }
 
-    /// Restores a graph from its nodes and edges (the disk cache), without sampling.
-    pub fn from_parts(
+    /// Draws the build's `samples` positions again (without checking them), so that the
+    /// generator stands where it stood after the build.
+    fn redraw(&mut self, samples: usize) {
+        let ws = self.workspace;
+        for _ in 0..samples {
+            let _ = [0, 1, 2].map(|i| self.rng.random_range(ws.min[i]..=ws.max[i]));
+        }
+        self.samples = samples;
+    }
+
+    /// Restores a graph from its nodes and edges (the disk cache), without sampling; its
+    /// generator draws the build's `samples` positions again, so that the graph answers every
+    /// later query exactly as the built one does.
+    fn from_parts(
         robot: &Robot,
         statics: &[Aabb],
         workspace: Aabb,
         config: GraphConfig,
-        nodes: Vec<Node>,
-        edges: Vec<Vec<(usize, f64)>>,
+        saved: SavedGraph,
     ) -> Graph {
         let mut g = Graph::build(
             robot,
@@ -332,9 +360,10 @@ impl Graph {
             },
         );
         g.config = config;
-        g.built_nodes = nodes.len();
-        g.nodes = nodes;
-        g.edges = edges;
+        g.built_nodes = saved.nodes.len();
+        g.nodes = saved.nodes;
+        g.edges = saved.edges;
+        g.redraw(saved.samples);
         g
     }
 
@@ -932,7 +961,8 @@ impl Graph {
             }
         }
         h.update(serde_json::to_vec(config).unwrap_or_default());
-        h.update(b"graph v1");
+        // v2: the number of samples the build drew is saved with the graph.
+        h.update(b"graph v2");
         h.finalize().iter().map(|b| format!("{b:02x}")).collect()
     }
 
@@ -955,17 +985,13 @@ impl Graph {
                 .unwrap_or_default();
             match serde_json::from_slice::<SavedGraph>(&bytes)
                 .map_err(|e| e.to_string())
-                .and_then(|saved| saved.check(&key, &limits).map(|()| saved))
-            {
+                .and_then(|saved| {
+                    saved
+                        .check(&key, &limits, config.nodes * ATTEMPTS_PER_NODE)
+                        .map(|()| saved)
+                }) {
                 Ok(saved) => {
-                    let g = Graph::from_parts(
-                        robot,
-                        statics,
-                        workspace,
-                        config,
-                        saved.nodes,
-                        saved.edges,
-                    );
+                    let g = Graph::from_parts(robot, statics, workspace, config, saved);
                     return (g, true);
                 }
                 Err(why) => tracing::warn!(
@@ -980,6 +1006,7 @@ impl Graph {
                 key,
                 nodes: g.nodes.clone(),
                 edges: g.edges.clone(),
+                samples: g.samples,
             };
             // A cache that cannot be written only costs the next start its build time.
             if let Some(dir) = f.parent()
@@ -1122,6 +1149,21 @@ mod tests {
             a.nodes == b.nodes && a.edges == b.edges,
             "the cached graph differs"
         );
+        // ... and answers as the built one does, Gaussian enhancement included (it draws from
+        // the generator the build left): enhanced where nothing near a node is free (a box
+        // around its hand), the same new nodes on both graphs.
+        let built = (a.nodes.clone(), a.edges.clone());
+        let (mut a, mut b) = (a, b);
+        for i in [0, 7, 42] {
+            let x = a.nodes[i].x;
+            let cage = [Aabb {
+                min: [x[0] - 0.15, x[1] - 0.15, x[2] - 0.15],
+                max: [x[0] + 0.15, x[1] + 0.15, x[2] + 0.15],
+            }];
+            assert_eq!(a.enhance(i, &cage), b.enhance(i, &cage));
+        }
+        assert!(a.nodes.len() > built.0.len(), "enhancement added nodes");
+        assert!(a.nodes == b.nodes && a.edges == b.edges);
         // Another scene is another graph.
         let (_, cached) =
             Graph::load_or_build(&robot, &statics[1..], ws, config.clone(), Some(dir.path()));
@@ -1144,7 +1186,7 @@ mod tests {
             let (c, cached) =
                 Graph::load_or_build(&robot, &statics, ws, config.clone(), Some(dir.path()));
             assert!(!cached);
-            assert!(a.nodes == c.nodes && a.edges == c.edges);
+            assert!(built.0 == c.nodes && built.1 == c.edges);
             // ... and the rebuilt graph was written back in its place.
             let (_, cached) =
                 Graph::load_or_build(&robot, &statics, ws, config.clone(), Some(dir.path()));
