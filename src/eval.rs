@@ -117,16 +117,9 @@ fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
         };
         let place = place.trim().trim_start_matches("the ");
         let loc = match kind {
-            'i' => {
-                let d = DrawerId::new(place);
-                if world.drawer(&d).is_some() {
-                    Location::In(d)
-                } else if world.furniture_by_name(place).is_some_and(|f| f.container) {
-                    Location::Inside(SiteId::new(place))
-                } else {
-                    return Err(format!("no drawer or container \"{place}\" in the scene"));
-                }
-            }
+            'i' => world
+                .inside_of(place)
+                .ok_or_else(|| format!("no drawer or container \"{place}\" in the scene"))?,
             _ => {
                 if !world.is_site(place) {
                     return Err(format!("no place \"{place}\" in the scene"));

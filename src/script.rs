@@ -417,17 +417,11 @@ fn resolve(e: &Expect, world: &World) -> Result<Expect, String> {
             object(o)?;
             match l {
                 Location::At(s) | Location::On(s) | Location::Inside(s) => site(s)?,
-                Location::In(d) if world.drawer(d).is_none() => {
-                    let c = SiteId::new(d.as_str());
-                    if world
-                        .furniture_by_name(c.as_str())
-                        .is_some_and(|f| f.container)
-                    {
-                        return Ok(Expect::Located(o.clone(), Location::Inside(c)));
-                    }
-                    return Err(format!(
-                        "there is no drawer or container \"{d}\" in the scene"
-                    ));
+                Location::In(d) => {
+                    let inside = world.inside_of(d.as_str()).ok_or_else(|| {
+                        format!("there is no drawer or container \"{d}\" in the scene")
+                    })?;
+                    return Ok(Expect::Located(o.clone(), inside));
                 }
                 _ => {}
             }

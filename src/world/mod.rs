@@ -863,6 +863,18 @@ impl World {
         Ok(world)
     }
 
+    /// What `X in NAME` means here: in the drawer of that name, or in the container; `None`
+    /// when it is neither.
+    pub fn inside_of(&self, name: &str) -> Option<Location> {
+        let d = DrawerId::new(name);
+        if self.drawer(&d).is_some() {
+            return Some(Location::In(d));
+        }
+        self.furniture_by_name(name)
+            .filter(|f| f.container)
+            .map(|f| Location::Inside(f.id.clone()))
+    }
+
     pub fn furniture_by_name(&self, name: &str) -> Option<&Furniture> {
         self.furniture.iter().find(|f| f.id.as_str() == name)
     }
