@@ -6,6 +6,7 @@
 //! turns, the share of answer tokens that were forced (appended without sampling), and the
 //! planner latency per turn (user line → parsed, checked reply) over a fixed dialogue set.
 
+pub mod finetune;
 pub mod komo;
 pub mod motion;
 pub mod startup;

@@ -60,6 +60,18 @@ pub enum Command {
     Finetune(FinetuneArgs),
 }
 
+/// The shape of a LoRA to train.
+#[derive(Debug, Clone, Args)]
+pub struct LoraShapeArgs {
+    #[arg(long, default_value_t = 8)]
+    pub rank: usize,
+    #[arg(long, default_value_t = 16.0)]
+    pub alpha: f32,
+    /// Projections that get a LoRA pair: any of q,k,v,o,gate,up,down, or all.
+    #[arg(long, default_value = "all")]
+    pub targets: String,
+}
+
 #[derive(Debug, Clone, Args)]
 pub struct FinetuneArgs {
     /// A dataset folder from `inteliplan dataset generate` (reads raw/train.jsonl, raw/test.jsonl).
@@ -71,13 +83,8 @@ pub struct FinetuneArgs {
     /// The base model (default: the embedded model from models/manifest.toml).
     #[arg(long, value_name = "PATH")]
     pub model: Option<PathBuf>,
-    #[arg(long, default_value_t = 8)]
-    pub rank: usize,
-    #[arg(long, default_value_t = 16.0)]
-    pub alpha: f32,
-    /// Projections that get a LoRA pair: any of q,k,v,o,gate,up,down, or all.
-    #[arg(long, default_value = "all")]
-    pub targets: String,
+    #[command(flatten)]
+    pub lora: LoraShapeArgs,
     #[arg(long, default_value_t = 2)]
     pub epochs: usize,
     /// Peak learning rate (AdamW; 5 % warm-up, then cosine decay to a tenth).
@@ -270,6 +277,39 @@ pub enum BenchCommand {
     /// Time from starting `inteliplan chat` to its first answer: first-ever start, later starts
     /// with the saved prompt state, and starts without it (the same-run anchor).
     Startup(BenchStartupArgs),
+    /// LoRA training throughput (tokens/s, examples/s) and peak memory of `finetune`, beside
+    /// PyTorch + PEFT on the same model, examples, batches and threads (`--vs-peft`).
+    Finetune(BenchFinetuneArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchFinetuneArgs {
+    /// A dataset folder from `inteliplan dataset generate` (default: a small one generated for
+    /// the run).
+    #[arg(long, value_name = "DIR")]
+    pub data: Option<PathBuf>,
+    /// The base model (default: the embedded model from models/manifest.toml).
+    #[arg(long, value_name = "PATH")]
+    pub model: Option<PathBuf>,
+    /// Training examples (chosen by the seed); one epoch over them.
+    #[arg(long, default_value_t = 48)]
+    pub examples: usize,
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    #[command(flatten)]
+    pub lora: LoraShapeArgs,
+    /// CPU threads, both sides (default: the machine's physical cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also train with PyTorch + PEFT, using this Python (which must have torch, transformers,
+    /// peft and gguf).
+    #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
+    pub vs_peft: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -474,6 +514,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             })?;
             Ok(ExitCode::SUCCESS)
         }
+        Some(Command::Bench(BenchCommand::Finetune(a))) => bench_finetune(&a),
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Replay(a)) => replay(&a),
         Some(Command::Script(ScriptCommand::Run(a))) => script_run(&a),
@@ -653,24 +694,56 @@ fn prompt_set_of(lora: &[LoraSpec]) -> anyhow::Result<String> {
     }
 }
 
+/// The base model a training run reads (`--model`, else the embedded one), checked.
+fn training_model(root: &Path, model: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let manifest = Manifest::load(&root.join("models"))?;
+    let model = model
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
+    check_model_file(&model, manifest.entry_for(&model))?;
+    Ok(model)
+}
+
+/// `--threads` for training: at least 1; default the machine's physical cores.
+fn training_threads(threads: Option<usize>) -> anyhow::Result<usize> {
+    match threads {
+        Some(0) => bail!("--threads must be at least 1"),
+        Some(t) => Ok(t),
+        None => Ok(crate::llm::physical_cores().max(1) as usize),
+    }
+}
+
+fn bench_finetune(args: &BenchFinetuneArgs) -> anyhow::Result<ExitCode> {
+    let root = data_root();
+    let model = training_model(&root, args.model.as_deref())?;
+    crate::bench::finetune::run(&crate::bench::finetune::FinetuneBenchArgs {
+        root: &root,
+        model: &model,
+        data: args.data.as_deref(),
+        examples: args.examples,
+        batch: args.batch,
+        rank: args.lora.rank,
+        alpha: args.lora.alpha,
+        targets: crate::finetune::Target::parse_list(&args.lora.targets)
+            .map_err(anyhow::Error::msg)?,
+        threads: training_threads(args.threads)?,
+        seed: args.seed,
+        json: args.json,
+        vs_peft: args.vs_peft.as_deref(),
+    })?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
     use crate::finetune::{FinetuneArgs as Job, Settings};
     let root = data_root();
-    let manifest = Manifest::load(&root.join("models"))?;
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
-    check_model_file(&model, manifest.entry_for(&model))?;
-    let threads = match args.threads {
-        Some(0) => bail!("--threads must be at least 1"),
-        Some(t) => t,
-        None => crate::llm::physical_cores().max(1) as usize,
-    };
-    let targets = crate::finetune::Target::parse_list(&args.targets).map_err(anyhow::Error::msg)?;
+    let model = training_model(&root, args.model.as_deref())?;
+    let threads = training_threads(args.threads)?;
+    let targets =
+        crate::finetune::Target::parse_list(&args.lora.targets).map_err(anyhow::Error::msg)?;
     let settings = Settings {
-        rank: args.rank,
-        alpha: args.alpha,
+        rank: args.lora.rank,
+        alpha: args.lora.alpha,
         targets: targets.iter().map(|t| t.short().to_string()).collect(),
         epochs: args.epochs,
         lr: args.lr,
@@ -698,21 +771,11 @@ fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
         resume: args.resume.as_deref(),
         stop,
     };
-    // Training allocates and frees activation buffers of megabytes at every op; glibc would
-    // return each to the kernel and fault in fresh zeroed pages for the next (a tenth of the
-    // run, measured). Keep them in the heap instead.
-    // SAFETY: mallopt only changes allocator thresholds; called before the training threads start.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .context("starting the training threads")?;
     let mut progress = TrainingProgress::new();
     let started = Instant::now();
-    let log = pool.install(|| crate::finetune::finetune(&job, &mut progress))?;
+    let log = crate::finetune::on_training_threads(threads, || {
+        crate::finetune::finetune(&job, &mut progress)
+    })?;
     progress.finish();
     let last = log.epochs.last();
     println!(
@@ -740,6 +803,7 @@ fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
         crate::finetune::checkpoint_path(&args.out).display()
     );
     if args.register && !log.interrupted {
+        let manifest = Manifest::load(&root.join("models"))?;
         let sidecar = register_adapter(&root, &manifest, &model, args, &log)?;
         println!("registered {}", sidecar.display());
     }

@@ -21,7 +21,7 @@ use crate::prompt::PromptBook;
 use crate::recording::Validation;
 use crate::robot::Robot;
 use crate::skills::{self, PlanState};
-use crate::world::{DrawerId, Location, ObjectId, SiteId, Symbolic, World};
+use crate::world::{Condition, ObjectId, Symbolic, World};
 
 /// A task file: `[[tasks]]` entries.
 #[derive(Debug, Clone, Deserialize)]
@@ -56,130 +56,6 @@ pub struct Task {
     pub object: Option<String>,
     #[serde(default)]
     pub template: Option<String>,
-}
-
-/// Which objects a predicate is about.
-#[derive(Debug, Clone, PartialEq)]
-enum Subject {
-    Object(ObjectId),
-    Some(String),
-    No(String),
-}
-
-#[derive(Debug, Clone, PartialEq)]
-enum Pred {
-    At(Subject, Location),
-    Drawer(DrawerId, bool),
-    HoldingNothing,
-    RobotAt(SiteId),
-    /// The robot stands at a site in this room.
-    RobotIn(String),
-}
-
-fn parse_pred(text: &str, world: &World) -> Result<Pred, String> {
-    let t = text.trim();
-    if t == "holding nothing" {
-        return Ok(Pred::HoldingNothing);
-    }
-    if let Some(s) = t.strip_prefix("robot at ") {
-        let s = s.trim().trim_start_matches("the ");
-        if !world.is_site(s) {
-            return Err(format!("no place \"{s}\" in the scene"));
-        }
-        return Ok(Pred::RobotAt(SiteId::new(s)));
-    }
-    if let Some(r) = t.strip_prefix("robot in ") {
-        let r = r.trim().trim_start_matches("the ");
-        if world.room(r).is_none() {
-            return Err(format!("no room \"{r}\" in the scene"));
-        }
-        return Ok(Pred::RobotIn(r.to_string()));
-    }
-    if let Some(o) = t.strip_suffix(" held") {
-        let o = ObjectId::new(o.trim().trim_start_matches("the "));
-        if world.object(&o).is_none() {
-            return Err(format!("no object \"{o}\" in the scene"));
-        }
-        return Ok(Pred::At(Subject::Object(o), Location::Held));
-    }
-    for (suffix, open) in [(" open", true), (" closed", false)] {
-        if let Some(d) = t.strip_suffix(suffix) {
-            let d = DrawerId::new(d.trim().trim_start_matches("the "));
-            if world.drawer(&d).is_none() {
-                return Err(format!("no drawer \"{d}\" in the scene"));
-            }
-            return Ok(Pred::Drawer(d, open));
-        }
-    }
-    for (sep, kind) in [(" at ", 'a'), (" on ", 'o'), (" in ", 'i')] {
-        let Some((who, place)) = t.split_once(sep) else {
-            continue;
-        };
-        let place = place.trim().trim_start_matches("the ");
-        let loc = match kind {
-            'i' => world
-                .inside_of(place)
-                .ok_or_else(|| format!("no drawer or container \"{place}\" in the scene"))?,
-            _ => {
-                if !world.is_site(place) {
-                    return Err(format!("no place \"{place}\" in the scene"));
-                }
-                let s = SiteId::new(place);
-                if kind == 'a' || world.place(&s).is_some() {
-                    Location::At(s)
-                } else {
-                    Location::On(s)
-                }
-            }
-        };
-        let who = who.trim();
-        let category = |c: &str| {
-            let c = c.trim().to_string();
-            if world.categories().contains(&c) {
-                Ok(c)
-            } else {
-                Err(format!("no category \"{c}\" in the scene"))
-            }
-        };
-        let subject = if let Some(c) = who.strip_prefix("some ") {
-            Subject::Some(category(c)?)
-        } else if let Some(c) = who.strip_prefix("no ") {
-            Subject::No(category(c)?)
-        } else {
-            let o = ObjectId::new(who.trim_start_matches("the "));
-            if world.object(&o).is_none() {
-                return Err(format!("no object \"{o}\" in the scene"));
-            }
-            Subject::Object(o)
-        };
-        return Ok(Pred::At(subject, loc));
-    }
-    Err(format!(
-        "\"{t}\" is not a goal (OBJECT at|on|in PLACE, OBJECT held, some/no CATEGORY at|on PLACE, DRAWER open|closed, holding nothing, robot at PLACE, robot in ROOM)"
-    ))
-}
-
-/// Whether a predicate holds in a symbolic state (`world` gives the categories).
-fn holds(p: &Pred, s: &Symbolic, world: &World) -> bool {
-    let members = |c: &str| {
-        world
-            .objects
-            .iter()
-            .filter(|o| o.categories.iter().any(|x| x == c))
-            .map(|o| o.id.clone())
-            .collect::<Vec<_>>()
-    };
-    match p {
-        Pred::HoldingNothing => s.holding.is_none(),
-        Pred::RobotAt(site) => &s.robot_at == site,
-        Pred::RobotIn(room) => world
-            .room_of_site(&s.robot_at)
-            .is_some_and(|r| &r.name == room),
-        Pred::Drawer(d, open) => s.drawers_open.get(d).copied().unwrap_or(false) == *open,
-        Pred::At(Subject::Object(o), l) => s.locations.get(o) == Some(l),
-        Pred::At(Subject::Some(c), l) => members(c).iter().any(|o| s.locations.get(o) == Some(l)),
-        Pred::At(Subject::No(c), l) => !members(c).iter().any(|o| s.locations.get(o) == Some(l)),
-    }
 }
 
 /// One task's result.
@@ -304,7 +180,7 @@ pub fn check(root: &Path, robot: &str, tasks: &[Task]) -> anyhow::Result<()> {
 
 type Staged = (
     BTreeMap<String, (World, Splits)>,
-    Vec<(String, World, Vec<Pred>)>,
+    Vec<(String, World, Vec<Condition>)>,
 );
 
 /// Each scene loaded once, with its seen/unseen splits, and every task staged in its scene; all
@@ -353,7 +229,7 @@ fn stage_all(root: &Path, robot: &Robot, tasks: &[Task]) -> anyhow::Result<Stage
 /// The task's world as its `setup` lines stage it, and its goal read in that world. Setup
 /// lines: `OBJECT on top of FURNITURE`, `robot at PLACE`, `holding OBJECT`, `without OBJECT`,
 /// `NAME like OBJECT on FURNITURE` (another object of the same kind, at a free spot).
-fn stage(task: &Task, mut world: World) -> Result<(World, Vec<Pred>), String> {
+fn stage(task: &Task, mut world: World) -> Result<(World, Vec<Condition>), String> {
     for change in &task.setup {
         let c = change.trim();
         let done = if let Some(site) = c.strip_prefix("robot at ") {
@@ -391,7 +267,7 @@ fn stage(task: &Task, mut world: World) -> Result<(World, Vec<Pred>), String> {
     let goal = task
         .goal
         .iter()
-        .map(|g| parse_pred(g, &world).map_err(|e| format!("goal \"{g}\": {e}")))
+        .map(|g| Condition::parse_in(g, &world).map_err(|e| format!("goal \"{g}\": {e}")))
         .collect::<Result<_, _>>()?;
     Ok((world, goal))
 }
@@ -399,7 +275,7 @@ fn stage(task: &Task, mut world: World) -> Result<(World, Vec<Pred>), String> {
 fn run_task<M: LanguageModel>(
     task: &Task,
     world: World,
-    goal: Vec<Pred>,
+    goal: Vec<Condition>,
     (unseen_objects, unseen_templates): &Splits,
     robot: &Robot,
     prompts: &PromptBook,
@@ -446,7 +322,7 @@ fn run_task<M: LanguageModel>(
             return fail(result, agent.into_model(), format!("fault \"{f}\": {e}"));
         }
     }
-    let met = |s: &Symbolic, w: &World| goal.iter().all(|p| holds(p, s, w));
+    let met = |s: &Symbolic, w: &World| goal.iter().all(|p| p.holds(s, w));
     let lines =
         std::iter::once(task.instruction.as_str()).chain(task.guidance.iter().map(String::as_str));
     let mut timings = Vec::new();
@@ -599,40 +475,6 @@ pub fn render(report: &EvalReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn goals_parse_and_hold_on_symbolic_states() {
-        let (world, _) = crate::testing::home();
-        let s = world.symbolic();
-        for (text, now) in [
-            ("apple on kitchen table", true),
-            ("apple on the kitchen table", true),
-            ("apple at user", false),
-            ("chocolate bar in drawer", true),
-            ("drawer closed", true),
-            ("drawer open", false),
-            ("holding nothing", true),
-            ("robot at user", true),
-            ("some salty on coffee table", true),
-            ("some salty at user", false),
-            ("no drink on kitchen counter", false),
-            ("no drink on sofa", true),
-            ("apple held", false),
-        ] {
-            let p = parse_pred(text, &world).unwrap_or_else(|e| panic!("{text}: {e}"));
-            assert_eq!(holds(&p, &s, &world), now, "{text}");
-        }
-        for (text, err) in [
-            ("pineapple at user", "no object \"pineapple\""),
-            ("apple on the moon", "no place \"moon\""),
-            ("some gadget at user", "no category \"gadget\""),
-            ("the apple is nice", "is not a goal"),
-            ("cupboard open", "no drawer \"cupboard\""),
-        ] {
-            let e = parse_pred(text, &world).unwrap_err();
-            assert!(e.contains(err), "{text}: {e}");
-        }
-    }
 
     #[test]
     fn task_files_name_their_problems() {

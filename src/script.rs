@@ -44,7 +44,7 @@ use crate::prompt::PromptBook;
 use crate::recording::Validation;
 use crate::robot::Robot;
 use crate::skills::Step;
-use crate::world::{Change, DrawerId, Location, ObjectId, SiteId, World};
+use crate::world::{Change, Condition, World};
 
 /// A problem with a script file, naming the file and line.
 #[derive(Debug, thiserror::Error)]
@@ -103,10 +103,9 @@ pub enum Expect {
     Question,
     Outcome(String),
     Says(String),
-    Located(ObjectId, Location),
-    Drawer(DrawerId, bool),
-    Holding(Option<ObjectId>),
-    RobotAt(SiteId),
+    /// A condition on the world (`apple at user`, `drawer open`, `some fruit on table`);
+    /// resolved against the scene when the turn is judged.
+    World(Condition),
     GuidanceRounds(usize),
 }
 
@@ -121,25 +120,9 @@ impl std::fmt::Display for Expect {
             Self::Question => f.write_str("question"),
             Self::Outcome(o) => write!(f, "outcome {o}"),
             Self::Says(s) => write!(f, "says {s}"),
-            Self::Located(o, l) => f.write_str(&located(o, l)),
-            Self::Drawer(d, open) => write!(f, "{d} {}", if *open { "open" } else { "closed" }),
-            Self::Holding(None) => f.write_str("holding nothing"),
-            Self::Holding(Some(o)) => write!(f, "holding {o}"),
-            Self::RobotAt(s) => write!(f, "robot at {s}"),
+            Self::World(c) => write!(f, "{c}"),
             Self::GuidanceRounds(n) => write!(f, "guidance rounds {n}"),
         }
-    }
-}
-
-/// `apple at user`, `apple on kitchen table`, `apple in drawer`, `apple held`.
-fn located(o: &ObjectId, l: &Location) -> String {
-    match l {
-        Location::Held => format!("{o} held"),
-        Location::On(s) => format!("{o} on {s}"),
-        Location::At(s) => format!("{o} at {s}"),
-        Location::In(d) => format!("{o} in {d}"),
-        Location::Inside(c) => format!("{o} in {c}"),
-        Location::Floor => format!("{o} on the floor"),
     }
 }
 
@@ -325,8 +308,6 @@ fn on_off(v: &str) -> Option<bool> {
 fn parse_expect(v: &str) -> Result<Expect, String> {
     let words: Vec<&str> = v.split_whitespace().collect();
     let rest = |k: usize| words[k..].join(" ");
-    // "the kitchen table" names the kitchen table.
-    let name = |s: &str| s.trim().trim_start_matches("the ").trim().to_string();
     Ok(match words.as_slice() {
         [] => return Err("an empty expectation".into()),
         ["plan"] => Expect::Plan(None),
@@ -355,83 +336,26 @@ fn parse_expect(v: &str) -> Result<Expect, String> {
             Expect::Outcome(o)
         }
         ["says", ..] if words.len() > 1 => Expect::Says(rest(1)),
-        ["holding", "nothing"] => Expect::Holding(None),
-        ["holding", ..] if words.len() > 1 => Expect::Holding(Some(ObjectId::new(name(&rest(1))))),
-        ["robot", "at", ..] if words.len() > 2 => Expect::RobotAt(SiteId::new(name(&rest(2)))),
         ["guidance", "rounds", n] => Expect::GuidanceRounds(
             n.parse()
                 .map_err(|_| format!("guidance rounds \"{n}\" is not a whole number"))?,
         ),
-        _ => {
-            // OBJECT held | OBJECT at/on PLACE | OBJECT in DRAWER | DRAWER open/closed.
-            if let Some(o) = v.strip_suffix(" held") {
-                return Ok(Expect::Located(ObjectId::new(name(o)), Location::Held));
-            }
-            for (suffix, open) in [(" open", true), (" closed", false)] {
-                if let Some(d) = v.strip_suffix(suffix) {
-                    return Ok(Expect::Drawer(DrawerId::new(name(d)), open));
-                }
-            }
-            for (sep, kind) in [(" at ", 'a'), (" on ", 'o'), (" in ", 'i')] {
-                if let Some((o, p)) = v.split_once(sep) {
-                    let (o, p) = (ObjectId::new(name(o)), name(p));
-                    let loc = match kind {
-                        'a' => Location::At(SiteId::new(p)),
-                        'o' => Location::On(SiteId::new(p)),
-                        _ => Location::In(DrawerId::new(p)),
-                    };
-                    return Ok(Expect::Located(o, loc));
-                }
-            }
-            return Err(format!(
-                "\"{v}\" is not an expectation (plan, failure, question, outcome, says, holding, robot at, guidance rounds, or OBJECT at/on/in PLACE, OBJECT held, DRAWER open/closed)"
-            ));
-        }
+        _ => Condition::parse(v).map(Expect::World).ok_or_else(|| {
+            format!(
+                "\"{v}\" is not an expectation (plan, failure, question, outcome, says, guidance rounds, or a condition: {})",
+                crate::world::CONDITION_FORMS
+            )
+        })?,
     })
 }
 
 /// Checks that an expectation names things the scene has, and returns it with `in` read as
 /// the scene means it (a drawer, or an open-top container).
 fn resolve(e: &Expect, world: &World) -> Result<Expect, String> {
-    let object = |o: &ObjectId| {
-        world
-            .object(o)
-            .map(|_| ())
-            .ok_or_else(|| format!("there is no object \"{o}\" in the scene"))
-    };
-    let drawer = |d: &DrawerId| {
-        world
-            .drawer(d)
-            .map(|_| ())
-            .ok_or_else(|| format!("there is no drawer \"{d}\" in the scene"))
-    };
-    let site = |s: &SiteId| {
-        if world.is_site(s.as_str()) {
-            Ok(())
-        } else {
-            Err(format!("there is no place \"{s}\" in the scene"))
-        }
-    };
     match e {
-        Expect::Located(o, l) => {
-            object(o)?;
-            match l {
-                Location::At(s) | Location::On(s) | Location::Inside(s) => site(s)?,
-                Location::In(d) => {
-                    let inside = world.inside_of(d.as_str()).ok_or_else(|| {
-                        format!("there is no drawer or container \"{d}\" in the scene")
-                    })?;
-                    return Ok(Expect::Located(o.clone(), inside));
-                }
-                _ => {}
-            }
-        }
-        Expect::Drawer(d, _) => drawer(d)?,
-        Expect::Holding(Some(o)) => object(o)?,
-        Expect::RobotAt(s) => site(s)?,
-        _ => {}
+        Expect::World(c) => c.resolve(world).map(Expect::World),
+        _ => Ok(e.clone()),
     }
-    Ok(e.clone())
 }
 
 /// One expectation's verdict.
@@ -814,31 +738,10 @@ fn judge(
                 format!("the robot said \"{}\"", record.said.join(" / "))
             },
         ),
-        Expect::Located(o, l) => {
-            let now = world
-                .object(o)
-                .map(|obj| world.location_of(obj))
-                .unwrap_or(Location::Floor);
-            (&now == l, located(o, &now))
+        Expect::World(c) => {
+            let now = world.symbolic();
+            (c.holds(&now, world), c.observed(&now, world))
         }
-        Expect::Drawer(d, open) => {
-            let now = world.drawer(d).is_some_and(|x| x.is_open());
-            (
-                now == *open,
-                format!("{d} {}", if now { "open" } else { "closed" }),
-            )
-        }
-        Expect::Holding(h) => {
-            let now = world.robot.holding.clone();
-            (
-                &now == h,
-                match &now {
-                    Some(o) => format!("holding {o}"),
-                    None => "holding nothing".into(),
-                },
-            )
-        }
-        Expect::RobotAt(s) => (&world.robot.at == s, format!("robot at {}", world.robot.at)),
         Expect::GuidanceRounds(n) => (rounds == *n, format!("guidance rounds {rounds}")),
     }
 }
@@ -846,6 +749,7 @@ fn judge(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::{DrawerId, Location, ObjectId, SiteId, Subject};
 
     fn parse(text: &str) -> Result<Script, String> {
         Script::parse(text, Path::new("t.dialogue")).map_err(|e| e.to_string())
@@ -909,18 +813,21 @@ mod tests {
             [
                 Expect::Plan(Some("go back".into())),
                 Expect::PlanContains("go back".into()),
-                Expect::Located(
-                    ObjectId::new("apple"),
+                Expect::World(Condition::Located(
+                    Subject::Object(ObjectId::new("apple")),
                     Location::In(DrawerId::new("drawer"))
-                ),
-                Expect::Located(
-                    ObjectId::new("water bottle"),
+                )),
+                Expect::World(Condition::Located(
+                    Subject::Object(ObjectId::new("water bottle")),
                     Location::At(SiteId::new("user"))
-                ),
-                Expect::Located(ObjectId::new("apple"), Location::Held),
-                Expect::Drawer(DrawerId::new("drawer"), true),
-                Expect::Holding(None),
-                Expect::RobotAt(SiteId::new("kitchen table")),
+                )),
+                Expect::World(Condition::Located(
+                    Subject::Object(ObjectId::new("apple")),
+                    Location::Held
+                )),
+                Expect::World(Condition::Drawer(DrawerId::new("drawer"), true)),
+                Expect::World(Condition::Holding(None)),
+                Expect::World(Condition::RobotAt(SiteId::new("kitchen table"))),
                 Expect::Outcome("needs guidance".into()),
                 Expect::GuidanceRounds(2),
             ]

@@ -81,7 +81,7 @@ impl Settings {
         Target::parse_list(&self.targets.join(",")).map_err(anyhow::Error::msg)
     }
 
-    fn check(&self) -> anyhow::Result<()> {
+    pub fn check(&self) -> anyhow::Result<()> {
         if self.rank == 0 || self.rank > 256 {
             anyhow::bail!("--rank must be between 1 and 256, not {}", self.rank);
         }
@@ -148,6 +148,18 @@ pub fn read_records(data: &Path, split: &str) -> anyhow::Result<Vec<RawRecord>> 
             })
         })
         .collect()
+}
+
+/// The model loaded for its tokenizer only (one thread, a short context).
+pub fn tokenizer(model: &Path) -> anyhow::Result<LlamaRuntime> {
+    Ok(LlamaRuntime::start(
+        model,
+        RuntimeOptions {
+            threads: 1,
+            n_ctx: 512,
+            ..RuntimeOptions::default()
+        },
+    )?)
 }
 
 /// Tokenizes records under `book` with the model's own tokenizer.
@@ -416,14 +428,7 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
         test_records.len(),
         s.prompts
     ));
-    let runtime = LlamaRuntime::start(
-        args.model,
-        RuntimeOptions {
-            threads: 1,
-            n_ctx: 512,
-            ..RuntimeOptions::default()
-        },
-    )?;
+    let runtime = tokenizer(args.model)?;
     let mut train = tokenize(&runtime, &train_records, &book)?;
     let mut val = tokenize(&runtime, &test_records, &book)?;
     drop(runtime);
@@ -510,12 +515,7 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
     let steps_before = cursor.step;
     while cursor.epoch < s.epochs {
         let epoch_started = Instant::now();
-        let mut order: Vec<usize> = (0..train.len()).collect();
-        order.shuffle(&mut rand_pcg::Pcg64Mcg::seed_from_u64(
-            s.seed
-                .wrapping_mul(1_000_003)
-                .wrapping_add(cursor.epoch as u64),
-        ));
+        let order = epoch_order(train.len(), s.seed, cursor.epoch);
         let chunks: Vec<&[usize]> = order.chunks(s.batch).collect();
         while cursor.batch < chunks.len() {
             if args.stop.load(Ordering::SeqCst) {
@@ -617,6 +617,36 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
         write_outputs(args, &lora, &log)?;
     }
     Ok(log)
+}
+
+/// The order the training examples go through epoch `epoch` (0-based) in, for a seed.
+pub fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    order.shuffle(&mut rand_pcg::Pcg64Mcg::seed_from_u64(
+        seed.wrapping_mul(1_000_003).wrapping_add(epoch as u64),
+    ));
+    order
+}
+
+/// Runs `job` (a training run) on a pool of `threads` threads, with the allocator set as
+/// training wants it.
+pub fn on_training_threads<T: Send>(
+    threads: usize,
+    job: impl FnOnce() -> anyhow::Result<T> + Send,
+) -> anyhow::Result<T> {
+    // Training allocates and frees activation buffers of megabytes at every op; glibc would
+    // return each to the kernel and fault in fresh zeroed pages for the next (a tenth of the
+    // run, measured). Keep them in the heap instead.
+    // SAFETY: mallopt only changes allocator thresholds; called before the training threads start.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| anyhow::anyhow!("starting the training threads: {e}"))?;
+    pool.install(job)
 }
 
 fn write_outputs(args: &FinetuneArgs<'_>, lora: &Lora, log: &TrainLog) -> anyhow::Result<()> {

@@ -14,6 +14,9 @@ use toml::Spanned;
 
 use crate::geometry::{Aabb, Pose2, dist_xy};
 
+mod condition;
+pub use condition::{CONDITION_FORMS, Condition, Subject};
+
 macro_rules! id_type {
     ($(#[$doc:meta])* $name:ident) => {
         $(#[$doc])*

@@ -362,3 +362,55 @@ fn hand_written_gradients_equal_autograd() {
     }
     assert!(worst < 1e-3, "gradients differ by {worst} of their size");
 }
+
+/// `bench finetune` (our side; the PyTorch peer is not installed in CI): one step per batch of
+/// the slice, and the first step's loss is the base model's on the first batch it hands the
+/// peer — the correspondence its side-by-side loss check rests on.
+#[test]
+fn bench_finetune_trains_the_batches_it_would_hand_the_peer() {
+    use inteliplan::bench::finetune::{FinetuneBenchArgs, Slice, run};
+    let root = common::root();
+    let dir = tempfile::tempdir().unwrap();
+    let data = generated(dir.path(), 3, 40);
+    let (model, _) = common::embedded_model();
+    let args = FinetuneBenchArgs {
+        root: &root,
+        model: &model,
+        data: Some(&data),
+        examples: 5,
+        batch: 2,
+        rank: 2,
+        alpha: 4.0,
+        targets: finetune::Target::parse_list("q,v").unwrap(),
+        threads: 2,
+        seed: 1,
+        json: true,
+        vs_peft: None,
+    };
+    let report = run(&args).unwrap();
+    assert_eq!((report.examples, report.steps), (5, 3));
+    assert_eq!(report.ours.step_secs.len(), 3);
+    assert!(report.peer.is_none());
+    assert!(report.ours.tokens_per_sec.is_finite() && report.ours.tokens_per_sec > 0.0);
+    // The base weights are dequantised into memory: more than the Q4_K_M file itself.
+    let file_mib = std::fs::metadata(&model).unwrap().len() as f64 / (1 << 20) as f64;
+    assert!(
+        report.ours.peak_rss_mib > file_mib,
+        "peak {} MiB",
+        report.ours.peak_rss_mib
+    );
+
+    let settings = Settings {
+        prompts: "finetuned.toml".into(),
+        ..Settings::default()
+    };
+    let slice = Slice::new(&args, &data, &settings).unwrap();
+    let first: Vec<_> = slice.batches()[0].iter().map(|e| (*e).clone()).collect();
+    let base = Base::load(&model).unwrap();
+    let loss = finetune::mean_loss(&base, None, &first, None).unwrap();
+    assert!(
+        (loss - report.ours.first_loss).abs() < 1e-3,
+        "base loss on the first batch {loss}, bench's first step {}",
+        report.ours.first_loss
+    );
+}
