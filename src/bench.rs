@@ -591,6 +591,14 @@ fn run_python_json(
     cfg: &serde_json::Value,
     what: &str,
 ) -> anyhow::Result<serde_json::Value> {
+    // It runs in another folder (below), so a relative path such as target/peft/bin/python is
+    // made absolute here; a bare name (python3) is looked up on PATH.
+    let python = if python.components().count() > 1 && python.is_relative() {
+        std::env::current_dir()?.join(python)
+    } else {
+        python.to_path_buf()
+    };
+    let python = python.as_path();
     // A folder of our own under a random name (never a path another user could plant).
     let dir = tempfile::tempdir()?;
     let cfg_path = dir.path().join("input.json");
