@@ -24,6 +24,15 @@ pub enum ExecError {
     /// `place`: where it was to go ("on the kitchen table", "in the drawer").
     #[error("there is no free spot for the {object} {place}")]
     NoFreeSpot { object: ObjectId, place: String },
+    /// Every free spot on the surface would put `blocked` (or the object itself) out of reach.
+    #[error(
+        "every free spot for the {object} on the {place} would put the {blocked} out of my reach"
+    )]
+    WouldBlock {
+        object: ObjectId,
+        place: SiteId,
+        blocked: ObjectId,
+    },
     #[error("the {container} is full: the {object} would stick out of it")]
     Full { object: ObjectId, container: SiteId },
     #[error("I cannot put the {object} down there: {why}")]
@@ -249,8 +258,8 @@ impl Bridge for SimBridge {
             }
             Step::Place(o) => {
                 let at = world.robot.at.clone();
-                let spot = free_spot_on(world, o, &at)?;
-                motion = self.place_motion(world, o, spot)?;
+                let (spot, m) = self.put_down(world, o, &at)?;
+                motion = m;
                 put(world, o, spot);
             }
             Step::HandOver(o) => {
@@ -338,6 +347,67 @@ const SLIDE_STEP_M: f64 = 0.05;
 impl SimBridge {
     /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
     /// back: collision-free, or why not.
+    /// Where on the surface at `site` to put `o` down, and the motion there: the first free spot
+    /// (nearest in front of the robot, with room around it first) that the hand can get to and
+    /// that leaves every object on that surface the arm reaches now still reachable — and, where
+    /// some spot allows it, `o` itself too. Never a spot that puts something out of reach: if
+    /// every free spot would, it says which object it would block.
+    fn put_down(
+        &mut self,
+        world: &World,
+        o: &ObjectId,
+        site: &SiteId,
+    ) -> Result<([f64; 3], Motion), ExecError> {
+        let spots = free_spots_on(world, o, site);
+        if spots.is_empty() {
+            return Err(ExecError::NoFreeSpot {
+                object: o.clone(),
+                place: format!("on the {site}"),
+            });
+        }
+        let on_site = Location::On(site.clone());
+        let neighbours: Vec<ObjectId> = {
+            let mut planner = self.planner.borrow_mut();
+            world
+                .objects
+                .iter()
+                .filter(|q| &q.id != o && world.location_of(q) == on_site)
+                .filter(|q| planner.reach(world, &q.id).is_ok())
+                .map(|q| q.id.clone())
+                .collect()
+        };
+        // Spots that block nothing, those where `o` stays reachable first.
+        let mut keeping = Vec::new();
+        let mut blocked: Option<ObjectId> = None;
+        for &spot in &spots {
+            let mut after = world.clone();
+            put(&mut after, o, spot);
+            let mut planner = self.planner.borrow_mut();
+            if let Some(q) = neighbours
+                .iter()
+                .find(|q| planner.reach(&after, q).is_err())
+            {
+                blocked.get_or_insert_with(|| q.clone());
+                continue;
+            }
+            let itself = planner.reach(&after, o).is_ok();
+            keeping.push((!itself, spot));
+        }
+        keeping.sort_by_key(|(unreachable, _)| *unreachable);
+        let mut why = None;
+        for (_, spot) in keeping {
+            match self.place_motion(world, o, spot) {
+                Ok(motion) => return Ok((spot, motion)),
+                Err(e) => why = why.or(Some(e)),
+            }
+        }
+        Err(why.unwrap_or_else(|| ExecError::WouldBlock {
+            object: o.clone(),
+            place: site.clone(),
+            blocked: blocked.unwrap_or_else(|| o.clone()),
+        }))
+    }
+
     fn place_motion(
         &mut self,
         world: &World,
@@ -503,39 +573,46 @@ fn is_free(world: &World, o: &ObjectId, p: [f64; 3], clearance_m: f64) -> bool {
 /// put aside does not end up in front of something else.
 const ASIDE_CLEARANCE_M: f64 = 0.25;
 
-/// A free spot on a surface, in front of the robot, searching sideways along the front.
-fn free_spot_on(world: &World, o: &ObjectId, site: &SiteId) -> Result<[f64; 3], ExecError> {
-    let no_spot = || ExecError::NoFreeSpot {
-        object: o.clone(),
-        place: format!("on the {site}"),
+/// Candidate put-down spots a surface offers at most (each is checked against the planner).
+const MAX_PUT_DOWN_SPOTS: usize = 8;
+
+/// Free spots on a surface, in front of the robot, searching sideways along the front: those
+/// with room around them first, nearest the robot first; at most `MAX_PUT_DOWN_SPOTS`.
+fn free_spots_on(world: &World, o: &ObjectId, site: &SiteId) -> Vec<[f64; 3]> {
+    let Some(f) = world.furniture_by_name(site.as_str()) else {
+        return Vec::new();
     };
-    let f = world.furniture_by_name(site.as_str()).ok_or_else(no_spot)?;
     let n = f.facing.normal();
     let t = [-n[1], n[0]];
     let front = f.front_xy();
     let b = world.robot.base;
     let along0 = (b.x_m - front[0]) * t[0] + (b.y_m - front[1]) * t[1];
     let aabb = f.aabb();
+    let mut out: Vec<[f64; 3]> = Vec::new();
     for clearance in [ASIDE_CLEARANCE_M, OBJECT_CLEARANCE_M] {
-        if let Some(p) = spot_along(f, world, o, along0, clearance, aabb) {
-            return Ok(p);
+        for p in spots_along(f, world, o, along0, clearance, aabb) {
+            if out.len() < MAX_PUT_DOWN_SPOTS && !out.contains(&p) {
+                out.push(p);
+            }
         }
     }
-    Err(no_spot())
+    out
 }
 
-/// The spot nearest `along0` on `f`'s front row with `clearance_m` to every other object.
-fn spot_along(
+/// The spots on `f`'s front row with `clearance_m` to every other object, nearest `along0`
+/// first.
+fn spots_along(
     f: &crate::world::Furniture,
     world: &World,
     o: &ObjectId,
     along0: f64,
     clearance_m: f64,
     aabb: crate::geometry::Aabb,
-) -> Option<[f64; 3]> {
+) -> Vec<[f64; 3]> {
     let n = f.facing.normal();
     let t = [-n[1], n[0]];
     let front = f.front_xy();
+    let mut out = Vec::new();
     for k in 0..60 {
         let shift = if k % 2 == 0 {
             k as f64 / 2.0
@@ -549,10 +626,10 @@ fn spot_along(
             f.top_m(),
         ];
         if aabb.contains_xy([p[0], p[1]], -0.03) && is_free(world, o, p, clearance_m) {
-            return Some(p);
+            out.push(p);
         }
     }
-    None
+    out
 }
 
 /// How far above a container's rim the held object's bottom is when it is let go.
@@ -766,6 +843,52 @@ mod tests {
         let b = world.robot.base;
         assert!((last[0] - b.x_m).abs() < 1e-12 && (last[1] - b.y_m).abs() < 1e-12);
         assert_eq!(world.robot.holding, Some(ObjectId::new("apple")));
+    }
+
+    #[test]
+    fn putting_down_never_puts_a_reachable_object_out_of_reach() {
+        let world0 = crate::testing::home().0;
+        let planner = Rc::new(RefCell::new(MotionPlanner::new(
+            &crate::testing::hsr(),
+            &world0,
+            None,
+        )));
+        let mut bridge = SimBridge::new(planner.clone());
+        let mut world = world0;
+        let (from, to) = (SiteId::new("kitchen table"), SiteId::new("coffee table"));
+        let reachable_on = |world: &World, site: &SiteId| -> Vec<ObjectId> {
+            let mut p = planner.borrow_mut();
+            world
+                .objects
+                .iter()
+                .filter(|o| world.location_of(o) == Location::On(site.clone()))
+                .filter(|o| p.reach(world, &o.id).is_ok())
+                .map(|o| o.id.clone())
+                .collect()
+        };
+        for name in ["apple", "banana", "orange"] {
+            let o = ObjectId::new(name);
+            run(
+                &mut world,
+                &mut bridge,
+                &[
+                    Step::GoTo(from.clone()),
+                    Step::Pick(o.clone()),
+                    Step::GoTo(to.clone()),
+                ],
+            )
+            .unwrap();
+            let before = reachable_on(&world, &to);
+            run(&mut world, &mut bridge, &[Step::Place(o.clone())]).unwrap();
+            let after = reachable_on(&world, &to);
+            for q in &before {
+                assert!(
+                    after.contains(q),
+                    "putting the {o} down put the {q} out of reach"
+                );
+            }
+            assert!(after.contains(&o), "the {o} itself is out of reach");
+        }
     }
 
     #[test]
