@@ -343,6 +343,10 @@ const PLACE_CLEARANCES_M: [f64; 3] = [skills::PREGRASP_CLEARANCE_M, 0.2, 0.3];
 const HANDLE_OFFSET_M: f64 = 0.1;
 /// Steps of a pull or push.
 const SLIDE_STEP_M: f64 = 0.05;
+/// How far the body may back off the handle, arm still, when letting go of a drawer, and in how
+/// many steps (the first free one is taken).
+const LET_GO_M: f64 = 0.12;
+const LET_GO_STEPS: usize = 6;
 
 impl SimBridge {
     /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
@@ -527,8 +531,28 @@ impl SimBridge {
                 )));
                 continue;
             }
-            // Let go: back to the driving pose where the body now stands.
-            let end = slide.last().cloned().unwrap_or(grasp);
+            // Let go: where the hand holding the handle touches the drawer's front, the body first
+            // backs off along the drawer's axis, the arm still, so the hand leaves the handle
+            // straight back; then to the driving pose where the body now stands.
+            let mut end = slide.last().cloned().unwrap_or(grasp);
+            let mut let_go = Vec::new();
+            if !planner.config_free(&after, &end) {
+                let Some(back) = (1..=LET_GO_STEPS)
+                    .map(|k| moved(&end, LET_GO_M * k as f64 / LET_GO_STEPS as f64))
+                    .find(|x| planner.config_free(&after, x))
+                else {
+                    why = Some(fail(
+                        "I cannot let go of it: my hand cannot back off its handle".into(),
+                    ));
+                    continue;
+                };
+                let_go = (1..=LET_GO_STEPS)
+                    .map(|k| moved(&end, LET_GO_M * k as f64 / LET_GO_STEPS as f64))
+                    .take_while(|x| x != &back)
+                    .chain(std::iter::once(back.clone()))
+                    .collect();
+                end = back;
+            }
             let mut tucked = planner.current(&after);
             tucked[..3].copy_from_slice(&end[..3]);
             let retract = match planner.path_to(&after, Some(&end), &tucked) {
@@ -540,6 +564,7 @@ impl SimBridge {
             };
             let mut motion = approach.waypoints.clone();
             motion.extend(slide);
+            motion.extend(let_go);
             motion.extend(retract.waypoints.iter().skip(1).cloned());
             world.slide_drawer(d, target);
             if let Some(last) = motion.last() {

@@ -709,6 +709,14 @@ fn relevant_steps(shared: &Shared, goal: &Goal, world: &World, symbolic: &Symbol
         k += 1;
     }
     let mut drawers: Vec<DrawerId> = goal.closed.clone();
+    // A drawer the request opens or closes (its cabinet is where the robot must go).
+    for &r in &shared.required {
+        if let Step::Open(d) | Step::Close(d) = &shared.steps[r as usize]
+            && !drawers.contains(d)
+        {
+            drawers.push(d.clone());
+        }
+    }
     let mut sites: Vec<SiteId> = Vec::new();
     let add_site = |s: Option<SiteId>, sites: &mut Vec<SiteId>| {
         if let Some(s) = s
