@@ -343,6 +343,33 @@ const PLACE_CLEARANCES_M: [f64; 3] = [skills::PREGRASP_CLEARANCE_M, 0.2, 0.3];
 const HANDLE_OFFSET_M: f64 = 0.1;
 /// Steps of a pull or push.
 const SLIDE_STEP_M: f64 = 0.05;
+/// The poses by which the body backs off a drawer's handle along the axis `n` (out of the
+/// cabinet), arm still, from `x` to the first pose free in `world`: empty when `x` is free
+/// already, `None` when no pose within `LET_GO_M` is.
+fn back_off(
+    planner: &mut MotionPlanner,
+    world: &World,
+    x: &[f64],
+    n: [f64; 2],
+) -> Option<Vec<Vec<f64>>> {
+    if planner.config_free(world, x) {
+        return Some(Vec::new());
+    }
+    let mut out = Vec::new();
+    for k in 1..=LET_GO_STEPS {
+        let by = LET_GO_M * k as f64 / LET_GO_STEPS as f64;
+        let mut y = x.to_vec();
+        y[0] += n[0] * by;
+        y[1] += n[1] * by;
+        let free = planner.config_free(world, &y);
+        out.push(y);
+        if free {
+            return Some(out);
+        }
+    }
+    None
+}
+
 /// How far the body may back off the handle, arm still, when letting go of a drawer, and in how
 /// many steps (the first free one is taken).
 const LET_GO_M: f64 = 0.12;
@@ -509,9 +536,31 @@ impl SimBridge {
             if let Ok(end) = planner.reach_point(&shut, end_handle, None)
                 && let Some(end) = end.waypoints.last()
             {
-                match planner.path_to(world, None, &moved(end, -shift)) {
-                    Ok(p) => grasps.push(p),
-                    Err(e) => why = why.or(Some(no_handle(e))),
+                // Holding the open drawer's handle, the hand touches its front: it takes hold
+                // the way it lets go, the body coming in along the axis, arm still, from the
+                // first pose clear of it.
+                let start = moved(end, -shift);
+                match back_off(&mut planner, world, &start, n) {
+                    None => {
+                        why = why.or(Some(fail(
+                            "I cannot get my hand to its handle: my hand cannot come onto it"
+                                .into(),
+                        )))
+                    }
+                    Some(out) => {
+                        let clear = out.last().cloned().unwrap_or_else(|| start.clone());
+                        match planner.path_to(world, None, &clear) {
+                            Ok(p) => {
+                                let mut p = (*p).clone();
+                                p.waypoints.extend(out.into_iter().rev().skip(1));
+                                if !p.waypoints.last().is_some_and(|x| x == &start) {
+                                    p.waypoints.push(start);
+                                }
+                                grasps.push(Arc::new(p));
+                            }
+                            Err(e) => why = why.or(Some(no_handle(e))),
+                        }
+                    }
                 }
             }
         }
@@ -534,25 +583,14 @@ impl SimBridge {
             // Let go: where the hand holding the handle touches the drawer's front, the body first
             // backs off along the drawer's axis, the arm still, so the hand leaves the handle
             // straight back; then to the driving pose where the body now stands.
-            let mut end = slide.last().cloned().unwrap_or(grasp);
-            let mut let_go = Vec::new();
-            if !planner.config_free(&after, &end) {
-                let Some(back) = (1..=LET_GO_STEPS)
-                    .map(|k| moved(&end, LET_GO_M * k as f64 / LET_GO_STEPS as f64))
-                    .find(|x| planner.config_free(&after, x))
-                else {
-                    why = Some(fail(
-                        "I cannot let go of it: my hand cannot back off its handle".into(),
-                    ));
-                    continue;
-                };
-                let_go = (1..=LET_GO_STEPS)
-                    .map(|k| moved(&end, LET_GO_M * k as f64 / LET_GO_STEPS as f64))
-                    .take_while(|x| x != &back)
-                    .chain(std::iter::once(back.clone()))
-                    .collect();
-                end = back;
-            }
+            let held = slide.last().cloned().unwrap_or(grasp);
+            let Some(let_go) = back_off(&mut planner, &after, &held, n) else {
+                why = Some(fail(
+                    "I cannot let go of it: my hand cannot back off its handle".into(),
+                ));
+                continue;
+            };
+            let end = let_go.last().cloned().unwrap_or(held);
             let mut tucked = planner.current(&after);
             tucked[..3].copy_from_slice(&end[..3]);
             let retract = match planner.path_to(&after, Some(&end), &tucked) {
