@@ -357,10 +357,7 @@ fn back_off(
     }
     let mut out = Vec::new();
     for k in 1..=LET_GO_STEPS {
-        let by = LET_GO_M * k as f64 / LET_GO_STEPS as f64;
-        let mut y = x.to_vec();
-        y[0] += n[0] * by;
-        y[1] += n[1] * by;
+        let y = along_axis(x, n, LET_GO_M * k as f64 / LET_GO_STEPS as f64);
         let free = planner.config_free(world, &y);
         out.push(y);
         if free {
@@ -370,14 +367,20 @@ fn back_off(
     None
 }
 
+/// A whole-body configuration with its base moved `by` along the horizontal axis `n`.
+fn along_axis(x: &[f64], n: [f64; 2], by: f64) -> Vec<f64> {
+    let mut y = x.to_vec();
+    y[0] += n[0] * by;
+    y[1] += n[1] * by;
+    y
+}
+
 /// How far the body may back off the handle, arm still, when letting go of a drawer, and in how
 /// many steps (the first free one is taken).
 const LET_GO_M: f64 = 0.12;
 const LET_GO_STEPS: usize = 6;
 
 impl SimBridge {
-    /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
-    /// back: collision-free, or why not.
     /// Where on the surface at `site` to put `o` down, and the motion there: the first free spot
     /// (nearest in front of the robot, with room around it first) that the hand can get to and
     /// that leaves every object on that surface the arm reaches now still reachable — and, where
@@ -439,6 +442,8 @@ impl SimBridge {
         }))
     }
 
+    /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
+    /// back: collision-free, or why not.
     fn place_motion(
         &mut self,
         world: &World,
@@ -502,12 +507,7 @@ impl SimBridge {
         ];
         let target = if open { drawer.travel_m } else { 0.0 };
         let shift = target - drawer.opening_m;
-        let moved = |x: &[f64], by: f64| {
-            let mut y = x.to_vec();
-            y[0] += n[0] * by;
-            y[1] += n[1] * by;
-            y
-        };
+        let moved = |x: &[f64], by: f64| along_axis(x, n, by);
         let no_handle = |why: crate::motion::graph::Infeasible| {
             fail(format!("I cannot get my hand to its handle: {why}"))
         };
@@ -548,14 +548,15 @@ impl SimBridge {
                         )))
                     }
                     Some(out) => {
-                        let clear = out.last().cloned().unwrap_or_else(|| start.clone());
-                        match planner.path_to(world, None, &clear) {
+                        // The path ends at the first clear pose (or at `start`, when it is clear)
+                        // and comes in from there: the back-off in reverse, then `start`.
+                        let clear = out.last().unwrap_or(&start);
+                        match planner.path_to(world, None, clear) {
+                            Ok(p) if out.is_empty() => grasps.push(p),
                             Ok(p) => {
                                 let mut p = (*p).clone();
-                                p.waypoints.extend(out.into_iter().rev().skip(1));
-                                if !p.waypoints.last().is_some_and(|x| x == &start) {
-                                    p.waypoints.push(start);
-                                }
+                                p.waypoints.extend(out.iter().rev().skip(1).cloned());
+                                p.waypoints.push(start);
                                 grasps.push(Arc::new(p));
                             }
                             Err(e) => why = why.or(Some(no_handle(e))),

@@ -231,18 +231,23 @@ fn run_ours(
     };
     reset_peak_rss();
     let started = std::time::Instant::now();
-    let mut progress = Quiet;
+    let mut progress = StepLines;
     let log =
         finetune::on_training_threads(args.threads, || finetune::finetune(&job, &mut progress))?;
     let total = started.elapsed().as_secs_f64();
     let peak = peak_rss_mib();
-    let steps: Vec<(f64, usize, usize, f64)> = log
+    let steps: Vec<Timed> = log
         .steps
         .iter()
         .zip(slice.batches())
-        .map(|(s, b)| (s.secs, s.tokens, b.len(), s.loss))
+        .map(|(s, b)| Timed {
+            secs: s.secs,
+            tokens: s.tokens,
+            examples: b.len(),
+            loss: s.loss,
+        })
         .collect();
-    let train_secs: f64 = steps.iter().map(|s| s.0).sum();
+    let train_secs: f64 = steps.iter().map(|s| s.secs).sum();
     Ok(side(
         "ours (Rust, candle)".into(),
         &steps,
@@ -252,31 +257,37 @@ fn run_ours(
     ))
 }
 
-/// Figures from per-step (seconds, tokens, examples, loss).
-fn side(
-    name: String,
-    steps: &[(f64, usize, usize, f64)],
-    peak_rss_mib: f64,
-    load_secs: f64,
-) -> Side {
-    let tps: Vec<f64> = steps.iter().map(|s| s.1 as f64 / s.0.max(1e-9)).collect();
-    let eps: Vec<f64> = steps.iter().map(|s| s.2 as f64 / s.0.max(1e-9)).collect();
-    let secs: f64 = steps.iter().map(|s| s.0).sum();
-    let tokens: usize = steps.iter().map(|s| s.1).sum();
+/// One optimiser step as either side reports it.
+struct Timed {
+    secs: f64,
+    tokens: usize,
+    examples: usize,
+    /// Mean cross-entropy per completion token of the step's batch.
+    loss: f64,
+}
+
+/// Figures from the steps.
+fn side(name: String, steps: &[Timed], peak_rss_mib: f64, load_secs: f64) -> Side {
+    let rate = |n: usize, s: &Timed| n as f64 / s.secs.max(1e-9);
+    let tps: Vec<f64> = steps.iter().map(|s| rate(s.tokens, s)).collect();
+    let eps: Vec<f64> = steps.iter().map(|s| rate(s.examples, s)).collect();
+    let secs: f64 = steps.iter().map(|s| s.secs).sum();
+    let tokens: usize = steps.iter().map(|s| s.tokens).sum();
     Side {
         name,
         tokens_per_sec: median(&tps),
         examples_per_sec: median(&eps),
         overall_tokens_per_sec: tokens as f64 / secs.max(1e-9),
         peak_rss_mib,
-        first_loss: steps.first().map_or(f64::NAN, |s| s.3),
+        first_loss: steps.first().map_or(f64::NAN, |s| s.loss),
         load_secs,
-        step_secs: steps.iter().map(|s| s.0).collect(),
+        step_secs: steps.iter().map(|s| s.secs).collect(),
     }
 }
 
-struct Quiet;
-impl finetune::Progress for Quiet {
+/// Progress as one line per step on stderr.
+struct StepLines;
+impl finetune::Progress for StepLines {
     fn start(&mut self, _: usize, _: usize) {}
     fn step(&mut self, log: &StepLog, tokens_per_sec: f64, _: f64) {
         eprintln!(
@@ -376,17 +387,15 @@ fn run_peer(
         &cfg,
         "torch, transformers, peft and gguf",
     )?;
-    let steps: Vec<(f64, usize, usize, f64)> = v["steps"]
+    let steps: Vec<Timed> = v["steps"]
         .as_array()
         .context("the peer printed no steps")?
         .iter()
-        .map(|s| {
-            (
-                s["secs"].as_f64().unwrap_or(f64::NAN),
-                s["tokens"].as_u64().unwrap_or(0) as usize,
-                s["examples"].as_u64().unwrap_or(0) as usize,
-                s["loss"].as_f64().unwrap_or(f64::NAN),
-            )
+        .map(|s| Timed {
+            secs: s["secs"].as_f64().unwrap_or(f64::NAN),
+            tokens: s["tokens"].as_u64().unwrap_or(0) as usize,
+            examples: s["examples"].as_u64().unwrap_or(0) as usize,
+            loss: s["loss"].as_f64().unwrap_or(f64::NAN),
         })
         .collect();
     Ok(side(
