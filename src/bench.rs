@@ -111,6 +111,10 @@ pub struct LlmBenchArgs<'a> {
     pub vs_llama_bench: Option<&'a Path>,
     /// A Python with llama-cpp-python installed, for the peer comparison.
     pub vs_llama_cpp_python: Option<&'a Path>,
+    /// Another CPU variant of llama.cpp (`llm::cpu`), timed in a child process.
+    pub vs_cpu: Option<&'a str>,
+    /// Only pp512 / tg128, printed as JSON (the `--vs-cpu` child).
+    pub throughput_only: bool,
 }
 
 fn median(xs: &[f64]) -> f64 {
@@ -167,6 +171,20 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         .iter()
         .map(|s| raw.tg_tokens as f64 / s)
         .collect();
+    if args.throughput_only {
+        println!("{}", serde_json::json!({ "pp": pp_rate, "tg": tg_rate }));
+        return Ok(());
+    }
+    let vs_cpu = args.vs_cpu.map(|variant| {
+        eprintln!("bench llm: pp512 / tg128 on the {variant} CPU variant, in a child process …");
+        (
+            variant.to_string(),
+            Measured::from(
+                run_cpu_variant(variant, args)
+                    .map(|(vpp, vtg)| Anchor::new(&pp_rate, &tg_rate, &vpp, &vtg)),
+            ),
+        )
+    });
 
     // 2. Planner latency per turn over the dialogue set, forced tokens on (the product's setting).
     let world = World::load(&scene, robot.config.base_radius_m)?;
@@ -307,6 +325,10 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
         latency_ratio_to_inteliplan: latency_p50 / INTELIPLAN_TURN_SECS,
         plans: outcomes[0],
         questions: outcomes[1],
+        cpu_variant: crate::llm::cpu::load()
+            .map(|l| l.variant.name.to_string())
+            .unwrap_or_default(),
+        vs_cpu,
         llama_bench,
         llama_cpp_python: peer,
     };
@@ -344,6 +366,10 @@ struct Report {
     latency_ratio_to_inteliplan: f64,
     plans: usize,
     questions: usize,
+    /// The CPU variant of llama.cpp that ran (`llm::cpu`).
+    cpu_variant: String,
+    /// Another CPU variant of the same binary in a child process, when asked: its name and figures.
+    vs_cpu: Option<(String, Measured<Anchor>)>,
     /// llama.cpp's own llama-bench on the same model and threads, when given.
     llama_bench: Option<Measured<Anchor>>,
     /// llama-cpp-python with GBNF on the same prompts, when given.
@@ -427,6 +453,62 @@ impl Anchor {
     }
 }
 
+impl Anchor {
+    /// pp512: the anchor's figure, our ratio to it and the ratio's range.
+    fn pp(&self) -> (f64, f64, [f64; 2]) {
+        (self.pp512_tps, self.pp_ratio, self.pp_ratio_range)
+    }
+
+    fn tg(&self) -> (f64, f64, [f64; 2]) {
+        (self.tg128_tps, self.tg_ratio, self.tg_ratio_range)
+    }
+}
+
+/// pp512 / tg128 rates (tok/s per repetition) of this binary on another CPU variant: the same
+/// command in a child process with `INTELIPLAN_CPU` set, which refuses a variant this machine
+/// does not allow.
+fn run_cpu_variant(variant: &str, args: &LlmBenchArgs<'_>) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
+    let exe = std::env::current_exe().context("finding this binary")?;
+    let mut cmd = std::process::Command::new(&exe);
+    cmd.env(crate::llm::cpu::FORCE_VAR, variant)
+        .args(["bench", "llm", "--throughput-only"])
+        .arg("--model")
+        .arg(args.model)
+        .args(["--threads", &args.options.threads.to_string()])
+        .args(["--reps", &args.reps.to_string()]);
+    if args.options.lora.is_empty() {
+        cmd.arg("--no-adapter");
+    }
+    for lora in &args.options.lora {
+        cmd.arg("--lora")
+            .arg(format!("{}:{}", lora.path.display(), lora.scale));
+    }
+    let out = cmd
+        .stderr(std::process::Stdio::piped())
+        .output()
+        .with_context(|| format!("running {}", exe.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "the {variant} variant's run failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+                .lines()
+                .rfind(|l| !l.trim().is_empty())
+                .unwrap_or("(no message)")
+        );
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .context("reading the JSON the variant's run printed")?;
+    let rates = |k: &str| -> anyhow::Result<Vec<f64>> {
+        let xs: Vec<f64> = v[k]
+            .as_array()
+            .map(|a| a.iter().filter_map(|x| x.as_f64()).collect())
+            .unwrap_or_default();
+        anyhow::ensure!(!xs.is_empty(), "the variant's run printed no {k} rates");
+        Ok(xs)
+    };
+    Ok((rates("pp")?, rates("tg")?))
+}
+
 /// The 25th and 75th percentiles.
 fn quartiles(xs: &[f64]) -> [f64; 2] {
     [percentile(xs, 25.0), percentile(xs, 75.0)]
@@ -442,39 +524,52 @@ impl Report {
             out.push_str(&format!("{name:<44} {value:>14}  {anchor}\n"));
         };
         let lb = self.llama_bench.as_ref().and_then(Measured::ok);
+        let vc = self
+            .vs_cpu
+            .as_ref()
+            .and_then(|(name, m)| m.ok().map(|a| (name.as_str(), a)));
         row("figure", "value".into(), "anchor (same run) / ratio".into());
+        row(
+            "llama.cpp CPU variant",
+            self.cpu_variant.clone(),
+            String::new(),
+        );
         row(
             "model load",
             format!("{:.2} s", self.load_secs),
             String::new(),
         );
-        for (name, value, iqr, anchor) in [
+        for (name, value, iqr, pick) in [
             (
                 "pp512 (prompt processing)",
                 self.pp512_tps,
                 self.pp512_iqr_tps,
-                lb.map(|a| (a.pp512_tps, a.pp_ratio, a.pp_ratio_range)),
+                Anchor::pp as fn(&Anchor) -> (f64, f64, [f64; 2]),
             ),
             (
                 "tg128 (generation)",
                 self.tg128_tps,
                 self.tg128_iqr_tps,
-                lb.map(|a| (a.tg128_tps, a.tg_ratio, a.tg_ratio_range)),
+                Anchor::tg,
             ),
         ] {
+            let with = |who: &str, a: &Anchor| {
+                let (t, r, range) = pick(a);
+                format!(
+                    "; {who} {t:.1} tok/s, ratio {r:.2} ({:.2}–{:.2})",
+                    range[0], range[1]
+                )
+            };
             row(
                 &format!("{name}, median of {}", self.reps),
                 format!("{value:.1} tok/s"),
                 format!(
-                    "middle half {:.1}–{:.1}{}",
+                    "middle half {:.1}–{:.1}{}{}",
                     iqr[0],
                     iqr[1],
-                    anchor
-                        .map(|(t, r, range)| format!(
-                            "; llama-bench {t:.1} tok/s, ratio {r:.2} ({:.2}–{:.2})",
-                            range[0], range[1]
-                        ))
-                        .unwrap_or_default()
+                    vc.map(|(v, a)| with(&format!("{v} variant"), a))
+                        .unwrap_or_default(),
+                    lb.map(|a| with("llama-bench", a)).unwrap_or_default()
                 ),
             );
         }
@@ -512,7 +607,16 @@ impl Report {
             format!("{:.3} s", self.latency_p95_secs),
             String::new(),
         );
+        let vs_cpu_name = self
+            .vs_cpu
+            .as_ref()
+            .map(|(v, _)| format!("{v} CPU variant"))
+            .unwrap_or_default();
         for (name, e) in [
+            (
+                vs_cpu_name.as_str(),
+                self.vs_cpu.as_ref().and_then(|(_, m)| m.error()),
+            ),
             (
                 "llama-bench",
                 self.llama_bench.as_ref().and_then(Measured::error),

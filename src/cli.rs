@@ -444,6 +444,13 @@ pub struct BenchLlmArgs {
     /// Python (which must have llama-cpp-python installed).
     #[arg(long, value_name = "PYTHON", num_args = 0..=1, default_missing_value = "python3")]
     pub vs_llama_cpp_python: Option<PathBuf>,
+    /// Also time pp512 / tg128 on this CPU variant of llama.cpp (avx2: the fallback every x86-64
+    /// CPU with AVX2 runs), in a child process of this binary, as a same-run anchor.
+    #[arg(long, value_name = "VARIANT")]
+    pub vs_cpu: Option<String>,
+    /// Time pp512 / tg128 only and print them as JSON (what `--vs-cpu` runs in its child).
+    #[arg(long, hide = true)]
+    pub throughput_only: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -974,6 +981,8 @@ fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
         root: &root,
         vs_llama_bench: args.vs_llama_bench.as_deref(),
         vs_llama_cpp_python: args.vs_llama_cpp_python.as_deref(),
+        vs_cpu: args.vs_cpu.as_deref(),
+        throughput_only: args.throughput_only,
     })?;
     Ok(ExitCode::SUCCESS)
 }

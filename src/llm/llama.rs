@@ -292,9 +292,7 @@ impl LlamaRuntime {
 
     /// Starts loading the model on a new worker thread and returns at once.
     pub fn spawn(path: &Path, options: RuntimeOptions) -> Result<Loading, LlmError> {
-        // llama.cpp logs heavily to stderr; route it through `tracing` (once per process).
-        static LOGS: std::sync::Once = std::sync::Once::new();
-        LOGS.call_once(|| llama_cpp_2::send_logs_to_tracing(llama_cpp_2::LogOptions::default()));
+        super::cpu::route_logs();
         let (req_tx, req_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel();
         let cancel = Arc::new(AtomicBool::new(false));
@@ -492,7 +490,7 @@ fn worker(
     let backend = match backend() {
         Ok(b) => b,
         Err(e) => {
-            let _ = ready.send(Err(load_err(e)));
+            let _ = ready.send(Err(LlmError::Backend(e)));
             return;
         }
     };
@@ -565,12 +563,16 @@ fn worker(
     }
 
     // Everything the evaluated state of a prefix depends on besides its text: this build, the
-    // model and adapter files, the context's settings.
+    // CPU variant that computed it (another rounds differently), the model and adapter files,
+    // the context's settings.
     let identity: Vec<String> = {
         let mut parts = vec![
             format!("inteliplan {}", env!("CARGO_PKG_VERSION")),
             std::env::current_exe()
                 .map(|p| prefix::file_identity(&p))
+                .unwrap_or_default(),
+            super::cpu::load()
+                .map(|l| prefix::file_identity(&l.path))
                 .unwrap_or_default(),
             prefix::file_identity(&path),
             format!(
@@ -861,11 +863,14 @@ fn load_lora(
 }
 
 /// The llama.cpp backend, initialised once per process and shared by every runtime (llama.cpp
-/// refuses a second initialisation).
+/// refuses a second initialisation), after the CPU variant for this machine is loaded.
 fn backend() -> Result<&'static LlamaBackend, String> {
     static BACKEND: std::sync::OnceLock<Result<LlamaBackend, String>> = std::sync::OnceLock::new();
     BACKEND
-        .get_or_init(|| LlamaBackend::init().map_err(|e| e.to_string()))
+        .get_or_init(|| {
+            super::cpu::load()?;
+            LlamaBackend::init().map_err(|e| e.to_string())
+        })
         .as_ref()
         .map_err(Clone::clone)
 }

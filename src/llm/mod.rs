@@ -72,6 +72,9 @@ pub enum LlmError {
     ModelFile(String),
     #[error("llama.cpp could not load {path}: {message}")]
     Load { path: String, message: String },
+    /// llama.cpp itself could not start (its CPU module: `llm::cpu`).
+    #[error("{0}")]
+    Backend(String),
     #[error("the prompt is {tokens} tokens, more than the context of {n_ctx}")]
     PromptTooLong { tokens: usize, n_ctx: u32 },
     #[error("llama.cpp failed while generating: {0}")]

@@ -15,7 +15,8 @@ use inteliplan::prompt::PromptBook;
 
 /// Largest difference of a next-token log-probability, over the tokens llama.cpp gives at least
 /// 1 %, between llama.cpp (Q4_K_M kernels on 8-bit quantised activations) and our f32 forward on
-/// the dequantised weights, both with the adapter. Measured on this test's prompts: at most 0.31.
+/// the dequantised weights, both with the adapter. Measured on this test's prompts: at most 0.31
+/// with llama.cpp's AVX2 code, 0.38 with its AVX-512 code (`llm::cpu`).
 /// The adapter moves the same log-probabilities by several nats (asserted below), so an export
 /// that llama.cpp reads differently (names, shapes, scale, transposes) could not stay within it.
 const LOGPROB_TOLERANCE: f32 = 0.5;
@@ -190,13 +191,29 @@ fn training_lowers_the_loss_and_the_export_matches_llama_cpp() {
             adapter_effect = adapter_effect.max(effect);
             let best = (0..ours.len())
                 .max_by(|&a, &b| ours[a].total_cmp(&ours[b]))
-                .unwrap() as u32;
-            assert_eq!(
-                best, reference.greedy[step],
-                "record {} step {step}: greedy tokens differ",
-                r.id
-            );
-            seq.push(best);
+                .unwrap();
+            let theirs_best = reference.greedy[step] as usize;
+            if best != theirs_best {
+                // A near tie for llama.cpp (its two best within the tolerance) may come out in
+                // the other order here, each token's log-probability being within the tolerance
+                // of llama.cpp's (asserted above); a clear winner must win on both sides.
+                let (gap_ours, gap_theirs) = (
+                    ours[best] - ours[theirs_best],
+                    theirs[theirs_best] - theirs[best],
+                );
+                assert!(
+                    gap_theirs <= LOGPROB_TOLERANCE,
+                    "record {} step {step}: greedy tokens differ ({best} vs llama.cpp's \
+                     {theirs_best}, {gap_ours} and {gap_theirs} nats apart)",
+                    r.id
+                );
+                println!(
+                    "record {} step {step}: a near tie ({gap_ours} / {gap_theirs} nats), \
+                     taken in llama.cpp's order",
+                    r.id
+                );
+            }
+            seq.push(theirs_best as u32);
         }
     }
     // The comparison means something only if the adapter changes the model by much more than

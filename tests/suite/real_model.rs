@@ -329,3 +329,74 @@ fn the_saved_prompt_state_is_reused_only_when_it_checks_out() {
     assert!(!third.from_cache, "{third:?}");
     assert_eq!(answer, once_more);
 }
+
+/// The same binary on the fallback CPU variant (`INTELIPLAN_CPU=avx2`, what a CPU without
+/// AVX-512 runs) chats as on the best one this machine allows: each start says which variant
+/// runs, and both plan the request. A variant the machine does not allow, or one that does not
+/// exist, is refused with its reason before any model is loaded, never run.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn the_fallback_cpu_variant_runs_the_same_binary() {
+    use std::io::Write;
+    use std::process::{Command, Stdio};
+    let chat = |variant: Option<&str>| {
+        let dir = tempfile::tempdir().unwrap();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_inteliplan"));
+        cmd.args(["chat", "--no-record"])
+            .current_dir(root())
+            .env("XDG_CACHE_HOME", dir.path())
+            .env("RUST_LOG", "off")
+            .env_remove(inteliplan::llm::cpu::FORCE_VAR)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if let Some(v) = variant {
+            cmd.env(inteliplan::llm::cpu::FORCE_VAR, v);
+        }
+        let mut child = cmd.spawn().expect("inteliplan starts");
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(b"bring me the apple\n/robot\n")
+            .unwrap();
+        let out = child.wait_with_output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let answer = |stdout: &str| {
+        stdout
+            .lines()
+            .find(|l| l.starts_with("<robot>:"))
+            .map(str::to_string)
+            .unwrap_or_else(|| panic!("no answer in:\n{stdout}"))
+    };
+    let (ok, best, err) = chat(None);
+    assert!(ok, "{err}");
+    let (ok, fallback, err) = chat(Some("avx2"));
+    assert!(ok, "{err}");
+    assert!(
+        fallback.contains("CPU: llama.cpp CPU variant avx2 ("),
+        "{fallback}"
+    );
+    assert!(answer(&best).contains("apple to user."), "{best}");
+    assert!(answer(&fallback).contains("apple to user."), "{fallback}");
+    println!("best: {}\nfallback: {}", answer(&best), answer(&fallback));
+
+    let (ok, _, err) = chat(Some("sse9"));
+    assert!(!ok);
+    assert!(
+        err.contains("INTELIPLAN_CPU=sse9 names no CPU variant"),
+        "{err}"
+    );
+    let has_avx512 = std::arch::is_x86_feature_detected!("avx512f");
+    let (ok, out, err) = chat(Some("avx512"));
+    if has_avx512 {
+        assert!(ok && out.contains("CPU variant avx512 ("), "{out}{err}");
+    } else {
+        assert!(!ok && err.contains("does not allow avx512f"), "{err}");
+    }
+}
