@@ -12,19 +12,26 @@
 
 use std::path::{Path, PathBuf};
 
-/// The extra variant: its file name and the ggml options that make it.
+/// The extra variant's file name.
 const AVX512_FILE: &str = "libggml-cpu-avx512.so";
-const AVX512_OPTIONS: &[&str] = &[
-    "GGML_SSE42",
-    "GGML_AVX",
-    "GGML_AVX2",
-    "GGML_BMI2",
-    "GGML_FMA",
-    "GGML_F16C",
-    "GGML_AVX512",
-    "GGML_AVX512_VBMI",
-    "GGML_AVX512_VNNI",
-    "GGML_AVX512_BF16",
+/// Every instruction-set switch of ggml, as the AVX-512 variant sets it; the other switches are
+/// copied from the baseline's build.
+const AVX512_SWITCHES: &[(&str, bool)] = &[
+    ("GGML_NATIVE", false),
+    ("GGML_SSE42", true),
+    ("GGML_AVX", true),
+    ("GGML_AVX2", true),
+    ("GGML_BMI2", true),
+    ("GGML_FMA", true),
+    ("GGML_F16C", true),
+    ("GGML_AVX_VNNI", false),
+    ("GGML_AVX512", true),
+    ("GGML_AVX512_VBMI", true),
+    ("GGML_AVX512_VNNI", true),
+    ("GGML_AVX512_BF16", true),
+    ("GGML_AMX_TILE", false),
+    ("GGML_AMX_INT8", false),
+    ("GGML_AMX_BF16", false),
 ];
 
 fn main() {
@@ -130,17 +137,8 @@ fn build_avx512(source: &Path, sys_cache: &str, out_dir: &Path) -> PathBuf {
     ] {
         config.define(off, "OFF");
     }
-    for option in AVX512_OPTIONS {
-        config.define(option, "ON");
-    }
-    for off in [
-        "GGML_NATIVE",
-        "GGML_AVX_VNNI",
-        "GGML_AMX_TILE",
-        "GGML_AMX_INT8",
-        "GGML_AMX_BF16",
-    ] {
-        config.define(off, "OFF");
+    for (switch, on) in AVX512_SWITCHES {
+        config.define(switch, if *on { "ON" } else { "OFF" });
     }
     let dst = config.build();
     let built = dst.join("build/bin/libggml-cpu.so");
@@ -156,29 +154,12 @@ fn build_avx512(source: &Path, sys_cache: &str, out_dir: &Path) -> PathBuf {
 /// The `GGML_*` switches (booleans) of llama-cpp-sys-2's CMake cache but the instruction-set
 /// ones, which the variant sets itself.
 fn ggml_switches(cache: &str) -> Vec<(String, String)> {
-    const ISA: &[&str] = &[
-        "GGML_NATIVE",
-        "GGML_SSE42",
-        "GGML_AVX",
-        "GGML_AVX2",
-        "GGML_BMI2",
-        "GGML_FMA",
-        "GGML_F16C",
-        "GGML_AVX_VNNI",
-        "GGML_AVX512",
-        "GGML_AVX512_VBMI",
-        "GGML_AVX512_VNNI",
-        "GGML_AVX512_BF16",
-        "GGML_AMX_TILE",
-        "GGML_AMX_INT8",
-        "GGML_AMX_BF16",
-    ];
+    let isa = |key: &str| AVX512_SWITCHES.iter().any(|(s, _)| *s == key);
     cache
         .lines()
         .filter_map(|l| {
             let (key, value) = l.split_once(":BOOL=")?;
-            (key.starts_with("GGML_") && !ISA.contains(&key))
-                .then(|| (key.to_string(), value.to_string()))
+            (key.starts_with("GGML_") && !isa(key)).then(|| (key.to_string(), value.to_string()))
         })
         .collect()
 }

@@ -492,178 +492,33 @@ impl<M: LanguageModel> Agent<M> {
     /// is seen or was named, the whole perceived scene in the prompt, and every answer the
     /// scene allows in the grammar (the model decides which).
     fn prepare(&mut self, line: &str) -> Prepared {
-        let world = &self.world;
-        let all: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+        // Perceive: what the camera sees of every object.
+        let all: Vec<ObjectId> = self.world.objects.iter().map(|o| o.id.clone()).collect();
         let started = Instant::now();
-        let detections = self.detector.observe(world, &all);
+        let detections = self.detector.observe(&self.world, &all);
         self.record.timings.vision_s = started.elapsed().as_secs_f64();
         let seen: Vec<ObjectId> = detections
             .iter()
             .filter(|d| d.seen.is_some())
             .map(|d| d.object.clone())
             .collect();
-        // What the person said this conversation: an unseen object they named may still be a
-        // goal (they may have said where it is), and any phrase of it may be what is not seen.
-        let mut said: Vec<String> = self
-            .history
-            .iter()
-            .filter(|h| h.speaker == crate::prompt::Speaker::User)
-            .flat_map(|h| answer::phrases(&h.text))
-            .collect();
-        said.extend(answer::phrases(line));
-        said.sort();
-        said.dedup();
-        let named = |o: &ObjectId| {
-            said.binary_search(&o.to_string()).is_ok()
-                || o.as_str()
-                    .split(' ')
-                    .filter(|w| w.len() >= 3)
-                    .any(|w| said.binary_search(&w.to_string()).is_ok())
-        };
-        let mut objects: Vec<ObjectId> = all
-            .iter()
-            .filter(|o| seen.contains(o) || named(o))
-            .cloned()
-            .collect();
-        if let Some(h) = &world.robot.holding
-            && !objects.contains(h)
-        {
-            objects.push(h.clone());
-        }
+        // Constrain: the objects this turn may name, and what the arm can reach of them.
+        let said = said_phrases(&self.history, line);
+        let objects = offered_objects(&self.world, &seen, &said);
         let started = Instant::now();
         self.reach = self.planner.borrow_mut().table_for(&self.world, &objects);
         self.record.timings.feasibility_s = started.elapsed().as_secs_f64();
-        let world = &self.world;
-        let mut vision = Vec::new();
-        let mut unreachable = Vec::new();
-        let mut feasibility = Vec::new();
-        let user = world.person_place().map(|p| p.id.clone());
-        // Grouped by where they are, in the scene's order: "on kitchen table: apple (fruit), …".
-        let mut groups: Vec<(String, Vec<String>)> = Vec::new();
-        for d in &detections {
-            let Some((loc, _)) = &d.seen else { continue };
-            let what = match world.object(&d.object).map(|o| o.categories.join(", ")) {
-                Some(c) if !c.is_empty() => format!("{} ({c})", d.object),
-                _ => d.object.to_string(),
-            };
-            let place = match loc {
-                Location::Held => "in my hand".to_string(),
-                Location::In(drawer) => format!("in {drawer}"),
-                Location::Inside(c) => format!("in {c}"),
-                Location::At(p) if Some(p) == user.as_ref() => "with you".to_string(),
-                Location::At(p) => format!("at {p}"),
-                Location::On(s) => format!("on {s}"),
-                Location::Floor => "on the floor".to_string(),
-            };
-            match groups.iter_mut().find(|(p, _)| *p == place) {
-                Some((_, items)) => items.push(what),
-                None => groups.push((place, vec![what])),
-            }
-        }
-        for (place, items) in groups {
-            vision.push(format!("{place}: {}", items.join(", ")));
-        }
-        if vision.is_empty() {
-            vision.push(if self.detector.faults_mut().is_some_and(|f| f.lighting) {
-                "no objects (too dark)".to_string()
-            } else {
-                "no objects".to_string()
-            });
-        }
-        for o in &objects {
-            let f = skills::feasibility(&self.reach, o);
-            self.record.feasibility.push(FeasibilityRecord {
-                object: o.to_string(),
-                feasible: f.feasible,
-                cost: f.cost,
-                reason: f.reason.clone(),
-            });
-            if !seen.contains(o) {
-                continue;
-            }
-            match (&f.feasible, self.reach.get(o)) {
-                (true, _) => {}
-                (false, Err(Violation::Blocked { by, .. })) if objects.contains(&by) => {
-                    feasibility.push(format!("{o} 1 after moving {by}"));
-                }
-                (false, _) => {
-                    unreachable.push(o.clone());
-                    feasibility.push(format!("{o} 0"));
-                }
-            }
-        }
-        let feasibility = if feasibility.is_empty() {
-            vec!["every object 1".to_string()]
-        } else {
-            let mut f = vec![format!("every other object 1")];
-            f.extend(feasibility);
-            f
-        };
-        vision.push(format!(
-            "furniture: {}",
-            world
-                .furniture
-                .iter()
-                .map(|f| if f.container {
-                    format!("{} (container)", f.id)
-                } else {
-                    f.id.to_string()
-                })
-                .collect::<Vec<_>>()
-                .join(", ")
-        ));
-        if !world.places.is_empty() {
-            vision.push(format!(
-                "places: {}",
-                world
-                    .places
-                    .iter()
-                    .map(|p| if p.description.is_empty() {
-                        p.id.to_string()
-                    } else {
-                        format!("{} ({})", p.id, p.description)
-                    })
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ));
-        }
-        if !world.rooms.is_empty() {
-            let rooms: Vec<&str> = world.rooms.iter().map(|r| r.name.as_str()).collect();
-            vision.push(format!("rooms: {}", rooms.join(", ")));
-        }
-        for d in &world.drawers {
-            let state = if d.is_open() { "open" } else { "closed" };
-            vision.push(format!("{} {state} in {}", d.id, d.cabinet));
-        }
-        let at = &world.robot.at;
-        vision.push(match &world.robot.holding {
-            Some(h) => format!("me at {at} holding {h}"),
-            None => format!("me at {at}, hand empty"),
-        });
-        if let Some(u) = &user {
-            vision.push(format!("you at {u}"));
-        }
-        let mut ambiguous: Vec<String> = Vec::new();
-        for c in world.categories() {
-            let members = seen
-                .iter()
-                .filter(|o| {
-                    world
-                        .object(o)
-                        .is_some_and(|x| x.categories.iter().any(|k| k == &c))
-                })
-                .count();
-            if members > 1 && !ambiguous.contains(&c) {
-                ambiguous.push(c);
-            }
-        }
+        let (feasibility, unreachable) = self.feasibility_lines(&objects, &seen);
+        // Render: the prompt's blocks and the answer grammar over the same offer.
+        let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
+        let vision = vision_lines(&self.world, &detections, dark);
         let offer = Offer {
+            ambiguous: ambiguous_categories(&self.world, &seen),
             objects,
             seen,
             unreachable,
-            ambiguous,
             unseen_phrases: said,
-            ..Offer::scene(world)
+            ..Offer::scene(&self.world)
         };
         let turn = Turn {
             history: self.history.clone(),
@@ -679,6 +534,48 @@ impl<M: LanguageModel> Agent<M> {
             grammar,
             detections,
         }
+    }
+
+    /// The feasibility block (`every other object 1`, `O 0`, `O 1 after moving B`) over the
+    /// offered objects the camera sees, and those it says are out of reach; every offered
+    /// object's feasibility goes into the turn's record.
+    fn feasibility_lines(
+        &mut self,
+        objects: &[ObjectId],
+        seen: &[ObjectId],
+    ) -> (Vec<String>, Vec<ObjectId>) {
+        let mut unreachable = Vec::new();
+        let mut lines = Vec::new();
+        for o in objects {
+            let f = skills::feasibility(&self.reach, o);
+            self.record.feasibility.push(FeasibilityRecord {
+                object: o.to_string(),
+                feasible: f.feasible,
+                cost: f.cost,
+                reason: f.reason.clone(),
+            });
+            if !seen.contains(o) {
+                continue;
+            }
+            match (&f.feasible, self.reach.get(o)) {
+                (true, _) => {}
+                (false, Err(Violation::Blocked { by, .. })) if objects.contains(&by) => {
+                    lines.push(format!("{o} 1 after moving {by}"));
+                }
+                (false, _) => {
+                    unreachable.push(o.clone());
+                    lines.push(format!("{o} 0"));
+                }
+            }
+        }
+        let lines = if lines.is_empty() {
+            vec!["every object 1".to_string()]
+        } else {
+            let mut f = vec!["every other object 1".to_string()];
+            f.extend(lines);
+            f
+        };
+        (lines, unreachable)
     }
 
     /// Handles one line from the person: a new request, or an answer to the robot's question.
@@ -1186,9 +1083,11 @@ impl<M: LanguageModel> Agent<M> {
         shown
     }
 
-    /// Before asking where something is: look from the other places nearby (in the same room,
-    /// nearest first, at most `SEARCH_VIEWPOINTS`), driving there for real, and say what was
-    /// tried. Whether the object was seen. Nothing is searched for when the camera is dark.
+    /// Before asking where something is: look from where it is likely to be first — furniture
+    /// that keeps its category or holds things like it (`World::likely_sites`), in any room —
+    /// then from the other places of this room, nearest first; at most `SEARCH_VIEWPOINTS`,
+    /// driving there for real, and say what was tried. Whether the object was seen. Nothing is
+    /// searched for when the camera is dark.
     fn search(&mut self, o: &ObjectId, origin: &SiteId, events: &mut Tee<'_>) -> bool {
         if self.world.robot.holding.as_ref() == Some(o) {
             return false;
@@ -1202,33 +1101,33 @@ impl<M: LanguageModel> Agent<M> {
             return false;
         }
         let here = self.world.robot.at.clone();
-        let b = self.world.robot.base;
-        let room = self.world.room_of([b.x_m, b.y_m]).map(|r| r.name.clone());
-        let mut views: Vec<(f64, SiteId)> = self
-            .world
-            .sites()
-            .into_iter()
-            .filter(|s| *s != here)
-            .filter_map(|s| {
-                let p = self.world.stand_pose(&s)?;
-                let same_room = room.is_none()
-                    || self.world.room_of([p.x_m, p.y_m]).map(|r| r.name.clone()) == room;
-                same_room.then(|| ((p.x_m - b.x_m).hypot(p.y_m - b.y_m), s))
-            })
-            .collect();
-        views.sort_by(|a, b| a.0.total_cmp(&b.0));
-        views.truncate(SEARCH_VIEWPOINTS);
+        let views = search_views(&self.world, o);
         if views.is_empty() {
             return false;
         }
-        events.say(&format!(
-            "I can't see the {o} from the {here}; I'll look from the places nearby."
-        ));
+        let likely: Vec<&str> = views
+            .iter()
+            .filter(|v| v.likely)
+            .map(|v| v.site.as_str())
+            .collect();
+        events.say(&if likely.is_empty() {
+            format!("I can't see the {o} from the {here}; I'll look from the places nearby.")
+        } else {
+            format!(
+                "I can't see the {o} from the {here}; I'll look where things like it are kept ({}){}.",
+                likely.join(", "),
+                if likely.len() < views.len() {
+                    " and nearby"
+                } else {
+                    ""
+                }
+            )
+        });
         let mut tried = Vec::new();
         let mut found = false;
         let total = views.len();
         let started = Instant::now();
-        for (k, (_, site)) in views.into_iter().enumerate() {
+        for (k, SearchView { site, .. }) in views.into_iter().enumerate() {
             let step = Step::GoTo(site.clone());
             let result = self
                 .bridge
@@ -1304,6 +1203,197 @@ impl<M: LanguageModel> Agent<M> {
 }
 
 /// "the apple, the banana and the orange".
+/// Every phrase the person said this conversation, sorted and unique: an unseen object they
+/// named may still be a goal (they may have said where it is), and any phrase of it may be what
+/// is not seen.
+fn said_phrases(history: &[HistoryEntry], line: &str) -> Vec<String> {
+    let mut said: Vec<String> = history
+        .iter()
+        .filter(|h| h.speaker == crate::prompt::Speaker::User)
+        .flat_map(|h| answer::phrases(&h.text))
+        .collect();
+    said.extend(answer::phrases(line));
+    said.sort();
+    said.dedup();
+    said
+}
+
+/// The objects a turn may name: those seen, those whose name (or a word of it, three letters
+/// or more) the person said, and the one in the hand; in the scene's order, the held one last.
+fn offered_objects(world: &World, seen: &[ObjectId], said: &[String]) -> Vec<ObjectId> {
+    let named = |o: &ObjectId| {
+        said.binary_search(&o.to_string()).is_ok()
+            || o.as_str()
+                .split(' ')
+                .filter(|w| w.len() >= 3)
+                .any(|w| said.binary_search(&w.to_string()).is_ok())
+    };
+    let mut objects: Vec<ObjectId> = world
+        .objects
+        .iter()
+        .map(|o| &o.id)
+        .filter(|o| seen.contains(o) || named(o))
+        .cloned()
+        .collect();
+    if let Some(h) = &world.robot.holding
+        && !objects.contains(h)
+    {
+        objects.push(h.clone());
+    }
+    objects
+}
+
+/// The vision block: what the camera sees, grouped by where it is in the scene's order ("on
+/// kitchen table: apple (fruit), …"), then the furniture, places, rooms, drawers, where the
+/// robot is and what it holds, and where the person is.
+fn vision_lines(world: &World, detections: &[Detection], dark: bool) -> Vec<String> {
+    let user = world.person_place().map(|p| p.id.clone());
+    let mut groups: Vec<(String, Vec<String>)> = Vec::new();
+    for d in detections {
+        let Some((loc, _)) = &d.seen else { continue };
+        let what = match world.object(&d.object).map(|o| o.categories.join(", ")) {
+            Some(c) if !c.is_empty() => format!("{} ({c})", d.object),
+            _ => d.object.to_string(),
+        };
+        let place = match loc {
+            Location::Held => "in my hand".to_string(),
+            Location::In(drawer) => format!("in {drawer}"),
+            Location::Inside(c) => format!("in {c}"),
+            Location::At(p) if Some(p) == user.as_ref() => "with you".to_string(),
+            Location::At(p) => format!("at {p}"),
+            Location::On(s) => format!("on {s}"),
+            Location::Floor => "on the floor".to_string(),
+        };
+        match groups.iter_mut().find(|(p, _)| *p == place) {
+            Some((_, items)) => items.push(what),
+            None => groups.push((place, vec![what])),
+        }
+    }
+    let mut vision: Vec<String> = groups
+        .into_iter()
+        .map(|(place, items)| format!("{place}: {}", items.join(", ")))
+        .collect();
+    if vision.is_empty() {
+        vision.push(if dark {
+            "no objects (too dark)".to_string()
+        } else {
+            "no objects".to_string()
+        });
+    }
+    vision.push(format!(
+        "furniture: {}",
+        world
+            .furniture
+            .iter()
+            .map(|f| if f.container {
+                format!("{} (container)", f.id)
+            } else {
+                f.id.to_string()
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
+    if !world.places.is_empty() {
+        vision.push(format!(
+            "places: {}",
+            world
+                .places
+                .iter()
+                .map(|p| if p.description.is_empty() {
+                    p.id.to_string()
+                } else {
+                    format!("{} ({})", p.id, p.description)
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    if !world.rooms.is_empty() {
+        let rooms: Vec<&str> = world.rooms.iter().map(|r| r.name.as_str()).collect();
+        vision.push(format!("rooms: {}", rooms.join(", ")));
+    }
+    for d in &world.drawers {
+        let state = if d.is_open() { "open" } else { "closed" };
+        vision.push(format!("{} {state} in {}", d.id, d.cabinet));
+    }
+    let at = &world.robot.at;
+    vision.push(match &world.robot.holding {
+        Some(h) => format!("me at {at} holding {h}"),
+        None => format!("me at {at}, hand empty"),
+    });
+    if let Some(u) = &user {
+        vision.push(format!("you at {u}"));
+    }
+    vision
+}
+
+/// The categories of which the camera sees more than one object ("which fruit?").
+fn ambiguous_categories(world: &World, seen: &[ObjectId]) -> Vec<String> {
+    world
+        .categories()
+        .into_iter()
+        .filter(|c| {
+            seen.iter()
+                .filter(|o| {
+                    world
+                        .object(o)
+                        .is_some_and(|x| x.categories.iter().any(|k| k == c))
+                })
+                .count()
+                > 1
+        })
+        .collect()
+}
+
+/// A place a search looks from, and whether it was chosen for what is kept there.
+#[derive(Debug, Clone, PartialEq)]
+struct SearchView {
+    site: SiteId,
+    likely: bool,
+}
+
+/// Where a search for `o` looks from, in order: the furniture it is likely to be at, in any
+/// room (`World::likely_sites`; equally likely ones nearest first), then the other places of the
+/// robot's room, nearest first; never where the robot stands, at most `SEARCH_VIEWPOINTS`.
+fn search_views(world: &World, o: &ObjectId) -> Vec<SearchView> {
+    let here = &world.robot.at;
+    let b = world.robot.base;
+    let distance = |s: &SiteId| {
+        world
+            .stand_pose(s)
+            .map(|p| (p.x_m - b.x_m).hypot(p.y_m - b.y_m))
+    };
+    let mut likely: Vec<(u32, f64, SiteId)> = world
+        .likely_sites(o)
+        .into_iter()
+        .filter(|(s, _)| s != here)
+        .filter_map(|(s, score)| Some((score, distance(&s)?, s)))
+        .collect();
+    likely.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)));
+    let room = world.room_of([b.x_m, b.y_m]).map(|r| r.name.clone());
+    let mut nearby: Vec<(f64, SiteId)> = world
+        .sites()
+        .into_iter()
+        .filter(|s| s != here && !likely.iter().any(|(_, _, l)| l == s))
+        .filter_map(|s| {
+            let p = world.stand_pose(&s)?;
+            let same_room =
+                room.is_none() || world.room_of([p.x_m, p.y_m]).map(|r| r.name.clone()) == room;
+            same_room.then(|| ((p.x_m - b.x_m).hypot(p.y_m - b.y_m), s))
+        })
+        .collect();
+    nearby.sort_by(|a, b| a.0.total_cmp(&b.0));
+    likely
+        .into_iter()
+        .map(|(_, _, site)| SearchView { site, likely: true })
+        .chain(nearby.into_iter().map(|(_, site)| SearchView {
+            site,
+            likely: false,
+        }))
+        .take(SEARCH_VIEWPOINTS)
+        .collect()
+}
+
 fn and_list(items: &[String]) -> String {
     joined(items, "and")
 }
@@ -1362,7 +1452,66 @@ pub fn with_article(noun: &str) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::with_article;
+    use super::{SEARCH_VIEWPOINTS, SearchView, search_views, with_article};
+    use crate::world::{ObjectId, SiteId, World};
+
+    fn home(edit: impl Fn(String) -> String) -> World {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/home.toml");
+        let text = edit(std::fs::read_to_string(&path).unwrap());
+        World::from_toml(&text, &path, 0.25).unwrap()
+    }
+
+    fn sites(views: &[SearchView]) -> Vec<(&str, bool)> {
+        views.iter().map(|v| (v.site.as_str(), v.likely)).collect()
+    }
+
+    #[test]
+    fn a_search_looks_first_where_things_like_it_are_in_any_room() {
+        // The robot is beside the person, in the living room; the fruit lies in the kitchen.
+        let world = home(|t| t);
+        let views = search_views(&world, &ObjectId::new("apple"));
+        assert_eq!(
+            sites(&views),
+            [
+                ("kitchen table", true),
+                ("coffee table", true),
+                ("cabinet", true)
+            ]
+        );
+        // Nothing like the remote anywhere: the places of this room, nearest first.
+        let views = search_views(&world, &ObjectId::new("remote control"));
+        assert_eq!(views.len(), SEARCH_VIEWPOINTS);
+        for v in &views {
+            assert!(!v.likely, "{views:?}");
+            let p = world.stand_pose(&v.site).unwrap();
+            assert_eq!(world.room_of([p.x_m, p.y_m]).unwrap().name, "living room");
+        }
+    }
+
+    #[test]
+    fn what_a_piece_of_furniture_keeps_counts_most() {
+        // The shelf keeps electronics: the remote is looked for there first, across the home.
+        let world = home(|t| {
+            t.replace(
+                "name = \"kitchen shelf\"\n",
+                "name = \"kitchen shelf\"\nkeeps = [\"Electronics\"]\n",
+            )
+        });
+        assert_eq!(
+            world.furniture_by_name("kitchen shelf").unwrap().keeps,
+            ["electronics"]
+        );
+        let views = search_views(&world, &ObjectId::new("remote control"));
+        assert_eq!(views[0].site, SiteId::new("kitchen shelf"));
+        assert!(views[0].likely);
+        assert!(views[1..].iter().all(|v| !v.likely), "{views:?}");
+        // Where the robot stands is never a view.
+        let mut there = world.clone();
+        there.stage_robot_at("kitchen shelf").unwrap();
+        let views = search_views(&there, &ObjectId::new("remote control"));
+        assert!(views.iter().all(|v| v.site != SiteId::new("kitchen shelf")));
+    }
 
     #[test]
     fn articles_are_added_once() {

@@ -484,7 +484,7 @@ pub struct ChatArgs {
     #[arg(long)]
     pub no_record: bool,
     /// Ask the person at once after every failure, as the thesis does (by default the robot
-    /// first looks from the places nearby for what it cannot see, and says so).
+    /// first looks for what it cannot see where things like it are and nearby, and says so).
     #[arg(long)]
     pub no_retry: bool,
 }

@@ -60,13 +60,7 @@ pub fn workspace(world: &World) -> Aabb {
 /// Where graphs are cached: `$INTELIPLAN_CACHE`, else `$XDG_CACHE_HOME/inteliplan`, else
 /// `~/.cache/inteliplan`.
 pub fn cache_dir() -> Option<PathBuf> {
-    if let Some(d) = std::env::var_os("INTELIPLAN_CACHE") {
-        return Some(PathBuf::from(d));
-    }
-    if let Some(d) = std::env::var_os("XDG_CACHE_HOME") {
-        return Some(PathBuf::from(d).join("inteliplan"));
-    }
-    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/inteliplan"))
+    crate::paths::user_path("INTELIPLAN_CACHE", crate::paths::Kind::Cache, "inteliplan")
 }
 
 /// A reached object: the path's cost and its whole-body waypoints.

@@ -2,7 +2,7 @@
 //!
 //! Layers, top to bottom (a module imports only its own layer or lower ones; see ARCHITECTURE.md):
 //! front ends (`cli`, `repl`, `bench`, `picture`, `finetune`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
-//! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`.
+//! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`, `paths`.
 
 pub mod agent;
 pub mod answer;
@@ -16,6 +16,7 @@ pub mod finetune;
 pub mod geometry;
 pub mod llm;
 pub mod motion;
+pub mod paths;
 pub mod picture;
 pub mod plan;
 pub mod prompt;

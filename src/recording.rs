@@ -187,13 +187,11 @@ pub enum RecordingError {
 /// The default folder for recordings: `$INTELIPLAN_SESSIONS`, else `$XDG_STATE_HOME/inteliplan/
 /// sessions`, else `~/.local/state/inteliplan/sessions`.
 pub fn sessions_dir() -> Option<PathBuf> {
-    if let Some(d) = std::env::var_os("INTELIPLAN_SESSIONS") {
-        return Some(PathBuf::from(d));
-    }
-    if let Some(d) = std::env::var_os("XDG_STATE_HOME") {
-        return Some(PathBuf::from(d).join("inteliplan/sessions"));
-    }
-    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state/inteliplan/sessions"))
+    crate::paths::user_path(
+        "INTELIPLAN_SESSIONS",
+        crate::paths::Kind::State,
+        "inteliplan/sessions",
+    )
 }
 
 /// A new file name in `dir` for a session starting now: `session-<unix seconds>[-n].mcap`.

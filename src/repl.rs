@@ -36,13 +36,11 @@ pub enum ReadError {
 /// Where the line history is kept between sessions: `$INTELIPLAN_HISTORY`, else
 /// `$XDG_STATE_HOME/inteliplan/history`, else `~/.local/state/inteliplan/history`.
 pub fn history_path() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("INTELIPLAN_HISTORY") {
-        return Some(PathBuf::from(p));
-    }
-    if let Some(d) = std::env::var_os("XDG_STATE_HOME") {
-        return Some(PathBuf::from(d).join("inteliplan/history"));
-    }
-    std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state/inteliplan/history"))
+    crate::paths::user_path(
+        "INTELIPLAN_HISTORY",
+        crate::paths::Kind::State,
+        "inteliplan/history",
+    )
 }
 
 /// Line editing with history on a terminal.

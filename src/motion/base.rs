@@ -5,7 +5,8 @@
 //! turning evenly from the start's to the goal's. Pure and deterministic. The caller checks the
 //! whole body at each pose (the arm may stick out past the base).
 
-use std::cmp::Ordering;
+use ordered_float::OrderedFloat;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use crate::geometry::{Aabb, wrap_angle};
@@ -175,8 +176,8 @@ impl Floor {
         let mut prev = vec![usize::MAX; self.nx * self.ny];
         let mut heap = BinaryHeap::new();
         cost[idx(entry)] = 0.0;
-        heap.push(Open(h(entry), idx(entry)));
-        while let Some(Open(_, u)) = heap.pop() {
+        heap.push(Reverse((OrderedFloat(h(entry)), idx(entry))));
+        while let Some(Reverse((_, u))) = heap.pop() {
             if u == idx(exit) {
                 break;
             }
@@ -214,7 +215,7 @@ impl Floor {
                 if c < cost[idx(v)] {
                     cost[idx(v)] = c;
                     prev[idx(v)] = u;
-                    heap.push(Open(c + h(v), idx(v)));
+                    heap.push(Reverse((OrderedFloat(c + h(v)), idx(v))));
                 }
             }
         }
@@ -338,23 +339,6 @@ pub fn headings(
         last[2] = wrap_angle(yaw1);
     }
     out
-}
-
-#[derive(PartialEq)]
-struct Open(f64, usize);
-
-impl Eq for Open {}
-
-impl PartialOrd for Open {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-impl Ord for Open {
-    fn cmp(&self, other: &Self) -> Ordering {
-        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
-    }
 }
 
 #[cfg(test)]

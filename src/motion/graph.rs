@@ -15,6 +15,8 @@
 //! check edges against the obstacles of the moment (objects, open drawers), and remember those
 //! results only while the obstacles stay the same.
 
+use ordered_float::OrderedFloat;
+use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use rustc_hash::FxHashMap as HashMap;
@@ -267,20 +269,6 @@ fn hash_boxes(boxes: &[Aabb]) -> u64 {
 
 fn dist3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
-
-#[derive(PartialEq)]
-struct Frontier(f64, usize);
-impl Eq for Frontier {}
-impl PartialOrd for Frontier {
-    fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
-        Some(self.cmp(o))
-    }
-}
-impl Ord for Frontier {
-    fn cmp(&self, o: &Self) -> std::cmp::Ordering {
-        o.0.total_cmp(&self.0).then(o.1.cmp(&self.1))
-    }
 }
 
 impl Graph {
@@ -653,8 +641,8 @@ impl Graph {
         let mut prev = vec![usize::MAX; n];
         let mut heap = BinaryHeap::new();
         dist[from] = 0.0;
-        heap.push(Frontier(0.0, from));
-        while let Some(Frontier(d, u)) = heap.pop() {
+        heap.push(Reverse((OrderedFloat(0.0), from)));
+        while let Some(Reverse((OrderedFloat(d), u))) = heap.pop() {
             if u == to {
                 break;
             }
@@ -672,7 +660,7 @@ impl Graph {
                 if nd < dist[v] {
                     dist[v] = nd;
                     prev[v] = u;
-                    heap.push(Frontier(nd, v));
+                    heap.push(Reverse((OrderedFloat(nd), v)));
                 }
             }
         }

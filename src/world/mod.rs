@@ -160,6 +160,10 @@ struct FurnitureFile {
     /// An open-top receptacle (trash can, basket, box): things go `in` it, not on it.
     #[serde(default)]
     container: bool,
+    /// Categories of things usually kept here (`keeps = ["snack", "drink"]`): where a search
+    /// looks first.
+    #[serde(default)]
+    keeps: Vec<String>,
     #[serde(default)]
     drawers: Vec<DrawerFile>,
 }
@@ -249,6 +253,8 @@ pub struct Furniture {
     /// An open-top receptacle (trash can, basket, box): a floor and four walls of
     /// `CONTAINER_WALL_M`, the height of `size_m[2]`; things are put in it, not on it.
     pub container: bool,
+    /// Categories of things usually kept here, lower case (the scene's `keeps`).
+    pub keeps: Vec<String>,
 }
 
 /// Thickness of a container's floor and walls.
@@ -456,6 +462,270 @@ fn check_size(field: &str, v: &[f64], max: f64) -> Result<(), String> {
     Ok(())
 }
 
+/// The text of a scene file being loaded, for errors that name its file and line.
+struct SceneText<'a> {
+    text: &'a str,
+    path: &'a Path,
+}
+
+impl SceneText<'_> {
+    fn invalid(&self, message: String, span: std::ops::Range<usize>) -> WorldError {
+        WorldError::Invalid {
+            message,
+            path: self.path.to_path_buf(),
+            line: line_of(self.text, span.start),
+        }
+    }
+
+    /// An error about one named entry of the file, at its name's line.
+    fn entry<'s>(
+        &'s self,
+        kind: &'static str,
+        name: &Spanned<String>,
+    ) -> impl Fn(String) -> WorldError + 's {
+        let (n, span) = (name.get_ref().clone(), name.span());
+        move |m: String| self.invalid(format!("{kind} \"{n}\": {m}"), span.clone())
+    }
+}
+
+/// The names of a scene: each well formed and used once, by rooms, places, furniture, drawers
+/// and objects together.
+#[derive(Default)]
+struct Names(BTreeMap<String, &'static str>);
+
+impl Names {
+    fn claim(
+        &mut self,
+        name: &Spanned<String>,
+        kind: &'static str,
+        src: &SceneText<'_>,
+    ) -> Result<(), WorldError> {
+        let n = name.get_ref();
+        if let Some(problem) = bad_name(n) {
+            return Err(src.invalid(format!("{kind} name \"{n}\" {problem}"), name.span()));
+        }
+        if let Some(previous) = self.0.insert(n.clone(), kind) {
+            return Err(src.invalid(
+                format!("{kind} \"{n}\" has the same name as a {previous}"),
+                name.span(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Every number of a scene file: finite, within physical bounds, sizes positive, drawers within
+/// their cabinets, containers large enough for their walls, the whole within `MAX_SPAN_M`.
+fn check_numbers(file: &SceneFile, src: &SceneText<'_>) -> Result<(), WorldError> {
+    let mut extent = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    let mut grow = |xy: [f64; 2]| {
+        extent = [
+            extent[0].min(xy[0]),
+            extent[1].min(xy[1]),
+            extent[2].max(xy[0]),
+            extent[3].max(xy[1]),
+        ];
+    };
+    for r in &file.rooms {
+        let at = src.entry("room", &r.name);
+        check_coordinates("min", &r.min).map_err(&at)?;
+        check_coordinates("max", &r.max).map_err(&at)?;
+        if r.min[0] >= r.max[0] || r.min[1] >= r.max[1] {
+            return Err(at(format!(
+                "min {:?} must be below max {:?} on both axes",
+                r.min, r.max
+            )));
+        }
+        grow(r.min);
+        grow(r.max);
+    }
+    for p in &file.places {
+        let at = src.entry("place", &p.name);
+        check_coordinates("xy", &p.xy).map_err(&at)?;
+        check_finite("yaw_deg", &[p.yaw_deg]).map_err(&at)?;
+        grow(p.xy);
+    }
+    for f in &file.furniture {
+        check_furniture_numbers(f, src)?;
+        let size = f.size.get_ref();
+        grow([f.center[0] - size[0] / 2.0, f.center[1] - size[1] / 2.0]);
+        grow([f.center[0] + size[0] / 2.0, f.center[1] + size[1] / 2.0]);
+    }
+    if extent[2] - extent[0] > MAX_SPAN_M || extent[3] - extent[1] > MAX_SPAN_M {
+        return Err(WorldError::Parse {
+            message: format!(
+                "the scene spans {:.0} m × {:.0} m; drives are planned on a 5 cm grid, so a scene may span at most {MAX_SPAN_M:.0} m each way",
+                extent[2] - extent[0],
+                extent[3] - extent[1]
+            ),
+            path: src.path.to_path_buf(),
+        });
+    }
+    for o in &file.objects {
+        let at = src.entry("object", &o.name);
+        check_coordinates("at", &o.at).map_err(&at)?;
+        check_size("size", &o.size, MAX_OBJECT_M).map_err(&at)?;
+    }
+    Ok(())
+}
+
+/// One piece of furniture's numbers, with its drawers' and, for a container, its walls'.
+fn check_furniture_numbers(f: &FurnitureFile, src: &SceneText<'_>) -> Result<(), WorldError> {
+    let at = src.entry("furniture", &f.name);
+    check_coordinates("center", &f.center).map_err(&at)?;
+    check_size("size", f.size.get_ref(), MAX_FURNITURE_M).map_err(&at)?;
+    let size = f.size.get_ref();
+    let (along_face, deep) = if f.facing.get_ref().ends_with('x') {
+        (size[1], size[0])
+    } else {
+        (size[0], size[1])
+    };
+    if f.container {
+        if !f.drawers.is_empty() {
+            return Err(at("a container has no drawers".into()));
+        }
+        let inner = size.iter().take(2).fold(f64::INFINITY, |m, &x| m.min(x));
+        if inner <= 2.0 * CONTAINER_WALL_M + 0.05 || size[2] <= CONTAINER_WALL_M + 0.05 {
+            return Err(at(format!(
+                "size {size:?} is too small for a container (its walls are {CONTAINER_WALL_M} m thick)"
+            )));
+        }
+    }
+    for d in &f.drawers {
+        let at = src.entry("drawer", &d.name);
+        check_finite("floor_m", &[d.floor_m]).map_err(&at)?;
+        check_size(
+            "width_m, depth_m, height_m, travel_m",
+            &[d.width_m, d.depth_m, d.height_m, d.travel_m],
+            MAX_FURNITURE_M,
+        )
+        .map_err(&at)?;
+        if d.floor_m < 0.0 {
+            return Err(at(format!("floor_m {} is below the floor", d.floor_m)));
+        }
+        if d.width_m > along_face + 1e-9 || d.depth_m > deep + 1e-9 {
+            return Err(at(format!(
+                "{} m wide and {} m deep does not fit in its {} ({} m along its front, {} m deep)",
+                d.width_m,
+                d.depth_m,
+                f.name.get_ref(),
+                along_face,
+                deep
+            )));
+        }
+        if d.travel_m > d.depth_m + 1e-9 {
+            return Err(at(format!(
+                "travel_m {} is more than its depth {} (it would come out of the cabinet)",
+                d.travel_m, d.depth_m
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// No furniture overlaps other furniture or stands on a place.
+fn check_layout(file: &SceneFile, src: &SceneText<'_>) -> Result<(), WorldError> {
+    let footprint = |f: &FurnitureFile| {
+        let s = f.size.get_ref();
+        [
+            f.center[0] - s[0] / 2.0,
+            f.center[1] - s[1] / 2.0,
+            f.center[0] + s[0] / 2.0,
+            f.center[1] + s[1] / 2.0,
+        ]
+    };
+    for (k, a) in file.furniture.iter().enumerate() {
+        let fa = footprint(a);
+        for b in &file.furniture[..k] {
+            let fb = footprint(b);
+            if fa[0] < fb[2] - 1e-9
+                && fb[0] < fa[2] - 1e-9
+                && fa[1] < fb[3] - 1e-9
+                && fb[1] < fa[3] - 1e-9
+            {
+                return Err(src.invalid(
+                    format!(
+                        "furniture \"{}\" overlaps \"{}\"",
+                        a.name.get_ref(),
+                        b.name.get_ref()
+                    ),
+                    a.name.span(),
+                ));
+            }
+        }
+        for p in &file.places {
+            if p.xy[0] > fa[0] && p.xy[0] < fa[2] && p.xy[1] > fa[1] && p.xy[1] < fa[3] {
+                return Err(src.invalid(
+                    format!(
+                        "furniture \"{}\" stands on the place \"{}\" ({:?})",
+                        a.name.get_ref(),
+                        p.name.get_ref(),
+                        p.xy
+                    ),
+                    a.name.span(),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The furniture of a scene file with its drawers, every name claimed.
+fn build_furniture(
+    files: &[FurnitureFile],
+    names: &mut Names,
+    src: &SceneText<'_>,
+) -> Result<(Vec<Furniture>, Vec<Drawer>), WorldError> {
+    let mut furniture = Vec::new();
+    let mut drawers = Vec::new();
+    for f in files {
+        names.claim(&f.name, "furniture", src)?;
+        let facing = Facing::parse(f.facing.get_ref()).ok_or_else(|| {
+            src.invalid(
+                format!(
+                    "facing \"{}\" is not one of +x, -x, +y, -y",
+                    f.facing.get_ref()
+                ),
+                f.facing.span(),
+            )
+        })?;
+        let id = SiteId::new(f.name.get_ref());
+        for d in &f.drawers {
+            names.claim(&d.name, "drawer", src)?;
+            if d.floor_m + d.height_m > f.size.get_ref()[2] {
+                return Err(src.invalid(
+                    "drawer sticks out of the top of its cabinet".into(),
+                    d.name.span(),
+                ));
+            }
+            drawers.push(Drawer {
+                id: DrawerId::new(d.name.get_ref()),
+                cabinet: id.clone(),
+                floor_m: d.floor_m,
+                width_m: d.width_m,
+                depth_m: d.depth_m,
+                height_m: d.height_m,
+                travel_m: d.travel_m,
+                opening_m: if d.open { d.travel_m } else { 0.0 },
+            });
+        }
+        furniture.push(Furniture {
+            id,
+            center_xy: f.center,
+            size_m: *f.size.get_ref(),
+            facing,
+            container: f.container,
+            keeps: f.keeps.iter().map(|c| c.to_lowercase()).collect(),
+        });
+    }
+    Ok((furniture, drawers))
+}
+
 impl World {
     /// Loads a scene file. `base_radius_m` is the robot's footprint radius, used to place the
     /// base in front of furniture.
@@ -467,7 +737,9 @@ impl World {
         Self::from_toml(&text, path, base_radius_m)
     }
 
-    /// Parses scene text; `path` is only used in error messages.
+    /// Parses scene text; `path` is only used in error messages. In three passes: every number
+    /// checked (`check_numbers`), the layout checked (`check_layout`), then the world built with
+    /// every name claimed once.
     pub fn from_toml(text: &str, path: &Path, base_radius_m: f64) -> Result<World, WorldError> {
         let file: SceneFile = toml::from_str(text).map_err(|e| {
             let line = e.span().map(|s| line_of(text, s.start));
@@ -484,241 +756,24 @@ impl World {
                 },
             }
         })?;
-        let invalid = |message: String, span: std::ops::Range<usize>| WorldError::Invalid {
-            message,
-            path: path.to_path_buf(),
-            line: line_of(text, span.start),
-        };
+        let src = SceneText { text, path };
+        check_numbers(&file, &src)?;
+        check_layout(&file, &src)?;
 
-        let mut names: BTreeMap<String, &'static str> = BTreeMap::new();
-        let mut claim = |name: &Spanned<String>, kind: &'static str| -> Result<(), WorldError> {
-            let n = name.get_ref();
-            if let Some(problem) = bad_name(n) {
-                return Err(invalid(
-                    format!("{kind} name \"{n}\" {problem}"),
-                    name.span(),
-                ));
-            }
-            if let Some(previous) = names.insert(n.clone(), kind) {
-                return Err(invalid(
-                    format!("{kind} \"{n}\" has the same name as a {previous}"),
-                    name.span(),
-                ));
-            }
-            Ok(())
-        };
-
-        // An error about one named entry of the file, at its name's line.
-        let entry = |kind: &'static str, name: &Spanned<String>| {
-            let (n, span, invalid) = (name.get_ref().clone(), name.span(), &invalid);
-            move |m: String| invalid(format!("{kind} \"{n}\": {m}"), span.clone())
-        };
-        // Every number: finite, within physical bounds, sizes positive; furniture not overlapping
-        // other furniture or the places where the robot and the person stand.
-        let mut extent = [
-            f64::INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::NEG_INFINITY,
-        ];
-        let mut grow = |xy: [f64; 2]| {
-            extent = [
-                extent[0].min(xy[0]),
-                extent[1].min(xy[1]),
-                extent[2].max(xy[0]),
-                extent[3].max(xy[1]),
-            ];
-        };
+        let mut names = Names::default();
         for r in &file.rooms {
-            let at = entry("room", &r.name);
-            check_coordinates("min", &r.min).map_err(&at)?;
-            check_coordinates("max", &r.max).map_err(&at)?;
-            if r.min[0] >= r.max[0] || r.min[1] >= r.max[1] {
-                return Err(at(format!(
-                    "min {:?} must be below max {:?} on both axes",
-                    r.min, r.max
-                )));
-            }
-            grow(r.min);
-            grow(r.max);
-        }
-        for p in &file.places {
-            let at = entry("place", &p.name);
-            check_coordinates("xy", &p.xy).map_err(&at)?;
-            check_finite("yaw_deg", &[p.yaw_deg]).map_err(&at)?;
-            grow(p.xy);
-        }
-        for f in &file.furniture {
-            let at = entry("furniture", &f.name);
-            check_coordinates("center", &f.center).map_err(&at)?;
-            check_size("size", f.size.get_ref(), MAX_FURNITURE_M).map_err(&at)?;
-            let size = f.size.get_ref();
-            grow([f.center[0] - size[0] / 2.0, f.center[1] - size[1] / 2.0]);
-            grow([f.center[0] + size[0] / 2.0, f.center[1] + size[1] / 2.0]);
-            let along_face = if f.facing.get_ref().ends_with('x') {
-                size[1]
-            } else {
-                size[0]
-            };
-            let deep = if f.facing.get_ref().ends_with('x') {
-                size[0]
-            } else {
-                size[1]
-            };
-            if f.container {
-                if !f.drawers.is_empty() {
-                    return Err(at("a container has no drawers".into()));
-                }
-                let inner = size.iter().take(2).fold(f64::INFINITY, |m, &x| m.min(x));
-                if inner <= 2.0 * CONTAINER_WALL_M + 0.05 || size[2] <= CONTAINER_WALL_M + 0.05 {
-                    return Err(at(format!(
-                        "size {size:?} is too small for a container (its walls are {CONTAINER_WALL_M} m thick)"
-                    )));
-                }
-            }
-            for d in &f.drawers {
-                let at = entry("drawer", &d.name);
-                check_finite("floor_m", &[d.floor_m]).map_err(&at)?;
-                check_size(
-                    "width_m, depth_m, height_m, travel_m",
-                    &[d.width_m, d.depth_m, d.height_m, d.travel_m],
-                    MAX_FURNITURE_M,
-                )
-                .map_err(&at)?;
-                if d.floor_m < 0.0 {
-                    return Err(at(format!("floor_m {} is below the floor", d.floor_m)));
-                }
-                if d.width_m > along_face + 1e-9 || d.depth_m > deep + 1e-9 {
-                    return Err(at(format!(
-                        "{} m wide and {} m deep does not fit in its {} ({} m along its front, {} m deep)",
-                        d.width_m,
-                        d.depth_m,
-                        f.name.get_ref(),
-                        along_face,
-                        deep
-                    )));
-                }
-                if d.travel_m > d.depth_m + 1e-9 {
-                    return Err(at(format!(
-                        "travel_m {} is more than its depth {} (it would come out of the cabinet)",
-                        d.travel_m, d.depth_m
-                    )));
-                }
-            }
-        }
-        if extent[2] - extent[0] > MAX_SPAN_M || extent[3] - extent[1] > MAX_SPAN_M {
-            return Err(WorldError::Parse {
-                message: format!(
-                    "the scene spans {:.0} m × {:.0} m; drives are planned on a 5 cm grid, so a scene may span at most {MAX_SPAN_M:.0} m each way",
-                    extent[2] - extent[0],
-                    extent[3] - extent[1]
-                ),
-                path: path.to_path_buf(),
-            });
-        }
-        let footprint = |f: &FurnitureFile| {
-            let s = f.size.get_ref();
-            [
-                f.center[0] - s[0] / 2.0,
-                f.center[1] - s[1] / 2.0,
-                f.center[0] + s[0] / 2.0,
-                f.center[1] + s[1] / 2.0,
-            ]
-        };
-        for (k, a) in file.furniture.iter().enumerate() {
-            let fa = footprint(a);
-            for b in &file.furniture[..k] {
-                let fb = footprint(b);
-                if fa[0] < fb[2] - 1e-9
-                    && fb[0] < fa[2] - 1e-9
-                    && fa[1] < fb[3] - 1e-9
-                    && fb[1] < fa[3] - 1e-9
-                {
-                    return Err(invalid(
-                        format!(
-                            "furniture \"{}\" overlaps \"{}\"",
-                            a.name.get_ref(),
-                            b.name.get_ref()
-                        ),
-                        a.name.span(),
-                    ));
-                }
-            }
-            for p in &file.places {
-                if p.xy[0] > fa[0] && p.xy[0] < fa[2] && p.xy[1] > fa[1] && p.xy[1] < fa[3] {
-                    return Err(invalid(
-                        format!(
-                            "furniture \"{}\" stands on the place \"{}\" ({:?})",
-                            a.name.get_ref(),
-                            p.name.get_ref(),
-                            p.xy
-                        ),
-                        a.name.span(),
-                    ));
-                }
-            }
-        }
-        for o in &file.objects {
-            let at = entry("object", &o.name);
-            check_coordinates("at", &o.at).map_err(&at)?;
-            check_size("size", &o.size, MAX_OBJECT_M).map_err(&at)?;
-        }
-
-        for r in &file.rooms {
-            claim(&r.name, "room")?;
+            names.claim(&r.name, "room", &src)?;
         }
         let mut places = Vec::new();
         for p in &file.places {
-            claim(&p.name, "place")?;
+            names.claim(&p.name, "place", &src)?;
             places.push(Place {
                 id: SiteId::new(p.name.get_ref()),
                 pose: Pose2::new(p.xy[0], p.xy[1], p.yaw_deg.rem_euclid(360.0).to_radians()),
                 description: p.description.clone(),
             });
         }
-
-        let mut furniture = Vec::new();
-        let mut drawers = Vec::new();
-        for f in &file.furniture {
-            claim(&f.name, "furniture")?;
-            let facing = Facing::parse(f.facing.get_ref()).ok_or_else(|| {
-                invalid(
-                    format!(
-                        "facing \"{}\" is not one of +x, -x, +y, -y",
-                        f.facing.get_ref()
-                    ),
-                    f.facing.span(),
-                )
-            })?;
-            let id = SiteId::new(f.name.get_ref());
-            for d in &f.drawers {
-                claim(&d.name, "drawer")?;
-                if d.floor_m + d.height_m > f.size.get_ref()[2] {
-                    return Err(invalid(
-                        "drawer sticks out of the top of its cabinet".into(),
-                        d.name.span(),
-                    ));
-                }
-                drawers.push(Drawer {
-                    id: DrawerId::new(d.name.get_ref()),
-                    cabinet: id.clone(),
-                    floor_m: d.floor_m,
-                    width_m: d.width_m,
-                    depth_m: d.depth_m,
-                    height_m: d.height_m,
-                    travel_m: d.travel_m,
-                    opening_m: if d.open { d.travel_m } else { 0.0 },
-                });
-            }
-            furniture.push(Furniture {
-                id,
-                center_xy: f.center,
-                size_m: *f.size.get_ref(),
-                facing,
-                container: f.container,
-            });
-        }
-
+        let (furniture, drawers) = build_furniture(&file.furniture, &mut names, &src)?;
         let mut world = World {
             name: file.name,
             path: path.to_path_buf(),
@@ -742,107 +797,9 @@ impl World {
             },
             standoff_m: base_radius_m + 0.05,
         };
-
         for o in &file.objects {
-            claim(&o.name, "object")?;
-            let position = match (&o.on, &o.inside) {
-                (Some(on), None) => {
-                    let f = world.furniture_by_name(on.get_ref()).ok_or_else(|| {
-                        invalid(format!("unknown furniture \"{}\"", on.get_ref()), on.span())
-                    })?;
-                    if f.container {
-                        return Err(invalid(
-                            format!(
-                                "{} is a container: put object \"{}\" `in` it",
-                                f.id,
-                                o.name.get_ref()
-                            ),
-                            on.span(),
-                        ));
-                    }
-                    let p = [
-                        f.center_xy[0] + o.at[0],
-                        f.center_xy[1] + o.at[1],
-                        f.top_m(),
-                    ];
-                    if !f.aabb().contains_xy([p[0], p[1]], 0.0) {
-                        return Err(invalid(
-                            format!(
-                                "object \"{}\" at {:?} is off the edge of {}",
-                                o.name.get_ref(),
-                                o.at,
-                                f.id
-                            ),
-                            o.name.span(),
-                        ));
-                    }
-                    p
-                }
-                (None, Some(inside)) if world.furniture_by_name(inside.get_ref()).is_some() => {
-                    let f = world.furniture_by_name(inside.get_ref()).expect("checked");
-                    if !f.container {
-                        return Err(invalid(
-                            format!(
-                                "{} is not a container (`container = true`): put object \"{}\" `on` it",
-                                f.id,
-                                o.name.get_ref()
-                            ),
-                            inside.span(),
-                        ));
-                    }
-                    let b = f.support();
-                    let p = [f.center_xy[0] + o.at[0], f.center_xy[1] + o.at[1], b.min[2]];
-                    let half = [o.size[0] / 2.0, o.size[1] / 2.0];
-                    if !(b.contains_xy([p[0] - half[0], p[1] - half[1]], 0.0)
-                        && b.contains_xy([p[0] + half[0], p[1] + half[1]], 0.0))
-                    {
-                        return Err(invalid(
-                            format!(
-                                "object \"{}\" at {:?} does not fit in {}",
-                                o.name.get_ref(),
-                                o.at,
-                                f.id
-                            ),
-                            o.name.span(),
-                        ));
-                    }
-                    p
-                }
-                (None, Some(inside)) => {
-                    let d = world
-                        .drawer(&DrawerId::new(inside.get_ref()))
-                        .ok_or_else(|| {
-                            invalid(
-                                format!("unknown drawer or container \"{}\"", inside.get_ref()),
-                                inside.span(),
-                            )
-                        })?;
-                    let b = world.drawer_box(d);
-                    let c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
-                    let p = [c[0] + o.at[0], c[1] + o.at[1], b.min[2]];
-                    if !b.contains_xy([p[0], p[1]], 0.0) {
-                        return Err(invalid(
-                            format!(
-                                "object \"{}\" at {:?} does not fit in {}",
-                                o.name.get_ref(),
-                                o.at,
-                                d.id
-                            ),
-                            o.name.span(),
-                        ));
-                    }
-                    p
-                }
-                _ => {
-                    return Err(invalid(
-                        format!(
-                            "object \"{}\" needs exactly one of `on` or `in`",
-                            o.name.get_ref()
-                        ),
-                        o.name.span(),
-                    ));
-                }
-            };
+            names.claim(&o.name, "object", &src)?;
+            let position = world.object_position(o, &src)?;
             world.objects.push(Object {
                 id: ObjectId::new(o.name.get_ref()),
                 categories: o.categories.iter().map(|c| c.to_lowercase()).collect(),
@@ -853,7 +810,7 @@ impl World {
 
         let start = SiteId::new(file.robot.start.get_ref());
         let base = world.stand_pose(&start).ok_or_else(|| {
-            invalid(
+            src.invalid(
                 format!("robot start \"{start}\" is not a place or furniture"),
                 file.robot.start.span(),
             )
@@ -864,6 +821,91 @@ impl World {
             holding: None,
         };
         Ok(world)
+    }
+
+    /// Where an object of the scene file lies: on a piece of furniture (at its offset from the
+    /// middle of the top), in a container (on its floor) or in a drawer (on its floor), checked
+    /// to be within it.
+    fn object_position(&self, o: &ObjectFile, src: &SceneText<'_>) -> Result<[f64; 3], WorldError> {
+        let invalid = |message: String, span: std::ops::Range<usize>| src.invalid(message, span);
+        let off_edge = |what: &str, of: &dyn fmt::Display| {
+            invalid(
+                format!("object \"{}\" at {:?} {what} {of}", o.name.get_ref(), o.at),
+                o.name.span(),
+            )
+        };
+        match (&o.on, &o.inside) {
+            (Some(on), None) => {
+                let f = self.furniture_by_name(on.get_ref()).ok_or_else(|| {
+                    invalid(format!("unknown furniture \"{}\"", on.get_ref()), on.span())
+                })?;
+                if f.container {
+                    return Err(invalid(
+                        format!(
+                            "{} is a container: put object \"{}\" `in` it",
+                            f.id,
+                            o.name.get_ref()
+                        ),
+                        on.span(),
+                    ));
+                }
+                let p = [
+                    f.center_xy[0] + o.at[0],
+                    f.center_xy[1] + o.at[1],
+                    f.top_m(),
+                ];
+                if !f.aabb().contains_xy([p[0], p[1]], 0.0) {
+                    return Err(off_edge("is off the edge of", &f.id));
+                }
+                Ok(p)
+            }
+            (None, Some(inside)) if self.furniture_by_name(inside.get_ref()).is_some() => {
+                let f = self.furniture_by_name(inside.get_ref()).expect("checked");
+                if !f.container {
+                    return Err(invalid(
+                        format!(
+                            "{} is not a container (`container = true`): put object \"{}\" `on` it",
+                            f.id,
+                            o.name.get_ref()
+                        ),
+                        inside.span(),
+                    ));
+                }
+                let b = f.support();
+                let p = [f.center_xy[0] + o.at[0], f.center_xy[1] + o.at[1], b.min[2]];
+                let half = [o.size[0] / 2.0, o.size[1] / 2.0];
+                if !(b.contains_xy([p[0] - half[0], p[1] - half[1]], 0.0)
+                    && b.contains_xy([p[0] + half[0], p[1] + half[1]], 0.0))
+                {
+                    return Err(off_edge("does not fit in", &f.id));
+                }
+                Ok(p)
+            }
+            (None, Some(inside)) => {
+                let d = self
+                    .drawer(&DrawerId::new(inside.get_ref()))
+                    .ok_or_else(|| {
+                        invalid(
+                            format!("unknown drawer or container \"{}\"", inside.get_ref()),
+                            inside.span(),
+                        )
+                    })?;
+                let b = self.drawer_box(d);
+                let c = [(b.min[0] + b.max[0]) / 2.0, (b.min[1] + b.max[1]) / 2.0];
+                let p = [c[0] + o.at[0], c[1] + o.at[1], b.min[2]];
+                if !b.contains_xy([p[0], p[1]], 0.0) {
+                    return Err(off_edge("does not fit in", &d.id));
+                }
+                Ok(p)
+            }
+            _ => Err(invalid(
+                format!(
+                    "object \"{}\" needs exactly one of `on` or `in`",
+                    o.name.get_ref()
+                ),
+                o.name.span(),
+            )),
+        }
     }
 
     /// What `X in NAME` means here: in the drawer of that name, or in the container; `None`
@@ -1141,6 +1183,35 @@ impl World {
             .filter(|o| &self.location_of(o) == location)
             .map(|o| o.id.as_str())
             .collect()
+    }
+
+    /// How likely `o` is to be at each piece of furniture, from what is kept there: 3 for each of
+    /// its categories the furniture `keeps`, and 1 for each category it shares with each other
+    /// object on, in or inside it (fruit goes where fruit is). Only furniture with a score, best
+    /// first, ties in the scene's order; where `o` itself is does not count.
+    pub fn likely_sites(&self, o: &ObjectId) -> Vec<(SiteId, u32)> {
+        let Some(obj) = self.object(o) else {
+            return Vec::new();
+        };
+        let shared = |cats: &[String]| cats.iter().filter(|c| obj.categories.contains(c)).count();
+        let mut scored: Vec<(SiteId, u32)> = self
+            .furniture
+            .iter()
+            .map(|f| {
+                let kept = 3 * shared(&f.keeps);
+                let beside: usize = self
+                    .objects
+                    .iter()
+                    .filter(|other| other.id != *o)
+                    .filter(|other| self.furniture_holding(other).map(|h| &h.id) == Some(&f.id))
+                    .map(|other| shared(&other.categories))
+                    .sum();
+                (f.id.clone(), (kept + beside) as u32)
+            })
+            .filter(|(_, score)| *score > 0)
+            .collect();
+        scored.sort_by_key(|(_, score)| std::cmp::Reverse(*score));
+        scored
     }
 
     /// The furniture an object's drawer belongs to, or the furniture it stands on.

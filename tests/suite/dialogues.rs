@@ -177,12 +177,14 @@ fn hidden_object_found_with_guidance() {
             .unwrap(),
         Outcome::NeedsGuidance
     );
+    // It looked where snacks are, ending at the cabinet, and asked.
+    assert_eq!(a.world().robot.at, SiteId::new("cabinet"));
     let mut rec = Recorder::default();
     let out = a.handle("it is in the drawer", &mut rec).unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
     assert_eq!(
         rec.lines[0],
-        "<robot>: chocolate bar to user. go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar."
+        "<robot>: chocolate bar to user. open drawer, pick chocolate bar, go back, hand over chocolate bar."
     );
     assert_eq!(
         location(&a, "chocolate bar"),
@@ -907,8 +909,10 @@ fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
     (dir, path)
 }
 
+/// The apple is hidden from the corner behind the shelf: the robot looks where fruit lies first
+/// (the kitchen table, with the banana and the orange) and sees it there.
 #[test]
-fn the_robot_looks_from_nearby_before_asking() {
+fn the_robot_looks_where_things_like_it_are_before_asking() {
     let (_dir, scene) = behind_the_shelf();
     let mut a = agent_with(
         ScriptedModel::new([" cannot see apple.", " apple to user."]),
@@ -926,10 +930,10 @@ fn the_robot_looks_from_nearby_before_asking() {
         rec.lines[..5],
         [
             "<robot>: cannot see apple.",
-            "robot: I can't see the apple from the corner; I'll look from the places nearby.",
-            "[1/3] go to kitchen shelf done",
-            "robot: There it is, seen from the kitchen shelf.",
-            "<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple.",
+            "robot: I can't see the apple from the corner; I'll look where things like it are kept (kitchen table, coffee table, cabinet).",
+            "[1/3] go to kitchen table done",
+            "robot: There it is, seen from the kitchen table.",
+            "<robot>: apple to user. pick apple, go back, hand over apple.",
         ]
     );
     // The model was asked again with what the camera saw from there.
@@ -971,7 +975,7 @@ fn without_retries_the_robot_asks_at_once() {
 }
 
 #[test]
-fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
+fn what_cannot_be_found_is_asked_about_after_looking() {
     let mut a = agent(ScriptedModel::new([" cannot see chocolate bar."]));
     let mut rec = Recorder::default();
     assert_eq!(
@@ -982,12 +986,12 @@ fn what_cannot_be_found_nearby_is_asked_about_after_looking() {
         rec.lines[..2],
         [
             "<robot>: cannot see chocolate bar.",
-            "robot: I can't see the chocolate bar from the user; I'll look from the places nearby."
+            "robot: I can't see the chocolate bar from the user; I'll look where things like it are kept (coffee table, kitchen table, cabinet)."
         ]
     );
     assert!(
         rec.lines.contains(
-            &"robot: Not there either (I looked from the sofa, the tv stand, the coffee table)."
+            &"robot: Not there either (I looked from the coffee table, the kitchen table, the cabinet)."
                 .to_string()
         ),
         "{:?}",

@@ -10,7 +10,7 @@ fn layer(module: &str) -> Option<usize> {
         "llm" | "vision" | "bridge" | "recording" => 3,
         "skills" | "plan" | "answer" | "prompt" | "world" | "feasibility" => 2,
         "robot" | "motion" | "reach" => 1,
-        "geometry" => 0,
+        "geometry" | "paths" => 0,
         _ => return None,
     })
 }
