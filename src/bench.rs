@@ -155,34 +155,49 @@ pub fn llm(args: &LlmBenchArgs<'_>) -> anyhow::Result<()> {
     );
     eprintln!("bench llm: {}", crate::llm::cpu::report());
 
-    // 1. Raw speed, llama-bench's protocol.
+    // 1. Raw speed, llama-bench's protocol. With another CPU variant as the anchor, in rounds
+    //    that alternate between this process and a child on the variant, so a change in the
+    //    machine's speed during the run falls on both sides.
+    let rounds = if args.vs_cpu.is_some() {
+        VARIANT_ROUNDS.min(args.reps)
+    } else {
+        1
+    };
     eprintln!(
-        "bench llm: pp512 / tg128, {} repetitions after a warm-up …",
-        args.reps
+        "bench llm: pp512 / tg128, {} repetitions after a warm-up{} …",
+        args.reps,
+        args.vs_cpu
+            .map(|v| format!(
+                ", in {rounds} rounds alternating with the {v} CPU variant in a child process"
+            ))
+            .unwrap_or_default()
     );
-    let raw = runtime.throughput(&prompts.preamble(), 512, 128, args.reps)?;
-    let pp_rate: Vec<f64> = raw
-        .pp_secs
-        .iter()
-        .map(|s| raw.pp_tokens as f64 / s)
-        .collect();
-    let tg_rate: Vec<f64> = raw
-        .tg_secs
-        .iter()
-        .map(|s| raw.tg_tokens as f64 / s)
-        .collect();
+    let (mut pp_rate, mut tg_rate) = (Vec::new(), Vec::new());
+    let mut theirs: anyhow::Result<(Vec<f64>, Vec<f64>)> = Ok((Vec::new(), Vec::new()));
+    for round in 0..rounds {
+        // Repetitions spread over the rounds, the first rounds taking the remainder.
+        let reps = args.reps / rounds + usize::from(round < args.reps % rounds);
+        let raw = runtime.throughput(&prompts.preamble(), 512, 128, reps)?;
+        pp_rate.extend(raw.pp_secs.iter().map(|s| raw.pp_tokens as f64 / s));
+        tg_rate.extend(raw.tg_secs.iter().map(|s| raw.tg_tokens as f64 / s));
+        if let (Some(variant), Ok((vpp, vtg))) = (args.vs_cpu, theirs.as_mut()) {
+            match run_cpu_variant(variant, args, reps) {
+                Ok((p, t)) => {
+                    vpp.extend(p);
+                    vtg.extend(t);
+                }
+                Err(e) => theirs = Err(e),
+            }
+        }
+    }
     if args.throughput_only {
         println!("{}", serde_json::json!({ "pp": pp_rate, "tg": tg_rate }));
         return Ok(());
     }
     let vs_cpu = args.vs_cpu.map(|variant| {
-        eprintln!("bench llm: pp512 / tg128 on the {variant} CPU variant, in a child process …");
         (
             variant.to_string(),
-            Measured::from(
-                run_cpu_variant(variant, args)
-                    .map(|(vpp, vtg)| Anchor::new(&pp_rate, &tg_rate, &vpp, &vtg)),
-            ),
+            Measured::from(theirs.map(|(vpp, vtg)| Anchor::new(&pp_rate, &tg_rate, &vpp, &vtg))),
         )
     });
 
@@ -467,7 +482,11 @@ impl Anchor {
 /// pp512 / tg128 rates (tok/s per repetition) of this binary on another CPU variant: the same
 /// command in a child process with `INTELIPLAN_CPU` set, which refuses a variant this machine
 /// does not allow.
-fn run_cpu_variant(variant: &str, args: &LlmBenchArgs<'_>) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
+fn run_cpu_variant(
+    variant: &str,
+    args: &LlmBenchArgs<'_>,
+    reps: usize,
+) -> anyhow::Result<(Vec<f64>, Vec<f64>)> {
     let exe = std::env::current_exe().context("finding this binary")?;
     let mut cmd = std::process::Command::new(&exe);
     cmd.env(crate::llm::cpu::FORCE_VAR, variant)
@@ -475,7 +494,7 @@ fn run_cpu_variant(variant: &str, args: &LlmBenchArgs<'_>) -> anyhow::Result<(Ve
         .arg("--model")
         .arg(args.model)
         .args(["--threads", &args.options.threads.to_string()])
-        .args(["--reps", &args.reps.to_string()]);
+        .args(["--reps", &reps.to_string()]);
     if args.options.lora.is_empty() {
         cmd.arg("--no-adapter");
     }
@@ -513,6 +532,9 @@ fn run_cpu_variant(variant: &str, args: &LlmBenchArgs<'_>) -> anyhow::Result<(Ve
 fn quartiles(xs: &[f64]) -> [f64; 2] {
     [percentile(xs, 25.0), percentile(xs, 75.0)]
 }
+
+/// Rounds of pp512 / tg128 alternating between this process and another CPU variant.
+const VARIANT_ROUNDS: usize = 10;
 
 /// InteLiPlan's planner query on the robot (thesis): 1.5 s per turn for a 7B model.
 const INTELIPLAN_TURN_SECS: f64 = 1.5;
