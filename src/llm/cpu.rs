@@ -132,6 +132,8 @@ pub struct Loaded {
     pub path: PathBuf,
     /// What the module says it was built with (ggml's names: AVX2, AVX512, …).
     pub features: Vec<String>,
+    /// Chosen by `INTELIPLAN_CPU`, not for the machine.
+    pub forced: bool,
 }
 
 /// llama.cpp and ggml log heavily to stderr; their lines go through `tracing` (once per
@@ -150,7 +152,7 @@ pub fn load() -> Result<&'static Loaded, String> {
             let forced = std::env::var(FORCE_VAR).ok().filter(|s| !s.is_empty());
             let variant = choose(forced.as_deref(), |f| allowed(f) == Some(true))?;
             let path = find(variant.file)?;
-            load_module(variant, path)
+            load_module(variant, path, forced.is_some())
         })
         .as_ref()
         .map_err(Clone::clone)
@@ -180,7 +182,7 @@ fn find(file: &str) -> Result<PathBuf, String> {
         })
 }
 
-fn load_module(variant: &'static Variant, path: PathBuf) -> Result<Loaded, String> {
+fn load_module(variant: &'static Variant, path: PathBuf, forced: bool) -> Result<Loaded, String> {
     use llama_cpp_sys_2 as sys;
     let c_path = CString::new(path.as_os_str().as_encoded_bytes())
         .map_err(|_| format!("{} has a NUL byte in its path", path.display()))?;
@@ -197,6 +199,7 @@ fn load_module(variant: &'static Variant, path: PathBuf) -> Result<Loaded, Strin
         variant,
         features: module_features(reg),
         path,
+        forced,
     })
 }
 
@@ -233,33 +236,31 @@ fn module_features(reg: llama_cpp_sys_2::ggml_backend_reg_t) -> Vec<String> {
 
 /// One line: which variant runs, what it uses, and what the machine would allow besides.
 pub fn report() -> String {
-    match load() {
-        Err(e) => format!("llama.cpp CPU code not loaded: {e}"),
-        Ok(l) => {
-            let others: Vec<&str> = VARIANTS
-                .iter()
-                .filter(|v| v.name != l.variant.name)
-                .map(|v| v.name)
-                .collect();
-            let mut line = format!(
-                "llama.cpp CPU variant {} ({}), the best this CPU and OS allow of {}",
-                l.variant.name,
-                l.features.join(" "),
-                std::iter::once(l.variant.name)
-                    .chain(others.iter().copied())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-            if std::env::var(FORCE_VAR).is_ok_and(|v| !v.is_empty()) {
-                line = format!(
-                    "llama.cpp CPU variant {} ({}), forced by {FORCE_VAR}",
-                    l.variant.name,
-                    l.features.join(" ")
-                );
-            }
-            line
-        }
+    let l = match load() {
+        Err(e) => return format!("llama.cpp CPU code not loaded: {e}"),
+        Ok(l) => l,
+    };
+    let head = format!(
+        "llama.cpp CPU variant {} ({})",
+        l.variant.name,
+        l.features.join(" ")
+    );
+    if l.forced {
+        return format!("{head}, forced by {FORCE_VAR}");
     }
+    // The one that runs first, then the others.
+    let names: Vec<&str> = std::iter::once(l.variant.name)
+        .chain(
+            VARIANTS
+                .iter()
+                .map(|v| v.name)
+                .filter(|&n| n != l.variant.name),
+        )
+        .collect();
+    format!(
+        "{head}, the best this CPU and OS allow of {}",
+        names.join(", ")
+    )
 }
 
 #[cfg(test)]
