@@ -671,6 +671,10 @@ impl<M: LanguageModel> Agent<M> {
         Ok(Some((prepared, answer)))
     }
 
+    /// One turn in phases: understand (the model's answer to the prepared prompt — perceived,
+    /// constrained and rendered by `prepare` — asked again after a search when it cannot see
+    /// what was asked for), then act on its goals (`pursue`) or report (`respond`); a problem
+    /// ends in a question to the person (`ask_for_guidance`).
     fn turn(&mut self, line: &str, events: &mut Tee<'_>) -> Result<Outcome, AgentError> {
         let line = line.trim();
         let limit = self.prompts.budget.user_bytes;
@@ -708,141 +712,168 @@ impl<M: LanguageModel> Agent<M> {
         }
         self.history.push(HistoryEntry::user(line));
         let text = answer.to_string();
-        let problem;
-        let mut question = None;
-        match &answer {
-            Answer::Goals(aims) => {
-                let started = Instant::now();
-                let planned = plan::plan_goals(aims, &self.world, &self.reach, &origin);
-                self.record.timings.validation_s = started.elapsed().as_secs_f64();
-                match planned {
-                    plan::Planned::AlreadyMet => {
-                        self.end_answer(events, None);
-                        self.history.push(HistoryEntry::robot(&text));
-                        self.record.reply = Some(text);
-                        events.say(&self.already_met(aims));
-                        self.pending = None;
-                        return Ok(Outcome::Done {
-                            changes: Vec::new(),
-                        });
-                    }
-                    plan::Planned::Plan { plan, .. } => {
-                        self.end_answer(events, Some(&plan));
-                        let reply = format!("{text} {plan}");
-                        self.history.push(HistoryEntry::robot(&reply));
-                        self.record.reply = Some(reply);
-                        return self.execute(plan, &origin, events);
-                    }
-                    plan::Planned::NoPlan => {
-                        self.end_answer(events, None);
-                        self.history
-                            .push(HistoryEntry::robot(&format!("{text} (no plan)")));
-                        self.record.reply = Some(text);
-                        // An object the goals move that the arm cannot get to says why; else
-                        // the plan is too long.
-                        let unreachable =
-                            aims.iter().filter_map(Aim::moved).find_map(|o| {
-                                match self.reach.get(o) {
-                                    Err(Violation::Blocked { .. }) | Ok(_) => None,
-                                    Err(v) if self.world.robot.holding.as_ref() != Some(o) => {
-                                        Some(v)
-                                    }
-                                    Err(_) => None,
-                                }
-                            });
-                        problem = match unreachable {
-                            Some(v) => format!("{v}."),
-                            None => format!(
-                                "I can't find a plan of at most {} steps that does that.",
-                                plan::MAX_STEPS
-                            ),
-                        };
-                        // Not "where should I look?": nothing is missing, the goals are.
-                        question = Some("What should I do?".to_string());
-                    }
-                    plan::Planned::TooLarge { states } => {
-                        self.end_answer(events, None);
-                        self.history
-                            .push(HistoryEntry::robot(&format!("{text} (too much to plan)")));
-                        self.record.reply = Some(text);
-                        problem = format!(
-                            "That needs more planning than I can do at once (I stopped after {states} plan states)."
-                        );
-                        question = Some("Could you ask for fewer things at a time?".to_string());
-                    }
-                }
-            }
-            other => {
+        let turned = match &answer {
+            Answer::Goals(aims) => self.pursue(aims, text, &origin, events)?,
+            other => self.respond(other, text, &prepared, events),
+        };
+        Ok(match turned {
+            Turned::Ended(outcome) => outcome,
+            Turned::Ask { problem, question } => self.ask_for_guidance(problem, question, events),
+        })
+    }
+
+    /// Act: the planner's first shortest plan to the model's goals, run; or why there is none.
+    fn pursue(
+        &mut self,
+        aims: &[Aim],
+        text: String,
+        origin: &SiteId,
+        events: &mut Tee<'_>,
+    ) -> Result<Turned, AgentError> {
+        let started = Instant::now();
+        let planned = plan::plan_goals(aims, &self.world, &self.reach, origin);
+        self.record.timings.validation_s = started.elapsed().as_secs_f64();
+        match planned {
+            plan::Planned::AlreadyMet => {
                 self.end_answer(events, None);
                 self.history.push(HistoryEntry::robot(&text));
-                self.record.reply = Some(text.clone());
-                match other {
-                    Answer::CannotSee(x) => {
-                        let (p, q) = self.explain_unseen(x);
-                        problem = p;
-                        question = q;
-                    }
-                    Answer::CannotReach(o) => problem = self.explain_unreachable(o),
-                    Answer::CannotMove(f) => {
-                        events.say(&format!(
-                            "The {f} is furniture: I can't move it. What else can I do for you?"
-                        ));
-                        self.pending = None;
-                        return Ok(Outcome::Declined);
-                    }
-                    Answer::CannotDo(r) => {
-                        events.say(&format!(
-                            "I can't do that ({}). What else can I do for you?",
-                            r.text()
-                        ));
-                        self.pending = None;
-                        return Ok(Outcome::Declined);
-                    }
-                    Answer::Which(c) => {
-                        let members: Vec<String> = prepared
-                            .grammar
-                            .offer()
-                            .seen
-                            .iter()
-                            .filter(|o| {
-                                self.world
-                                    .object(o)
-                                    .is_some_and(|x| x.categories.iter().any(|k| k == c))
-                            })
-                            .map(|o| format!("the {o}"))
-                            .collect();
-                        let question = format!("Which {c} do you mean: {}?", or_list(&members));
-                        return Ok(self.ask_for_guidance(String::new(), Some(question), events));
-                    }
-                    Answer::ListSeen => {
-                        events.say(&self.what_i_see(&prepared.detections));
-                        return Ok(Outcome::Done {
-                            changes: Vec::new(),
+                self.record.reply = Some(text);
+                events.say(&self.already_met(aims));
+                self.pending = None;
+                Ok(Turned::Ended(Outcome::Done {
+                    changes: Vec::new(),
+                }))
+            }
+            plan::Planned::Plan { plan, .. } => {
+                self.end_answer(events, Some(&plan));
+                let reply = format!("{text} {plan}");
+                self.history.push(HistoryEntry::robot(&reply));
+                self.record.reply = Some(reply);
+                self.execute(plan, origin, events).map(Turned::Ended)
+            }
+            plan::Planned::NoPlan => {
+                self.end_answer(events, None);
+                self.history
+                    .push(HistoryEntry::robot(&format!("{text} (no plan)")));
+                self.record.reply = Some(text);
+                // An object the goals move that the arm cannot get to says why; else
+                // the plan is too long.
+                let unreachable =
+                    aims.iter()
+                        .filter_map(Aim::moved)
+                        .find_map(|o| match self.reach.get(o) {
+                            Err(Violation::Blocked { .. }) | Ok(_) => None,
+                            Err(v) if self.world.robot.holding.as_ref() != Some(o) => Some(v),
+                            Err(_) => None,
                         });
-                    }
-                    Answer::WhereIs(o) => {
-                        events.say(&self.where_seen(o, &prepared.detections));
-                        return Ok(Outcome::Done {
-                            changes: Vec::new(),
-                        });
-                    }
-                    Answer::Nothing => {
-                        let outcome = if self.pending.take().is_some() {
-                            events.say("OK, I'll leave it. What else can I do for you?");
-                            Outcome::Dropped
-                        } else {
-                            events.say("OK.");
-                            Outcome::Done {
-                                changes: Vec::new(),
-                            }
-                        };
-                        return Ok(outcome);
-                    }
-                    Answer::Goals(_) => unreachable!("handled above"),
-                }
+                let problem = match unreachable {
+                    Some(v) => format!("{v}."),
+                    None => format!(
+                        "I can't find a plan of at most {} steps that does that.",
+                        plan::MAX_STEPS
+                    ),
+                };
+                // Not "where should I look?": nothing is missing, the goals are.
+                Ok(Turned::Ask {
+                    problem,
+                    question: Some("What should I do?".to_string()),
+                })
+            }
+            plan::Planned::TooLarge { states } => {
+                self.end_answer(events, None);
+                self.history
+                    .push(HistoryEntry::robot(&format!("{text} (too much to plan)")));
+                self.record.reply = Some(text);
+                Ok(Turned::Ask {
+                    problem: format!(
+                        "That needs more planning than I can do at once (I stopped after {states} plan states)."
+                    ),
+                    question: Some("Could you ask for fewer things at a time?".to_string()),
+                })
             }
         }
-        Ok(self.ask_for_guidance(problem, question, events))
+    }
+
+    /// Report: an answer without goals — a refusal, a question back, what the robot sees.
+    fn respond(
+        &mut self,
+        answer: &Answer,
+        text: String,
+        prepared: &Prepared,
+        events: &mut Tee<'_>,
+    ) -> Turned {
+        self.end_answer(events, None);
+        self.history.push(HistoryEntry::robot(&text));
+        self.record.reply = Some(text);
+        match answer {
+            Answer::CannotSee(x) => {
+                let (problem, question) = self.explain_unseen(x);
+                Turned::Ask { problem, question }
+            }
+            Answer::CannotReach(o) => Turned::Ask {
+                problem: self.explain_unreachable(o),
+                question: None,
+            },
+            Answer::CannotMove(f) => {
+                events.say(&format!(
+                    "The {f} is furniture: I can't move it. What else can I do for you?"
+                ));
+                self.pending = None;
+                Turned::Ended(Outcome::Declined)
+            }
+            Answer::CannotDo(r) => {
+                events.say(&format!(
+                    "I can't do that ({}). What else can I do for you?",
+                    r.text()
+                ));
+                self.pending = None;
+                Turned::Ended(Outcome::Declined)
+            }
+            Answer::Which(c) => {
+                let members: Vec<String> = prepared
+                    .grammar
+                    .offer()
+                    .seen
+                    .iter()
+                    .filter(|o| {
+                        self.world
+                            .object(o)
+                            .is_some_and(|x| x.categories.iter().any(|k| k == c))
+                    })
+                    .map(|o| format!("the {o}"))
+                    .collect();
+                let question = format!("Which {c} do you mean: {}?", or_list(&members));
+                Turned::Ask {
+                    problem: String::new(),
+                    question: Some(question),
+                }
+            }
+            Answer::ListSeen => {
+                events.say(&self.what_i_see(&prepared.detections));
+                Turned::Ended(Outcome::Done {
+                    changes: Vec::new(),
+                })
+            }
+            Answer::WhereIs(o) => {
+                events.say(&self.where_seen(o, &prepared.detections));
+                Turned::Ended(Outcome::Done {
+                    changes: Vec::new(),
+                })
+            }
+            Answer::Nothing => {
+                let outcome = if self.pending.take().is_some() {
+                    events.say("OK, I'll leave it. What else can I do for you?");
+                    Outcome::Dropped
+                } else {
+                    events.say("OK.");
+                    Outcome::Done {
+                        changes: Vec::new(),
+                    }
+                };
+                Turned::Ended(outcome)
+            }
+            Answer::Goals(_) => unreachable!("goals are pursued, not answered"),
+        }
     }
 
     /// Ends the answer's line: the planner's plan after the model's goal, then done.
@@ -1343,6 +1374,15 @@ fn ambiguous_categories(world: &World, seen: &[ObjectId]) -> Vec<String> {
                 > 1
         })
         .collect()
+}
+
+/// How a turn's decision ended: by itself, or in a problem to say and a question to ask.
+enum Turned {
+    Ended(Outcome),
+    Ask {
+        problem: String,
+        question: Option<String>,
+    },
 }
 
 /// A place a search looks from, and whether it was chosen for what is kept there.
