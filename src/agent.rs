@@ -928,16 +928,7 @@ impl<M: LanguageModel> Agent<M> {
         origin: &SiteId,
         events: &mut Tee<'_>,
     ) -> Result<Outcome, AgentError> {
-        let started = Instant::now();
-        let validated = plan::validate(plan, &self.world, &self.reach, origin);
-        self.record.timings.validation_s += started.elapsed().as_secs_f64();
-        self.record.validation = Some(match &validated {
-            Ok(_) => Validation::Passed,
-            Err(r) => Validation::Rejected {
-                reason: r.to_string(),
-            },
-        });
-        let valid = match validated {
+        let valid = match self.validate(plan, origin) {
             Err(rejection) => {
                 self.history.push(HistoryEntry::robot(&format!(
                     "(plan rejected: {rejection})"
@@ -951,11 +942,68 @@ impl<M: LanguageModel> Agent<M> {
             Ok(v) => v,
         };
         let before = self.world.symbolic();
-        let total = valid.steps().len();
-        let mut failed = None;
-        let mut stopped = false;
-        let mut retried = false;
         let started = Instant::now();
+        let ran = self.run_steps(&valid, origin, events);
+        self.record.timings.execution_s = started.elapsed().as_secs_f64();
+        let changes = before.diff(&self.world.symbolic());
+        self.record.changes = changes.iter().map(|c| c.to_string()).collect();
+        events.world_changed(&changes);
+        Ok(match ran {
+            Ran::Stopped => {
+                self.pending = None;
+                Outcome::Cancelled
+            }
+            Ran::All => {
+                self.pending = None;
+                Outcome::Done { changes }
+            }
+            Ran::Failed {
+                number,
+                step,
+                error,
+                retried,
+            } => {
+                self.history.push(HistoryEntry::robot(&format!(
+                    "(step {number} \"{step}\" failed: {error})"
+                )));
+                let again = if retried { ", again" } else { "" };
+                self.ask_for_guidance(
+                    format!("Step {number} \"{step}\" failed: {error}{again}."),
+                    None,
+                    events,
+                )
+            }
+        })
+    }
+
+    /// The validator's verdict on `plan`, timed and kept in the turn's record.
+    fn validate(
+        &mut self,
+        plan: plan::Plan,
+        origin: &SiteId,
+    ) -> Result<plan::ValidatedPlan, Box<plan::Rejection>> {
+        let started = Instant::now();
+        let validated = plan::validate(plan, &self.world, &self.reach, origin);
+        self.record.timings.validation_s += started.elapsed().as_secs_f64();
+        self.record.validation = Some(match &validated {
+            Ok(_) => Validation::Passed,
+            Err(r) => Validation::Rejected {
+                reason: r.to_string(),
+            },
+        });
+        validated
+    }
+
+    /// Runs a validated plan's steps in order until one fails or the person stops it (Ctrl-C,
+    /// or `/stop before N`). A grasp that came back empty is tried once more at once when
+    /// autonomous retries are on (the object is where it was).
+    fn run_steps(
+        &mut self,
+        valid: &plan::ValidatedPlan,
+        origin: &SiteId,
+        events: &mut Tee<'_>,
+    ) -> Ran {
+        let total = valid.steps().len();
         if let Some(c) = &self.cancel {
             c.store(false, Ordering::SeqCst);
         }
@@ -967,16 +1015,14 @@ impl<M: LanguageModel> Agent<M> {
                 .is_some_and(|c| c.swap(false, Ordering::SeqCst))
                 || stop_before == Some(i + 1)
             {
-                stopped = true;
                 events.say(&format!(
                     "Stopped before step {} \"{step}\", as you asked.",
                     i + 1
                 ));
-                break;
+                return Ran::Stopped;
             }
             let mut shown = self.run_step(i + 1, total, step, origin, events);
-            // Re-grasp once: a grasp that came back empty is tried again at once (the object
-            // is where it was).
+            let mut retried = false;
             if self.config.autonomous_retries
                 && let Err(ExecError::Slipped { object, .. }) = &shown
             {
@@ -991,36 +1037,16 @@ impl<M: LanguageModel> Agent<M> {
                 shown = self.run_step(i + 1, total, step, origin, events);
                 retried = true;
             }
-            if let Err(e) = shown {
-                failed = Some((i + 1, step.clone(), e));
-                break;
+            if let Err(error) = shown {
+                return Ran::Failed {
+                    number: i + 1,
+                    step: step.clone(),
+                    error,
+                    retried,
+                };
             }
         }
-        self.record.timings.execution_s = started.elapsed().as_secs_f64();
-        let changes = before.diff(&self.world.symbolic());
-        self.record.changes = changes.iter().map(|c| c.to_string()).collect();
-        events.world_changed(&changes);
-        if stopped {
-            self.pending = None;
-            return Ok(Outcome::Cancelled);
-        }
-        match failed {
-            None => {
-                self.pending = None;
-                Ok(Outcome::Done { changes })
-            }
-            Some((i, step, e)) => {
-                self.history.push(HistoryEntry::robot(&format!(
-                    "(step {i} \"{step}\" failed: {e})"
-                )));
-                let again = if retried { ", again" } else { "" };
-                Ok(self.ask_for_guidance(
-                    format!("Step {i} \"{step}\" failed: {e}{again}."),
-                    None,
-                    events,
-                ))
-            }
-        }
+        Ran::All
     }
 
     /// "The apple is already with you.", "I am already at the sofa."
@@ -1374,6 +1400,20 @@ fn ambiguous_categories(world: &World, seen: &[ObjectId]) -> Vec<String> {
                 > 1
         })
         .collect()
+}
+
+/// How the steps of a validated plan ran (`Agent::run_steps`).
+enum Ran {
+    All,
+    /// The person stopped it before a step.
+    Stopped,
+    /// Step `number` (from 1) failed; `retried`: after a second grasp.
+    Failed {
+        number: usize,
+        step: Step,
+        error: ExecError,
+        retried: bool,
+    },
 }
 
 /// How a turn's decision ended: by itself, or in a problem to say and a question to ask.

@@ -355,6 +355,13 @@ struct Shared {
     usable: Vec<u32>,
 }
 
+/// `Shared::cheapest_candidate`'s answer for one want.
+struct Candidate {
+    cost: u32,
+    here: bool,
+    held: bool,
+}
+
 impl Shared {
     fn is_move(&self, i: u32) -> bool {
         matches!(self.steps[i as usize], Step::GoTo(_) | Step::GoBack)
@@ -420,117 +427,134 @@ impl Shared {
     /// search that uses it finds shortest plans). It counts separately the steps that move
     /// things (picks, puts, opening and closing drawers) and the drives; each step is one kind.
     fn estimate(&self, key: &Key) -> u32 {
-        let s = &key.state.symbolic;
-        let mut handling = 0u32;
-        let mut drives = 0u32;
-        let mut other = 0u32;
-        let required_left: Vec<&Step> = self
+        let (required_drives, other) = self.required_left(key);
+        let (handling, drives) = match &self.goal {
+            Some(g) => match self.goal_bound(g, &key.state.symbolic) {
+                Some(bound) => bound,
+                // Nothing that could meet a want is in the plan's reach.
+                None => return u32::MAX / 4,
+            },
+            None => (u32::from(self.require_pick && !key.picked), 0),
+        };
+        handling + drives.max(required_drives) + other
+    }
+
+    /// The required steps not done yet at `key`: (drives, other steps).
+    fn required_left(&self, key: &Key) -> (u32, u32) {
+        let left: Vec<&Step> = self
             .required
             .iter()
             .enumerate()
             .filter(|(k, _)| key.done & (1 << k) == 0)
             .map(|(_, &i)| &self.steps[i as usize])
             .collect();
-        let required_drives = required_left
+        let drives = left
             .iter()
             .filter(|s| matches!(s, Step::GoTo(_) | Step::GoBack))
             .count() as u32;
-        other += required_left.len() as u32 - required_drives;
-        drives = drives.max(required_drives);
-        if let Some(g) = &self.goal {
-            let open = |d: &DrawerId| s.drawers_open.get(d).copied().unwrap_or(false);
-            // Wants grouped by place: one object ends in one place, so the steps of different
-            // groups are different steps; within a group one object may meet several wants.
-            let mut groups: Vec<(&Location, u32)> = Vec::new();
-            let mut far_sites: Vec<SiteId> = Vec::new();
-            let mut pick_elsewhere = false;
-            let mut pick_elsewhere_back = false;
-            let mut needs_pick = false;
-            let mut candidates_held = false;
-            for w in g.wants.iter().filter(|w| !w.met_in(s)) {
-                let mut best = u32::MAX;
-                let mut any_here = false;
-                for o in &w.any_of {
-                    let Some(loc) = s.locations.get(o) else {
-                        continue;
-                    };
-                    // An object out of reach where it stands can never be picked.
-                    if loc != &Location::Held
-                        && matches!(self.reach.get(o), Err(v) if !matches!(v, Violation::Blocked { .. }))
-                        && self
-                            .world
-                            .object(o)
-                            .map(|obj| self.world.location_of(obj))
-                            .as_ref()
-                            == Some(loc)
-                    {
-                        continue;
-                    }
-                    let cost = match loc {
-                        Location::Held => {
-                            candidates_held = true;
-                            any_here = true;
-                            1
-                        }
-                        Location::In(d) if !open(d) => 3,
-                        _ => 2,
-                    };
-                    if loc != &Location::Held && self.site_of(loc).as_ref() == Some(&s.robot_at) {
-                        any_here = true;
-                    }
-                    best = best.min(cost);
-                }
-                if best == u32::MAX {
-                    // Nothing that could meet it is in the plan's reach.
-                    return u32::MAX / 4;
-                }
-                if best > 1 {
-                    needs_pick = true;
-                }
-                if let Location::In(d) = &w.place
-                    && !open(d)
-                {
-                    best += 1;
-                }
-                match groups.iter_mut().find(|(p, _)| *p == &w.place) {
-                    Some((_, c)) => *c = (*c).max(best),
-                    None => groups.push((&w.place, best)),
-                }
-                let site = self.site_of(&w.place);
-                if let Some(site) = &site
-                    && site != &s.robot_at
-                    && !far_sites.contains(site)
-                {
-                    far_sites.push(site.clone());
-                }
-                if !any_here {
-                    pick_elsewhere = true;
-                    if site.as_ref() == Some(&s.robot_at) {
-                        pick_elsewhere_back = true;
-                    }
+        (drives, left.len() as u32 - drives)
+    }
+
+    /// The goal's part of `estimate` in state `s`: (steps that move things, drives), or `None`
+    /// when some unmet want has no candidate the plan can reach.
+    fn goal_bound(&self, g: &Goal, s: &Symbolic) -> Option<(u32, u32)> {
+        let open = |d: &DrawerId| s.drawers_open.get(d).copied().unwrap_or(false);
+        // Wants grouped by place: one object ends in one place, so the steps of different
+        // groups are different steps; within a group one object may meet several wants.
+        let mut groups: Vec<(&Location, u32)> = Vec::new();
+        let mut far_sites: Vec<SiteId> = Vec::new();
+        let mut pick_elsewhere = false;
+        let mut pick_elsewhere_back = false;
+        let mut needs_pick = false;
+        let mut candidates_held = false;
+        for w in g.wants.iter().filter(|w| !w.met_in(s)) {
+            let c = self.cheapest_candidate(w, s)?;
+            candidates_held |= c.held;
+            let mut best = c.cost;
+            if best > 1 {
+                needs_pick = true;
+            }
+            if let Location::In(d) = &w.place
+                && !open(d)
+            {
+                best += 1;
+            }
+            match groups.iter_mut().find(|(p, _)| *p == &w.place) {
+                Some((_, c)) => *c = (*c).max(best),
+                None => groups.push((&w.place, best)),
+            }
+            let site = self.site_of(&w.place);
+            if let Some(site) = &site
+                && site != &s.robot_at
+                && !far_sites.contains(site)
+            {
+                far_sites.push(site.clone());
+            }
+            if !c.here {
+                pick_elsewhere = true;
+                if site.as_ref() == Some(&s.robot_at) {
+                    pick_elsewhere_back = true;
                 }
             }
-            handling += groups.iter().map(|(_, c)| c).sum::<u32>();
-            handling += g
-                .closed
-                .iter()
-                .filter(|d| s.drawers_open.get(*d) == Some(&true))
-                .count() as u32;
-            // Something else in the hand must be put down before the next pick.
-            if needs_pick && !candidates_held && s.holding.is_some() {
-                handling += 1;
-            }
-            drives = drives.max(far_sites.len() as u32);
-            if pick_elsewhere {
-                drives = drives.max(1);
-            }
-            if pick_elsewhere_back {
-                drives = drives.max(2);
-            }
-        } else if self.require_pick && !key.picked {
+        }
+        let mut handling: u32 = groups.iter().map(|(_, c)| c).sum();
+        handling += g
+            .closed
+            .iter()
+            .filter(|d| s.drawers_open.get(*d) == Some(&true))
+            .count() as u32;
+        // Something else in the hand must be put down before the next pick.
+        if needs_pick && !candidates_held && s.holding.is_some() {
             handling += 1;
         }
-        handling + drives + other
+        let mut drives = far_sites.len() as u32;
+        if pick_elsewhere {
+            drives = drives.max(1);
+        }
+        if pick_elsewhere_back {
+            drives = drives.max(2);
+        }
+        Some((handling, drives))
+    }
+
+    /// The fewest steps that make one of `w`'s candidates end at its place, ignoring drives (1
+    /// for one in the hand, 2 to pick and put, 3 out of a closed drawer), whether a candidate is
+    /// where the robot is (or held), and whether one is held; `None` when none can be reached.
+    fn cheapest_candidate(&self, w: &Want, s: &Symbolic) -> Option<Candidate> {
+        let open = |d: &DrawerId| s.drawers_open.get(d).copied().unwrap_or(false);
+        let mut best: Option<u32> = None;
+        let (mut here, mut held) = (false, false);
+        for o in &w.any_of {
+            let Some(loc) = s.locations.get(o) else {
+                continue;
+            };
+            // An object out of reach where it stands can never be picked.
+            if loc != &Location::Held
+                && matches!(self.reach.get(o), Err(v) if !matches!(v, Violation::Blocked { .. }))
+                && self
+                    .world
+                    .object(o)
+                    .map(|obj| self.world.location_of(obj))
+                    .as_ref()
+                    == Some(loc)
+            {
+                continue;
+            }
+            let cost = match loc {
+                Location::Held => {
+                    held = true;
+                    here = true;
+                    1
+                }
+                Location::In(d) if !open(d) => 3,
+                _ => 2,
+            };
+            if loc != &Location::Held && self.site_of(loc).as_ref() == Some(&s.robot_at) {
+                here = true;
+            }
+            best = Some(best.map_or(cost, |b| b.min(cost)));
+        }
+        best.map(|cost| Candidate { cost, here, held })
     }
 
     fn successors(&self, key: &Key) -> Vec<(u32, Key)> {
@@ -806,19 +830,13 @@ struct Inner {
     by_node: HashMap<(u32, usize), u32>,
 }
 
-impl ReplyGrammar {
-    /// `origin` is where `go back` leads.
-    pub fn new(
-        language: &Language,
-        allowed: &Allowed,
-        world: &World,
-        reach: &ReachTable,
-        origin: &SiteId,
-    ) -> Self {
+impl Shared {
+    /// The turn's steps (sorted by text), its failure answers, the steps the request requires,
+    /// and those a plan may use.
+    fn new(language: &Language, allowed: &Allowed, world: &World, reach: &ReachTable) -> Self {
         let mut steps: Vec<Step> = language.steps.values().cloned().collect();
         steps.sort_by_key(|s| s.to_string());
         let texts: Vec<String> = steps.iter().map(|s| s.to_string()).collect();
-        let can_pick = steps.iter().any(|s| matches!(s, Step::Pick(_)));
         let failures: Vec<String> = [
             (FailureKind::Vision, &allowed.cannot_see),
             (FailureKind::Feasibility, &allowed.cannot_reach),
@@ -849,14 +867,18 @@ impl ReplyGrammar {
                 shared.required.push(i as u32);
             }
         }
-        let mut symbolic = world.symbolic();
         shared.usable = match &shared.goal {
-            Some(goal) => relevant_steps(&shared, goal, world, &symbolic),
+            Some(goal) => relevant_steps(&shared, goal, world, &world.symbolic()),
             None => (0..shared.steps.len() as u32).collect(),
         };
-        // Preconditions and effects read only the locations of the objects a step names, so
-        // the plan graph keeps only the objects this language can move (fewer, smaller states).
-        let movable: std::collections::BTreeSet<&ObjectId> = shared
+        shared
+    }
+
+    /// The plan graph's first node: the world now, the robot at `origin`, nothing done yet.
+    /// Preconditions and effects read only the locations of the objects a step names, so the
+    /// state keeps only the objects this language can move (fewer, smaller states).
+    fn root(&self, world: &World, origin: &SiteId) -> Key {
+        let movable: std::collections::BTreeSet<&ObjectId> = self
             .steps
             .iter()
             .filter_map(|s| match s {
@@ -864,13 +886,29 @@ impl ReplyGrammar {
                 _ => None,
             })
             .collect();
+        let mut symbolic = world.symbolic();
         symbolic.locations.retain(|o, _| movable.contains(o));
-        let root = Key {
+        Key {
             state: PlanState::new(symbolic, origin.clone()),
             last: None,
             picked: false,
             done: 0,
-        };
+        }
+    }
+}
+
+impl ReplyGrammar {
+    /// `origin` is where `go back` leads.
+    pub fn new(
+        language: &Language,
+        allowed: &Allowed,
+        world: &World,
+        reach: &ReachTable,
+        origin: &SiteId,
+    ) -> Self {
+        let can_pick = language.steps.values().any(|s| matches!(s, Step::Pick(_)));
+        let shared = Shared::new(language, allowed, world, reach);
+        let root = shared.root(world, origin);
         let mut graph = Graph::new(&shared, root);
         let mut search = Search::Free;
         let mut plans = !allowed.require_pick || can_pick;
