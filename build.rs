@@ -1,4 +1,4 @@
-//! Builds the CPU variants of llama.cpp's compute code that `src/llm/cpu.rs` chooses between
+//! Builds the CPU variants of llama.cpp's compute code that `src/adapters/llm/cpu.rs` chooses between
 //! at start.
 //!
 //! llama-cpp-sys-2 builds llama.cpp as shared libraries with ggml's backend loader on

@@ -14,21 +14,21 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use crate::bridge::{Bridge, ExecError, GripperFaults, SimBridge};
-use crate::recording::{
+use crate::adapters::bridge::{Bridge, ExecError, GripperFaults, SimBridge};
+use crate::adapters::recording::{
     AnswerRecord, FaultRecord, FeasibilityRecord, RecordingError, SessionInfo, SessionWriter,
     StepRecord, Timings, TurnRecord, Validation,
 };
 
-use crate::answer::{self, Aim, Answer, AnswerGrammar, Offer};
-use crate::feasibility::MotionPlanner;
-use crate::llm::{Generation, LanguageModel, LlmError};
-use crate::plan;
-use crate::prompt::{HistoryEntry, PromptBook, Turn};
-use crate::robot::Robot;
-use crate::skills::{self, ReachTable, Step, Violation};
-use crate::vision::{Detection, Detector, Faults, SimCamera};
-use crate::world::{Change, Location, ObjectId, SiteId, World};
+use crate::adapters::llm::{Generation, LanguageModel, LlmError};
+use crate::adapters::vision::{Detection, Detector, Faults, SimCamera};
+use crate::domain::answer::{self, Aim, Answer, AnswerGrammar, Offer};
+use crate::domain::feasibility::MotionPlanner;
+use crate::domain::plan;
+use crate::domain::prompt::{HistoryEntry, PromptBook, Turn};
+use crate::domain::skills::{self, ReachTable, Step, Violation};
+use crate::domain::world::{Change, Location, ObjectId, SiteId, World};
+use crate::motion::robot::Robot;
 
 /// Settings of the turn loop; `Default` follows the thesis.
 #[derive(Debug, Clone)]
@@ -219,7 +219,11 @@ impl<M: LanguageModel> Agent<M> {
         prompts: PromptBook,
         config: AgentConfig,
     ) -> Self {
-        let planner = MotionPlanner::new(robot, &world, crate::feasibility::cache_dir().as_deref());
+        let planner = MotionPlanner::new(
+            robot,
+            &world,
+            crate::domain::feasibility::cache_dir().as_deref(),
+        );
         Self::with_planner(world, robot, model, prompts, config, planner)
     }
 
@@ -1152,7 +1156,7 @@ impl<M: LanguageModel> Agent<M> {
         let first = self.detector.observe(&self.world, std::slice::from_ref(o));
         if first
             .iter()
-            .any(|d| d.unseen == Some(crate::vision::Unseen::Dark))
+            .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark))
             || first.iter().any(|d| d.seen.is_some())
         {
             return false;
@@ -1266,7 +1270,7 @@ impl<M: LanguageModel> Agent<M> {
 fn said_phrases(history: &[HistoryEntry], line: &str) -> Vec<String> {
     let mut said: Vec<String> = history
         .iter()
-        .filter(|h| h.speaker == crate::prompt::Speaker::User)
+        .filter(|h| h.speaker == crate::domain::prompt::Speaker::User)
         .flat_map(|h| answer::phrases(&h.text))
         .collect();
     said.extend(answer::phrases(line));
@@ -1533,7 +1537,7 @@ pub fn with_article(noun: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::{SEARCH_VIEWPOINTS, SearchView, search_views, with_article};
-    use crate::world::{ObjectId, SiteId, World};
+    use crate::domain::world::{ObjectId, SiteId, World};
 
     fn home(edit: impl Fn(String) -> String) -> World {
         let path =

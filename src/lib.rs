@@ -1,34 +1,15 @@
 //! inteliplan: talk to a mobile manipulator in plain language.
 //!
-//! Layers, top to bottom (a module imports only its own layer or lower ones; see ARCHITECTURE.md):
-//! front ends (`cli`, `repl`, `bench`, `picture`, `finetune`) → orchestration (`agent`) → adapters (`llm`, `vision`, `bridge`) →
-//! domain (`skills`, `plan`, `prompt`, `world`, `feasibility`) → motion (`robot`, `motion`, `reach`) → `geometry`, `paths`.
+//! Six layers, one folder each (the orchestration layer is one file); a module uses only its own
+//! layer or lower ones. The table of layers is in ARCHITECTURE.md, and `tests/suite/layers.rs`
+//! checks every `crate::` path against it.
 
+pub mod adapters;
 pub mod agent;
-pub mod answer;
-pub mod bench;
-pub mod bridge;
-pub mod cli;
-pub mod dataset;
-pub mod eval;
-pub mod feasibility;
-pub mod finetune;
-pub mod geometry;
-pub mod llm;
+pub mod common;
+pub mod domain;
+pub mod front;
 pub mod motion;
-pub mod paths;
-pub mod picture;
-pub mod plan;
-pub mod prompt;
-pub mod reach;
-pub mod recording;
-pub mod repl;
-pub mod replay;
-pub mod robot;
-pub mod script;
-pub mod skills;
-pub mod vision;
-pub mod world;
 
 /// Diagnostics to stderr through `tracing`, filtered by `INTELIPLAN_LOG` (default: warnings, and
 /// only errors from llama.cpp, whose logs are routed here instead of cluttering the chat).
@@ -49,10 +30,10 @@ pub fn init_logging() {
 pub(crate) mod testing {
     use std::path::Path;
 
-    use crate::feasibility::MotionPlanner;
-    use crate::robot::Robot;
-    use crate::skills::ReachTable;
-    use crate::world::World;
+    use crate::domain::feasibility::MotionPlanner;
+    use crate::domain::skills::ReachTable;
+    use crate::domain::world::World;
+    use crate::motion::robot::Robot;
 
     pub fn hsr() -> Robot {
         Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/hsr")).unwrap()

@@ -10,15 +10,15 @@ fn main() -> ExitCode {
         format!(
             "{}\n{}",
             env!("CARGO_PKG_VERSION"),
-            inteliplan::llm::cpu::report()
+            inteliplan::adapters::llm::cpu::report()
         )
         .into_boxed_str(),
     );
-    let matches = inteliplan::cli::Cli::command()
+    let matches = inteliplan::front::cli::Cli::command()
         .long_version(long_version)
         .get_matches();
-    let cli = inteliplan::cli::Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
-    match inteliplan::cli::run(cli) {
+    let cli = inteliplan::front::cli::Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    match inteliplan::front::cli::run(cli) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("inteliplan: {e:#}");

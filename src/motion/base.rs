@@ -9,7 +9,7 @@ use ordered_float::OrderedFloat;
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use crate::geometry::{Aabb, wrap_angle};
+use crate::common::geometry::{Aabb, wrap_angle};
 
 /// Grid cell size.
 pub const CELL_M: f64 = 0.05;

@@ -15,8 +15,8 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, Vector3};
 
-use crate::geometry::Aabb;
-use crate::robot::{Geometry, JointKind, Robot};
+use crate::common::geometry::Aabb;
+use crate::motion::robot::{Geometry, JointKind, Robot};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Kind {

@@ -31,8 +31,8 @@ use serde::{Deserialize, Serialize};
 use super::collision::{Body, Placement};
 use super::ik::{IkOptions, IkSolver, IkTarget};
 use super::kin::Chain;
-use crate::geometry::{Aabb, wrap_angle};
-use crate::robot::Robot;
+use crate::common::geometry::{Aabb, wrap_angle};
+use crate::motion::robot::Robot;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GraphConfig {

@@ -13,7 +13,7 @@ use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
 use super::kin::{Chain, ChainScratch};
-use crate::geometry::wrap_angle;
+use crate::common::geometry::wrap_angle;
 
 /// What the tip must reach.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -309,7 +309,7 @@ impl IkSolver {
 #[cfg(test)]
 mod tests {
     use super::*;
-    fn hsr() -> crate::robot::Robot {
+    fn hsr() -> crate::motion::robot::Robot {
         crate::testing::hsr()
     }
 

@@ -8,7 +8,7 @@
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
-use crate::robot::{JointKind, Robot};
+use crate::motion::robot::{JointKind, Robot};
 
 #[derive(Debug, Clone)]
 struct ChainJoint {
@@ -213,7 +213,7 @@ impl Chain {
 #[cfg(test)]
 mod tests {
     use super::*;
-    fn hsr() -> crate::robot::Robot {
+    fn hsr() -> crate::motion::robot::Robot {
         crate::testing::hsr()
     }
 

@@ -1,4 +1,5 @@
-//! Motion: the kinematics hot path, whole-body inverse kinematics, collision, trajectory
+//! Motion: the robot's description (`robot`: robot.toml and URDF as a kinematic tree), the reach
+//! envelope (`reach`), the kinematics hot path, whole-body inverse kinematics, collision, trajectory
 //! optimisation, base paths among furniture, and the reachability graph (R-LGP §IV) that answers
 //! feasibility for the agent.
 //!
@@ -12,4 +13,6 @@ pub mod collision;
 pub mod graph;
 pub mod ik;
 pub mod kin;
+pub mod reach;
+pub mod robot;
 pub mod traj;

@@ -13,8 +13,8 @@ use nalgebra::{Point3, Vector3};
 
 use super::collision::{Body, Contact, Other, Placement};
 use super::kin::{Chain, ChainScratch};
-use crate::geometry::{Aabb, wrap_angle};
-use crate::robot::Robot;
+use crate::common::geometry::{Aabb, wrap_angle};
+use crate::motion::robot::Robot;
 
 #[derive(Debug, Clone)]
 pub struct TrajOptions {

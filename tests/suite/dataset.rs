@@ -5,9 +5,11 @@
 use std::path::Path;
 
 use crate::common::{Recorder, agent_with, root};
+use inteliplan::adapters::llm::ScriptedModel;
 use inteliplan::agent::AgentConfig;
-use inteliplan::dataset::{ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, lint};
-use inteliplan::llm::ScriptedModel;
+use inteliplan::front::dataset::{
+    ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, lint,
+};
 
 fn read_raw(dir: &Path, split: &str) -> Vec<RawRecord> {
     std::fs::read_to_string(dir.join("raw").join(format!("{split}.jsonl")))

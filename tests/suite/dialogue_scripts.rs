@@ -6,11 +6,11 @@
 use crate::common;
 
 use crate::common::root;
-use inteliplan::llm::{LlamaRuntime, RuntimeOptions};
-use inteliplan::script::{Script, Setup, run_on, run_scripted};
+use inteliplan::adapters::llm::{LlamaRuntime, RuntimeOptions};
+use inteliplan::front::script::{Script, Setup, run_on, run_scripted};
 
 fn scripts() -> Vec<Script> {
-    let files = inteliplan::cli::script_files(&[root().join("tests/dialogues")]).unwrap();
+    let files = inteliplan::front::cli::script_files(&[root().join("tests/dialogues")]).unwrap();
     assert!(files.len() >= 8, "{files:?}");
     files
         .iter()

@@ -4,9 +4,9 @@
 //! planner derives the plan, shown on the answer's line after the goal.
 
 use crate::common::{Recorder, agent, agent_with, robot_agent, root};
+use inteliplan::adapters::llm::ScriptedModel;
 use inteliplan::agent::{Agent, AgentConfig, Outcome};
-use inteliplan::llm::ScriptedModel;
-use inteliplan::world::{DrawerId, Location, ObjectId, SiteId};
+use inteliplan::domain::world::{DrawerId, Location, ObjectId, SiteId};
 
 fn location(a: &Agent<ScriptedModel>, object: &str) -> Location {
     let w = a.world();
@@ -1087,7 +1087,7 @@ fn turning_looking_and_going_are_done_when_asked() {
             "[1/1] turn around done"
         ]
     );
-    let turned = inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw0);
+    let turned = inteliplan::common::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw0);
     assert!(
         (turned.abs() - std::f64::consts::PI).abs() < 1e-9,
         "{turned}"
@@ -1114,7 +1114,7 @@ fn turning_looking_and_going_are_done_when_asked() {
     let kettle = w.object(&ObjectId::new("kettle")).unwrap().position;
     let b = w.robot.base;
     let bearing = (kettle[1] - b.y_m).atan2(kettle[0] - b.x_m);
-    assert!(inteliplan::geometry::wrap_angle(bearing - b.yaw_rad).abs() < 1e-9);
+    assert!(inteliplan::common::geometry::wrap_angle(bearing - b.yaw_rad).abs() < 1e-9);
     // Looking is not fetching: the kettle stays where it is.
     assert_eq!(
         location(&a, "kettle"),
@@ -1317,7 +1317,7 @@ fn look_behind_you_turns_and_looks_again_but_reveals_nothing() {
     ));
     assert_eq!(rec.lines[1], "[1/1] turn around done");
     assert!(
-        (inteliplan::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw).abs()
+        (inteliplan::common::geometry::wrap_angle(a.world().robot.base.yaw_rad - yaw).abs()
             - std::f64::consts::PI)
             .abs()
             < 1e-9

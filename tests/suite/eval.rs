@@ -5,10 +5,10 @@
 //! wrong goal is scored as a failure.
 
 use crate::common::root;
-use inteliplan::answer::AnswerGrammar;
-use inteliplan::eval::{Task, load_tasks, render, run};
-use inteliplan::llm::{Generation, LanguageModel, LlmError};
-use inteliplan::world::ObjectId;
+use inteliplan::adapters::llm::{Generation, LanguageModel, LlmError};
+use inteliplan::domain::answer::AnswerGrammar;
+use inteliplan::domain::world::ObjectId;
+use inteliplan::front::eval::{Task, load_tasks, render, run};
 
 /// Test double: answers each task's first line with its goal (the task file's predicates in the
 /// answer language) or the honest failure for what vision or feasibility rule out, and a
@@ -22,7 +22,7 @@ struct GoalOracle {
 
 impl GoalOracle {
     fn new(tasks: &[Task], scene: &str) -> Self {
-        let world = inteliplan::world::World::load(&root().join(scene), 0.215).unwrap();
+        let world = inteliplan::domain::world::World::load(&root().join(scene), 0.215).unwrap();
         let mut categories = std::collections::BTreeMap::new();
         for o in &world.objects {
             for c in &o.categories {
@@ -268,9 +268,9 @@ fn a_reply_without_a_plan_is_judged_as_the_empty_plan() {
 /// exactly where the target is "nothing".
 #[test]
 fn dataset_turns_are_judged_against_their_targets() {
-    use inteliplan::dataset::judge;
-    use inteliplan::eval::DatasetReport;
-    use inteliplan::prompt::PromptBook;
+    use inteliplan::domain::prompt::PromptBook;
+    use inteliplan::front::dataset::judge;
+    use inteliplan::front::eval::DatasetReport;
     let root = root();
     let book = PromptBook::load_set(&root.join("prompts"), "finetuned.toml").unwrap();
     let calls = judge(&root, "hsr", 0, 12, &mut Shrug, &book, &mut |_, _| {}).unwrap();
@@ -395,7 +395,7 @@ fn the_shipped_task_files_are_well_formed() {
     for file in ["datasets/tasks/home.toml", "datasets/tasks/natural.toml"] {
         let tasks = load_tasks(&root.join(file)).unwrap();
         for robot in ["hsr", "pr2"] {
-            inteliplan::eval::check(&root, robot, &tasks)
+            inteliplan::front::eval::check(&root, robot, &tasks)
                 .unwrap_or_else(|e| panic!("{file} on {robot}: {e:#}"));
         }
     }

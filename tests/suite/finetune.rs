@@ -9,9 +9,11 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use inteliplan::finetune::{self, Base, FinetuneArgs, Progress, Settings, StepLog};
-use inteliplan::llm::{LanguageModel, LlamaRuntime, LoraSpec, PromptFormat, RuntimeOptions};
-use inteliplan::prompt::PromptBook;
+use inteliplan::adapters::llm::{
+    LanguageModel, LlamaRuntime, LoraSpec, PromptFormat, RuntimeOptions,
+};
+use inteliplan::domain::prompt::PromptBook;
+use inteliplan::front::finetune::{self, Base, FinetuneArgs, Progress, Settings, StepLog};
 
 /// Largest difference of a next-token log-probability, over the tokens llama.cpp gives at least
 /// 1 %, between llama.cpp (Q4_K_M kernels on 8-bit quantised activations) and our f32 forward on
@@ -88,7 +90,7 @@ fn train(
 /// A small dataset from `dataset generate`, in `dir/data`.
 fn generated(dir: &Path, seed: u64, size: usize) -> std::path::PathBuf {
     let data = dir.join("data");
-    inteliplan::dataset::generate(&inteliplan::dataset::GenerateArgs {
+    inteliplan::front::dataset::generate(&inteliplan::front::dataset::GenerateArgs {
         root: &common::root(),
         out: &data,
         seed,
@@ -261,7 +263,7 @@ fn a_checkpoint_resumes_where_training_stopped() {
 fn the_shipped_adapter_matches_its_manifest_and_loads() {
     use sha2::Digest;
     let root = common::root();
-    let manifest = inteliplan::llm::Manifest::load(&root.join("models")).unwrap();
+    let manifest = inteliplan::adapters::llm::Manifest::load(&root.join("models")).unwrap();
     let name = manifest
         .default_adapter
         .clone()
@@ -294,7 +296,7 @@ fn the_shipped_adapter_matches_its_manifest_and_loads() {
         "the adapter should stay a few MB"
     );
     assert!(root.join("prompts").join(&adapter.prompts).is_file());
-    let g = inteliplan::llm::gguf::Gguf::parse(&bytes, "adapter").unwrap();
+    let g = inteliplan::adapters::llm::gguf::Gguf::parse(&bytes, "adapter").unwrap();
     assert_eq!(g.get_str("general.type"), Some("adapter"));
     assert_eq!(
         g.get_str(finetune::PROMPT_SET_KEY),
@@ -385,7 +387,7 @@ fn hand_written_gradients_equal_autograd() {
 /// peer — the correspondence its side-by-side loss check rests on.
 #[test]
 fn bench_finetune_trains_the_batches_it_would_hand_the_peer() {
-    use inteliplan::bench::finetune::{FinetuneBenchArgs, Slice, run};
+    use inteliplan::front::bench::finetune::{FinetuneBenchArgs, Slice, run};
     let root = common::root();
     let dir = tempfile::tempdir().unwrap();
     let data = generated(dir.path(), 3, 40);

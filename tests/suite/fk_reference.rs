@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use inteliplan::motion::kin::Chain;
-use inteliplan::robot::Robot;
+use inteliplan::motion::robot::Robot;
 use nalgebra::{Quaternion, UnitQuaternion};
 
 struct Case {

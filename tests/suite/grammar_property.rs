@@ -5,11 +5,11 @@
 
 use std::path::Path;
 
-use inteliplan::feasibility::MotionPlanner;
-use inteliplan::plan::{self, Allowed, Language, MAX_STEPS, Reply, ReplyGrammar};
-use inteliplan::robot::Robot;
-use inteliplan::skills::{self, PlanState, ReachTable, Step};
-use inteliplan::world::{Location, World};
+use inteliplan::domain::feasibility::MotionPlanner;
+use inteliplan::domain::plan::{self, Allowed, Language, MAX_STEPS, Reply, ReplyGrammar};
+use inteliplan::domain::skills::{self, PlanState, ReachTable, Step};
+use inteliplan::domain::world::{Location, World};
+use inteliplan::motion::robot::Robot;
 
 /// xorshift64*: a tiny deterministic generator, enough for picking cases.
 struct Rng(u64);

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use inteliplan::motion::ik::{IkOptions, IkSolver, IkTarget};
 use inteliplan::motion::kin::Chain;
-use inteliplan::robot::Robot;
+use inteliplan::motion::robot::Robot;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 

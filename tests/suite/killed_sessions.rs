@@ -160,11 +160,11 @@ fn kill_9_keeps_every_finished_turn_readable() {
     assert!(topics.get("/scene").is_some_and(|&n| n > 10), "{topics:?}");
     assert!(!summary, "a killed session has no summary");
     // Our own reader agrees, and replay has the turn.
-    let ours = inteliplan::recording::read(&path).unwrap();
+    let ours = inteliplan::adapters::recording::read(&path).unwrap();
     assert_eq!(ours.events.len(), 1);
     assert!(!ours.truncated);
     // What the writer held is left beside it (hidden), not lost.
-    assert!(inteliplan::recording::partial_path(&path).exists());
+    assert!(inteliplan::adapters::recording::partial_path(&path).exists());
 }
 
 #[test]
@@ -200,7 +200,7 @@ fn sigterm_and_ctrl_c_finish_the_file_with_its_summary() {
         assert_eq!(topics.get("/turn"), Some(&1), "SIG{signal}: {topics:?}");
         assert!(summary, "SIG{signal}: the file has its summary and index");
         assert!(
-            !inteliplan::recording::partial_path(&path).exists(),
+            !inteliplan::adapters::recording::partial_path(&path).exists(),
             "SIG{signal}: the partial moved into place"
         );
     }

@@ -19,10 +19,10 @@ use crate::common::mutate::{self, Variant};
 use crate::common::root;
 use crate::common::walker::GrammarWalker;
 use inteliplan::agent::{Agent, AgentConfig, Silent};
-use inteliplan::feasibility::MotionPlanner;
-use inteliplan::prompt::PromptBook;
-use inteliplan::robot::Robot;
-use inteliplan::world::World;
+use inteliplan::domain::feasibility::MotionPlanner;
+use inteliplan::domain::prompt::PromptBook;
+use inteliplan::domain::world::World;
+use inteliplan::motion::robot::Robot;
 
 /// Accepted variants that also run a turn, per loader, in `make test`.
 const TURNS: usize = 24;
@@ -255,7 +255,7 @@ fn eval_task_files() {
         t.variants += 1;
         std::fs::write(&file, &v.value).unwrap();
         let checked = t.guard(&v.what, || {
-            inteliplan::eval::load_checked(&root, "hsr", &file)
+            inteliplan::front::eval::load_checked(&root, "hsr", &file)
         });
         match checked {
             Some(Err(e)) => t.refused(&v.what, &format!("{e:#}"), "tasks.toml"),
@@ -268,10 +268,10 @@ fn eval_task_files() {
         t.turns += 1;
         let first = &tasks[..tasks.len().min(1)];
         t.guard(&format!("{what}, its first task"), || {
-            let _ = inteliplan::eval::run(
+            let _ = inteliplan::front::eval::run(
                 &root,
                 "hsr",
-                inteliplan::prompt::DEFAULT_SET,
+                inteliplan::domain::prompt::DEFAULT_SET,
                 first,
                 GrammarWalker::new(i as u64),
                 &mut |_| {},
@@ -283,7 +283,7 @@ fn eval_task_files() {
 
 #[test]
 fn dialogue_scripts() {
-    use inteliplan::script::{Script, Setup, run_scripted};
+    use inteliplan::front::script::{Script, Setup, run_scripted};
     let mut t = Tally::new("dialogue");
     let root = root();
     let setup = Setup::new(&root);
@@ -320,7 +320,7 @@ fn dialogue_scripts() {
 
 /// A short session on the scripted test double: a fetch and a failure with guidance.
 fn recorded_session(path: &Path) {
-    use inteliplan::llm::ScriptedModel;
+    use inteliplan::adapters::llm::ScriptedModel;
     let answers = [" apple to user.", " cannot see pineapple."];
     let robot = hsr();
     let world = World::load(&home(), robot.config.base_radius_m).unwrap();
@@ -403,7 +403,7 @@ fn recordings() {
     let file = dir.path().join("fuzzed.mcap");
     let mut loaded = Vec::new();
     let mut check = |t: &mut Tally, what: String, file: &Path| match t
-        .guard(&what, || inteliplan::recording::read(file))
+        .guard(&what, || inteliplan::adapters::recording::read(file))
     {
         Some(Err(e)) => t.refused(&what, &e.to_string(), "fuzzed.mcap"),
         Some(Ok(r)) => loaded.push((what, r)),
@@ -453,7 +453,7 @@ fn recordings() {
                 return;
             };
             let mut a = agent(world, &robot, i as u64);
-            let _ = inteliplan::replay::replay(&rec, &mut a, &mut |_, _, _| {});
+            let _ = inteliplan::front::replay::replay(&rec, &mut a, &mut |_, _, _| {});
         });
     }
     t.finish();
@@ -461,8 +461,8 @@ fn recordings() {
 
 #[test]
 fn lora_adapters() {
-    use inteliplan::llm::gguf::{Gguf, Value};
-    use inteliplan::llm::lora::{self, LoraSpec};
+    use inteliplan::adapters::llm::gguf::{Gguf, Value};
+    use inteliplan::adapters::llm::lora::{self, LoraSpec};
     let mut t = Tally::new("lora");
     let seed = root().join("models/planner-lora.gguf");
     let bytes = std::fs::read(&seed).unwrap();
@@ -558,7 +558,7 @@ fn lora_adapters() {
     for (what, b) in mutate::sample(loaded, 3) {
         t.turns += 1;
         std::fs::write(&file, &b).unwrap();
-        let options = inteliplan::llm::RuntimeOptions {
+        let options = inteliplan::adapters::llm::RuntimeOptions {
             format: Some(entry.prompt_format),
             lora: vec![LoraSpec {
                 path: file.clone(),
@@ -567,7 +567,7 @@ fn lora_adapters() {
             ..Default::default()
         };
         t.guard(&format!("{what}, llama.cpp"), || {
-            let _ = inteliplan::llm::LlamaRuntime::start(&model, options);
+            let _ = inteliplan::adapters::llm::LlamaRuntime::start(&model, options);
         });
     }
     t.finish();
@@ -585,7 +585,7 @@ fn graph_caches() {
     let key = inteliplan::motion::graph::Graph::content_key(
         &robot,
         &statics,
-        &inteliplan::feasibility::workspace(&world),
+        &inteliplan::domain::feasibility::workspace(&world),
         &inteliplan::motion::graph::GraphConfig::default(),
     );
     let file = cache.join(format!("graph-{key}.json"));

@@ -8,10 +8,10 @@ use crate::common;
 use std::path::{Path, PathBuf};
 
 use crate::common::{Recorder, agent};
-use inteliplan::answer::AnswerGrammar;
-use inteliplan::bench::Recording;
-use inteliplan::llm::gguf::{Gguf, Tensor, Value};
-use inteliplan::llm::{LanguageModel, LlamaRuntime, LoraSpec, Mode, RuntimeOptions};
+use inteliplan::adapters::llm::gguf::{Gguf, Tensor, Value};
+use inteliplan::adapters::llm::{LanguageModel, LlamaRuntime, LoraSpec, Mode, RuntimeOptions};
+use inteliplan::domain::answer::AnswerGrammar;
+use inteliplan::front::bench::Recording;
 
 fn model_path() -> PathBuf {
     common::embedded_model().0
@@ -19,7 +19,7 @@ fn model_path() -> PathBuf {
 
 fn start(lora: &[(&Path, f32)]) -> Result<LlamaRuntime, String> {
     let options = RuntimeOptions {
-        format: Some(inteliplan::llm::PromptFormat::Raw),
+        format: Some(inteliplan::adapters::llm::PromptFormat::Raw),
         lora: lora
             .iter()
             .map(|(p, s)| LoraSpec {

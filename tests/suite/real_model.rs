@@ -6,9 +6,9 @@
 use crate::common;
 
 use crate::common::{Recorder, agent, root};
+use inteliplan::adapters::llm::{LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions};
 use inteliplan::agent::Outcome;
-use inteliplan::llm::{LanguageModel, LlamaRuntime, Manifest, Mode, RuntimeOptions};
-use inteliplan::world::{Location, ObjectId, SiteId};
+use inteliplan::domain::world::{Location, ObjectId, SiteId};
 
 /// The embedded model on the real runtime, as `inteliplan chat` starts it.
 fn embedded() -> LlamaRuntime {
@@ -70,7 +70,7 @@ fn a_short_dialogue_on_the_embedded_model() {
     assert_eq!(at("orange"), Location::At(SiteId::new("user")));
     assert_eq!(
         at("banana"),
-        Location::In(inteliplan::world::DrawerId::new("drawer"))
+        Location::In(inteliplan::domain::world::DrawerId::new("drawer"))
     );
     assert!(!w.drawers[0].is_open());
 }
@@ -137,7 +137,7 @@ fn requests_that_name_no_object_plan_the_intended_goal() {
 #[test]
 fn cached_and_uncached_answers_are_identical() {
     let runtime = embedded();
-    let mut a = agent(inteliplan::bench::Recording::new(runtime));
+    let mut a = agent(inteliplan::front::bench::Recording::new(runtime));
     for line in [
         "bring me the apple",
         "put the banana in the drawer",
@@ -218,7 +218,7 @@ fn an_answer_does_not_depend_on_the_turns_before_it() {
 /// (a test fixture) with Gemma's turn markers as its template and plans through it.
 #[test]
 fn a_model_with_a_chat_template_is_prompted_through_it() {
-    use inteliplan::llm::gguf::{Gguf, Value};
+    use inteliplan::adapters::llm::gguf::{Gguf, Value};
     let manifest = Manifest::load(&root().join("models")).unwrap();
     let mut model = Gguf::read(&manifest.path_of(manifest.default_entry())).unwrap();
     assert!(model.get("tokenizer.chat_template").is_none());
@@ -239,7 +239,7 @@ fn a_model_with_a_chat_template_is_prompted_through_it() {
         "{}",
         runtime.describe()
     );
-    let mut a = agent(inteliplan::bench::Recording::new(runtime));
+    let mut a = agent(inteliplan::front::bench::Recording::new(runtime));
     let mut rec = Recorder::default();
     let out = a.handle("bring me the apple", &mut rec).unwrap();
     println!("chat format: {:?}", rec.lines);
@@ -283,7 +283,7 @@ fn a_model_with_a_chat_template_is_prompted_through_it() {
 /// that fails its checksum is evaluated again, never loaded.
 #[test]
 fn the_saved_prompt_state_is_reused_only_when_it_checks_out() {
-    use inteliplan::llm::{LoraSpec, Warmth};
+    use inteliplan::adapters::llm::{LoraSpec, Warmth};
     let dir = tempfile::tempdir().unwrap();
     let (path, entry) = common::embedded_model();
     let manifest = Manifest::load(&root().join("models")).unwrap();
@@ -299,9 +299,11 @@ fn the_saved_prompt_state_is_reused_only_when_it_checks_out() {
             ..RuntimeOptions::default()
         };
         let runtime = LlamaRuntime::start(&path, options).unwrap();
-        let book =
-            inteliplan::prompt::PromptBook::load_set(&root().join("prompts"), "finetuned.toml")
-                .unwrap();
+        let book = inteliplan::domain::prompt::PromptBook::load_set(
+            &root().join("prompts"),
+            "finetuned.toml",
+        )
+        .unwrap();
         let mut a =
             common::agent_with_prompts(runtime, book, &root().join("datasets/scenes/home.toml"));
         let warmth: Warmth = a.model_mut().warmth().expect("the agent warms the prefix");
@@ -346,12 +348,12 @@ fn the_fallback_cpu_variant_runs_the_same_binary() {
             .current_dir(root())
             .env("XDG_CACHE_HOME", dir.path())
             .env("RUST_LOG", "off")
-            .env_remove(inteliplan::llm::cpu::FORCE_VAR)
+            .env_remove(inteliplan::adapters::llm::cpu::FORCE_VAR)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         if let Some(v) = variant {
-            cmd.env(inteliplan::llm::cpu::FORCE_VAR, v);
+            cmd.env(inteliplan::adapters::llm::cpu::FORCE_VAR, v);
         }
         let mut child = cmd.spawn().expect("inteliplan starts");
         child

@@ -5,10 +5,10 @@
 use crate::common;
 
 use crate::common::{Recorder, agent_with, root};
+use inteliplan::adapters::llm::ScriptedModel;
+use inteliplan::adapters::recording::{self, Event, SessionInfo};
 use inteliplan::agent::{AgentConfig, Outcome};
-use inteliplan::llm::ScriptedModel;
-use inteliplan::recording::{self, Event, SessionInfo};
-use inteliplan::replay;
+use inteliplan::front::replay;
 
 const ANSWERS: [&str; 3] = [" apple to user.", " cannot see banana.", " banana to user."];
 
@@ -250,19 +250,19 @@ struct StopAfterStep {
 
 impl inteliplan::agent::Events for StopAfterStep {
     fn robot_text(&mut self, _: &str) {}
-    fn robot_done(&mut self, _: &inteliplan::llm::Generation) {}
+    fn robot_done(&mut self, _: &inteliplan::adapters::llm::Generation) {}
     fn step(
         &mut self,
         index: usize,
         _: usize,
-        _: &inteliplan::skills::Step,
-        _: &Result<(), inteliplan::bridge::ExecError>,
+        _: &inteliplan::domain::skills::Step,
+        _: &Result<(), inteliplan::adapters::bridge::ExecError>,
     ) {
         if index == self.after {
             self.cancel.store(true, std::sync::atomic::Ordering::SeqCst);
         }
     }
-    fn world_changed(&mut self, _: &[inteliplan::world::Change]) {}
+    fn world_changed(&mut self, _: &[inteliplan::domain::world::Change]) {}
     fn say(&mut self, _: &str) {}
 }
 
@@ -284,7 +284,7 @@ fn cancelled_turns_replay_the_same() {
     a.set_cancel_flag(cancel.clone());
     a.record_to(&path, &info(), false).unwrap();
     // Ctrl-C three words into the answer: nothing ran.
-    use inteliplan::llm::LanguageModel;
+    use inteliplan::adapters::llm::LanguageModel;
     a.model_mut().cancel_after(3);
     assert_eq!(
         a.handle("bring me the apple", &mut Recorder::default())

@@ -1,8 +1,8 @@
 //! The REPL driven like a pipe: plain text, commands, junk input, end of input.
 
 use crate::common::agent;
-use inteliplan::llm::ScriptedModel;
-use inteliplan::repl::{self, PlainLines, Style};
+use inteliplan::adapters::llm::ScriptedModel;
+use inteliplan::front::repl::{self, PlainLines, Style};
 
 fn session(input: &[u8], answers: &[&str]) -> String {
     let mut a = agent(ScriptedModel::new(answers.iter().copied()));
@@ -94,7 +94,7 @@ fn session_commands() {
 /// other's are lost, and a third chat starts with all of them.
 #[test]
 fn chats_sharing_the_history_file_lose_no_lines() {
-    use inteliplan::repl::Editor;
+    use inteliplan::front::repl::Editor;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("state/history");
     let mut a = Editor::new(Some(&path)).unwrap();

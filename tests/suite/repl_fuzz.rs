@@ -7,8 +7,8 @@
 
 use crate::common::agent;
 use crate::common::walker::GrammarWalker;
-use inteliplan::repl::{self, PlainLines, Style};
-use inteliplan::world::Location;
+use inteliplan::domain::world::Location;
+use inteliplan::front::repl::{self, PlainLines, Style};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
@@ -158,7 +158,9 @@ fn fuzz(line_seed: u64, model_seed: u64) {
     let out = String::from_utf8_lossy(&out);
     if std::env::var_os("FUZZ_TIMINGS").is_some() {
         let t = a.timings();
-        let sum = |f: &dyn Fn(&inteliplan::recording::Timings) -> f64| t.iter().map(f).sum::<f64>();
+        let sum = |f: &dyn Fn(&inteliplan::adapters::recording::Timings) -> f64| {
+            t.iter().map(f).sum::<f64>()
+        };
         eprintln!(
             "turns {} vision {:.2} feasibility {:.2} planner {:.2} validation {:.2} execution {:.2}",
             t.len(),

@@ -7,12 +7,12 @@ use std::cell::RefCell;
 use std::rc::Rc;
 
 use crate::common::root;
-use inteliplan::bridge::{Bridge, Motion, SimBridge};
-use inteliplan::feasibility::MotionPlanner;
-use inteliplan::geometry::wrap_angle;
-use inteliplan::robot::Robot;
-use inteliplan::skills::{ReachTable, Step};
-use inteliplan::world::{Direction, DrawerId, Location, ObjectId, SiteId, World};
+use inteliplan::adapters::bridge::{Bridge, Motion, SimBridge};
+use inteliplan::common::geometry::wrap_angle;
+use inteliplan::domain::feasibility::MotionPlanner;
+use inteliplan::domain::skills::{ReachTable, Step};
+use inteliplan::domain::world::{Direction, DrawerId, Location, ObjectId, SiteId, World};
+use inteliplan::motion::robot::Robot;
 
 struct Sim {
     world: World,

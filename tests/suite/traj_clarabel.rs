@@ -7,8 +7,8 @@ use std::path::Path;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, NonnegativeConeT, ZeroConeT};
+use inteliplan::motion::robot::{Robot, RobotConfig};
 use inteliplan::motion::traj::{TrajOptimizer, TrajOptions};
-use inteliplan::robot::{Robot, RobotConfig};
 use nalgebra::Vector3;
 
 const URDF: &str = r#"<robot name="point">

@@ -6,13 +6,13 @@ pub mod walker;
 
 use std::path::{Path, PathBuf};
 
+use inteliplan::adapters::bridge::ExecError;
+use inteliplan::adapters::llm::{Generation, LanguageModel};
 use inteliplan::agent::{Agent, AgentConfig, Events};
-use inteliplan::bridge::ExecError;
-use inteliplan::llm::{Generation, LanguageModel};
-use inteliplan::prompt::PromptBook;
-use inteliplan::robot::Robot;
-use inteliplan::skills::Step;
-use inteliplan::world::{Change, World};
+use inteliplan::domain::prompt::PromptBook;
+use inteliplan::domain::skills::Step;
+use inteliplan::domain::world::{Change, World};
+use inteliplan::motion::robot::Robot;
 
 /// The project's root. The first call also points the caches (reachability graphs, verified
 /// models, saved prompt states) at `target/test-cache` for the whole test binary and the chats
@@ -30,11 +30,11 @@ pub fn root() -> PathBuf {
 }
 
 /// The embedded model's file and its manifest entry; panics with the install hint when missing.
-pub fn embedded_model() -> (PathBuf, inteliplan::llm::ModelEntry) {
-    let manifest = inteliplan::llm::Manifest::load(&root().join("models")).unwrap();
+pub fn embedded_model() -> (PathBuf, inteliplan::adapters::llm::ModelEntry) {
+    let manifest = inteliplan::adapters::llm::Manifest::load(&root().join("models")).unwrap();
     let entry = manifest.default_entry().clone();
     let path = manifest.path_of(&entry);
-    if let Err(e) = inteliplan::llm::check_model_file(&path, Some(&entry)) {
+    if let Err(e) = inteliplan::adapters::llm::check_model_file(&path, Some(&entry)) {
         panic!("this test needs the embedded model: {e}");
     }
     (path, entry)
@@ -53,8 +53,8 @@ pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path)
 }
 
 /// The embedded model with the shipped adapter and its prompt set, as `make run` starts it.
-pub fn shipped_model() -> (inteliplan::llm::LlamaRuntime, PromptBook) {
-    use inteliplan::llm::{LoraSpec, Manifest, RuntimeOptions};
+pub fn shipped_model() -> (inteliplan::adapters::llm::LlamaRuntime, PromptBook) {
+    use inteliplan::adapters::llm::{LoraSpec, Manifest, RuntimeOptions};
     let (path, entry) = embedded_model();
     let manifest = Manifest::load(&root().join("models")).unwrap();
     let adapter = manifest
@@ -68,7 +68,7 @@ pub fn shipped_model() -> (inteliplan::llm::LlamaRuntime, PromptBook) {
         }],
         ..RuntimeOptions::default()
     };
-    let runtime = inteliplan::llm::LlamaRuntime::start(&path, options).unwrap();
+    let runtime = inteliplan::adapters::llm::LlamaRuntime::start(&path, options).unwrap();
     let book = PromptBook::load_set(&root().join("prompts"), "finetuned.toml").unwrap();
     (runtime, book)
 }
@@ -134,10 +134,10 @@ impl Events for Recorder {
 }
 
 /// What a session on the home with the scripted test model is recorded with.
-pub fn session_info(seed: u64) -> inteliplan::recording::SessionInfo {
+pub fn session_info(seed: u64) -> inteliplan::adapters::recording::SessionInfo {
     let scene = root().join("datasets/scenes/home.toml");
-    inteliplan::recording::SessionInfo {
-        version: inteliplan::recording::VERSION,
+    inteliplan::adapters::recording::SessionInfo {
+        version: inteliplan::adapters::recording::VERSION,
         program: "test".into(),
         scene_path: scene.display().to_string(),
         scene_toml: std::fs::read_to_string(&scene).unwrap(),

@@ -2,8 +2,8 @@
 //! grammar, so every answer is one the real model could give (good plans and bad ones).
 #![allow(dead_code)]
 
-use inteliplan::answer::AnswerGrammar;
-use inteliplan::llm::{Generation, LanguageModel, LlmError};
+use inteliplan::adapters::llm::{Generation, LanguageModel, LlmError};
+use inteliplan::domain::answer::AnswerGrammar;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64Mcg;
 
