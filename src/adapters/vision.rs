@@ -19,7 +19,7 @@ use crate::domain::world::{DrawerId, Location, ObjectId, SiteId, World};
 use crate::motion::robot::Robot;
 
 /// What the camera reports about one object it was asked to look for.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub struct Detection {
     pub object: ObjectId,
     /// Where it was seen: its symbolic location and the measured position (with the camera's
@@ -30,7 +30,7 @@ pub struct Detection {
 }
 
 /// Why the camera did not see an object.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, schemars::JsonSchema)]
 pub enum Unseen {
     /// A lighting fault: the frame was lost.
     Dark,

@@ -342,3 +342,67 @@ fn cancelled_turns_replay_the_same() {
             .join("\n")
     );
 }
+
+/// Every message of every channel validates against the JSON schema its channel carries (derived
+/// from the type the message is written from), and the check rejects a message that does not
+/// match (a field of another type, a field missing, a scene shape without its pose).
+#[test]
+fn every_recorded_message_validates_against_its_schema() {
+    use std::collections::BTreeMap;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("one.mcap");
+    record(&path);
+    let bytes = std::fs::read(&path).unwrap();
+    let mut validators: BTreeMap<String, jsonschema::Validator> = BTreeMap::new();
+    let mut first: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let topic = m.channel.topic.clone();
+        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(schema.encoding, "jsonschema", "{topic}");
+        let validator = validators.entry(topic.clone()).or_insert_with(|| {
+            let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();
+            jsonschema::validator_for(&s)
+                .unwrap_or_else(|e| panic!("{topic}: the schema does not compile: {e}"))
+        });
+        let message: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if let Err(e) = validator.validate(&message) {
+            panic!("{topic} message {}: {e}", counts.get(&topic).unwrap_or(&0));
+        }
+        first.entry(topic.clone()).or_insert(message);
+        *counts.entry(topic).or_default() += 1;
+    }
+    let topics: Vec<&str> = counts.keys().map(String::as_str).collect();
+    assert_eq!(
+        topics,
+        [
+            "/conversation",
+            "/fault",
+            "/reset",
+            "/robot/joints",
+            "/scene",
+            "/session",
+            "/turn",
+            "/world"
+        ],
+        "{counts:?}"
+    );
+    let turn = &validators["/turn"];
+    let mut bad = first["/turn"].clone();
+    bad["outcome"] = serde_json::json!(3);
+    assert!(!turn.is_valid(&bad), "a number for the outcome validated");
+    let mut bad = first["/turn"].clone();
+    bad.as_object_mut().unwrap().remove("line");
+    assert!(!turn.is_valid(&bad), "a turn without its line validated");
+    let mut bad = first["/scene"].clone();
+    let cube = &mut bad["entities"][0]["cubes"][0];
+    cube.as_object_mut().unwrap().remove("pose");
+    assert!(
+        !validators["/scene"].is_valid(&bad),
+        "a cube without its pose validated"
+    );
+    let mut bad = first["/session"].clone();
+    bad["joint_names"] = serde_json::json!("base_x");
+    assert!(!validators["/session"].is_valid(&bad));
+}

@@ -19,8 +19,15 @@ use std::sync::{Arc, Mutex, Weak};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use nalgebra::Isometry3;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
-use serde_json::{Value, json};
+use serde_json::Value;
+
+mod messages;
+pub use messages::{
+    Cylinder, DrawerState, JointPositions, Log, ObjectState, Pose, Primitive, Quaternion, Reset,
+    RobotState, SceneEntity, SceneUpdate, SessionStart, Time, WorldSnapshot, schema,
+};
 
 use crate::adapters::vision::Detection;
 use crate::domain::world::World;
@@ -31,7 +38,7 @@ use crate::motion::robot::{Geometry, Robot};
 pub const VERSION: u32 = 1;
 
 /// What a session was started with: everything replay needs to start the same one.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct SessionInfo {
     pub version: u32,
     pub program: String,
@@ -59,7 +66,7 @@ fn default_prompt_set() -> String {
 }
 
 /// The model's answer, with when each piece arrived.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct AnswerRecord {
     pub text: String,
     /// (seconds since generation started, text piece) as streamed.
@@ -74,7 +81,7 @@ pub struct AnswerRecord {
 }
 
 /// F for one object as the planner answered it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FeasibilityRecord {
     pub object: String,
     pub feasible: bool,
@@ -83,7 +90,7 @@ pub struct FeasibilityRecord {
 }
 
 /// One step that ran (or was refused), with the motion it made.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct StepRecord {
     pub step: String,
     /// `None` when it succeeded, else why it failed.
@@ -93,7 +100,7 @@ pub struct StepRecord {
 }
 
 /// Where the time of a turn went, in seconds (the Table IV view).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Timings {
     pub vision_s: f64,
     pub feasibility_s: f64,
@@ -103,7 +110,7 @@ pub struct Timings {
 }
 
 /// The validator's verdict on a plan, before anything moved.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Validation {
     Passed,
@@ -111,7 +118,7 @@ pub enum Validation {
 }
 
 /// Everything about one line the person typed.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TurnRecord {
     pub line: String,
     /// The line answered the robot's question (guidance).
@@ -141,7 +148,7 @@ pub struct TurnRecord {
 }
 
 /// A fault command given during the session.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FaultRecord {
     pub command: String,
     /// What it did, or why it was refused.
@@ -350,17 +357,17 @@ impl SessionWriter {
                 .map_err(|e| err(&e))
         };
         let channels = Channels {
-            session: channel("/session", "inteliplan.Session", schema_session())?,
-            turn: channel("/turn", "inteliplan.Turn", schema_turn())?,
-            fault: channel("/fault", "inteliplan.Fault", schema_fault())?,
-            reset: channel("/reset", "inteliplan.Reset", schema_object(&[]))?,
-            world: channel("/world", "inteliplan.World", schema_world())?,
-            scene: channel("/scene", "foxglove.SceneUpdate", schema_scene_update())?,
-            log: channel("/conversation", "foxglove.Log", schema_log())?,
+            session: channel("/session", "inteliplan.Session", schema::<SessionStart>())?,
+            turn: channel("/turn", "inteliplan.Turn", schema::<TurnRecord>())?,
+            fault: channel("/fault", "inteliplan.Fault", schema::<FaultRecord>())?,
+            reset: channel("/reset", "inteliplan.Reset", schema::<Reset>())?,
+            world: channel("/world", "inteliplan.World", schema::<WorldSnapshot>())?,
+            scene: channel("/scene", "foxglove.SceneUpdate", schema::<SceneUpdate>())?,
+            log: channel("/conversation", "foxglove.Log", schema::<Log>())?,
             joints: channel(
                 "/robot/joints",
                 "inteliplan.JointPositions",
-                schema_joints(),
+                schema::<JointPositions>(),
             )?,
         };
         let mut joint_names = vec![String::new(); chain.dof()];
@@ -378,9 +385,11 @@ impl SessionWriter {
             chain: chain.clone(),
             joint_names,
         };
-        let mut body = serde_json::to_value(info).expect("session info serialises");
-        body["joint_names"] = json!(w.joint_names);
-        w.write(w.channels.session, &body, None)?;
+        let start = SessionStart {
+            info: info.clone(),
+            joint_names: w.joint_names.clone(),
+        };
+        w.write(w.channels.session, &start, None)?;
         w.world(world, None)?;
         w.flush()?;
         let open = Arc::new(Mutex::new(Some(w)));
@@ -475,7 +484,12 @@ impl Writer {
         t
     }
 
-    fn write(&mut self, channel: u16, body: &Value, at: Option<u64>) -> Result<(), RecordingError> {
+    fn write(
+        &mut self,
+        channel: u16,
+        body: &impl Serialize,
+        at: Option<u64>,
+    ) -> Result<(), RecordingError> {
         let t = self.tick(at);
         self.sequence += 1;
         let data = serde_json::to_vec(body).expect("a message serialises");
@@ -517,14 +531,14 @@ impl Writer {
 
     fn say(&mut self, name: &str, text: &str) -> Result<(), RecordingError> {
         let t = self.tick(None);
-        let body = json!({
-            "timestamp": stamp(t),
-            "level": 2,
-            "message": text,
-            "name": name,
-            "file": "",
-            "line": 0,
-        });
+        let body = Log {
+            timestamp: Time::from_ns(t),
+            level: 2,
+            message: text.to_string(),
+            name: name.to_string(),
+            file: String::new(),
+            line: 0,
+        };
         self.write(self.channels.log, &body, Some(t))
     }
 
@@ -542,11 +556,7 @@ impl Writer {
         if let Some(a) = &record.answer {
             self.say("robot", &format!("<robot>:{}", a.text))?;
         }
-        self.write(
-            self.channels.turn,
-            &serde_json::to_value(record).expect("a turn serialises"),
-            None,
-        )?;
+        self.write(self.channels.turn, record, None)?;
         for step in &record.steps {
             let text = match &step.error {
                 None => format!("{} … done", step.step),
@@ -555,12 +565,12 @@ impl Writer {
             self.say("robot", &text)?;
             for x in &step.trajectory {
                 let t = self.clock_ns + WAYPOINT_NS;
-                let body = json!({
-                    "timestamp": stamp(t),
-                    "step": step.step,
-                    "names": self.joint_names,
-                    "positions": x,
-                });
+                let body = JointPositions {
+                    timestamp: Time::from_ns(t),
+                    step: step.step.clone(),
+                    names: self.joint_names.clone(),
+                    positions: x.clone(),
+                };
                 self.write(self.channels.joints, &body, Some(t))?;
                 let scene = self.scene(world, Some(x), t);
                 self.write(self.channels.scene, &scene, Some(t))?;
@@ -574,17 +584,13 @@ impl Writer {
     }
 
     fn fault(&mut self, record: &FaultRecord) -> Result<(), RecordingError> {
-        self.write(
-            self.channels.fault,
-            &serde_json::to_value(record).expect("a fault serialises"),
-            None,
-        )?;
+        self.write(self.channels.fault, record, None)?;
         self.say("fault", &record.command)?;
         self.flush()
     }
 
     fn reset(&mut self, world: &World) -> Result<(), RecordingError> {
-        self.write(self.channels.reset, &json!({}), None)?;
+        self.write(self.channels.reset, &Reset {}, None)?;
         self.world(world, None)?;
         self.flush()
     }
@@ -597,7 +603,7 @@ impl Writer {
     }
 
     /// `foxglove.SceneUpdate` of the world with the robot at `x`.
-    fn scene(&self, world: &World, x: Option<&[f64]>, t: u64) -> Value {
+    fn scene(&self, world: &World, x: Option<&[f64]>, t: u64) -> SceneUpdate {
         let mut q = self.robot.nominal();
         if let Some(x) = x {
             self.chain.set_vars(x, &mut q);
@@ -611,17 +617,8 @@ impl Writer {
             self.chain.set_vars(&vars, &mut q);
         }
         let poses = self.robot.forward_kinematics(&q);
-        let entity = |id: &str, cubes: Vec<Value>, spheres: Vec<Value>, cylinders: Vec<Value>| {
-            json!({
-                "timestamp": stamp(t),
-                "frame_id": "world",
-                "id": id,
-                "lifetime": {"sec": 0, "nsec": 0},
-                "frame_locked": false,
-                "metadata": [],
-                "arrows": [], "cubes": cubes, "spheres": spheres, "cylinders": cylinders,
-                "lines": [], "triangles": [], "texts": [], "models": [],
-            })
+        let entity = |id: String, cubes, spheres, cylinders| {
+            SceneEntity::new(t, id, cubes, spheres, cylinders)
         };
         let mut entities = Vec::new();
         let wood = [0.55, 0.4, 0.25, 1.0];
@@ -632,17 +629,12 @@ impl Writer {
                 .iter()
                 .map(|b| cube(b.min, b.max, wood))
                 .collect();
-            entities.push(entity(
-                &format!("furniture/{}", f.id),
-                cubes,
-                vec![],
-                vec![],
-            ));
+            entities.push(entity(format!("furniture/{}", f.id), cubes, vec![], vec![]));
         }
         for d in &world.drawers {
             let b = world.drawer_box(d);
             entities.push(entity(
-                &format!("drawer/{}", d.id),
+                format!("drawer/{}", d.id),
                 vec![cube(b.min, b.max, [0.7, 0.55, 0.35, 1.0])],
                 vec![],
                 vec![],
@@ -665,7 +657,7 @@ impl Writer {
             }
             hi[2] += o.size_m[2];
             entities.push(entity(
-                &format!("object/{}", o.id),
+                format!("object/{}", o.id),
                 vec![cube(lo, hi, [0.9, 0.3, 0.2, 1.0])],
                 vec![],
                 vec![],
@@ -677,8 +669,11 @@ impl Writer {
             let pose = poses[s.link] * s.origin;
             match s.geometry {
                 Geometry::Sphere { radius } => spheres.push(sphere(&pose, radius, grey)),
-                Geometry::Box { size } => cubes.push(json!({
-                    "pose": pose_json(&pose), "size": xyz(size), "color": rgba(grey)})),
+                Geometry::Box { size } => cubes.push(Primitive {
+                    pose: pose_of(&pose),
+                    size: size.into(),
+                    color: grey.into(),
+                }),
                 Geometry::Cylinder { radius, length } => {
                     cylinders.push(cylinder(&pose, radius, length, grey))
                 }
@@ -691,217 +686,88 @@ impl Writer {
                 }
             }
         }
-        entities.push(entity("robot", cubes, spheres, cylinders));
-        json!({"deletions": [], "entities": entities})
+        entities.push(entity("robot".into(), cubes, spheres, cylinders));
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities,
+        }
     }
 }
 
-fn stamp(ns: u64) -> Value {
-    json!({"sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000})
-}
-
-fn xyz(v: [f64; 3]) -> Value {
-    json!({"x": v[0], "y": v[1], "z": v[2]})
-}
-
-fn rgba(c: [f64; 4]) -> Value {
-    json!({"r": c[0], "g": c[1], "b": c[2], "a": c[3]})
-}
-
-fn pose_json(p: &Isometry3<f64>) -> Value {
+fn pose_of(p: &Isometry3<f64>) -> Pose {
     let t = p.translation.vector;
     let r = p.rotation.coords;
-    json!({
-        "position": {"x": t.x, "y": t.y, "z": t.z},
-        "orientation": {"x": r.x, "y": r.y, "z": r.z, "w": r.w},
-    })
+    Pose {
+        position: [t.x, t.y, t.z].into(),
+        orientation: Quaternion {
+            x: r.x,
+            y: r.y,
+            z: r.z,
+            w: r.w,
+        },
+    }
 }
 
-fn cube(lo: [f64; 3], hi: [f64; 3], c: [f64; 4]) -> Value {
+fn cube(lo: [f64; 3], hi: [f64; 3], c: [f64; 4]) -> Primitive {
     let centre = Isometry3::translation(
         (lo[0] + hi[0]) / 2.0,
         (lo[1] + hi[1]) / 2.0,
         (lo[2] + hi[2]) / 2.0,
     );
-    json!({
-        "pose": pose_json(&centre),
-        "size": xyz([hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]]),
-        "color": rgba(c),
-    })
+    Primitive {
+        pose: pose_of(&centre),
+        size: [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]].into(),
+        color: c.into(),
+    }
 }
 
-fn sphere(p: &Isometry3<f64>, r: f64, c: [f64; 4]) -> Value {
-    json!({"pose": pose_json(p), "size": xyz([2.0 * r; 3]), "color": rgba(c)})
+fn sphere(p: &Isometry3<f64>, r: f64, c: [f64; 4]) -> Primitive {
+    Primitive {
+        pose: pose_of(p),
+        size: [2.0 * r; 3].into(),
+        color: c.into(),
+    }
 }
 
-fn cylinder(p: &Isometry3<f64>, r: f64, length: f64, c: [f64; 4]) -> Value {
-    json!({
-        "pose": pose_json(p),
-        "size": xyz([2.0 * r, 2.0 * r, length]),
-        "bottom_scale": 1.0,
-        "top_scale": 1.0,
-        "color": rgba(c),
-    })
+fn cylinder(p: &Isometry3<f64>, r: f64, length: f64, c: [f64; 4]) -> Cylinder {
+    Cylinder {
+        pose: pose_of(p),
+        size: [2.0 * r, 2.0 * r, length].into(),
+        bottom_scale: 1.0,
+        top_scale: 1.0,
+        color: c.into(),
+    }
 }
 
-/// The world's state as JSON: robot, objects (position and symbolic location), drawers.
-pub fn snapshot(world: &World) -> Value {
+/// The world's state: robot, objects (position and symbolic location), drawers.
+pub fn snapshot(world: &World) -> WorldSnapshot {
     let b = world.robot.base;
-    json!({
-        "scene": world.name,
-        "robot": {
-            "at": world.robot.at,
-            "base": [b.x_m, b.y_m, b.yaw_rad],
-            "holding": world.robot.holding,
+    WorldSnapshot {
+        scene: world.name.clone(),
+        robot: RobotState {
+            at: world.robot.at.clone(),
+            base: [b.x_m, b.y_m, b.yaw_rad],
+            holding: world.robot.holding.clone(),
         },
-        "objects": world.objects.iter().map(|o| json!({
-            "name": o.id,
-            "position": o.position,
-            "location": world.location_of(o).to_string(),
-        })).collect::<Vec<_>>(),
-        "drawers": world.drawers.iter().map(|d| json!({
-            "name": d.id,
-            "opening_m": d.opening_m,
-            "open": d.is_open(),
-        })).collect::<Vec<_>>(),
-    })
-}
-
-// --- schemas: our own descriptions of the messages we write -----------------------------------
-
-fn schema_object(props: &[(&str, Value)]) -> Value {
-    let properties: serde_json::Map<String, Value> = props
-        .iter()
-        .map(|(k, v)| (k.to_string(), v.clone()))
-        .collect();
-    json!({"type": "object", "properties": properties})
-}
-
-fn t(kind: &str) -> Value {
-    json!({"type": kind})
-}
-
-fn array_of(item: Value) -> Value {
-    json!({"type": "array", "items": item})
-}
-
-fn schema_time() -> Value {
-    schema_object(&[("sec", t("integer")), ("nsec", t("integer"))])
-}
-
-fn schema_session() -> Value {
-    schema_object(&[
-        ("version", t("integer")),
-        ("program", t("string")),
-        ("scene_path", t("string")),
-        ("scene_toml", t("string")),
-        ("robot", t("string")),
-        ("model", t("string")),
-        ("model_path", json!({"type": ["string", "null"]})),
-        ("model_sha256", json!({"type": ["string", "null"]})),
-        ("lora", array_of(t("string"))),
-        ("prompt_set", t("string")),
-        ("seed", t("integer")),
-        ("max_guidance_rounds", t("integer")),
-        ("autonomous_retries", t("boolean")),
-        ("joint_names", array_of(t("string"))),
-    ])
-}
-
-fn schema_turn() -> Value {
-    schema_object(&[
-        ("line", t("string")),
-        ("guidance", t("boolean")),
-        ("prompt", json!({"type": ["string", "null"]})),
-        ("grammar", json!({"type": ["string", "null"]})),
-        ("detections", array_of(t("object"))),
-        ("feasibility", array_of(t("object"))),
-        ("answer", json!({"type": ["object", "null"]})),
-        ("reply", json!({"type": ["string", "null"]})),
-        ("validation", json!({"type": ["object", "null"]})),
-        ("steps", array_of(t("object"))),
-        ("said", array_of(t("string"))),
-        ("changes", array_of(t("string"))),
-        ("outcome", t("string")),
-        ("timings", t("object")),
-    ])
-}
-
-fn schema_fault() -> Value {
-    schema_object(&[("command", t("string")), ("result", t("object"))])
-}
-
-fn schema_world() -> Value {
-    schema_object(&[
-        ("scene", t("string")),
-        ("robot", t("object")),
-        ("objects", array_of(t("object"))),
-        ("drawers", array_of(t("object"))),
-    ])
-}
-
-fn schema_joints() -> Value {
-    schema_object(&[
-        ("timestamp", schema_time()),
-        ("step", t("string")),
-        ("names", array_of(t("string"))),
-        ("positions", array_of(t("number"))),
-    ])
-}
-
-fn schema_log() -> Value {
-    schema_object(&[
-        ("timestamp", schema_time()),
-        ("level", t("integer")),
-        ("message", t("string")),
-        ("name", t("string")),
-        ("file", t("string")),
-        ("line", t("integer")),
-    ])
-}
-
-fn schema_scene_update() -> Value {
-    let vec3 = schema_object(&[("x", t("number")), ("y", t("number")), ("z", t("number"))]);
-    let quat = schema_object(&[
-        ("x", t("number")),
-        ("y", t("number")),
-        ("z", t("number")),
-        ("w", t("number")),
-    ]);
-    let pose = schema_object(&[("position", vec3.clone()), ("orientation", quat)]);
-    let color = schema_object(&[
-        ("r", t("number")),
-        ("g", t("number")),
-        ("b", t("number")),
-        ("a", t("number")),
-    ]);
-    let primitive = schema_object(&[
-        ("pose", pose),
-        ("size", vec3),
-        ("color", color),
-        ("bottom_scale", t("number")),
-        ("top_scale", t("number")),
-    ]);
-    let entity = schema_object(&[
-        ("timestamp", schema_time()),
-        ("frame_id", t("string")),
-        ("id", t("string")),
-        ("lifetime", schema_time()),
-        ("frame_locked", t("boolean")),
-        ("metadata", array_of(t("object"))),
-        ("arrows", array_of(t("object"))),
-        ("cubes", array_of(primitive.clone())),
-        ("spheres", array_of(primitive.clone())),
-        ("cylinders", array_of(primitive)),
-        ("lines", array_of(t("object"))),
-        ("triangles", array_of(t("object"))),
-        ("texts", array_of(t("object"))),
-        ("models", array_of(t("object"))),
-    ]);
-    schema_object(&[
-        ("deletions", array_of(t("object"))),
-        ("entities", array_of(entity)),
-    ])
+        objects: world
+            .objects
+            .iter()
+            .map(|o| ObjectState {
+                name: o.id.clone(),
+                position: o.position,
+                location: world.location_of(o).to_string(),
+            })
+            .collect(),
+        drawers: world
+            .drawers
+            .iter()
+            .map(|d| DrawerState {
+                name: d.id.clone(),
+                opening_m: d.opening_m,
+                open: d.is_open(),
+            })
+            .collect(),
+    }
 }
 
 // --- reading ------------------------------------------------------------------------------------
