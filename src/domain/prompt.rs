@@ -11,11 +11,9 @@ use serde::Deserialize;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PromptError {
-    #[error("cannot read prompt file {path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    /// The reason is in the message, not a source, so `{:#}` says it once.
+    #[error("cannot read prompt file {path}: {io}")]
+    Read { path: PathBuf, io: std::io::Error },
     #[error("{message} in prompt file {path}")]
     Invalid { message: String, path: PathBuf },
 }
@@ -154,7 +152,7 @@ impl PromptBook {
     pub fn load_set(dir: &Path, set: &str) -> Result<PromptBook, PromptError> {
         let read = |name: &str| {
             let path = dir.join(name);
-            std::fs::read_to_string(&path).map_err(|source| PromptError::Read { path, source })
+            std::fs::read_to_string(&path).map_err(|io| PromptError::Read { path, io })
         };
         Self::parse(&read("turn.txt")?, &read(set)?, dir, set)
     }

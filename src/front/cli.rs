@@ -12,15 +12,11 @@ use anyhow::{Context, bail};
 use clap::{Args, Parser, Subcommand};
 
 use crate::adapters::llm::{
-    LanguageModel, LlamaRuntime, LoraSpec, Manifest, PromptFormat, RuntimeOptions,
-    check_model_file, sha256_file,
+    LanguageModel, LlamaRuntime, LoraSpec, Manifest, check_model_file, sha256_file,
 };
-use crate::adapters::recording::SessionInfo;
-use crate::agent::{Agent, AgentConfig};
-use crate::domain::prompt::PromptBook;
-use crate::domain::world::World;
+use crate::agent::AgentConfig;
 use crate::front::repl::{self, Editor, LineSource, PlainLines, Style};
-use crate::motion::robot::Robot;
+use crate::front::session::{SessionBuilder, choose_model};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -581,133 +577,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// What a command runs: the model file, the runtime options, and the prompt set the turns are
-/// rendered with (the one the adapter was trained with, else the prompted model's).
-struct Chosen {
-    path: PathBuf,
-    /// The model file's sha256 when the manifest lists it (checked then; else not known yet).
-    sha256: Option<String>,
-    options: RuntimeOptions,
-    prompt_set: String,
-    /// The manifest's default adapter, when it was applied.
-    default_adapter: Option<String>,
-}
-
-/// Where the evaluated prompt prefix is kept between runs: `prompt/` in the cache folder, unless
-/// `INTELIPLAN_PROMPT_CACHE=off` (the startup benchmark's anchor).
-fn prompt_cache_dir() -> Option<PathBuf> {
-    if std::env::var_os("INTELIPLAN_PROMPT_CACHE").is_some_and(|v| v == "off") {
-        return None;
-    }
-    crate::domain::feasibility::cache_dir().map(|d| d.join("prompt"))
-}
-
-/// The model file to run (`--model`, else the manifest's default), checked, and runtime options
-/// for it: the prompt format from `--format`, else its manifest entry; `--threads` if given; the
-/// `--lora` adapters, else the manifest's default adapter for that model unless `--no-adapter`.
-fn model_and_options(
-    root: &Path,
-    args: &ModelArgs,
-    format: Option<FormatArg>,
-) -> anyhow::Result<Chosen> {
-    let manifest = Manifest::load(&root.join("models"))?;
-    let path = args
-        .model
-        .clone()
-        .unwrap_or_else(|| manifest.path_of(manifest.default_entry()));
-    let entry = manifest.entry_for(&path);
-    let sha256 = check_model_file(&path, entry)?;
-    let format = match format {
-        Some(FormatArg::Raw) => Some(PromptFormat::Raw),
-        Some(FormatArg::Chat) => Some(PromptFormat::Chat),
-        None => entry.map(|e| e.prompt_format),
-    };
-    let mut lora = args.lora.clone();
-    let mut default_adapter = None;
-    if lora.is_empty()
-        && !args.no_adapter
-        && let Some(a) = manifest.default_adapter_for(&path)
-    {
-        let file = manifest.adapter_path(a);
-        check_adapter_file(&file, a)?;
-        lora.push(LoraSpec {
-            path: file,
-            scale: 1.0,
-        });
-        default_adapter = Some(a.name.clone());
-    }
-    let prompt_set = prompt_set_of(&lora)?;
-    let mut options = RuntimeOptions {
-        format,
-        lora,
-        prefix_cache: prompt_cache_dir(),
-        ..RuntimeOptions::default()
-    };
-    if let Some(t) = args.threads {
-        if t < 1 {
-            bail!("--threads must be at least 1");
-        }
-        options.threads = t;
-    }
-    Ok(Chosen {
-        path,
-        sha256,
-        options,
-        prompt_set,
-        default_adapter,
-    })
-}
-
-/// The shipped adapter is the file the manifest describes (size and sha256).
-fn check_adapter_file(
-    path: &Path,
-    entry: &crate::adapters::llm::AdapterEntry,
-) -> anyhow::Result<()> {
-    let size = std::fs::metadata(path)
-        .with_context(|| {
-            format!(
-                "cannot open the default adapter {} (use --no-adapter to run without it)",
-                path.display()
-            )
-        })?
-        .len();
-    let sha = sha256_file(path);
-    if size != entry.size_bytes || sha.as_deref() != Some(entry.sha256.as_str()) {
-        bail!(
-            "adapter {} does not match models/manifest.toml ({} bytes, sha256 {}; expected {} bytes, {}); \
-             restore it with `git checkout {}` or retrain it with `make finetune`",
-            path.display(),
-            size,
-            sha.as_deref().unwrap_or("unreadable"),
-            entry.size_bytes,
-            entry.sha256,
-            path.display()
-        );
-    }
-    Ok(())
-}
-
-/// The prompt set the adapters were trained with (`inteliplan.prompt_set` in their metadata,
-/// written by `inteliplan finetune`); the prompted model's when none names one.
-fn prompt_set_of(lora: &[LoraSpec]) -> anyhow::Result<String> {
-    let mut sets = std::collections::BTreeSet::new();
-    for l in lora {
-        let g = crate::adapters::llm::gguf::Gguf::read(&l.path)
-            .with_context(|| format!("reading the LoRA adapter {}", l.path.display()))?;
-        if let Some(s) = g.get_str(crate::front::finetune::PROMPT_SET_KEY) {
-            sets.insert(s.to_string());
-        }
-    }
-    match sets.len() {
-        0 => Ok(crate::domain::prompt::DEFAULT_SET.to_string()),
-        1 => Ok(sets.into_iter().next().unwrap_or_default()),
-        _ => bail!(
-            "the adapters were trained with different prompt sets ({}); use one at a time",
-            sets.into_iter().collect::<Vec<_>>().join(", ")
-        ),
-    }
-}
-
 /// The base model a training run reads (`--model`, else the embedded one), checked.
 fn training_model(root: &Path, model: Option<&Path>) -> anyhow::Result<PathBuf> {
     let manifest = Manifest::load(&root.join("models"))?;
@@ -974,7 +843,7 @@ impl crate::front::finetune::Progress for TrainingProgress {
 
 fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let chosen = model_and_options(&root, &args.model, None)?;
+    let chosen = choose_model(&root, &args.model, None)?;
     if args.reps == 0 || args.turns == 0 {
         bail!("--reps and --turns must be at least 1");
     }
@@ -995,18 +864,15 @@ fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
-    use crate::domain::feasibility::MotionPlanner;
     let args = match command {
         GraphCommand::Build(a) | GraphCommand::Show(a) => a,
         GraphCommand::Query(q) => &q.graph,
     };
-    let root = data_root();
-    let robot = load_robot(&root, &args.robot)?;
-    let scene = args
-        .scene
-        .clone()
-        .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
-    let mut world = World::load(&scene, robot.config.base_radius_m)?;
+    let session = SessionBuilder::new(&data_root(), &args.robot)
+        .scene(args.scene.as_deref())
+        .load()?;
+    let (robot, scene) = (&session.robot, &session.scene_path);
+    let mut world = session.world.clone();
     let cache = crate::domain::feasibility::cache_dir();
     if matches!(command, GraphCommand::Build(_))
         && let Some(dir) = &cache
@@ -1014,7 +880,7 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
         // Build means build: drop this graph's cache entry first.
         let statics = world.static_obstacles();
         let key = crate::motion::graph::Graph::content_key(
-            &robot,
+            robot,
             &statics,
             &crate::domain::feasibility::workspace(&world),
             &crate::motion::graph::GraphConfig::default(),
@@ -1022,7 +888,7 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
         let _ = std::fs::remove_file(dir.join(format!("graph-{key}.json")));
     }
     let started = Instant::now();
-    let mut planner = MotionPlanner::new(&robot, &world, cache.as_deref());
+    let mut planner = session.planner();
     let secs = started.elapsed().as_secs_f64();
     let g = planner.graph();
     println!(
@@ -1087,47 +953,29 @@ fn graph_command(command: &GraphCommand) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn load_robot(root: &Path, name: &str) -> anyhow::Result<Robot> {
-    crate::motion::robot::load_named(root, name).map_err(anyhow::Error::msg)
-}
-
 fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let robot = load_robot(&root, &args.robot)?;
-    let scene = args
-        .scene
-        .clone()
-        .unwrap_or_else(|| root.join("datasets/scenes/home.toml"));
-    let world = World::load(&scene, robot.config.base_radius_m)?;
-    let scene_toml =
-        std::fs::read_to_string(&scene).with_context(|| format!("reading {}", scene.display()))?;
-    let chosen = model_and_options(&root, &args.model, args.format)?;
-    let prompts = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
-    let (model_path, mut options) = (chosen.path.clone(), chosen.options.clone());
+    let session = SessionBuilder::new(&root, &args.robot)
+        .scene(args.scene.as_deref())
+        .load()?;
+    let chosen = choose_model(&root, &args.model, args.format)?;
+    let prompts = chosen.prompts(&root)?;
+    let mut options = chosen.options.clone();
     options.seed = args.seed;
-    let lora: Vec<String> = options
-        .lora
-        .iter()
-        .map(|l| format!("{}:{}", l.path.display(), l.scale))
-        .collect();
     let started = Instant::now();
     // The model's sha256 goes into the recording: the manifest's, checked already, or for
     // another file hashed while llama.cpp loads it.
     let hashing = {
-        let (p, known) = (model_path.clone(), chosen.sha256.clone());
+        let (p, known) = (chosen.path.clone(), chosen.sha256.clone());
         std::thread::spawn(move || known.or_else(|| sha256_file(&p)))
     };
     // The model loads on its worker thread while the motion planner is made here.
-    let loading = LlamaRuntime::spawn(&model_path, options)
-        .with_context(|| format!("loading {}", model_path.display()))?;
-    let planner = crate::domain::feasibility::MotionPlanner::new(
-        &robot,
-        &world,
-        crate::domain::feasibility::cache_dir().as_deref(),
-    );
+    let loading = LlamaRuntime::spawn(&chosen.path, options)
+        .with_context(|| format!("loading {}", chosen.path.display()))?;
+    let planner = session.planner();
     let runtime = loading
         .wait()
-        .with_context(|| format!("loading {}", model_path.display()))?;
+        .with_context(|| format!("loading {}", chosen.path.display()))?;
     let cancel = runtime.cancel_flag();
     let description = runtime.describe();
     let config = AgentConfig {
@@ -1135,22 +983,13 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         seed: u64::from(args.seed),
         autonomous_retries: !args.no_retry,
     };
-    let info = SessionInfo {
-        version: crate::adapters::recording::VERSION,
-        program: format!("inteliplan {}", env!("CARGO_PKG_VERSION")),
-        scene_path: scene.display().to_string(),
-        scene_toml,
-        robot: args.robot.clone(),
-        model: description.clone(),
-        model_path: Some(model_path.display().to_string()),
-        model_sha256: hashing.join().ok().flatten(),
-        lora,
-        prompt_set: chosen.prompt_set.clone(),
-        seed: config.seed,
-        max_guidance_rounds: config.max_guidance_rounds,
-        autonomous_retries: config.autonomous_retries,
-    };
-    let mut agent = Agent::with_planner(world, &robot, runtime, prompts, config, planner);
+    let info = session.info(
+        &chosen,
+        description.clone(),
+        hashing.join().ok().flatten(),
+        &config,
+    );
+    let mut agent = session.agent(runtime, prompts, config, planner);
     agent.set_cancel_flag(cancel.clone());
     println!(
         "model: {description}, ready in {:.1} s",
@@ -1281,17 +1120,16 @@ fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
                 let (model, prompt_set) = match runtime.take() {
                     Some(m) => m,
                     None => {
-                        let chosen = model_and_options(&root, &args.model, None).map_err(|e| {
+                        let chosen = choose_model(&root, &args.model, None).map_err(|e| {
                             crate::front::script::ScriptError::Setup {
                                 path: file.display().to_string(),
                                 message: format!("{e:#}"),
                             }
                         })?;
-                        let path = chosen.path;
-                        let m = LlamaRuntime::start(&path, chosen.options).map_err(|e| {
+                        let m = chosen.start().map_err(|e| {
                             crate::front::script::ScriptError::Setup {
                                 path: file.display().to_string(),
-                                message: format!("loading {}: {e}", path.display()),
+                                message: format!("{e:#}"),
                             }
                         })?;
                         (m, chosen.prompt_set)
@@ -1353,10 +1191,8 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
         return eval_dataset(args);
     };
     let tasks = crate::front::eval::load_checked(&root, &args.robot, task_file)?;
-    let chosen = model_and_options(&root, &args.model, None)?;
-    let model_path = chosen.path.clone();
-    let runtime = LlamaRuntime::start(&model_path, chosen.options.clone())
-        .with_context(|| format!("loading {}", model_path.display()))?;
+    let chosen = choose_model(&root, &args.model, None)?;
+    let runtime = chosen.start()?;
     let started = Instant::now();
     let total = tasks.len();
     let mut done = 0;
@@ -1405,10 +1241,9 @@ fn eval(args: &EvalArgs) -> anyhow::Result<ExitCode> {
 /// `eval --dataset`: the model's answers to the dataset's held-out turns against its targets.
 fn eval_dataset(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let root = data_root();
-    let chosen = model_and_options(&root, &args.model, None)?;
-    let book = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
-    let mut runtime = LlamaRuntime::start(&chosen.path, chosen.options.clone())
-        .with_context(|| format!("loading {}", chosen.path.display()))?;
+    let chosen = choose_model(&root, &args.model, None)?;
+    let book = chosen.prompts(&root)?;
+    let mut runtime = chosen.start()?;
     runtime.warm_up(&book.preamble());
     let description = runtime.describe();
     let started = Instant::now();
@@ -1512,12 +1347,9 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             info.robot
         ),
     };
-    let robot = load_robot(&root, &robot_name)?;
-    let world = World::from_toml(
-        &info.scene_toml,
-        Path::new(&info.scene_path),
-        robot.config.base_radius_m,
-    )?;
+    let session = SessionBuilder::new(&root, &robot_name)
+        .scene_text(Path::new(&info.scene_path), &info.scene_toml)
+        .load()?;
     let model_args = if args.recorded_model {
         let recorded_lora = info
             .lora
@@ -1544,8 +1376,8 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             threads: args.threads,
         }
     };
-    let chosen = model_and_options(&root, &model_args, None)?;
-    let prompts = PromptBook::load_set(&root.join("prompts"), &chosen.prompt_set)?;
+    let chosen = choose_model(&root, &model_args, None)?;
+    let prompts = chosen.prompts(&root)?;
     let (model_path, mut options) = (chosen.path, chosen.options);
     options.seed = u32::try_from(info.seed).unwrap_or(0);
     let sha = chosen.sha256.or_else(|| sha256_file(&model_path));
@@ -1584,9 +1416,8 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
     }
     let runtime = LlamaRuntime::start(&model_path, options)
         .with_context(|| format!("loading {}", model_path.display()))?;
-    let mut agent = Agent::new(
-        world,
-        &robot,
+    let planner = session.planner();
+    let mut agent = session.agent(
         runtime,
         prompts,
         AgentConfig {
@@ -1594,6 +1425,7 @@ fn replay(args: &ReplayArgs) -> anyhow::Result<ExitCode> {
             seed: info.seed,
             autonomous_retries: info.autonomous_retries,
         },
+        planner,
     );
     println!(
         "replaying {} ({} events; scene {}, robot {}, seed {})",

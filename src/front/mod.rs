@@ -11,3 +11,4 @@ pub mod picture;
 pub mod repl;
 pub mod replay;
 pub mod script;
+pub mod session;

@@ -44,7 +44,7 @@ use crate::agent::{Agent, AgentConfig, AgentError, Events, Outcome};
 use crate::domain::prompt::PromptBook;
 use crate::domain::skills::Step;
 use crate::domain::world::{Change, Condition, World};
-use crate::motion::robot::Robot;
+use crate::front::session::{Session, SessionBuilder};
 
 /// A problem with a script file, naming the file and line.
 #[derive(Debug, thiserror::Error)]
@@ -530,18 +530,18 @@ impl<'a> Setup<'a> {
         self.parts(script).map(|_| ())
     }
 
-    fn parts(&self, script: &Script) -> Result<(Robot, World, PromptBook), ScriptError> {
+    fn parts(&self, script: &Script) -> Result<(Session, PromptBook), ScriptError> {
         let fail = |message: String| ScriptError::Setup {
             path: script.path.display().to_string(),
             message,
         };
-        let dir = crate::motion::robot::find_dir(self.root, &script.robot).map_err(fail)?;
-        let robot = Robot::load(&dir).map_err(|e| fail(e.to_string()))?;
-        let world = World::load(&self.scene_path(script), robot.config.base_radius_m)
-            .map_err(|e| fail(e.to_string()))?;
+        let session = SessionBuilder::new(self.root, &script.robot)
+            .scene(Some(&self.scene_path(script)))
+            .load()
+            .map_err(|e| fail(format!("{e:#}")))?;
         let prompts = PromptBook::load_set(&self.root.join("prompts"), self.prompt_set)
             .map_err(|e| fail(e.to_string()))?;
-        Ok((robot, world, prompts))
+        Ok((session, prompts))
     }
 
     /// An agent for `script` on `model`.
@@ -550,13 +550,14 @@ impl<'a> Setup<'a> {
         script: &Script,
         model: M,
     ) -> Result<Agent<M>, ScriptError> {
-        let (robot, world, prompts) = self.parts(script)?;
+        let (session, prompts) = self.parts(script)?;
         let config = AgentConfig {
             max_guidance_rounds: script.max_guidance,
             seed: script.seed,
             autonomous_retries: script.retries,
         };
-        Ok(Agent::new(world, &robot, model, prompts, config))
+        let planner = session.planner();
+        Ok(session.agent(model, prompts, config, planner))
     }
 }
 

@@ -359,7 +359,11 @@ fn every_recorded_message_validates_against_its_schema() {
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
         let topic = m.channel.topic.clone();
-        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
         assert_eq!(schema.encoding, "jsonschema", "{topic}");
         let validator = validators.entry(topic.clone()).or_insert_with(|| {
             let s: serde_json::Value = serde_json::from_slice(&schema.data).unwrap();

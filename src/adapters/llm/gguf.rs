@@ -137,11 +137,9 @@ pub struct Gguf {
 
 #[derive(Debug, thiserror::Error)]
 pub enum GgufError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    /// The reason is in the message, not a source, so `{:#}` says it once.
+    #[error("cannot read {path}: {io}")]
+    Io { path: String, io: std::io::Error },
     #[error("{path} is not a GGUF file (it does not start with \"GGUF\")")]
     NotGguf { path: String },
     #[error("{path}: {message} (at byte {at}; truncated or damaged file?)")]
@@ -231,9 +229,9 @@ fn align(n: u64, to: u64) -> u64 {
 
 impl Gguf {
     pub fn read(path: &Path) -> Result<Gguf, GgufError> {
-        let bytes = std::fs::read(path).map_err(|source| GgufError::Io {
+        let bytes = std::fs::read(path).map_err(|io| GgufError::Io {
             path: path.display().to_string(),
-            source,
+            io,
         })?;
         Self::parse(&bytes, &path.display().to_string())
     }

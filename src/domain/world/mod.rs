@@ -103,11 +103,9 @@ impl fmt::Display for Direction {
 /// Errors loading a scene; each names the file and, where it can, the line.
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
-    #[error("cannot read scene {path}: {source}")]
-    Read {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    /// The reason is in the message, not a source, so `{:#}` says it once.
+    #[error("cannot read scene {path}: {io}")]
+    Read { path: PathBuf, io: std::io::Error },
     #[error("{message} in scene {path}:{line}")]
     Invalid {
         message: String,
@@ -749,9 +747,9 @@ impl World {
     /// Loads a scene file. `base_radius_m` is the robot's footprint radius, used to place the
     /// base in front of furniture.
     pub fn load(path: &Path, base_radius_m: f64) -> Result<World, WorldError> {
-        let text = std::fs::read_to_string(path).map_err(|source| WorldError::Read {
+        let text = std::fs::read_to_string(path).map_err(|io| WorldError::Read {
             path: path.to_path_buf(),
-            source,
+            io,
         })?;
         Self::from_toml(&text, path, base_radius_m)
     }
