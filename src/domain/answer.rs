@@ -345,73 +345,79 @@ fn is_plain(s: &str) -> bool {
     !s.is_empty() && !s.contains([',', '.', ';', '?', ':', '\n'])
 }
 
-impl AnswerGrammar {
-    pub fn new(offer: &Offer) -> Self {
-        let mut items: Vec<(String, Item)> = Vec::new();
-        let aim = |a: Aim, items: &mut Vec<(String, Item)>| {
-            items.push((a.to_string(), Item::Aim(a)));
-        };
-        for o in offer.objects.iter().filter(|o| is_plain(o.as_str())) {
-            aim(Aim::Bring(o.clone()), &mut items);
-            aim(Aim::Hold(o.clone()), &mut items);
-            for f in offer.furniture.iter().filter(|f| is_plain(f.as_str())) {
-                if offer.containers.contains(f) {
-                    aim(Aim::PutInto(o.clone(), f.clone()), &mut items);
-                } else {
-                    aim(Aim::PutOn(o.clone(), f.clone()), &mut items);
-                }
+/// Every answer the turn's offer allows, with its text: the aims over what is offered, then the
+/// final answers (what it sees, refusals, not seen / not reachable, which one, where).
+fn offered_items(offer: &Offer) -> Vec<(String, Item)> {
+    let mut items: Vec<(String, Item)> = Vec::new();
+    let aim = |a: Aim, items: &mut Vec<(String, Item)>| {
+        items.push((a.to_string(), Item::Aim(a)));
+    };
+    for o in offer.objects.iter().filter(|o| is_plain(o.as_str())) {
+        aim(Aim::Bring(o.clone()), &mut items);
+        aim(Aim::Hold(o.clone()), &mut items);
+        for f in offer.furniture.iter().filter(|f| is_plain(f.as_str())) {
+            if offer.containers.contains(f) {
+                aim(Aim::PutInto(o.clone(), f.clone()), &mut items);
+            } else {
+                aim(Aim::PutOn(o.clone(), f.clone()), &mut items);
             }
-            for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
-                aim(Aim::PutIn(o.clone(), d.clone()), &mut items);
-            }
-        }
-        for s in offer.sites.iter().filter(|s| is_plain(s.as_str())) {
-            aim(Aim::GoTo(s.clone()), &mut items);
-        }
-        for r in offer.rooms.iter().filter(|r| is_plain(r)) {
-            aim(Aim::GoToRoom(r.clone()), &mut items);
-        }
-        for o in offer.seen.iter().filter(|o| is_plain(o.as_str())) {
-            aim(Aim::LookAt(o.clone()), &mut items);
-        }
-        for d in Direction::ALL {
-            aim(Aim::Turn(d), &mut items);
         }
         for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
-            aim(Aim::Open(d.clone()), &mut items);
-            aim(Aim::Close(d.clone()), &mut items);
+            aim(Aim::PutIn(o.clone(), d.clone()), &mut items);
         }
-        let mut finals: Vec<Answer> = vec![Answer::ListSeen, Answer::Nothing];
-        finals.extend(Reason::ALL.map(Answer::CannotDo));
-        // What vision reports is never "not seen", nor a phrase of the person's that holds its
-        // name ("red apple please" when it sees the apple).
-        let mut subjects: Vec<String> = offer
-            .objects
-            .iter()
-            .map(|o| o.to_string())
-            .chain(offer.unseen_phrases.iter().cloned())
-            .filter(|x| !offer.seen.iter().any(|o| contains_words(x, o.as_str())))
-            .collect();
-        subjects.sort();
-        subjects.dedup();
-        finals.extend(subjects.into_iter().map(Answer::CannotSee));
-        finals.extend(offer.unreachable.iter().cloned().map(Answer::CannotReach));
-        finals.extend(offer.furniture.iter().cloned().map(Answer::CannotMove));
-        finals.extend(offer.ambiguous.iter().cloned().map(Answer::Which));
-        finals.extend(offer.seen.iter().cloned().map(Answer::WhereIs));
-        for a in finals {
-            let text = a.to_string();
-            let body = &text[..text.len() - 1];
-            let subject_ok = match &a {
-                Answer::CannotSee(x) | Answer::Which(x) => is_plain(x),
-                Answer::CannotReach(o) | Answer::WhereIs(o) => is_plain(o.as_str()),
-                Answer::CannotMove(s) => is_plain(s.as_str()),
-                _ => true,
-            };
-            if subject_ok {
-                items.push((body.to_string(), Item::Final(a)));
-            }
+    }
+    for s in offer.sites.iter().filter(|s| is_plain(s.as_str())) {
+        aim(Aim::GoTo(s.clone()), &mut items);
+    }
+    for r in offer.rooms.iter().filter(|r| is_plain(r)) {
+        aim(Aim::GoToRoom(r.clone()), &mut items);
+    }
+    for o in offer.seen.iter().filter(|o| is_plain(o.as_str())) {
+        aim(Aim::LookAt(o.clone()), &mut items);
+    }
+    for d in Direction::ALL {
+        aim(Aim::Turn(d), &mut items);
+    }
+    for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
+        aim(Aim::Open(d.clone()), &mut items);
+        aim(Aim::Close(d.clone()), &mut items);
+    }
+    let mut finals: Vec<Answer> = vec![Answer::ListSeen, Answer::Nothing];
+    finals.extend(Reason::ALL.map(Answer::CannotDo));
+    // What vision reports is never "not seen", nor a phrase of the person's that holds its
+    // name ("red apple please" when it sees the apple).
+    let mut subjects: Vec<String> = offer
+        .objects
+        .iter()
+        .map(|o| o.to_string())
+        .chain(offer.unseen_phrases.iter().cloned())
+        .filter(|x| !offer.seen.iter().any(|o| contains_words(x, o.as_str())))
+        .collect();
+    subjects.sort();
+    subjects.dedup();
+    finals.extend(subjects.into_iter().map(Answer::CannotSee));
+    finals.extend(offer.unreachable.iter().cloned().map(Answer::CannotReach));
+    finals.extend(offer.furniture.iter().cloned().map(Answer::CannotMove));
+    finals.extend(offer.ambiguous.iter().cloned().map(Answer::Which));
+    finals.extend(offer.seen.iter().cloned().map(Answer::WhereIs));
+    for a in finals {
+        let text = a.to_string();
+        let body = &text[..text.len() - 1];
+        let subject_ok = match &a {
+            Answer::CannotSee(x) | Answer::Which(x) => is_plain(x),
+            Answer::CannotReach(o) | Answer::WhereIs(o) => is_plain(o.as_str()),
+            Answer::CannotMove(s) => is_plain(s.as_str()),
+            _ => true,
+        };
+        if subject_ok {
+            items.push((body.to_string(), Item::Final(a)));
         }
+    }
+    items
+}
+
+impl AnswerGrammar {
+    pub fn new(offer: &Offer) -> Self {
         // Two roots over one node array: node 0 starts any answer, node 1 an aim after "; "
         // (a final answer cannot follow a goal, so it is not reachable from there).
         let mut g = AnswerGrammar {
@@ -421,60 +427,70 @@ impl AnswerGrammar {
             texts: Vec::new(),
             aim_end: Vec::new(),
         };
-        for (text, item) in items {
-            if g.items.contains_key(&text) {
-                continue;
-            }
-            let end = match &item {
-                Item::Aim(_) => End::Aim,
-                Item::Final(Answer::Which(_)) => End::Final(b'?'),
-                Item::Final(_) => End::Final(b'.'),
-            };
-            let roots: &[usize] = if end == End::Aim {
-                &[0, AIM_ROOT]
-            } else {
-                &[0]
-            };
-            for &root in roots {
-                let mut n = root;
-                for &b in text.as_bytes() {
-                    n = match g.child(n as u32, b) {
-                        Some(next) => next as usize,
-                        None => {
-                            g.nodes.push(Node::new());
-                            let next = g.nodes.len() - 1;
-                            g.nodes[n].children.push((b, next as u32));
-                            next
-                        }
-                    };
-                }
-                g.nodes[n].end = end;
-                g.nodes[n].item = g.texts.len() as u32;
-                if root == AIM_ROOT {
-                    g.aim_end.push(n as u32);
-                }
-            }
-            if end != End::Aim {
-                g.aim_end.push(NO_ITEM);
-            }
-            g.texts.push((text.clone(), end));
-            g.items.insert(text, item);
+        for (text, item) in offered_items(offer) {
+            g.insert(text, item);
         }
         g.number(AIM_ROOT as u32, 0);
+        g.mark_kinds();
+        g
+    }
+
+    /// Adds one answer's text to the trie (from both roots for an aim), once.
+    fn insert(&mut self, text: String, item: Item) {
+        if self.items.contains_key(&text) {
+            return;
+        }
+        let end = match &item {
+            Item::Aim(_) => End::Aim,
+            Item::Final(Answer::Which(_)) => End::Final(b'?'),
+            Item::Final(_) => End::Final(b'.'),
+        };
+        let roots: &[usize] = if end == End::Aim {
+            &[0, AIM_ROOT]
+        } else {
+            &[0]
+        };
+        for &root in roots {
+            let mut n = root;
+            for &b in text.as_bytes() {
+                n = match self.child(n as u32, b) {
+                    Some(next) => next as usize,
+                    None => {
+                        self.nodes.push(Node::new());
+                        let next = self.nodes.len() - 1;
+                        self.nodes[n].children.push((b, next as u32));
+                        next
+                    }
+                };
+            }
+            self.nodes[n].end = end;
+            self.nodes[n].item = self.texts.len() as u32;
+            if root == AIM_ROOT {
+                self.aim_end.push(n as u32);
+            }
+        }
+        if end != End::Aim {
+            self.aim_end.push(NO_ITEM);
+        }
+        self.texts.push((text.clone(), end));
+        self.items.insert(text, item);
+    }
+
+    /// Each node's kinds: the kinds of answer that end at it or below it.
+    fn mark_kinds(&mut self) {
         // A child is always pushed after its parent, so one reverse pass sees children first.
-        for n in (0..g.nodes.len()).rev() {
-            let own = match g.nodes[n].end {
+        for n in (0..self.nodes.len()).rev() {
+            let own = match self.nodes[n].end {
                 End::No => 0,
                 End::Aim => GOALS,
                 End::Final(_) => FINAL,
             };
-            let below = g.nodes[n]
+            let below = self.nodes[n]
                 .children
                 .iter()
-                .fold(own, |k, &(_, c)| k | g.nodes[c as usize].kinds);
-            g.nodes[n].kinds = below;
+                .fold(own, |k, &(_, c)| k | self.nodes[c as usize].kinds);
+            self.nodes[n].kinds = below;
         }
-        g
     }
 
     /// Which kind of answer a partial answer can still become: goals, a final answer, or

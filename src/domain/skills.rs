@@ -287,6 +287,8 @@ impl PlanState {
 
 /// Checks a step's preconditions. `world` gives the static structure (which cabinet holds which
 /// drawer) and, for picks of objects that have not moved yet, the positions for the reach check.
+/// Long on purpose: one arm per skill, each that skill's preconditions in the order they are
+/// reported, so the whole precondition table reads in one place (as `apply` does the effects).
 pub fn check(
     step: &Step,
     state: &PlanState,
