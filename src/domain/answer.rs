@@ -345,6 +345,15 @@ fn is_plain(s: &str) -> bool {
     !s.is_empty() && !s.contains([',', '.', ';', '?', ':', '\n'])
 }
 
+/// A byte automaton's state after `bytes` from `state`, one `step` per byte; `None` once a byte
+/// leaves the language (the answer grammar and the plan grammar both walk this way).
+pub(crate) fn feed<S>(mut state: S, bytes: &[u8], step: impl Fn(S, u8) -> Option<S>) -> Option<S> {
+    for &b in bytes {
+        state = step(state, b)?;
+    }
+    Some(state)
+}
+
 /// Every answer the turn's offer allows, with its text: the aims over what is offered, then the
 /// final answers (what it sees, refusals, not seen / not reachable, which one, where).
 fn offered_items(offer: &Offer) -> Vec<(String, Item)> {
@@ -568,11 +577,8 @@ impl AnswerGrammar {
     }
 
     /// Feeds bytes; `None` when they leave the language.
-    pub fn advance(&self, mut state: AnswerState, bytes: &[u8]) -> Option<AnswerState> {
-        for &b in bytes {
-            state = self.step(state, b)?;
-        }
-        Some(state)
+    pub fn advance(&self, state: AnswerState, bytes: &[u8]) -> Option<AnswerState> {
+        feed(state, bytes, |s, b| self.step(s, b))
     }
 
     fn step(&self, state: AnswerState, b: u8) -> Option<AnswerState> {

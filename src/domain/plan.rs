@@ -1049,11 +1049,8 @@ impl ReplyGrammar {
     }
 
     /// Feeds bytes; `None` when they leave the language.
-    pub fn advance(&self, mut state: GrammarState, bytes: &[u8]) -> Option<GrammarState> {
-        for &b in bytes {
-            state = self.step(state, b)?;
-        }
-        Some(state)
+    pub fn advance(&self, state: GrammarState, bytes: &[u8]) -> Option<GrammarState> {
+        crate::domain::answer::feed(state, bytes, |s, b| self.step(s, b))
     }
 
     fn step(&self, state: GrammarState, b: u8) -> Option<GrammarState> {
