@@ -41,6 +41,9 @@ pub enum Command {
     /// The reachability graph of a robot in a scene: build it, query it, draw it (SVG).
     #[command(subcommand)]
     Graph(GraphCommand),
+    /// Scenes: generate random valid homes.
+    #[command(subcommand)]
+    Scene(SceneCommand),
     /// Re-run a recorded session on this build and report every decision that differs.
     Replay(ReplayArgs),
     /// Dialogue scripts: conversations with what should happen at each turn.
@@ -230,6 +233,28 @@ pub enum GraphCommand {
     Query(GraphQueryArgs),
     /// Describe the graph (from the cache when there) and draw it.
     Show(GraphArgs),
+}
+
+#[derive(Debug, Clone, Subcommand)]
+pub enum SceneCommand {
+    /// A random home in the scene format (rooms, furniture facing into them, cabinets with
+    /// drawers, containers, objects on, in and inside things); the same seed gives the same home.
+    Generate(SceneGenerateArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct SceneGenerateArgs {
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Where to write the scene (default: print it).
+    #[arg(long, value_name = "FILE.toml")]
+    pub out: Option<PathBuf>,
+    /// Also draw it from above with the robot's reachability graph.
+    #[arg(long, value_name = "FILE.svg")]
+    pub svg: Option<PathBuf>,
+    /// The robot whose graph the picture shows.
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -521,6 +546,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Some(Command::Bench(BenchCommand::Finetune(a))) => bench_finetune(&a),
         Some(Command::Graph(g)) => graph_command(&g),
+        Some(Command::Scene(SceneCommand::Generate(a))) => scene_generate(&a),
         Some(Command::Replay(a)) => replay(&a),
         Some(Command::Script(ScriptCommand::Run(a))) => script_run(&a),
         Some(Command::Dataset(DatasetCommand::Generate(a))) => dataset_generate(&a),
@@ -860,6 +886,42 @@ fn bench_llm(args: &BenchLlmArgs) -> anyhow::Result<ExitCode> {
         vs_cpu: args.vs_cpu.as_deref(),
         throughput_only: args.throughput_only,
     })?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn scene_generate(args: &SceneGenerateArgs) -> anyhow::Result<ExitCode> {
+    let text = crate::domain::world::generate::generate(args.seed);
+    let path = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("generated-{}.toml", args.seed)));
+    match &args.out {
+        Some(out) => {
+            std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
+            println!("wrote {}", out.display());
+        }
+        None if args.svg.is_none() => print!("{text}"),
+        None => {}
+    }
+    if let Some(svg) = &args.svg {
+        let session = SessionBuilder::new(&data_root(), &args.robot)
+            .scene_text(&path, &text)
+            .load()?;
+        let planner = session.planner();
+        let world = &session.world;
+        let title = format!(
+            "{}: {} rooms, {} pieces of furniture, {} drawers, {} objects; {} reachability graph",
+            world.name,
+            world.rooms.len(),
+            world.furniture.len(),
+            world.drawers.len(),
+            world.objects.len(),
+            session.robot.config.name
+        );
+        let picture = crate::front::picture::render(world, planner.graph(), None, &title);
+        std::fs::write(svg, picture).with_context(|| format!("writing {}", svg.display()))?;
+        println!("wrote {}", svg.display());
+    }
     Ok(ExitCode::SUCCESS)
 }
 

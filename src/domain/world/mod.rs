@@ -16,6 +16,7 @@ use crate::common::geometry::{Aabb, Pose2, dist_xy};
 use crate::common::text::line_of;
 
 mod condition;
+pub mod generate;
 pub use condition::{CONDITION_FORMS, Condition, Subject};
 
 macro_rules! id_type {
