@@ -9,16 +9,13 @@
 //! (trash can, basket, box); objects stand on surfaces near the front edge, lie in drawers and in
 //! containers. Names come from a fixed catalogue, so every home speaks the same language; where
 //! things are, how many and how big the rooms are changes with the seed. The same seed always
-//! gives the same text. Every generated text loads with [`World::from_toml`].
+//! gives the same text. Every generated text loads (the tests check 60 seeds).
 
 use std::fmt::Write as _;
-use std::path::Path;
 
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-
-use super::World;
 
 /// Free floor kept in front of every piece's facing side (the base's stand-off, a drawer's
 /// travel and the widest base fit in it).
@@ -368,10 +365,6 @@ pub fn generate(seed: u64) -> String {
             o.size[2]
         );
     }
-    debug_assert!(
-        World::from_toml(&text, Path::new("generated"), 0.35).is_ok(),
-        "seed {seed} made a scene that does not load"
-    );
     text
 }
 
@@ -661,7 +654,9 @@ fn write_piece(text: &mut String, p: &Placed) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::domain::world::{Location, SiteId};
+    use std::path::Path;
+
+    use crate::domain::world::{Location, SiteId, World};
 
     #[test]
     fn the_same_seed_gives_the_same_home_and_another_seed_another() {
@@ -693,11 +688,8 @@ mod tests {
                     .stand_pose(&SiteId::new(f.id.as_str()))
                     .unwrap_or_else(|| panic!("seed {seed}: no stand pose for {}", f.id));
                 for g in &world.furniture {
-                    let b = g.aabb();
-                    let dx = (pose.x_m - pose.x_m.clamp(b.min[0], b.max[0])).abs();
-                    let dy = (pose.y_m - pose.y_m.clamp(b.min[1], b.max[1])).abs();
                     assert!(
-                        dx.hypot(dy) > 0.3,
+                        g.aabb().distance_xy([pose.x_m, pose.y_m]) > 0.3,
                         "seed {seed}: standing at the {} touches the {}",
                         f.id,
                         g.id
