@@ -1162,7 +1162,11 @@ impl<M: LanguageModel> Agent<M> {
             return false;
         }
         let here = self.world.robot.at.clone();
-        let views = search_views(&self.world, o);
+        let detector = &*self.detector;
+        let world = &self.world;
+        let views = search_views(world, o, &|f| {
+            detector.could_see(world, surface_point(f), &f.id) == Some(true)
+        });
         if views.is_empty() {
             return false;
         }
@@ -1172,51 +1176,46 @@ impl<M: LanguageModel> Agent<M> {
             .map(|v| v.site.as_str())
             .collect();
         events.say(&if likely.is_empty() {
-            format!("I can't see the {o} from the {here}; I'll look from the places nearby.")
+            format!(
+                "I can't see the {o} from the {here}; I'll look where I can't see from here."
+            )
         } else {
             format!(
                 "I can't see the {o} from the {here}; I'll look where things like it are kept ({}){}.",
                 likely.join(", "),
                 if likely.len() < views.len() {
-                    " and nearby"
+                    " and where I can't see from here"
                 } else {
                     ""
                 }
             )
         });
-        let mut tried = Vec::new();
-        let mut found = false;
-        let total = views.len();
         let started = Instant::now();
-        for (k, SearchView { site, .. }) in views.into_iter().enumerate() {
-            let step = Step::GoTo(site.clone());
-            let result = self
-                .bridge
-                .execute(&mut self.world, &step, origin, &self.reach);
-            let (shown, motion) = match result {
-                Ok(m) => (Ok(()), m),
-                Err(e) => (Err(e), Vec::new()),
-            };
-            events.step(k + 1, total, &step, &shown);
-            self.record.steps.push(StepRecord {
-                step: format!("{step} (looking for the {o})"),
-                error: shown.as_ref().err().map(|e| e.to_string()),
-                trajectory: motion,
-            });
-            if shown.is_err() {
-                continue;
-            }
-            tried.push(site.to_string());
-            let seen = self.detector.observe(&self.world, std::slice::from_ref(o));
-            if seen.iter().any(|d| d.seen.is_some()) {
-                found = true;
-                break;
-            }
-        }
+        let record = &mut self.record;
+        let Looked { tried, found } = look_from(
+            &views,
+            Body {
+                world: &mut self.world,
+                detector: &mut *self.detector,
+                bridge: &mut *self.bridge,
+            },
+            o,
+            origin,
+            &self.reach,
+            |k, total, step, shown, motion| {
+                events.step(k + 1, total, step, &shown);
+                record.steps.push(StepRecord {
+                    step: format!("{step} (looking for the {o})"),
+                    error: shown.as_ref().err().map(|e| e.to_string()),
+                    trajectory: motion,
+                });
+            },
+        );
         self.record.timings.execution_s += started.elapsed().as_secs_f64();
         if tried.is_empty() {
             return false;
         }
+        let tried: Vec<String> = tried.iter().map(ToString::to_string).collect();
         events.say(&if found {
             format!(
                 "There it is, seen from the {}.",
@@ -1431,15 +1430,72 @@ enum Turned {
 
 /// A place a search looks from, and whether it was chosen for what is kept there.
 #[derive(Debug, Clone, PartialEq)]
-struct SearchView {
-    site: SiteId,
-    likely: bool,
+pub struct SearchView {
+    pub site: SiteId,
+    pub likely: bool,
+}
+
+/// The parts of the robot a search moves and looks with.
+pub struct Body<'a> {
+    pub world: &'a mut World,
+    pub detector: &'a mut dyn Detector,
+    pub bridge: &'a mut dyn Bridge,
+}
+
+/// What a search did: the sites the robot got to and looked from, in order, and whether the
+/// camera saw the object from the last of them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Looked {
+    pub tried: Vec<SiteId>,
+    pub found: bool,
+}
+
+/// Goes to each view in turn and looks for `o` from there, until the camera sees it. Every step
+/// is passed to `on_step` (its index, how many views there are, the step, how it went and what
+/// moved); a view the robot cannot get to is passed over.
+pub fn look_from(
+    views: &[SearchView],
+    robot: Body<'_>,
+    o: &ObjectId,
+    origin: &SiteId,
+    reach: &ReachTable,
+    mut on_step: impl FnMut(usize, usize, &Step, Result<(), ExecError>, crate::adapters::bridge::Motion),
+) -> Looked {
+    let mut looked = Looked {
+        tried: Vec::new(),
+        found: false,
+    };
+    for (k, SearchView { site, .. }) in views.iter().enumerate() {
+        let step = Step::GoTo(site.clone());
+        let (result, motion) = match robot.bridge.execute(robot.world, &step, origin, reach) {
+            Ok(m) => (Ok(()), m),
+            Err(e) => (Err(e), Vec::new()),
+        };
+        let moved = result.is_ok();
+        on_step(k, views.len(), &step, result, motion);
+        if !moved {
+            continue;
+        }
+        looked.tried.push(site.clone());
+        let seen = robot.detector.observe(robot.world, std::slice::from_ref(o));
+        if seen.iter().any(|d| d.seen.is_some()) {
+            looked.found = true;
+            break;
+        }
+    }
+    looked
 }
 
 /// Where a search for `o` looks from, in order: the furniture it is likely to be at, in any
-/// room (`World::likely_sites`; equally likely ones nearest first), then the other places of the
-/// robot's room, nearest first; never where the robot stands, at most `SEARCH_VIEWPOINTS`.
-fn search_views(world: &World, o: &ObjectId) -> Vec<SearchView> {
+/// room (`World::likely_sites`; equally likely ones nearest first), then the other furniture
+/// whose surface (a container's floor) the camera cannot see from here (`in_view` says which it
+/// can), this room's first, then the other rooms', nearest first; never where the robot stands,
+/// at most `SEARCH_VIEWPOINTS`.
+pub fn search_views(
+    world: &World,
+    o: &ObjectId,
+    in_view: &dyn Fn(&crate::domain::world::Furniture) -> bool,
+) -> Vec<SearchView> {
     let here = &world.robot.at;
     let b = world.robot.base;
     let distance = |s: &SiteId| {
@@ -1455,27 +1511,39 @@ fn search_views(world: &World, o: &ObjectId) -> Vec<SearchView> {
         .collect();
     likely.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)));
     let room = world.room_of([b.x_m, b.y_m]).map(|r| r.name.clone());
-    let mut nearby: Vec<(f64, SiteId)> = world
-        .sites()
-        .into_iter()
-        .filter(|s| s != here && !likely.iter().any(|(_, _, l)| l == s))
-        .filter_map(|s| {
-            let p = world.stand_pose(&s)?;
-            let same_room =
-                room.is_none() || world.room_of([p.x_m, p.y_m]).map(|r| r.name.clone()) == room;
-            same_room.then(|| ((p.x_m - b.x_m).hypot(p.y_m - b.y_m), s))
+    let mut unseen: Vec<(bool, f64, SiteId)> = world
+        .furniture
+        .iter()
+        .filter(|f| &f.id != here && !likely.iter().any(|(_, _, l)| l == &f.id))
+        .filter(|f| !in_view(f))
+        .filter_map(|f| {
+            let p = world.stand_pose(&f.id)?;
+            let other_room =
+                room.is_some() && world.room_of([p.x_m, p.y_m]).map(|r| r.name.clone()) != room;
+            Some((other_room, distance(&f.id)?, f.id.clone()))
         })
         .collect();
-    nearby.sort_by(|a, b| a.0.total_cmp(&b.0));
+    unseen.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
     likely
         .into_iter()
         .map(|(_, _, site)| SearchView { site, likely: true })
-        .chain(nearby.into_iter().map(|(_, site)| SearchView {
+        .chain(unseen.into_iter().map(|(_, _, site)| SearchView {
             site,
             likely: false,
         }))
         .take(SEARCH_VIEWPOINTS)
         .collect()
+}
+
+/// Where on a piece of furniture things are seen: the middle of its top, or of a container's
+/// floor.
+pub fn surface_point(f: &crate::domain::world::Furniture) -> [f64; 3] {
+    let s = f.support();
+    [
+        (s.min[0] + s.max[0]) / 2.0,
+        (s.min[1] + s.max[1]) / 2.0,
+        s.min[2] + 0.05,
+    ]
 }
 
 fn and_list(items: &[String]) -> String {
@@ -1554,7 +1622,7 @@ mod tests {
     fn a_search_looks_first_where_things_like_it_are_in_any_room() {
         // The robot is beside the person, in the living room; the fruit lies in the kitchen.
         let world = home(|t| t);
-        let views = search_views(&world, &ObjectId::new("apple"));
+        let views = search_views(&world, &ObjectId::new("apple"), &|_| false);
         assert_eq!(
             sites(&views),
             [
@@ -1563,13 +1631,25 @@ mod tests {
                 ("cabinet", true)
             ]
         );
-        // Nothing like the remote anywhere: the places of this room, nearest first.
-        let views = search_views(&world, &ObjectId::new("remote control"));
+        // Nothing like the remote anywhere: the furniture of this room, nearest first.
+        let views = search_views(&world, &ObjectId::new("remote control"), &|_| false);
         assert_eq!(views.len(), SEARCH_VIEWPOINTS);
         for v in &views {
             assert!(!v.likely, "{views:?}");
             let p = world.stand_pose(&v.site).unwrap();
             assert_eq!(world.room_of([p.x_m, p.y_m]).unwrap().name, "living room");
+        }
+        // What the camera sees from here already is not looked at again: the search goes on to
+        // the furniture out of view, in the next room when this one is all in view.
+        let in_living_room = |f: &crate::domain::world::Furniture| {
+            let p = world.stand_pose(&f.id).unwrap();
+            world.room_of([p.x_m, p.y_m]).unwrap().name == "living room"
+        };
+        let views = search_views(&world, &ObjectId::new("remote control"), &in_living_room);
+        assert!(!views.is_empty());
+        for v in &views {
+            let f = world.furniture_by_name(v.site.as_str()).unwrap();
+            assert!(!in_living_room(f), "{views:?}");
         }
     }
 
@@ -1586,14 +1666,14 @@ mod tests {
             world.furniture_by_name("kitchen shelf").unwrap().keeps,
             ["electronics"]
         );
-        let views = search_views(&world, &ObjectId::new("remote control"));
+        let views = search_views(&world, &ObjectId::new("remote control"), &|_| false);
         assert_eq!(views[0].site, SiteId::new("kitchen shelf"));
         assert!(views[0].likely);
         assert!(views[1..].iter().all(|v| !v.likely), "{views:?}");
         // Where the robot stands is never a view.
         let mut there = world.clone();
         there.stage_robot_at("kitchen shelf").unwrap();
-        let views = search_views(&there, &ObjectId::new("remote control"));
+        let views = search_views(&there, &ObjectId::new("remote control"), &|_| false);
         assert!(views.iter().all(|v| v.site != SiteId::new("kitchen shelf")));
     }
 

@@ -399,17 +399,7 @@ impl SimBridge {
                 place: format!("on the {site}"),
             });
         }
-        let on_site = Location::On(site.clone());
-        let neighbours: Vec<ObjectId> = {
-            let mut planner = self.planner.borrow_mut();
-            world
-                .objects
-                .iter()
-                .filter(|q| &q.id != o && world.location_of(q) == on_site)
-                .filter(|q| planner.reach(world, &q.id).is_ok())
-                .map(|q| q.id.clone())
-                .collect()
-        };
+        let neighbours = self.planner.borrow_mut().reachable_on(world, site, o);
         // Spots that block nothing, those where `o` stays reachable first.
         let mut keeping = Vec::new();
         let mut blocked: Option<ObjectId> = None;

@@ -65,6 +65,12 @@ impl fmt::Display for Unseen {
 /// Anything that can tell which objects are in view.
 pub trait Detector {
     fn observe(&mut self, world: &World, targets: &[ObjectId]) -> Vec<Detection>;
+    /// Whether the camera would see a point resting on the piece `on` from where the robot
+    /// stands now, whatever is there (its range, field of view and the furniture in the way):
+    /// the sensor's model, for choosing where to look from. `None` when it cannot tell.
+    fn could_see(&self, _world: &World, _p: [f64; 3], _on: &SiteId) -> Option<bool> {
+        None
+    }
     /// The faults this detector can be given, if it is a simulation.
     fn faults_mut(&mut self) -> Option<&mut Faults> {
         None
@@ -306,6 +312,10 @@ impl SimCamera {
 }
 
 impl Detector for SimCamera {
+    fn could_see(&self, world: &World, p: [f64; 3], on: &SiteId) -> Option<bool> {
+        Some(self.sight(world, p, Some(on)).is_ok())
+    }
+
     fn observe(&mut self, world: &World, targets: &[ObjectId]) -> Vec<Detection> {
         // One forward-kinematics pass per frame, not per object.
         let cam = self.lens(world);

@@ -102,6 +102,9 @@ const MAX_BLOCKER_TRIES: usize = 3;
 /// must not grow it without bound).
 const MAX_QUERY_NODES: usize = 600;
 
+/// Rounds of base placements `grasp_motion_exists` tries (a query tries four).
+const GRASP_MOTION_TRIES: usize = 16;
+
 impl MotionPlanner {
     /// The planner for `robot` among `world`'s furniture; `cache` holds built graphs.
     pub fn new(robot: &Robot, world: &World, cache: Option<&Path>) -> MotionPlanner {
@@ -190,14 +193,15 @@ impl MotionPlanner {
         }
         let extra = Self::movable(&judged, Some(o));
         let start = Endpoint::Config(self.current(world));
-        match self.graph.query(&start, &Endpoint::Position(goal), &extra) {
+        let goal = Self::grasp_endpoint(&judged, o, goal);
+        match self.graph.query(&start, &goal, &extra) {
             Ok(path) => Ok(Reached {
                 cost: path.cost,
                 path,
             }),
             Err(why) => {
                 if why != Infeasible::OutOfWorkspace
-                    && let Some(by) = self.blocker(&judged, o, goal, &start)
+                    && let Some(by) = self.blocker(&judged, o, &goal, &start)
                 {
                     return Err(Violation::Blocked {
                         object: o.clone(),
@@ -209,13 +213,43 @@ impl MotionPlanner {
         }
     }
 
+    /// The objects on top of `site` (but `except`) that F reaches from where the robot stands.
+    pub fn reachable_on(
+        &mut self,
+        world: &World,
+        site: &SiteId,
+        except: &ObjectId,
+    ) -> Vec<ObjectId> {
+        let on = Location::On(site.clone());
+        world
+            .objects
+            .iter()
+            .filter(|q| &q.id != except && world.location_of(q) == on)
+            .filter(|q| self.reach(world, &q.id).is_ok())
+            .map(|q| q.id.clone())
+            .collect()
+    }
+
+    /// The hand at `goal` to take `o`, standing about where the robot stands at the furniture
+    /// it is on or in (the IK's start when its first seeds find no pose).
+    fn grasp_endpoint(world: &World, o: &ObjectId, goal: [f64; 3]) -> Endpoint {
+        let stand = world
+            .object(o)
+            .and_then(|obj| world.furniture_holding(obj))
+            .and_then(|f| world.stand_pose(&f.id));
+        match stand {
+            Some(b) => Endpoint::PositionFrom(goal, [b.x_m, b.y_m, b.yaw_rad]),
+            None => Endpoint::Position(goal),
+        }
+    }
+
     /// The object standing in the way of `o`: the nearest of the objects next to it whose
     /// removal alone lets the planner through (a few are tried, nearest first).
     fn blocker(
         &mut self,
         world: &World,
         o: &ObjectId,
-        goal: [f64; 3],
+        goal: &Endpoint,
         start: &Endpoint,
     ) -> Option<ObjectId> {
         let target = world.object(o)?.position;
@@ -234,11 +268,7 @@ impl MotionPlanner {
             let mut without = world.clone();
             without.objects.retain(|x| x.id != candidate.id);
             let extra = Self::movable(&without, Some(o));
-            if self
-                .graph
-                .query(start, &Endpoint::Position(goal), &extra)
-                .is_ok()
-            {
+            if self.graph.query(start, goal, &extra).is_ok() {
                 return Some(candidate.id.clone());
             }
         }
@@ -270,6 +300,24 @@ impl MotionPlanner {
             object: o.clone(),
             why,
         }
+    }
+
+    /// Whether some collision-free motion from where the robot stands puts the hand at `o`'s
+    /// grasp point (its drawer pulled out if it is in one), searched far harder than `reach`
+    /// does (`Graph::motion_exists`): what `reach`'s "unreachable" is checked against.
+    pub fn grasp_motion_exists(&mut self, world: &World, o: &ObjectId) -> bool {
+        let mut judged = world.clone();
+        if let Some(Location::In(d)) = world.object(o).map(|obj| world.location_of(obj)) {
+            let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);
+            judged.slide_drawer(&d, travel);
+        }
+        let Some(goal) = skills::pregrasp_point(&judged, o) else {
+            return false;
+        };
+        let extra = Self::movable(&judged, Some(o));
+        let start = self.current(world);
+        self.graph
+            .motion_exists(&start, &goal, &extra, GRASP_MOTION_TRIES)
     }
 
     /// A collision-free whole-body path from the robot's configuration now to a configuration

@@ -9,6 +9,7 @@
 pub mod finetune;
 pub mod komo;
 pub mod motion;
+pub mod skills;
 pub mod startup;
 
 use std::path::Path;

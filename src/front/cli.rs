@@ -301,6 +301,25 @@ pub enum BenchCommand {
     /// LoRA training throughput (tokens/s, examples/s) and peak memory of `finetune`, beside
     /// PyTorch + PEFT on the same model, examples, batches and threads (`--vs-peft`).
     Finetune(BenchFinetuneArgs),
+    /// The skills in generated homes: picks where F says feasible, F's "unreachable" checked
+    /// by a harder search, drawers opened and closed, put-downs that keep things reachable,
+    /// searches that find what is visible from elsewhere.
+    Skills(BenchSkillsArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchSkillsArgs {
+    /// Generated homes (`scene generate --seed N`), seeds from --seed on.
+    #[arg(long, default_value_t = 10)]
+    pub homes: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Robots, each a name under robots/.
+    #[arg(long = "robot", value_name = "ROBOT", num_args = 1.., default_values_t = ["hsr".to_string(), "pr2".to_string()])]
+    pub robots: Vec<String>,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -545,6 +564,19 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Some(Command::Bench(BenchCommand::Finetune(a))) => bench_finetune(&a),
+        Some(Command::Bench(BenchCommand::Skills(a))) => {
+            if a.homes == 0 {
+                bail!("--homes must be at least 1");
+            }
+            crate::front::bench::skills::skills(&crate::front::bench::skills::SkillsBenchArgs {
+                root: &data_root(),
+                robots: &a.robots,
+                homes: a.homes,
+                seed: a.seed,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Scene(SceneCommand::Generate(a))) => scene_generate(&a),
         Some(Command::Replay(a)) => replay(&a),

@@ -9,7 +9,8 @@
 //! O and F are what the runtime rendered, A the intended answer.
 //!
 //! Splits: a third of the objects of each scene and of each family's templates are unseen, and
-//! one whole scene (`HELD_OUT_SCENE`) is only in the test split. The loft
+//! whole scenes are only in the test split: one scene file (`HELD_OUT_SCENE`) and generated homes
+//! (`HELD_OUT_HOMES`, laid out as no scene file is). The loft
 //! (`datasets/scenes/loft.toml`) is never used: the natural-language suite runs there.
 //!
 //! Also `lint`: checks a generated file for contradictions and format drift.
@@ -29,10 +30,49 @@ use crate::domain::answer::{Aim, Answer, AnswerGrammar, Offer, Reason};
 use crate::domain::prompt::PromptBook;
 use crate::domain::world::{Direction, DrawerId, Location, ObjectId, SiteId, World};
 
-/// The scenes conversations are generated in (the loft is the evaluation's, never here).
+/// The scene files conversations are generated in (the loft is the evaluation's, never here).
 pub const SCENES: [&str; 3] = ["home", "apartment", "cottage"];
-/// The scene whose conversations all go to the test split.
+/// The scene file whose conversations all go to the test split.
 pub const HELD_OUT_SCENE: &str = "cottage";
+/// Generated homes (`scene generate --seed N`, named `generated-N`) whose conversations also all
+/// go to the test split: homes laid out as no scene file is.
+pub const HELD_OUT_HOMES: [u64; 2] = [1000, 1001];
+
+/// Every scene conversations are generated in, in the order they take turns: the scene files,
+/// then the held-out generated homes.
+pub fn scene_names() -> Vec<String> {
+    SCENES
+        .iter()
+        .map(|s| s.to_string())
+        .chain(HELD_OUT_HOMES.iter().map(|n| format!("generated-{n}")))
+        .collect()
+}
+
+/// Whether a scene's conversations go to the test split only.
+pub fn is_held_out(scene: &str) -> bool {
+    scene == HELD_OUT_SCENE || generated_seed(scene).is_some()
+}
+
+/// `generated-N` → N.
+fn generated_seed(scene: &str) -> Option<u64> {
+    scene.strip_prefix("generated-")?.parse().ok()
+}
+
+/// A scene by its dataset name: `datasets/scenes/NAME.toml`, or a generated home.
+pub fn load_scene(root: &Path, name: &str, base_radius_m: f64) -> anyhow::Result<World> {
+    if let Some(seed) = generated_seed(name) {
+        let text = crate::domain::world::generate::generate(seed);
+        return Ok(World::from_toml(&text, Path::new(name), base_radius_m)?);
+    }
+    anyhow::ensure!(
+        !name.contains(['/', '.']) && !name.is_empty(),
+        "the scene \"{name}\" is not in datasets/scenes"
+    );
+    Ok(World::load(
+        &root.join(format!("datasets/scenes/{name}.toml")),
+        base_radius_m,
+    )?)
+}
 
 // ---- the phrase bank ---------------------------------------------------------------------------
 
@@ -436,7 +476,8 @@ pub struct Summary {
     pub unseen_objects: Vec<String>,
     pub seen_templates: usize,
     pub unseen_templates: usize,
-    pub held_out_scene: String,
+    /// The scenes only in the test split.
+    pub held_out_scenes: Vec<String>,
 }
 
 // ---- generation --------------------------------------------------------------------------------
@@ -1361,7 +1402,7 @@ fn w_holds(world: &World, o: &ObjectId, f: &SiteId) -> bool {
 
 /// The scene of each planned conversation and its family, cycling through the scenes and
 /// drawing families by `MIX`.
-fn plan_families(seed: u64, n: usize) -> Vec<(usize, &'static str)> {
+fn plan_families(seed: u64, n: usize, scenes: usize) -> Vec<(usize, &'static str)> {
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xfa11);
     let total: u32 = MIX.iter().map(|(_, w)| w).sum();
     (0..n)
@@ -1379,7 +1420,7 @@ fn plan_families(seed: u64, n: usize) -> Vec<(usize, &'static str)> {
                 })
                 .map(|(f, _)| *f)
                 .unwrap_or("fetch");
-            (k % SCENES.len(), fam)
+            (k % scenes, fam)
         })
         .collect()
 }
@@ -1446,11 +1487,9 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let unseen_kinds = catalogue.unseen(args.seed);
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
     let mut scenes = Vec::new();
-    for name in SCENES {
-        let world = World::load(
-            &args.root.join(format!("datasets/scenes/{name}.toml")),
-            robot.config.base_radius_m,
-        )?;
+    let names = scene_names();
+    for name in &names {
+        let world = load_scene(args.root, name, robot.config.base_radius_m)?;
         let agent = Agent::new(
             world.clone(),
             &robot,
@@ -1470,7 +1509,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut summary = Summary {
         seed: args.seed,
         size: args.size,
-        held_out_scene: HELD_OUT_SCENE.to_string(),
+        held_out_scenes: names.iter().filter(|n| is_held_out(n)).cloned().collect(),
         ..Summary::default()
     };
     for (name, world, _, (unseen, _)) in &scenes {
@@ -1499,7 +1538,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut seen_pairs: BTreeSet<(String, String)> = BTreeSet::new();
     let mut raw: Vec<RawRecord> = Vec::new();
     // Plan more than asked: some conversations cannot be staged.
-    for (scene, family) in plan_families(args.seed, args.size * 3) {
+    for (scene, family) in plan_families(args.seed, args.size * 3, names.len()) {
         if summary.conversations >= args.size {
             break;
         }
@@ -1542,7 +1581,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 .unwrap_or(true)
         });
         let seen_object = meta.2.as_ref().is_none_or(|o| !unseen_objects.contains(o));
-        let seen_scene = *name != HELD_OUT_SCENE;
+        let seen_scene = !is_held_out(name);
         let Some(turns) = run(agent, conv, &mut |a, i| a.model_mut().push(i)) else {
             agent.model_mut().intents.clear();
             summary.skipped += 1;
@@ -1684,11 +1723,9 @@ pub fn judge(
     let unseen_kinds = catalogue.unseen(seed);
     let prompts = PromptBook::load(&root.join("prompts"))?;
     let mut worlds = Vec::new();
-    for name in SCENES {
-        let world = World::load(
-            &root.join(format!("datasets/scenes/{name}.toml")),
-            robot.config.base_radius_m,
-        )?;
+    let names = scene_names();
+    for name in &names {
+        let world = load_scene(root, name, robot.config.base_radius_m)?;
         let mut split = splits(&world, &bank, seed);
         split.0.extend(unseen_kinds.iter().cloned());
         worlds.push((name, world, split));
@@ -1702,7 +1739,7 @@ pub fn judge(
         book,
         calls: Vec::new(),
     };
-    for (scene, family) in plan_families(seed, conversations * 40) {
+    for (scene, family) in plan_families(seed, conversations * 40, names.len()) {
         if done >= conversations {
             break;
         }
@@ -1732,7 +1769,7 @@ pub fn judge(
             .object
             .as_ref()
             .is_none_or(|o| !unseen_objects.contains(o));
-        let seen_scene = *name != HELD_OUT_SCENE;
+        let seen_scene = !is_held_out(name);
         if seen_scene && seen_command && seen_object {
             continue;
         }
@@ -1843,7 +1880,7 @@ pub fn render_summary(s: &Summary) -> String {
         let _ = writeln!(out, "  {k}: {v}");
     }
     for (k, v) in &s.per_scene {
-        let held = if *k == s.held_out_scene {
+        let held = if s.held_out_scenes.contains(k) {
             " (held out: test split only)"
         } else {
             ""
@@ -1956,12 +1993,9 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
                 problem,
             })
         };
-        let world = worlds.entry(r.scene.clone()).or_insert_with(|| {
-            let file = root.join(format!("datasets/scenes/{}.toml", r.scene));
-            (!r.scene.contains(['/', '.']))
-                .then(|| World::load(&file, 0.215).ok())
-                .flatten()
-        });
+        let world = worlds
+            .entry(r.scene.clone())
+            .or_insert_with(|| load_scene(root, &r.scene, 0.215).ok());
         let Some(world) = world.as_ref() else {
             bad(format!(
                 "the scene \"{}\" is not in datasets/scenes",

@@ -211,6 +211,9 @@ enum EdgeState {
 pub enum Endpoint {
     Config(Vec<f64>),
     Position([f64; 3]),
+    /// The hand at a position, the base standing about where a person would stand to reach it
+    /// (x, y, yaw): where the IK starts from when the first seeds find no pose.
+    PositionFrom([f64; 3], [f64; 3]),
 }
 
 impl Endpoint {
@@ -219,12 +222,18 @@ impl Endpoint {
         match self {
             Endpoint::Config(x) => std::iter::once(0).chain(x.iter().map(|v| q(*v))).collect(),
             Endpoint::Position(p) => std::iter::once(1).chain(p.iter().map(|v| q(*v))).collect(),
+            Endpoint::PositionFrom(p, b) => std::iter::once(2)
+                .chain(p.iter().chain(b).map(|v| q(*v)))
+                .collect(),
         }
     }
 }
 
 /// An endpoint quantised to 1e-6, as the solution library keys it.
 type EndpointKey = Vec<i64>;
+
+/// Rounds of other goal poses a query for a position tries after the first (`Graph::query`).
+const GOAL_RETRY_ROUNDS: u64 = 3;
 
 /// The graph and everything it needs to answer queries.
 pub struct Graph {
@@ -392,6 +401,39 @@ impl Graph {
                 d * d
             })
             .sum()
+    }
+
+    /// Whether a collision-free motion from `start` puts the hand at `p` among the static
+    /// obstacles and `extra`, searched much harder than a query does: `tries` rounds of base
+    /// placements all round the target (other placements than a query's), each pose joined to
+    /// the graph and searched. An independent check of a query that found none; the nodes it adds
+    /// are dropped again and nothing is kept in the solution library.
+    pub fn motion_exists(
+        &mut self,
+        start: &[f64],
+        p: &[f64; 3],
+        extra: &[Aabb],
+        tries: usize,
+    ) -> bool {
+        let Ok(s) = self.endpoint_node(&Endpoint::Config(start.to_vec()), extra, 0) else {
+            return false;
+        };
+        let nominal = self.nominal.clone();
+        let mut found = false;
+        for t in 0..tries as u64 {
+            let Ok(node) = self.validate(p, &nominal, extra, 9_000_000 + t) else {
+                continue;
+            };
+            let g = self.push_node(node);
+            self.connect_k(g, 3 * self.config.k);
+            found = self.search(s, g, extra).is_some();
+            self.drop_last_nodes(1);
+            if found {
+                break;
+            }
+        }
+        self.drop_last_nodes(1);
+        found
     }
 
     /// Node validation: the base is placed on a ring around the target, facing it, and the arm
@@ -676,8 +718,14 @@ impl Graph {
     }
 
     /// Adds a node for an endpoint (a configuration, or a position solved by IK from the nearest
-    /// nodes) and connects it.
-    fn endpoint_node(&mut self, e: &Endpoint, extra: &[Aabb]) -> Result<usize, Infeasible> {
+    /// nodes; in a later `round`, from the nominal pose with other base placements) and connects
+    /// it.
+    fn endpoint_node(
+        &mut self,
+        e: &Endpoint,
+        extra: &[Aabb],
+        round: u64,
+    ) -> Result<usize, Infeasible> {
         let node = match e {
             Endpoint::Config(x) => {
                 let mut s = self.chain.scratch();
@@ -689,9 +737,10 @@ impl Graph {
                     q: x.clone(),
                 }
             }
-            Endpoint::Position(p) => {
+            Endpoint::Position(p) | Endpoint::PositionFrom(p, _) => {
                 // Seeds: the nearest nodes' configurations, then the nominal pose (with base
-                // placements all round the target).
+                // placements all round the target); in later rounds the nominal pose standing
+                // where the endpoint suggests, then with other placements.
                 // Only built nodes seed it, so the answer for a position does not depend on what
                 // earlier queries added to the graph.
                 let mut near: Vec<(f64, usize)> = self.nodes[..self.built_nodes]
@@ -700,16 +749,25 @@ impl Graph {
                     .map(|(i, n)| (dist3(&n.x, p), i))
                     .collect();
                 near.sort_by(|a, b| a.0.total_cmp(&b.0));
-                let mut seeds: Vec<Vec<f64>> = near
-                    .iter()
-                    .take(3)
-                    .map(|(_, i)| self.nodes[*i].q.clone())
-                    .collect();
+                let mut seeds: Vec<Vec<f64>> = match e {
+                    _ if round == 0 => near
+                        .iter()
+                        .take(3)
+                        .map(|(_, i)| self.nodes[*i].q.clone())
+                        .collect(),
+                    Endpoint::PositionFrom(_, b) => {
+                        let mut standing = self.nominal.clone();
+                        standing[..3].copy_from_slice(b);
+                        vec![standing]
+                    }
+                    _ => Vec::new(),
+                };
                 seeds.push(self.nominal.clone());
                 let mut worst = Infeasible::OutOfWorkspace;
                 let mut found = None;
                 for (k, seed) in seeds.iter().enumerate() {
-                    match self.validate(p, seed, extra, 1_000_003 + k as u64) {
+                    let salt = 1_000_003 + k as u64 + 1_000 * round;
+                    match self.validate(p, seed, extra, salt) {
                         Ok(n) => {
                             found = Some(n);
                             break;
@@ -791,17 +849,39 @@ impl Graph {
         {
             return Ok(plan.clone());
         }
-        let s = self.endpoint_node(start, extra)?;
-        let g = match self.endpoint_node(goal, extra) {
-            Ok(g) => g,
-            Err(e) => {
-                self.drop_last_nodes(1);
-                return Err(e);
-            }
+        let s = self.endpoint_node(start, extra, 0)?;
+        // A position that no pose of the first round reaches, or whose pose the graph does not
+        // join, gets other poses (other base placements) before it is called unreachable; one
+        // out of the arm's workspace from every placement does not.
+        let rounds = match goal {
+            Endpoint::Position(_) | Endpoint::PositionFrom(..) => 1 + GOAL_RETRY_ROUNDS,
+            Endpoint::Config(_) => 1,
         };
-        let Some(plan) = self.search(s, g, extra) else {
-            self.drop_last_nodes(2);
-            return Err(Infeasible::NoPath);
+        let mut why = Infeasible::OutOfWorkspace;
+        let mut found = None;
+        for round in 0..rounds {
+            match self.endpoint_node(goal, extra, round) {
+                Ok(g) => match self.search(s, g, extra) {
+                    Some(plan) => {
+                        found = Some((g, plan));
+                        break;
+                    }
+                    None => {
+                        self.drop_last_nodes(1);
+                        why = Infeasible::NoPath;
+                    }
+                },
+                Err(Infeasible::OutOfWorkspace) if round == 0 => break,
+                Err(e) => {
+                    if why == Infeasible::OutOfWorkspace {
+                        why = e;
+                    }
+                }
+            }
+        }
+        let Some((g, plan)) = found else {
+            self.drop_last_nodes(1);
+            return Err(why);
         };
         // Endpoint nodes stay (they extend the graph like enhancement nodes do). The library
         // answers this trip both ways, asked by the endpoints given or by the configurations

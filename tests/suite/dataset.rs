@@ -4,12 +4,15 @@
 
 use std::path::Path;
 
-use crate::common::{Recorder, agent_with, root};
+use crate::common::{Recorder, root};
 use inteliplan::adapters::llm::ScriptedModel;
-use inteliplan::agent::AgentConfig;
+use inteliplan::agent::{Agent, AgentConfig};
+use inteliplan::domain::prompt::PromptBook;
 use inteliplan::front::dataset::{
-    ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, lint,
+    ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, is_held_out, lint, load_scene,
+    scene_names,
 };
+use inteliplan::motion::robot::Robot;
 
 fn read_raw(dir: &Path, split: &str) -> Vec<RawRecord> {
     std::fs::read_to_string(dir.join("raw").join(format!("{split}.jsonl")))
@@ -41,7 +44,13 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
         );
     }
     assert!(summary.per_family.len() >= 15, "{:?}", summary.per_family);
-    assert_eq!(summary.per_scene.len(), 3, "{:?}", summary.per_scene);
+    // Every scene file and every held-out generated home has conversations.
+    assert_eq!(
+        summary.per_scene.len(),
+        scene_names().len(),
+        "{:?}",
+        summary.per_scene
+    );
     // Deterministic per seed.
     generate(&args(&b)).unwrap();
     for f in [
@@ -63,9 +72,13 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
     assert!(!train.is_empty() && !test.is_empty());
     for r in &train {
         assert!(r.seen_scene && r.seen_command && r.seen_object, "{}", r.id);
-        assert_ne!(r.scene, HELD_OUT_SCENE);
+        assert!(!is_held_out(&r.scene), "{}", r.id);
     }
     assert!(test.iter().any(|r| r.scene == HELD_OUT_SCENE));
+    assert!(
+        test.iter().any(|r| r.scene.starts_with("generated-")),
+        "generated homes are held out too"
+    );
     assert!(train.iter().chain(&test).all(|r| r.scene != "loft"));
     // Lint clean.
     for f in ["raw/train.jsonl", "raw/test.jsonl"] {
@@ -118,14 +131,17 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
             .next()
             .unwrap();
         // As the generator runs it: the dataset's seed, asking at once (the thesis's protocol).
-        let mut live = agent_with(
+        let robot = Robot::load(&root.join("robots/hsr")).unwrap();
+        let mut live = Agent::new(
+            load_scene(&root, &r.scene, robot.config.base_radius_m).unwrap(),
+            &robot,
             ScriptedModel::new([r.completion.clone()]),
+            PromptBook::load(&root.join("prompts")).unwrap(),
             AgentConfig {
                 seed: 7,
                 autonomous_retries: false,
                 ..AgentConfig::default()
             },
-            &root.join(format!("datasets/scenes/{}.toml", r.scene)),
         );
         live.handle(user, &mut Recorder::default()).unwrap();
         assert_eq!(live.last_turn().prompt.as_deref(), Some(r.prompt.as_str()));

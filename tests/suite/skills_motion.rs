@@ -231,3 +231,38 @@ fn the_drawer_opens_and_closes_wherever_its_cabinet_stands() {
         }
     }
 }
+
+/// Generated homes (issue 14), both robots, through the skills benchmark's own counts
+/// (`inteliplan bench skills`): where F says an object is reachable, going there and picking it
+/// works; every drawer opens and closes from its cabinet; no put-down leaves an object that was
+/// reachable out of reach; F's "unreachable" mostly holds against a much harder search for a
+/// motion; and a search finds most objects that can be seen from somewhere before asking.
+#[test]
+fn skills_in_generated_homes_do_what_f_says() {
+    for robot in ["hsr", "pr2"] {
+        let t = inteliplan::front::bench::skills::measure(&root(), robot, 0..4).unwrap();
+        let failures = t.failures.join("\n");
+        assert!(t.picks_feasible >= 30, "{robot}: {t:?}");
+        assert_eq!(
+            t.picks_feasible_done, t.picks_feasible,
+            "{robot}:\n{failures}"
+        );
+        assert!(t.drawers >= 15, "{robot}: {t:?}");
+        assert_eq!(
+            t.drawers_opened_and_closed, t.drawers,
+            "{robot}:\n{failures}"
+        );
+        assert!(t.put_downs >= 30, "{robot}: {t:?}");
+        assert_eq!(t.put_downs_blocking, 0, "{robot}:\n{failures}");
+        assert!(
+            t.unreachable_with_motion * 5 <= t.picks_unreachable,
+            "{robot}: F called more than one in five reachable objects unreachable:\n{failures}"
+        );
+        assert!(
+            t.searches_found * 10 >= t.searches * 9,
+            "{robot}: {}/{} searches found:\n{failures}",
+            t.searches_found,
+            t.searches
+        );
+    }
+}

@@ -17,9 +17,15 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
-/// Free floor kept in front of every piece's facing side (the base's stand-off, a drawer's
-/// travel and the widest base fit in it).
-pub const FRONT_CLEAR_M: f64 = 1.2;
+/// Free floor kept in front of every piece's facing side: the widest base's stand-off (its
+/// radius and 5 cm), a drawer's travel, and the base once more with room to spare — a whole-body
+/// grasp of a handle may put the base up to 0.3 m farther back than the stand pose, and the
+/// pull carries it back by the travel (measured with `bench skills`: 1.2 m left the PR2's base
+/// touching a table in the middle of the room in 2 of 147 drawers).
+pub const FRONT_CLEAR_M: f64 = 1.45;
+/// Half the width of floor kept free where the robot stands in front of a piece: the widest
+/// base's radius (the PR2's, 0.36 m) and a margin.
+const STAND_HALF_WIDTH_M: f64 = 0.45;
 /// Gap between a wall piece and the wall.
 const WALL_GAP_M: f64 = 0.05;
 /// How far behind a surface's front edge objects stand (centre).
@@ -474,9 +480,17 @@ fn footprint(p: &Placed) -> [f64; 4] {
     ]
 }
 
-/// The floor kept free in front of `p`'s facing side.
+/// The floor kept free in front of `p`'s facing side: as wide as the piece, and at least the
+/// widest base (and a margin) to each side of where the robot stands, in front of its middle.
 fn in_front(p: &Placed) -> [f64; 4] {
-    let [x0, y0, x1, y1] = footprint(p);
+    let [mut x0, mut y0, mut x1, mut y1] = footprint(p);
+    if matches!(p.facing, "+y" | "-y") {
+        x0 = x0.min(p.center[0] - STAND_HALF_WIDTH_M);
+        x1 = x1.max(p.center[0] + STAND_HALF_WIDTH_M);
+    } else {
+        y0 = y0.min(p.center[1] - STAND_HALF_WIDTH_M);
+        y1 = y1.max(p.center[1] + STAND_HALF_WIDTH_M);
+    }
     match p.facing {
         "+x" => [x1, y0, x1 + FRONT_CLEAR_M, y1],
         "-x" => [x0 - FRONT_CLEAR_M, y0, x0, y1],
@@ -658,6 +672,9 @@ mod tests {
 
     use crate::domain::world::{Location, SiteId, World};
 
+    /// The PR2's base radius (`robots/pr2/robot.toml`).
+    const WIDEST_BASE_M: f64 = 0.36;
+
     #[test]
     fn the_same_seed_gives_the_same_home_and_another_seed_another() {
         assert_eq!(generate(7), generate(7));
@@ -672,7 +689,7 @@ mod tests {
         let (mut drawers, mut containers, mut inside) = (0, 0, 0);
         for seed in 0..60 {
             let text = generate(seed);
-            let world = World::from_toml(&text, Path::new("generated"), 0.35)
+            let world = World::from_toml(&text, Path::new("generated"), WIDEST_BASE_M)
                 .unwrap_or_else(|e| panic!("seed {seed}: {e}\n{text}"));
             assert!(world.rooms.len() >= 2, "seed {seed}");
             assert!(world.person_place().is_some(), "seed {seed}");
@@ -689,7 +706,7 @@ mod tests {
                     .unwrap_or_else(|| panic!("seed {seed}: no stand pose for {}", f.id));
                 for g in &world.furniture {
                     assert!(
-                        g.aabb().distance_xy([pose.x_m, pose.y_m]) > 0.3,
+                        g.aabb().distance_xy([pose.x_m, pose.y_m]) > WIDEST_BASE_M + 0.03,
                         "seed {seed}: standing at the {} touches the {}",
                         f.id,
                         g.id
