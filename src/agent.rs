@@ -14,14 +14,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use crate::adapters::bridge::{Bridge, ExecError, GripperFaults, SimBridge};
+use crate::adapters::bridge::{Bridge, ExecError, GripperFaults, Skills};
 use crate::adapters::recording::{
     AnswerRecord, FaultRecord, FeasibilityRecord, RecordingError, SessionInfo, SessionWriter,
     StepRecord, Timings, TurnRecord, Validation,
 };
 
 use crate::adapters::llm::{Generation, LanguageModel, LlmError};
-use crate::adapters::vision::{Detection, Detector, Faults, SimCamera};
+use crate::adapters::vision::{Detection, Faults};
 use crate::domain::answer::{self, Aim, Answer, AnswerGrammar, Offer};
 use crate::domain::feasibility::MotionPlanner;
 use crate::domain::plan;
@@ -144,7 +144,6 @@ pub struct Agent<M: LanguageModel> {
     /// The planner's answers for the objects at the start of the current turn.
     reach: ReachTable,
     model: M,
-    detector: Box<dyn Detector>,
     bridge: Box<dyn Bridge>,
     prompts: PromptBook,
     config: AgentConfig,
@@ -167,6 +166,41 @@ pub struct Agent<M: LanguageModel> {
     /// For the next turn only: stop its plan before this step (1-based), as a replay of a turn
     /// the person stopped there does.
     stop_before_step: Option<usize>,
+}
+
+/// A situation being staged (`Agent::world_mut`): the true world of a simulation, else the
+/// belief; when it is dropped, the belief takes the staged world over and the robot follows it.
+pub struct Staging<'a> {
+    bridge: &'a mut dyn Bridge,
+    belief: &'a mut World,
+    simulated: bool,
+}
+
+impl std::ops::Deref for Staging<'_> {
+    type Target = World;
+    fn deref(&self) -> &World {
+        self.bridge.link().truth().unwrap_or(self.belief)
+    }
+}
+
+impl std::ops::DerefMut for Staging<'_> {
+    fn deref_mut(&mut self) -> &mut World {
+        if self.simulated
+            && let Some(t) = self.bridge.link_mut().truth_mut()
+        {
+            return t;
+        }
+        self.belief
+    }
+}
+
+impl Drop for Staging<'_> {
+    fn drop(&mut self) {
+        if let Some(t) = self.bridge.link().truth() {
+            *self.belief = t.clone();
+        }
+        self.bridge.link_mut().restaged();
+    }
 }
 
 /// Passes events on to the front end and keeps what the recording needs.
@@ -242,11 +276,16 @@ impl<M: LanguageModel> Agent<M> {
         // evaluated state the model reuses between turns (so an answer never depends on them).
         let mut model = model;
         model.warm_up(&prompts.preamble());
+        let bridge = Box::new(Skills::simulated(
+            planner.clone(),
+            robot,
+            world.clone(),
+            config.seed,
+        ));
         Agent {
             initial_world: world.clone(),
             world,
-            detector: Box::new(SimCamera::new(robot, config.seed)),
-            bridge: Box::new(SimBridge::new(planner.clone())),
+            bridge,
             planner,
             reach: ReachTable::default(),
             model,
@@ -358,7 +397,7 @@ impl<M: LanguageModel> Agent<M> {
 
     /// The camera's injected faults, if the camera is simulated.
     pub fn faults(&mut self) -> Option<&Faults> {
-        self.detector.faults_mut().map(|f| &*f)
+        self.bridge.link_mut().camera_faults_mut().map(|f| &*f)
     }
 
     /// The simulated gripper's faults (`None` for a real robot).
@@ -372,18 +411,21 @@ impl<M: LanguageModel> Agent<M> {
     pub fn fault(&mut self, command: &str) -> Result<String, String> {
         let camera_only = "this camera is not simulated; faults cannot be injected";
         let result = match command.split_whitespace().next().unwrap_or("") {
-            "hide" | "show" | "unhide" | "lighting" | "dark" => match self.detector.faults_mut() {
-                Some(f) => f.apply(command, &self.world),
-                None => Err(camera_only.into()),
-            },
+            "hide" | "show" | "unhide" | "lighting" | "dark" => {
+                match self.bridge.link_mut().camera_faults_mut() {
+                    Some(f) => f.apply(command, &self.world),
+                    None => Err(camera_only.into()),
+                }
+            }
             "slip" => match self.bridge.faults_mut() {
                 Some(f) => f.apply(command, &self.world),
                 None => Err("this gripper is not simulated; faults cannot be injected".into()),
             },
             "clear" | "none" => {
                 let camera = self
-                    .detector
-                    .faults_mut()
+                    .bridge
+                    .link_mut()
+                    .camera_faults_mut()
                     .map(|f| f.apply(command, &self.world));
                 let gripper = self
                     .bridge
@@ -427,14 +469,26 @@ impl<M: LanguageModel> Agent<M> {
             .unwrap_or_else(|| self.world.robot.at.clone())
     }
 
-    /// The world, to stage a situation (tests, datasets, evaluation): changes made here are
-    /// not recorded, and `reset` undoes them.
-    pub fn world_mut(&mut self) -> &mut World {
-        &mut self.world
+    /// The world, to stage a situation (tests, datasets, evaluation): in a simulation the true
+    /// world, which the robot's belief then takes over as it is (a staged situation is told to
+    /// the robot); changes made here are not recorded, and `reset` undoes them.
+    pub fn world_mut(&mut self) -> Staging<'_> {
+        let simulated = self.bridge.link().truth().is_some();
+        Staging {
+            bridge: &mut *self.bridge,
+            belief: &mut self.world,
+            simulated,
+        }
     }
 
+    /// What the robot believes: the world it plans in and tells the model about.
     pub fn world(&self) -> &World {
         &self.world
+    }
+
+    /// The world as it is: the simulation's (what goals are judged on), else the belief.
+    pub fn truth(&self) -> &World {
+        self.bridge.link().truth().unwrap_or(&self.world)
     }
 
     /// The motion planner behind F.
@@ -467,7 +521,7 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Back to the scene as loaded, with no request in progress (faults stay).
     pub fn reset(&mut self) {
-        self.world = self.initial_world.clone();
+        *self.world_mut() = self.initial_world.clone();
         self.history.clear();
         self.pending = None;
         if let Some(r) = self.recorder.as_mut() {
@@ -499,7 +553,7 @@ impl<M: LanguageModel> Agent<M> {
         // Perceive: what the camera sees of every object.
         let all: Vec<ObjectId> = self.world.objects.iter().map(|o| o.id.clone()).collect();
         let started = Instant::now();
-        let detections = self.detector.observe(&self.world, &all);
+        let detections = self.bridge.observe(&all);
         self.record.timings.vision_s = started.elapsed().as_secs_f64();
         let seen: Vec<ObjectId> = detections
             .iter()
@@ -514,7 +568,11 @@ impl<M: LanguageModel> Agent<M> {
         self.record.timings.feasibility_s = started.elapsed().as_secs_f64();
         let (feasibility, unreachable) = self.feasibility_lines(&objects, &seen);
         // Render: the prompt's blocks and the answer grammar over the same offer.
-        let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
+        let dark = self
+            .bridge
+            .link_mut()
+            .camera_faults_mut()
+            .is_some_and(|f| f.lighting);
         let vision = vision_lines(&self.world, &detections, dark);
         let offer = Offer {
             ambiguous: ambiguous_categories(&self.world, &seen),
@@ -1153,7 +1211,7 @@ impl<M: LanguageModel> Agent<M> {
         if self.world.robot.holding.as_ref() == Some(o) {
             return false;
         }
-        let first = self.detector.observe(&self.world, std::slice::from_ref(o));
+        let first = self.bridge.observe(std::slice::from_ref(o));
         if first
             .iter()
             .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark))
@@ -1162,10 +1220,10 @@ impl<M: LanguageModel> Agent<M> {
             return false;
         }
         let here = self.world.robot.at.clone();
-        let detector = &*self.detector;
+        let link = self.bridge.link();
         let world = &self.world;
         let views = search_views(world, o, &|f| {
-            detector.could_see(world, surface_point(f), &f.id) == Some(true)
+            link.could_see(world, surface_point(f), &f.id) == Some(true)
         });
         if views.is_empty() {
             return false;
@@ -1196,7 +1254,6 @@ impl<M: LanguageModel> Agent<M> {
             &views,
             Body {
                 world: &mut self.world,
-                detector: &mut *self.detector,
                 bridge: &mut *self.bridge,
             },
             o,
@@ -1238,7 +1295,11 @@ impl<M: LanguageModel> Agent<M> {
                 Some("Where should I look?".to_string()),
             );
         }
-        let dark = self.detector.faults_mut().is_some_and(|f| f.lighting);
+        let dark = self
+            .bridge
+            .link_mut()
+            .camera_faults_mut()
+            .is_some_and(|f| f.lighting);
         let problem = if dark {
             format!("My camera image is too dark: I can't see the {x}.")
         } else {
@@ -1435,10 +1496,9 @@ pub struct SearchView {
     pub likely: bool,
 }
 
-/// The parts of the robot a search moves and looks with.
+/// What a search moves and looks with: the robot (its skills and camera) and its belief.
 pub struct Body<'a> {
     pub world: &'a mut World,
-    pub detector: &'a mut dyn Detector,
     pub bridge: &'a mut dyn Bridge,
 }
 
@@ -1477,7 +1537,7 @@ pub fn look_from(
             continue;
         }
         looked.tried.push(site.clone());
-        let seen = robot.detector.observe(robot.world, std::slice::from_ref(o));
+        let seen = robot.bridge.observe(std::slice::from_ref(o));
         if seen.iter().any(|d| d.seen.is_some()) {
             looked.found = true;
             break;

@@ -1,9 +1,12 @@
-//! Bridge: runs skills on a robot. `SimBridge` is the simulated home (a ROS 2 bridge comes later
-//! behind the same trait).
+//! Bridge: the skill layer. `Skills` turns each step into motions — base paths, whole-body
+//! trajectories, gripper commands — with the motion planner and the robot's belief (the agent's
+//! world), sends them over the robot seam (`adapters::link::RobotLink`: the simulated home,
+//! `adapters::sim::SimRobot`, or a real robot) and updates the belief from what comes back: the
+//! joint states (where the base is), the gripper (whether it holds something) and the step's
+//! result (where a put-down object went, how far a drawer moved).
 //!
-//! Each step is checked against the live world before it runs: a step whose precondition fails
-//! is refused and nothing moves. The simulation updates the continuous state (base pose, object
-//! positions, drawer openings); the symbolic state is derived from it. Must not print.
+//! Each step is checked against the belief before it runs: a step whose precondition fails is
+//! refused and nothing moves. Must not print.
 
 use std::cell::RefCell;
 use std::collections::BTreeMap;
@@ -11,6 +14,8 @@ use std::fmt;
 use std::rc::Rc;
 use std::sync::Arc;
 
+use crate::adapters::link::{Command, Ended, RobotLink};
+use crate::adapters::vision::Detection;
 use crate::common::geometry::{Pose2, dist_xy};
 use crate::domain::feasibility::MotionPlanner;
 use crate::domain::skills::{self, PlanState, ReachTable, Step, Violation};
@@ -46,6 +51,9 @@ pub enum ExecError {
     /// The hand closed and came back empty; `motion` is what the arm did.
     #[error("the {object} slipped out of my gripper")]
     Slipped { object: ObjectId, motion: Motion },
+    /// The robot did not finish a motion (it was stopped, or gave up).
+    #[error("I stopped: {why}")]
+    Stopped { why: String },
 }
 
 impl ExecError {
@@ -118,7 +126,7 @@ impl GripperFaults {
     }
 
     /// Whether this grasp of `o` slips (and one fewer will).
-    fn slips(&mut self, o: &ObjectId) -> bool {
+    pub(crate) fn slips(&mut self, o: &ObjectId) -> bool {
         let Some(n) = self.slips.get_mut(o) else {
             return false;
         };
@@ -151,13 +159,14 @@ impl fmt::Display for GripperFaults {
 }
 
 /// The configurations of the motion chain a step moved through, in order (empty for a step
-/// that moves nothing the simulation models).
-pub type Motion = Vec<Vec<f64>>;
+/// that moves nothing).
+pub use crate::adapters::link::Motion;
 
-/// Something that carries out steps.
+/// Something that carries out steps on a robot, and reaches that robot's sensors.
 pub trait Bridge {
-    /// Runs one step on `world`. `origin` is the target of `go back`; `reach` is the motion
-    /// planner's answer for the objects as they were when the plan was made.
+    /// Runs one step, updating `world` — the robot's belief — from what the robot reports.
+    /// `origin` is the target of `go back`; `reach` is the motion planner's answer for the
+    /// objects as they were when the plan was made.
     fn execute(
         &mut self,
         world: &mut World,
@@ -166,29 +175,90 @@ pub trait Bridge {
         reach: &ReachTable,
     ) -> Result<Motion, ExecError>;
 
+    /// The robot behind it.
+    fn link(&self) -> &dyn RobotLink;
+    fn link_mut(&mut self) -> &mut dyn RobotLink;
+
+    /// What the camera sees now of `targets`.
+    fn observe(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
+        self.link_mut().detections(targets)
+    }
+
     /// The gripper faults this bridge can be given, if it is a simulation.
     fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
-        None
+        self.link_mut().gripper_faults_mut()
     }
 }
 
-/// The simulated robot in the simulated home. A pick runs the motion planner from where the robot
-/// stands: the base ends where the planned whole-body path puts it, and a pick with no
-/// collision-free path fails (nothing moves).
-pub struct SimBridge {
+/// The skills on a robot. A pick runs the motion planner from where the robot stands: the base
+/// ends where the planned whole-body path puts it, and a pick with no collision-free path fails
+/// (nothing moves).
+pub struct Skills {
     planner: Rc<RefCell<MotionPlanner>>,
+    link: Box<dyn RobotLink>,
     /// Waypoints of the last planned motion (for progress reports and recordings).
     pub last_motion: Option<Arc<PathPlan>>,
-    pub faults: GripperFaults,
 }
 
-impl SimBridge {
-    pub fn new(planner: Rc<RefCell<MotionPlanner>>) -> Self {
+impl Skills {
+    pub fn new(planner: Rc<RefCell<MotionPlanner>>, link: Box<dyn RobotLink>) -> Self {
         Self {
             planner,
+            link,
             last_motion: None,
-            faults: GripperFaults::default(),
         }
+    }
+
+    /// The skills on `robot` in the simulated home `world` (its camera's noise drawn from `seed`).
+    pub fn simulated(
+        planner: Rc<RefCell<MotionPlanner>>,
+        robot: &crate::motion::robot::Robot,
+        world: World,
+        seed: u64,
+    ) -> Self {
+        Self::new(
+            planner,
+            Box::new(crate::adapters::sim::SimRobot::new(robot, world, seed)),
+        )
+    }
+
+    /// Sends one command and waits for it to end.
+    fn run(&mut self, command: Command) -> Result<(), ExecError> {
+        let goal = self.link.send(command);
+        match self.link.wait(goal) {
+            Ended::Done => Ok(()),
+            Ended::Cancelled { at } => Err(ExecError::Stopped {
+                why: format!("the motion was cancelled after {at} waypoints"),
+            }),
+            Ended::Aborted(why) => Err(ExecError::Stopped { why }),
+        }
+    }
+
+    /// Follows `motion`, then believes the base is where the joint states say.
+    fn follow(&mut self, world: &mut World, motion: &Motion) -> Result<(), ExecError> {
+        if motion.is_empty() {
+            return Ok(());
+        }
+        let sent = self.run(Command::Follow(motion.clone()));
+        let p = self.link.joint_states().positions;
+        if p.len() >= 3 {
+            world.robot.base = Pose2::new(p[0], p[1], p[2]);
+        }
+        sent
+    }
+
+    /// Out along `out`, the gripper command at its end, and back the same way: the motion.
+    fn out_and_back(
+        &mut self,
+        world: &mut World,
+        out: &[Vec<f64>],
+        at_end: Command,
+    ) -> Result<Motion, ExecError> {
+        self.follow(world, &out.to_vec())?;
+        self.run(at_end)?;
+        let back: Motion = out.iter().rev().cloned().collect();
+        self.follow(world, &back)?;
+        Ok(there_and_back(out))
     }
 }
 
@@ -197,7 +267,7 @@ const OBJECT_CLEARANCE_M: f64 = 0.1;
 /// How far behind a surface's front edge the robot puts things down.
 const PLACE_DEPTH_M: f64 = 0.15;
 
-impl Bridge for SimBridge {
+impl Bridge for Skills {
     fn execute(
         &mut self,
         world: &mut World,
@@ -230,7 +300,7 @@ impl Bridge for SimBridge {
                     .stand_pose(site)
                     .ok_or_else(|| Violation::Unknown(site.to_string()))?;
                 motion = self.planner.borrow_mut().drive(world, goal, site)?;
-                world.robot.base = goal;
+                self.follow(world, &motion)?;
                 world.robot.at = site.clone();
             }
             Step::Pick(o) => {
@@ -246,9 +316,9 @@ impl Bridge for SimBridge {
                     self.planner
                         .borrow_mut()
                         .polish(world, &reached.path.waypoints, goal, Some(o));
-                motion = there_and_back(&out);
                 self.last_motion = Some(reached.path);
-                if self.faults.slips(o) {
+                motion = self.out_and_back(world, &out, Command::Grip)?;
+                if !self.link.joint_states().gripping {
                     return Err(ExecError::Slipped {
                         object: o.clone(),
                         motion,
@@ -258,8 +328,8 @@ impl Bridge for SimBridge {
             }
             Step::Place(o) => {
                 let at = world.robot.at.clone();
-                let (spot, m) = self.put_down(world, o, &at)?;
-                motion = m;
+                let (spot, out) = self.put_down(world, o, &at)?;
+                motion = self.out_and_back(world, &out, Command::Release)?;
                 put(world, o, spot);
             }
             Step::HandOver(o) => {
@@ -272,12 +342,13 @@ impl Bridge for SimBridge {
                         object: o.clone(),
                         at: at.clone(),
                     })?;
-                motion = self.place_motion(world, o, spot)?;
+                let out = self.place_motion(world, o, spot)?;
+                motion = self.out_and_back(world, &out, Command::Release)?;
                 put(world, o, spot);
             }
             Step::Turn(d) => {
                 motion = self.planner.borrow_mut().turn(world, d.yaw_rad())?;
-                set_heading(world, &motion);
+                self.follow(world, &motion)?;
             }
             Step::LookAt(o) => {
                 // The base turns to face the object; the head's sweep centres it.
@@ -296,18 +367,36 @@ impl Bridge for SimBridge {
                         },
                     }
                 })?;
-                set_heading(world, &motion);
+                self.follow(world, &motion)?;
             }
             Step::PlaceIn(o, d) => {
-                let spot = free_spot_in(world, o, d)?;
-                motion = self.place_motion(world, o, spot)?;
+                // The first free spot the hand gets to.
+                let mut why = None;
+                let mut found = None;
+                for spot in free_spots_in(world, o, d)? {
+                    match self.place_motion(world, o, spot) {
+                        Ok(out) => {
+                            found = Some((spot, out));
+                            break;
+                        }
+                        Err(e) => why = why.or(Some(e)),
+                    }
+                }
+                let Some((spot, out)) = found else {
+                    return Err(why.unwrap_or_else(|| ExecError::NoFreeSpot {
+                        object: o.clone(),
+                        place: format!("in the {d}"),
+                    }));
+                };
+                motion = self.out_and_back(world, &out, Command::Release)?;
                 put(world, o, spot);
             }
             Step::PlaceInto(o, c) => {
                 // Let go above the opening: the object drops to the container's floor.
                 let (spot, rim) = free_spot_inside(world, o, c)?;
                 let over = [spot[0], spot[1], rim + DROP_HEIGHT_M];
-                motion = self.place_motion(world, o, over)?;
+                let out = self.place_motion(world, o, over)?;
+                motion = self.out_and_back(world, &out, Command::Release)?;
                 put(world, o, spot);
             }
             Step::Open(d) | Step::Close(d) => {
@@ -317,15 +406,12 @@ impl Bridge for SimBridge {
         Ok(motion)
     }
 
-    fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
-        Some(&mut self.faults)
+    fn link(&self) -> &dyn RobotLink {
+        &*self.link
     }
-}
 
-/// The base pose a turn ended with (it may have backed away to find room first).
-fn set_heading(world: &mut World, motion: &Motion) {
-    if let Some(last) = motion.last() {
-        world.robot.base = Pose2::new(last[0], last[1], last[2]);
+    fn link_mut(&mut self) -> &mut dyn RobotLink {
+        &mut *self.link
     }
 }
 
@@ -339,8 +425,6 @@ fn there_and_back(path: &[Vec<f64>]) -> Motion {
 /// Heights of the hand above a put-down object's top that are tried, lowest first.
 const PLACE_CLEARANCES_M: [f64; 3] = [skills::PREGRASP_CLEARANCE_M, 0.2, 0.3];
 
-/// How far in front of a drawer's face the hand (its tool frame) takes the handle.
-const HANDLE_OFFSET_M: f64 = 0.1;
 /// Steps of a pull or push.
 const SLIDE_STEP_M: f64 = 0.05;
 /// The poses by which the body backs off a drawer's handle along the axis `n` (out of the
@@ -380,7 +464,7 @@ fn along_axis(x: &[f64], n: [f64; 2], by: f64) -> Vec<f64> {
 const LET_GO_M: f64 = 0.12;
 const LET_GO_STEPS: usize = 6;
 
-impl SimBridge {
+impl Skills {
     /// Where on the surface at `site` to put `o` down, and the motion there: the first free spot
     /// (nearest in front of the robot, with room around it first) that the hand can get to and
     /// that leaves every object on that surface the arm reaches now still reachable — and, where
@@ -392,6 +476,7 @@ impl SimBridge {
         o: &ObjectId,
         site: &SiteId,
     ) -> Result<([f64; 3], Motion), ExecError> {
+        // (the motion is the way out to the spot; the hand lets go at its end)
         let spots = free_spots_on(world, o, site);
         if spots.is_empty() {
             return Err(ExecError::NoFreeSpot {
@@ -432,8 +517,8 @@ impl SimBridge {
         }))
     }
 
-    /// The hand over `spot` with the held object (its clearance above it, as for a grasp), and
-    /// back: collision-free, or why not.
+    /// The way out to the hand over `spot` with the held object (its clearance above it, as for
+    /// a grasp): collision-free, or why not.
     fn place_motion(
         &mut self,
         world: &World,
@@ -450,7 +535,7 @@ impl SimBridge {
             match planner.reach_point(world, above, Some(o)) {
                 Ok(path) => {
                     let (out, _) = planner.polish(world, &path.waypoints, above, Some(o));
-                    return Ok(there_and_back(&out));
+                    return Ok(out);
                 }
                 Err(e) => why = why.or(Some(e)),
             }
@@ -463,7 +548,8 @@ impl SimBridge {
 
     /// Takes the drawer's handle, pulls it open (or pushes it shut) with the whole body moving
     /// along the drawer's axis, lets go and tucks the arm. The robot ends as far back (or
-    /// forward) as the drawer moved.
+    /// forward) as the drawer moved. Sent as: the way to the handle, grip, the pull, release,
+    /// the way back; a grip that holds nothing fails the step there.
     fn slide(&mut self, world: &mut World, d: &DrawerId, open: bool) -> Result<Motion, ExecError> {
         let verb = if open { "open" } else { "close" };
         let fail = |why: String| ExecError::CannotSlide {
@@ -479,22 +565,9 @@ impl SimBridge {
             .furniture_by_name(drawer.cabinet.as_str())
             .map(|f| f.facing.normal())
             .ok_or_else(|| Violation::Unknown(d.to_string()))?;
-        let b = world.drawer_box(&drawer);
-        // The middle of the drawer's face, a little in front of it.
-        let face = |i: usize| {
-            if n[i] > 0.0 {
-                b.max[i]
-            } else if n[i] < 0.0 {
-                b.min[i]
-            } else {
-                (b.min[i] + b.max[i]) / 2.0
-            }
-        };
-        let handle = [
-            face(0) + n[0] * HANDLE_OFFSET_M,
-            face(1) + n[1] * HANDLE_OFFSET_M,
-            drawer.floor_m + drawer.height_m / 2.0,
-        ];
+        let handle = world
+            .handle_point(&drawer)
+            .ok_or_else(|| Violation::Unknown(d.to_string()))?;
         let target = if open { drawer.travel_m } else { 0.0 };
         let shift = target - drawer.opening_m;
         let moved = |x: &[f64], by: f64| along_axis(x, n, by);
@@ -591,14 +664,24 @@ impl SimBridge {
                     continue;
                 }
             };
+            drop(planner);
+            let mut away = let_go;
+            away.extend(retract.waypoints.iter().skip(1).cloned());
+            self.follow(world, &approach.waypoints)?;
+            self.run(Command::Grip)?;
+            if !self.link.joint_states().gripping {
+                self.run(Command::Release)?;
+                let back: Motion = approach.waypoints.iter().rev().cloned().collect();
+                self.follow(world, &back)?;
+                return Err(fail("my hand did not get hold of its handle".into()));
+            }
+            self.follow(world, &slide)?;
+            self.run(Command::Release)?;
+            self.follow(world, &away)?;
+            world.slide_drawer(d, target);
             let mut motion = approach.waypoints.clone();
             motion.extend(slide);
-            motion.extend(let_go);
-            motion.extend(retract.waypoints.iter().skip(1).cloned());
-            world.slide_drawer(d, target);
-            if let Some(last) = motion.last() {
-                world.robot.base = Pose2::new(last[0], last[1], last[2]);
-            }
+            motion.extend(away);
             return Ok(motion);
         }
         Err(why.unwrap_or_else(|| fail("I found no way to take its handle".into())))
@@ -612,16 +695,39 @@ fn put(world: &mut World, o: &ObjectId, spot: [f64; 3]) {
     world.robot.holding = None;
 }
 
-fn is_free(world: &World, o: &ObjectId, p: [f64; 3], clearance_m: f64) -> bool {
+/// Whether `o` may stand at `p`: its centre `clearance_m` from every other object's at that
+/// height, and, on a surface (`Apart::Footprints`), its footprint `FOOTPRINT_GAP_M` clear of
+/// theirs (long things are long; on a table what lands on something else falls off). In a
+/// drawer or a bin things may lie on one another.
+fn is_free(world: &World, o: &ObjectId, p: [f64; 3], clearance_m: f64, apart: Apart) -> bool {
+    let size = world.object(o).map_or([0.0; 3], |x| x.size_m);
     world
         .objects
         .iter()
         .filter(|other| &other.id != o && world.robot.holding.as_ref() != Some(&other.id))
         .all(|other| {
-            (other.position[2] - p[2]).abs() > 0.05
-                || dist_xy([other.position[0], other.position[1]], [p[0], p[1]]) > clearance_m
+            let q = other.position;
+            let separate = |i: usize| {
+                (q[i] - p[i]).abs() >= (size[i] + other.size_m[i]) / 2.0 + FOOTPRINT_GAP_M
+            };
+            (q[2] - p[2]).abs() > 0.05
+                || (dist_xy([q[0], q[1]], [p[0], p[1]]) > clearance_m
+                    && (apart == Apart::Centres || separate(0) || separate(1)))
         })
 }
+
+/// How far apart the put-down spots along a surface's front are tried.
+const SPOT_STEP_M: f64 = 0.05;
+
+/// How far apart `is_free` keeps objects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Apart {
+    Centres,
+    Footprints,
+}
+
+/// The least gap between the footprints of two objects put down side by side.
+const FOOTPRINT_GAP_M: f64 = 0.02;
 
 /// Put-downs on a surface first look for a spot this far from everything else, so that what is
 /// put aside does not end up in front of something else.
@@ -667,19 +773,21 @@ fn spots_along(
     let t = [-n[1], n[0]];
     let front = f.front_xy();
     let mut out = Vec::new();
-    for k in 0..60 {
+    for k in 0..120 {
         let shift = if k % 2 == 0 {
             k as f64 / 2.0
         } else {
             -((k + 1) as f64) / 2.0
-        } * OBJECT_CLEARANCE_M;
+        } * SPOT_STEP_M;
         let along = along0 + shift;
         let p = [
             front[0] - n[0] * PLACE_DEPTH_M + t[0] * along,
             front[1] - n[1] * PLACE_DEPTH_M + t[1] * along,
             f.top_m(),
         ];
-        if aabb.contains_xy([p[0], p[1]], -0.03) && is_free(world, o, p, clearance_m) {
+        if aabb.contains_xy([p[0], p[1]], -0.03)
+            && is_free(world, o, p, clearance_m, Apart::Footprints)
+        {
             out.push(p);
         }
     }
@@ -729,7 +837,8 @@ fn free_spot_inside(world: &World, o: &ObjectId, c: &SiteId) -> Result<([f64; 3]
 }
 
 /// A free spot inside a drawer.
-fn free_spot_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<[f64; 3], ExecError> {
+/// Free spots inside a drawer, the best first (at most `MAX_PUT_DOWN_SPOTS`).
+fn free_spots_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<Vec<[f64; 3]>, ExecError> {
     let no_spot = || ExecError::NoFreeSpot {
         object: o.clone(),
         place: format!("in the {d}"),
@@ -744,7 +853,13 @@ fn free_spot_in(world: &World, o: &ObjectId, d: &DrawerId) -> Result<[f64; 3], E
         c[0] += n[0] * drawer.depth_m / 4.0;
         c[1] += n[1] * drawer.depth_m / 4.0;
     }
-    free_spot_among(world, o, b, c).ok_or_else(no_spot)
+    let spots: Vec<[f64; 3]> = free_spots_among(world, o, b, c)
+        .take(MAX_PUT_DOWN_SPOTS)
+        .collect();
+    if spots.is_empty() {
+        return Err(no_spot());
+    }
+    Ok(spots)
 }
 
 /// The spot on the floor of box `b` (a grid of the objects' clearance, and its middle) nearest
@@ -755,6 +870,16 @@ fn free_spot_among(
     b: crate::common::geometry::Aabb,
     c: [f64; 2],
 ) -> Option<[f64; 3]> {
+    free_spots_among(world, o, b, c).next()
+}
+
+/// The spots on the floor of box `b` clear of every other object, nearest `c` first.
+fn free_spots_among<'a>(
+    world: &'a World,
+    o: &'a ObjectId,
+    b: crate::common::geometry::Aabb,
+    c: [f64; 2],
+) -> impl Iterator<Item = [f64; 3]> + 'a {
     let step = OBJECT_CLEARANCE_M;
     let nx = (((b.max[0] - b.min[0]) / step).floor() as usize).max(1);
     let ny = (((b.max[1] - b.min[1]) / step).floor() as usize).max(1);
@@ -771,9 +896,10 @@ fn free_spot_among(
     spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
     // The middle itself when the box is narrower than the grid.
     spots.push([c[0], c[1], b.min[2]]);
-    spots
-        .into_iter()
-        .find(|&p| b.contains_xy([p[0], p[1]], 1e-9) && is_free(world, o, p, OBJECT_CLEARANCE_M))
+    spots.into_iter().filter(move |&p| {
+        b.contains_xy([p[0], p[1]], 1e-9)
+            && is_free(world, o, p, OBJECT_CLEARANCE_M, Apart::Centres)
+    })
 }
 
 #[cfg(test)]
@@ -781,13 +907,15 @@ mod tests {
     use super::*;
     use crate::domain::world::DrawerId;
 
-    fn setup() -> (World, SimBridge) {
+    fn setup() -> (World, Skills) {
         let world = crate::testing::home().0;
-        let planner = MotionPlanner::new(&crate::testing::hsr(), &world, None);
-        (world, SimBridge::new(Rc::new(RefCell::new(planner))))
+        let robot = crate::testing::hsr();
+        let planner = MotionPlanner::new(&robot, &world, None);
+        let bridge = Skills::simulated(Rc::new(RefCell::new(planner)), &robot, world.clone(), 0);
+        (world, bridge)
     }
 
-    fn run(world: &mut World, bridge: &mut SimBridge, steps: &[Step]) -> Result<Motion, ExecError> {
+    fn run(world: &mut World, bridge: &mut Skills, steps: &[Step]) -> Result<Motion, ExecError> {
         let origin = world.robot.at.clone();
         let reach = crate::testing::home().1;
         let mut motion = Motion::new();
@@ -907,7 +1035,8 @@ mod tests {
             &world0,
             None,
         )));
-        let mut bridge = SimBridge::new(planner.clone());
+        let mut bridge =
+            Skills::simulated(planner.clone(), &crate::testing::hsr(), world0.clone(), 0);
         let mut world = world0;
         let (from, to) = (SiteId::new("kitchen table"), SiteId::new("coffee table"));
         let reachable_on = |world: &World, site: &SiteId| -> Vec<ObjectId> {

@@ -1449,7 +1449,7 @@ fn run<M: LanguageModel>(
                 agent.world_mut().stage_robot_at(s.as_str()).ok()?;
             }
             Setup::Held(o) => {
-                let w = agent.world_mut();
+                let mut w = agent.world_mut();
                 let f = w.object(o).and_then(|x| w.furniture_holding(x))?.id.clone();
                 w.stage_robot_at(f.as_str()).ok()?;
                 w.stage_holding(o.as_str()).ok()?;

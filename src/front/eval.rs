@@ -376,7 +376,8 @@ fn run_task<M: LanguageModel>(
                 }
             }
         };
-        let executed = met(&agent.world().symbolic(), agent.world());
+        // Judged on the world as it is, not as the robot believes it.
+        let executed = met(&agent.truth().symbolic(), agent.truth());
         if first {
             result.plan_first = planned;
             result.execute_first = executed;

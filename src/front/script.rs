@@ -659,7 +659,7 @@ fn run_turns<M: LanguageModel>(
         for (line, e) in &turn.expects {
             let (ok, got) = match resolve(e, agent.world()) {
                 Err(why) => (false, why),
-                Ok(e) => judge(&e, &outcome, &record, agent.world(), rounds),
+                Ok(e) => judge(&e, &outcome, &record, agent.truth(), rounds),
             };
             out.checks.push(Check {
                 line: *line,

@@ -7,7 +7,7 @@ use std::cell::RefCell;
 use std::rc::Rc;
 
 use crate::common::root;
-use inteliplan::adapters::bridge::{Bridge, Motion, SimBridge};
+use inteliplan::adapters::bridge::{Bridge, Motion, Skills};
 use inteliplan::common::geometry::wrap_angle;
 use inteliplan::domain::feasibility::MotionPlanner;
 use inteliplan::domain::skills::{ReachTable, Step};
@@ -17,7 +17,7 @@ use inteliplan::motion::robot::Robot;
 struct Sim {
     world: World,
     planner: Rc<RefCell<MotionPlanner>>,
-    bridge: SimBridge,
+    bridge: Skills,
     origin: SiteId,
 }
 
@@ -32,7 +32,7 @@ impl Sim {
         let planner = Rc::new(RefCell::new(MotionPlanner::new(&robot, &world, None)));
         Sim {
             origin: world.robot.at.clone(),
-            bridge: SimBridge::new(planner.clone()),
+            bridge: Skills::simulated(planner.clone(), &robot, world.clone(), 0),
             planner,
             world,
         }
@@ -254,6 +254,8 @@ fn skills_in_generated_homes_do_what_f_says() {
         );
         assert!(t.put_downs >= 30, "{robot}: {t:?}");
         assert_eq!(t.put_downs_blocking, 0, "{robot}:\n{failures}");
+        // The robot's belief and the simulated true world agree after every case.
+        assert_eq!(t.belief_differs, 0, "{robot}:\n{failures}");
         assert!(
             t.unreachable_with_motion * 5 <= t.picks_unreachable,
             "{robot}: F called more than one in five reachable objects unreachable:\n{failures}"

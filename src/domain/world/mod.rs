@@ -433,6 +433,8 @@ pub struct World {
 
 /// How far from the handover point of a place an object still counts as handed over.
 const HANDOVER_RADIUS_M: f64 = 0.25;
+/// How far in front of a drawer's face the hand (its tool frame) takes the handle.
+pub const HANDLE_OFFSET_M: f64 = 0.1;
 /// Height above the floor at which the robot holds out an object to a person.
 const HANDOVER_HEIGHT_M: f64 = 0.8;
 /// Distance in front of a place's pose where objects are handed over.
@@ -1149,6 +1151,27 @@ impl World {
             min: [c[0] - hx, c[1] - hy, d.floor_m],
             max: [c[0] + hx, c[1] + hy, d.floor_m + d.height_m],
         }
+    }
+
+    /// Where the hand takes a drawer's handle: the middle of the drawer's face (at its opening
+    /// now), `HANDLE_OFFSET_M` in front of it. `None` when its cabinet is not in the scene.
+    pub fn handle_point(&self, d: &Drawer) -> Option<[f64; 3]> {
+        let n = self.furniture_by_name(d.cabinet.as_str())?.facing.normal();
+        let b = self.drawer_box(d);
+        let face = |i: usize| {
+            if n[i] > 0.0 {
+                b.max[i]
+            } else if n[i] < 0.0 {
+                b.min[i]
+            } else {
+                (b.min[i] + b.max[i]) / 2.0
+            }
+        };
+        Some([
+            face(0) + n[0] * HANDLE_OFFSET_M,
+            face(1) + n[1] * HANDLE_OFFSET_M,
+            d.floor_m + d.height_m / 2.0,
+        ])
     }
 
     /// The point in front of a place where objects are handed over.

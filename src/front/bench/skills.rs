@@ -25,7 +25,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::median;
-use crate::adapters::bridge::{Bridge, ExecError, SimBridge};
+use crate::adapters::bridge::{Bridge, ExecError, Skills};
 use crate::adapters::vision::{Detector, SimCamera};
 use crate::agent::{Body, look_from, search_views, surface_point};
 use crate::domain::feasibility::MotionPlanner;
@@ -68,6 +68,9 @@ pub struct Tally {
     pub put_downs_refused: usize,
     /// Done, and an object F reached on that surface before is out of reach after.
     pub put_downs_blocking: usize,
+    /// Cases after which the robot's belief and the simulated true world disagree about where
+    /// something is, what is held or which drawers are open.
+    pub belief_differs: usize,
     pub searches: usize,
     pub searches_found: usize,
     pub seconds_per_home: Vec<f64>,
@@ -113,6 +116,7 @@ pub fn measure(root: &Path, robot: &str, seeds: std::ops::Range<u64>) -> anyhow:
             world: session.world.clone(),
             planner: Rc::new(RefCell::new(session.planner())),
             camera: SimCamera::new(&session.robot, seed),
+            robot: session.robot.clone(),
         };
         home.measure(&mut t);
         t.homes += 1;
@@ -144,12 +148,12 @@ fn print_table(tallies: &[Tally], args: &SkillsBenchArgs<'_>) {
         args.seed + args.homes.saturating_sub(1) as u64
     );
     println!(
-        "| robot | objects | pick where F feasible | F unreachable | … yet a motion exists | drawers opened and closed | put-downs done | refused (with why) | made something unreachable | searches found before asking | F ms, reachable / unreachable (median) | s per home (median) |"
+        "| robot | objects | pick where F feasible | F unreachable | … yet a motion exists | drawers opened and closed | put-downs done | refused (with why) | made something unreachable | belief ≠ truth | searches found before asking | F ms, reachable / unreachable (median) | s per home (median) |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for t in tallies {
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} / {:.1} | {:.1} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {:.1} / {:.1} | {:.1} |",
             t.robot,
             t.objects,
             pct(t.picks_feasible_done, t.picks_feasible),
@@ -159,6 +163,7 @@ fn print_table(tallies: &[Tally], args: &SkillsBenchArgs<'_>) {
             pct(t.put_downs_done, t.put_downs),
             t.put_downs_refused,
             t.put_downs_blocking,
+            t.belief_differs,
             pct(t.searches_found, t.searches),
             median(&t.f_ms_feasible),
             median(&t.f_ms_unreachable),
@@ -178,12 +183,20 @@ struct Home {
     seed: u64,
     world: World,
     planner: Rc<RefCell<MotionPlanner>>,
+    /// The camera, to tell where an object could be seen from (the search's cases).
     camera: SimCamera,
+    robot: crate::motion::robot::Robot,
 }
 
 impl Home {
-    fn bridge(&self) -> SimBridge {
-        SimBridge::new(self.planner.clone())
+    /// The skills on the robot in a fresh copy of the home.
+    fn bridge(&self) -> Skills {
+        Skills::simulated(
+            self.planner.clone(),
+            &self.robot,
+            self.world.clone(),
+            self.seed,
+        )
     }
 
     fn measure(&self, t: &mut Tally) {
@@ -198,7 +211,7 @@ impl Home {
     }
 
     /// Runs `steps` on `world`; the first failure, with the step it failed at.
-    fn run(&self, bridge: &mut SimBridge, world: &mut World, steps: &[Step]) -> Result<(), String> {
+    fn run(&self, bridge: &mut Skills, world: &mut World, steps: &[Step]) -> Result<(), String> {
         let origin = world.robot.at.clone();
         for s in steps {
             bridge
@@ -216,8 +229,12 @@ impl Home {
             Step::Open(d.clone()),
             Step::Close(d.clone()),
         ];
-        match self.run(&mut self.bridge(), &mut world, &steps) {
-            Ok(()) => t.drawers_opened_and_closed += 1,
+        let mut bridge = self.bridge();
+        match self.run(&mut bridge, &mut world, &steps) {
+            Ok(()) => {
+                t.drawers_opened_and_closed += 1;
+                self.compare(&format!("opening and closing the {d}"), &world, &bridge, t);
+            }
             Err(why) => t.fail("drawer", format!("seed {}: {why}", self.seed)),
         }
     }
@@ -273,7 +290,7 @@ impl Home {
     /// Puts the held `o` on the surface nearest `from` (not a container, not `from` itself).
     fn put_down(
         &self,
-        bridge: &mut SimBridge,
+        bridge: &mut Skills,
         world: &mut World,
         o: &ObjectId,
         from: &SiteId,
@@ -311,6 +328,7 @@ impl Home {
         ) {
             Ok(_) => {
                 t.put_downs_done += 1;
+                self.compare(&format!("putting the {o} on the {to}"), world, bridge, t);
                 let after = reachable(world);
                 if let Some(lost) = before.iter().find(|q| !after.contains(q)) {
                     t.put_downs_blocking += 1;
@@ -336,6 +354,31 @@ impl Home {
                 "put-down",
                 format!("seed {}: the {o} on the {to}: {e}", self.seed),
             ),
+        }
+    }
+
+    /// Counts (and lists) a belief that disagrees with the simulation's true world.
+    fn compare(&self, case: &str, belief: &World, bridge: &Skills, t: &mut Tally) {
+        let Some(truth) = bridge.link().truth() else {
+            return;
+        };
+        let (b, w) = (belief.symbolic(), truth.symbolic());
+        let differs = b
+            .locations
+            .iter()
+            .find(|(o, l)| w.locations.get(*o) != Some(l))
+            .map(|(o, l)| format!("the {o}: believed {l}, is {:?}", w.locations.get(o)))
+            .or_else(|| {
+                (b.holding != w.holding)
+                    .then(|| format!("holding {:?}, is {:?}", b.holding, w.holding))
+            })
+            .or_else(|| {
+                (b.drawers_open != w.drawers_open)
+                    .then(|| format!("drawers {:?}, are {:?}", b.drawers_open, w.drawers_open))
+            });
+        if let Some(d) = differs {
+            t.belief_differs += 1;
+            t.fail("belief", format!("seed {}: after {case}: {d}", self.seed));
         }
     }
 
@@ -365,13 +408,11 @@ impl Home {
             self.camera.could_see(&world, surface_point(f), &f.id) == Some(true)
         });
         let origin = world.robot.at.clone();
-        let mut camera = self.camera.clone();
         let mut bridge = self.bridge();
         let looked = look_from(
             &views,
             Body {
                 world: &mut world,
-                detector: &mut camera,
                 bridge: &mut bridge,
             },
             o,
