@@ -15,6 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use crate::adapters::bridge::{Bridge, ExecError, GripperFaults, Skills};
+use crate::adapters::link::RobotLink;
 use crate::adapters::recording::{
     AnswerRecord, FaultRecord, FeasibilityRecord, RecordingError, SessionInfo, SessionWriter,
     StepRecord, Timings, TurnRecord, Validation,
@@ -1220,11 +1221,7 @@ impl<M: LanguageModel> Agent<M> {
             return false;
         }
         let here = self.world.robot.at.clone();
-        let link = self.bridge.link();
-        let world = &self.world;
-        let views = search_views(world, o, &|f| {
-            link.could_see(world, surface_point(f), &f.id) == Some(true)
-        });
+        let views = views_for(&self.world, o, self.bridge.link());
         if views.is_empty() {
             return false;
         }
@@ -1595,9 +1592,16 @@ pub fn search_views(
         .collect()
 }
 
+/// `search_views` with what the robot's camera sees from where it stands (`RobotLink::could_see`).
+pub fn views_for(world: &World, o: &ObjectId, link: &dyn RobotLink) -> Vec<SearchView> {
+    search_views(world, o, &|f| {
+        link.could_see(world, surface_point(f), &f.id) == Some(true)
+    })
+}
+
 /// Where on a piece of furniture things are seen: the middle of its top, or of a container's
 /// floor.
-pub fn surface_point(f: &crate::domain::world::Furniture) -> [f64; 3] {
+fn surface_point(f: &crate::domain::world::Furniture) -> [f64; 3] {
     let s = f.support();
     [
         (s.min[0] + s.max[0]) / 2.0,

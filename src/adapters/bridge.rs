@@ -235,11 +235,11 @@ impl Skills {
     }
 
     /// Follows `motion`, then believes the base is where the joint states say.
-    fn follow(&mut self, world: &mut World, motion: &Motion) -> Result<(), ExecError> {
+    fn follow(&mut self, world: &mut World, motion: &[Vec<f64>]) -> Result<(), ExecError> {
         if motion.is_empty() {
             return Ok(());
         }
-        let sent = self.run(Command::Follow(motion.clone()));
+        let sent = self.run(Command::Follow(motion.to_vec()));
         let p = self.link.joint_states().positions;
         if p.len() >= 3 {
             world.robot.base = Pose2::new(p[0], p[1], p[2]);
@@ -254,7 +254,7 @@ impl Skills {
         out: &[Vec<f64>],
         at_end: Command,
     ) -> Result<Motion, ExecError> {
-        self.follow(world, &out.to_vec())?;
+        self.follow(world, out)?;
         self.run(at_end)?;
         let back: Motion = out.iter().rev().cloned().collect();
         self.follow(world, &back)?;

@@ -69,12 +69,13 @@ impl SimRobot {
             pending: None,
             truth: world,
         };
-        sim.sync_base();
+        sim.follow_truth();
         sim
     }
 
-    /// The configuration's base from the world's robot pose (after staging).
-    fn sync_base(&mut self) {
+    /// The robot as the true world now says (after staging): the configuration's base from its
+    /// pose, the gripper holding what it holds.
+    fn follow_truth(&mut self) {
         let b = self.truth.robot.base;
         self.config[..3].copy_from_slice(&[b.x_m, b.y_m, b.yaw_rad]);
         self.held = match &self.truth.robot.holding {
@@ -302,7 +303,7 @@ impl RobotLink for SimRobot {
     }
 
     fn restaged(&mut self) {
-        self.sync_base();
+        self.follow_truth();
     }
 }
 

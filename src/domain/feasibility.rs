@@ -161,7 +161,7 @@ impl MotionPlanner {
         let obj = world
             .object(o)
             .ok_or_else(|| Violation::Unknown(o.to_string()))?;
-        let judged: std::borrow::Cow<'_, World> = match world.location_of(obj) {
+        match world.location_of(obj) {
             Location::Held => {
                 return Ok(Reached {
                     cost: 0.0,
@@ -173,19 +173,10 @@ impl MotionPlanner {
                     }),
                 });
             }
-            Location::On(_) | Location::At(_) | Location::Inside(_) => {
-                std::borrow::Cow::Borrowed(world)
-            }
-            Location::In(d) => {
-                let mut opened = world.clone();
-                let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);
-                if !opened.slide_drawer(&d, travel) {
-                    return Err(Violation::Unknown(d.to_string()));
-                }
-                std::borrow::Cow::Owned(opened)
-            }
             Location::Floor => return Err(Violation::OnFloor(o.clone())),
-        };
+            _ => {}
+        }
+        let judged = Self::drawer_out(world, o)?;
         let goal =
             skills::pregrasp_point(&judged, o).ok_or_else(|| Violation::Unknown(o.to_string()))?;
         if self.graph.nodes.len() > self.graph.built_nodes + MAX_QUERY_NODES {
@@ -228,6 +219,23 @@ impl MotionPlanner {
             .filter(|q| self.reach(world, &q.id).is_ok())
             .map(|q| q.id.clone())
             .collect()
+    }
+
+    /// `world` as F judges a grasp of `o` in it: with `o`'s drawer pulled all the way out when it
+    /// lies in one.
+    fn drawer_out<'w>(
+        world: &'w World,
+        o: &ObjectId,
+    ) -> Result<std::borrow::Cow<'w, World>, Violation> {
+        let Some(Location::In(d)) = world.object(o).map(|obj| world.location_of(obj)) else {
+            return Ok(std::borrow::Cow::Borrowed(world));
+        };
+        let mut opened = world.clone();
+        let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);
+        if !opened.slide_drawer(&d, travel) {
+            return Err(Violation::Unknown(d.to_string()));
+        }
+        Ok(std::borrow::Cow::Owned(opened))
     }
 
     /// The hand at `goal` to take `o`, standing about where the robot stands at the furniture
@@ -306,11 +314,9 @@ impl MotionPlanner {
     /// grasp point (its drawer pulled out if it is in one), searched far harder than `reach`
     /// does (`Graph::motion_exists`): what `reach`'s "unreachable" is checked against.
     pub fn grasp_motion_exists(&mut self, world: &World, o: &ObjectId) -> bool {
-        let mut judged = world.clone();
-        if let Some(Location::In(d)) = world.object(o).map(|obj| world.location_of(obj)) {
-            let travel = world.drawer(&d).map_or(0.0, |dr| dr.travel_m);
-            judged.slide_drawer(&d, travel);
-        }
+        let Ok(judged) = Self::drawer_out(world, o) else {
+            return false;
+        };
         let Some(goal) = skills::pregrasp_point(&judged, o) else {
             return false;
         };

@@ -27,7 +27,7 @@ use serde::Serialize;
 use super::median;
 use crate::adapters::bridge::{Bridge, ExecError, Skills};
 use crate::adapters::vision::{Detector, SimCamera};
-use crate::agent::{Body, look_from, search_views, surface_point};
+use crate::agent::{Body, look_from, views_for};
 use crate::domain::feasibility::MotionPlanner;
 use crate::domain::skills::{ReachTable, Step};
 use crate::domain::world::{DrawerId, Location, ObjectId, SiteId, World};
@@ -83,7 +83,14 @@ pub struct Tally {
 
 impl Tally {
     fn fail(&mut self, kind: &str, text: String) {
-        if self.failures.iter().filter(|f| f.starts_with(kind)).count() < SHOWN_FAILURES {
+        let prefix = format!("{kind} ");
+        if self
+            .failures
+            .iter()
+            .filter(|f| f.starts_with(&prefix))
+            .count()
+            < SHOWN_FAILURES
+        {
             self.failures.push(format!("{kind} {text}"));
         }
     }
@@ -382,7 +389,7 @@ impl Home {
         }
     }
 
-    /// Whether the camera sees `o` with the robot standing at `site` (at the start when `None`).
+    /// Whether the camera sees `o` with the robot where `world` says.
     fn sees(&self, world: &World, o: &ObjectId) -> bool {
         let mut camera = self.camera.clone();
         camera
@@ -404,11 +411,9 @@ impl Home {
             return;
         }
         t.searches += 1;
-        let views = search_views(&world, o, &|f| {
-            self.camera.could_see(&world, surface_point(f), &f.id) == Some(true)
-        });
-        let origin = world.robot.at.clone();
         let mut bridge = self.bridge();
+        let views = views_for(&world, o, bridge.link());
+        let origin = world.robot.at.clone();
         let looked = look_from(
             &views,
             Body {
