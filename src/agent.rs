@@ -197,11 +197,19 @@ impl std::ops::DerefMut for Staging<'_> {
 
 impl Drop for Staging<'_> {
     fn drop(&mut self) {
-        if let Some(t) = self.bridge.link().truth() {
-            *self.belief = t.clone();
-        }
         self.bridge.link_mut().restaged();
+        if let Some(t) = self.bridge.link().truth() {
+            *self.belief = t.map();
+            first_look(self.bridge, self.belief);
+        }
     }
+}
+
+/// The belief `world`, a map with only what the robot holds, after a first look round: what
+/// the camera sees from where the robot stands.
+fn first_look(bridge: &mut dyn Bridge, world: &mut World) {
+    let all: Vec<ObjectId> = world.kinds.iter().map(|k| k.id.clone()).collect();
+    bridge.look(world, &all);
 }
 
 /// Passes events on to the front end and keeps what the recording needs.
@@ -277,15 +285,17 @@ impl<M: LanguageModel> Agent<M> {
         // evaluated state the model reuses between turns (so an answer never depends on them).
         let mut model = model;
         model.warm_up(&prompts.preamble());
-        let bridge = Box::new(Skills::simulated(
+        let mut bridge = Box::new(Skills::simulated(
             planner.clone(),
             robot,
             world.clone(),
             config.seed,
         ));
+        let mut belief = world.map();
+        first_look(&mut *bridge, &mut belief);
         Agent {
-            initial_world: world.clone(),
-            world,
+            initial_world: world,
+            world: belief,
             bridge,
             planner,
             reach: ReachTable::default(),
@@ -482,6 +492,19 @@ impl<M: LanguageModel> Agent<M> {
         }
     }
 
+    /// Changes the true world of a simulation without the robot knowing (a person moves
+    /// something while it is not looking): its belief learns of it only by looking. False when
+    /// there is no simulation behind the robot.
+    pub fn behind_its_back(&mut self, change: impl FnOnce(&mut World)) -> bool {
+        match self.bridge.link_mut().truth_mut() {
+            Some(t) => {
+                change(t);
+                true
+            }
+            None => false,
+        }
+    }
+
     /// What the robot believes: the world it plans in and tells the model about.
     pub fn world(&self) -> &World {
         &self.world
@@ -552,9 +575,9 @@ impl<M: LanguageModel> Agent<M> {
     /// scene allows in the grammar (the model decides which).
     fn prepare(&mut self, line: &str) -> Prepared {
         // Perceive: what the camera sees of every object.
-        let all: Vec<ObjectId> = self.world.objects.iter().map(|o| o.id.clone()).collect();
+        let all: Vec<ObjectId> = self.world.kinds.iter().map(|k| k.id.clone()).collect();
         let started = Instant::now();
-        let detections = self.bridge.observe(&all);
+        let detections = self.bridge.look(&mut self.world, &all);
         self.record.timings.vision_s = started.elapsed().as_secs_f64();
         let seen: Vec<ObjectId> = detections
             .iter()
@@ -579,6 +602,7 @@ impl<M: LanguageModel> Agent<M> {
             ambiguous: ambiguous_categories(&self.world, &seen),
             objects,
             seen,
+            held: self.world.robot.holding.clone(),
             unreachable,
             unseen_phrases: said,
             ..Offer::scene(&self.world)
@@ -755,15 +779,13 @@ impl<M: LanguageModel> Agent<M> {
         let Some((mut prepared, mut answer)) = self.ask(line, events)? else {
             return Ok(Outcome::Cancelled);
         };
-        // Before asking where something is: look from the places nearby, then ask the model
+        self.believe_told(&answer);
+        // Before asking where something is — the model cannot see it, or its goals move
+        // something the robot has not seen — look where it is likely to be, then ask the model
         // again with what the camera saw there.
         if self.config.autonomous_retries
             && self.pending.is_none()
-            && let Answer::CannotSee(x) = &answer
-            && let Some(o) = self
-                .world
-                .object(&ObjectId::new(x.as_str()))
-                .map(|o| o.id.clone())
+            && let Some(o) = self.missing(&answer)
         {
             self.end_answer(events, None);
             if self.search(&o, &origin, events) {
@@ -771,6 +793,7 @@ impl<M: LanguageModel> Agent<M> {
                     Some((p, a)) => (prepared, answer) = (p, a),
                     None => return Ok(Outcome::Cancelled),
                 }
+                self.believe_told(&answer);
             }
         }
         self.history.push(HistoryEntry::user(line));
@@ -785,6 +808,45 @@ impl<M: LanguageModel> Agent<M> {
         })
     }
 
+    /// Believes what the answer says the person told of where things are (`O is in D`): the
+    /// belief holds them there until the robot looks.
+    fn believe_told(&mut self, answer: &Answer) {
+        let Answer::Goals(aims) = answer else { return };
+        let mut told = Vec::new();
+        for a in aims {
+            if let Aim::Told(o, at) = a {
+                match self.world.tell(o, at) {
+                    Ok(()) => told.push(o.clone()),
+                    Err(e) => tracing::warn!(object = %o, "not believed: {e}"),
+                }
+            }
+        }
+        // F for them where they are said to be.
+        let table = self.planner.borrow_mut().table_for(&self.world, &told);
+        self.reach.entries.extend(table.entries);
+    }
+
+    /// The object an answer needs that the robot does not know where to find: the one it
+    /// cannot see (of the scene's kinds), or the first its goals move that it has neither seen
+    /// nor been told of.
+    fn missing(&self, answer: &Answer) -> Option<ObjectId> {
+        match answer {
+            Answer::CannotSee(x) => self
+                .world
+                .kind(&ObjectId::new(x.as_str()))
+                .map(|k| k.id.clone()),
+            Answer::Goals(aims) => self.unlocated(aims).cloned(),
+            _ => None,
+        }
+    }
+
+    /// The first object `aims` move that is nowhere in the belief.
+    fn unlocated<'a>(&self, aims: &'a [Aim]) -> Option<&'a ObjectId> {
+        aims.iter()
+            .filter_map(Aim::moved)
+            .find(|o| self.world.object(o).is_none())
+    }
+
     /// Act: the planner's first shortest plan to the model's goals, run; or why there is none.
     fn pursue(
         &mut self,
@@ -793,6 +855,38 @@ impl<M: LanguageModel> Agent<M> {
         origin: &SiteId,
         events: &mut Tee<'_>,
     ) -> Result<Turned, AgentError> {
+        if let Some(o) = self.unlocated(aims).cloned() {
+            self.end_answer(events, None);
+            self.history
+                .push(HistoryEntry::robot(&format!("{text} (not seen)")));
+            self.record.reply = Some(text);
+            let (problem, question) = self.explain_unseen(o.as_str());
+            return Ok(Turned::Ask { problem, question });
+        }
+        let told: Vec<&Aim> = aims.iter().filter(|a| matches!(a, Aim::Told(..))).collect();
+        if told.len() == aims.len() {
+            self.end_answer(events, None);
+            self.history.push(HistoryEntry::robot(&text));
+            self.record.reply = Some(text);
+            let heard: Vec<String> = told
+                .iter()
+                .filter_map(|a| match a {
+                    Aim::Told(o, at) => {
+                        let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+                        Some(format!("the {o} {verb} {}", where_is(at)))
+                    }
+                    _ => None,
+                })
+                .collect();
+            events.say(&format!(
+                "OK: {}. What would you like me to do?",
+                and_list(&heard)
+            ));
+            self.pending = None;
+            return Ok(Turned::Ended(Outcome::Done {
+                changes: Vec::new(),
+            }));
+        }
         let started = Instant::now();
         let planned = plan::plan_goals(aims, &self.world, &self.reach, origin);
         self.record.timings.validation_s = started.elapsed().as_secs_f64();
@@ -1086,6 +1180,16 @@ impl<M: LanguageModel> Agent<M> {
             }
             let mut shown = self.run_step(i + 1, total, step, origin, events);
             let mut retried = false;
+            // The hand closed on nothing: the camera has looked again; an object no longer
+            // seen where it was is not there to grasp again.
+            if let Err(ExecError::Slipped { object, .. }) = &shown
+                && self.world.object(object).is_none()
+            {
+                shown = Err(ExecError::NotThere {
+                    object: object.clone(),
+                    place: "there any more".to_string(),
+                });
+            }
             if self.config.autonomous_retries
                 && let Err(ExecError::Slipped { object, .. }) = &shown
             {
@@ -1187,6 +1291,10 @@ impl<M: LanguageModel> Agent<M> {
         let result = self
             .bridge
             .execute(&mut self.world, step, origin, &self.reach);
+        // What the camera sees after every step (from where the robot now stands, into a
+        // drawer it opened) is believed.
+        let all: Vec<ObjectId> = self.world.kinds.iter().map(|k| k.id.clone()).collect();
+        self.bridge.look(&mut self.world, &all);
         let (shown, motion) = match result {
             Ok(m) => (Ok(()), m),
             Err(e) => {
@@ -1212,7 +1320,7 @@ impl<M: LanguageModel> Agent<M> {
         if self.world.robot.holding.as_ref() == Some(o) {
             return false;
         }
-        let first = self.bridge.observe(std::slice::from_ref(o));
+        let first = self.bridge.look(&mut self.world, std::slice::from_ref(o));
         if first
             .iter()
             .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark))
@@ -1286,7 +1394,7 @@ impl<M: LanguageModel> Agent<M> {
 
     /// Why `x` is not seen, in plain words, and the question that goes with it.
     fn explain_unseen(&mut self, x: &str) -> (String, Option<String>) {
-        if self.world.object(&ObjectId::new(x)).is_none() {
+        if self.world.kind(&ObjectId::new(x)).is_none() {
             return (
                 format!("I can't find {} here.", with_article(x)),
                 Some("Where should I look?".to_string()),
@@ -1347,9 +1455,9 @@ fn offered_objects(world: &World, seen: &[ObjectId], said: &[String]) -> Vec<Obj
                 .any(|w| said.binary_search(&w.to_string()).is_ok())
     };
     let mut objects: Vec<ObjectId> = world
-        .objects
+        .kinds
         .iter()
-        .map(|o| &o.id)
+        .map(|k| &k.id)
         .filter(|o| seen.contains(o) || named(o))
         .cloned()
         .collect();
@@ -1534,7 +1642,7 @@ pub fn look_from(
             continue;
         }
         looked.tried.push(site.clone());
-        let seen = robot.bridge.observe(std::slice::from_ref(o));
+        let seen = robot.bridge.look(robot.world, std::slice::from_ref(o));
         if seen.iter().any(|d| d.seen.is_some()) {
             looked.found = true;
             break;

@@ -54,6 +54,10 @@ pub enum ExecError {
     /// The robot did not finish a motion (it was stopped, or gave up).
     #[error("I stopped: {why}")]
     Stopped { why: String },
+    /// A close look where the object was said or seen to be did not find it (`place`: "in the
+    /// drawer", "on the kitchen table").
+    #[error("I don't see the {object} {place}")]
+    NotThere { object: ObjectId, place: String },
 }
 
 impl ExecError {
@@ -179,15 +183,117 @@ pub trait Bridge {
     fn link(&self) -> &dyn RobotLink;
     fn link_mut(&mut self) -> &mut dyn RobotLink;
 
-    /// What the camera sees now of `targets`.
-    fn observe(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
-        self.link_mut().detections(targets)
+    /// What the camera sees now of `targets`, and the belief `world` updated from it
+    /// (`believe`).
+    fn look(&mut self, world: &mut World, targets: &[ObjectId]) -> Vec<Detection> {
+        let frame = self.link_mut().detections(targets);
+        believe(world, &frame, self.link());
+        frame
     }
 
     /// The gripper faults this bridge can be given, if it is a simulation.
     fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
         self.link_mut().gripper_faults_mut()
     }
+}
+
+/// How far from where an object is believed to be a sighting of it may be and still be taken
+/// for the same place (the camera's noise is 1 cm per axis): farther, and it has moved.
+const SAME_PLACE_M: f64 = 0.05;
+/// How far above or below a surface a sighting's bottom may be and still be taken as standing
+/// on it.
+const ON_SURFACE_M: f64 = 0.05;
+
+/// Updates the belief `world` from one camera frame: an object seen is believed where it was
+/// measured (standing on the surface under it; kept where it was believed when the measurement
+/// is within `SAME_PLACE_M` of it); an object believed where the camera would see it now
+/// (`RobotLink::could_see`) but not seen is no longer believed there. A lost frame (too dark)
+/// changes nothing, nor does anything about the object in the hand or inside a drawer believed
+/// closed.
+pub fn believe(world: &mut World, frame: &[Detection], link: &dyn RobotLink) {
+    if frame
+        .iter()
+        .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark))
+    {
+        return;
+    }
+    for d in frame {
+        if world.robot.holding.as_ref() == Some(&d.object) || world.kind(&d.object).is_none() {
+            continue;
+        }
+        match &d.seen {
+            Some((_, p)) => {
+                let mut p = *p;
+                p[2] = surface_under(world, &d.object, p).unwrap_or(p[2]);
+                // Where the person said it is was a guess: the measurement replaces it.
+                let same = !world.told.contains(&d.object)
+                    && world.object(&d.object).is_some_and(|o| {
+                        dist_xy([o.position[0], o.position[1]], [p[0], p[1]]) < SAME_PLACE_M
+                            && (o.position[2] - p[2]).abs() < SAME_PLACE_M
+                    });
+                if same {
+                    world.seen_again(&d.object, p);
+                } else {
+                    world.believe_seen(&d.object, p);
+                }
+            }
+            // What the person said stands until a close look (`Skills` before a pick).
+            None if world.told.contains(&d.object) => {}
+            None => {
+                let Some(o) = world.object(&d.object) else {
+                    continue;
+                };
+                let on = match world.location_of(o) {
+                    Location::In(dr) if !world.drawer(&dr).is_some_and(|x| x.is_open()) => {
+                        continue;
+                    }
+                    _ => world.furniture_holding(o).map(|f| f.id.clone()),
+                };
+                let centre = [
+                    o.position[0],
+                    o.position[1],
+                    o.position[2] + o.size_m[2] / 2.0,
+                ];
+                let visible = match &on {
+                    Some(f) => link.could_see(world, centre, f),
+                    None => None,
+                };
+                if visible == Some(true) {
+                    world.forget(&d.object);
+                }
+            }
+        }
+    }
+}
+
+/// The height of the surface an object `o` seen with its bottom at `p` stands on: a top, an
+/// open drawer's floor, a container's floor or the top of another object believed under it,
+/// whichever is nearest within `ON_SURFACE_M`.
+fn surface_under(world: &World, o: &ObjectId, p: [f64; 3]) -> Option<f64> {
+    let xy = [p[0], p[1]];
+    let drawers = world
+        .drawers
+        .iter()
+        .map(|d| world.drawer_box(d))
+        .filter(|b| b.contains_xy(xy, 1e-6))
+        .map(|b| b.min[2]);
+    let furniture = world
+        .furniture
+        .iter()
+        .map(|f| f.support())
+        .filter(|b| b.contains_xy(xy, 1e-6))
+        .map(|b| b.min[2]);
+    let objects = world
+        .objects
+        .iter()
+        .filter(|x| &x.id != o && world.robot.holding.as_ref() != Some(&x.id))
+        .filter(|x| (0..2).all(|i| (x.position[i] - p[i]).abs() < x.size_m[i] / 2.0))
+        .map(|x| x.position[2] + x.size_m[2]);
+    drawers
+        .chain(furniture)
+        .chain(objects)
+        .filter(|h| (h - p[2]).abs() < ON_SURFACE_M)
+        .min_by(|a, b| (a - p[2]).abs().total_cmp(&(b - p[2]).abs()))
 }
 
 /// The skills on a robot. A pick runs the motion planner from where the robot stands: the base
@@ -220,6 +326,27 @@ impl Skills {
             planner,
             Box::new(crate::adapters::sim::SimRobot::new(robot, world, seed)),
         )
+    }
+
+    /// Looks closely for `o` where the belief has it (where the person said it is): believed where
+    /// it is seen, or forgotten and the step fails.
+    fn look_closely(&mut self, world: &mut World, o: &ObjectId) -> Result<(), ExecError> {
+        let seen = self.link.look_closely(o);
+        believe(world, std::slice::from_ref(&seen), &*self.link);
+        if !world.told.contains(o) {
+            return Ok(());
+        }
+        let place = match world.object(o).map(|x| world.location_of(x)) {
+            Some(Location::On(s)) => format!("on the {s}"),
+            Some(Location::In(d)) => format!("in the {d}"),
+            Some(Location::Inside(c)) => format!("in the {c}"),
+            _ => "where I was told".to_string(),
+        };
+        world.forget(o);
+        Err(ExecError::NotThere {
+            object: o.clone(),
+            place,
+        })
     }
 
     /// Sends one command and waits for it to end.
@@ -275,6 +402,11 @@ impl Bridge for Skills {
         origin: &SiteId,
         reach: &ReachTable,
     ) -> Result<Motion, ExecError> {
+        if let Step::Pick(o) = step
+            && world.told.contains(o)
+        {
+            self.look_closely(world, o)?;
+        }
         let state = PlanState::new(world.symbolic(), origin.clone());
         // A pick is judged by the motion planner from where the robot is now (what moved since
         // the plan was made may have cleared the way, or blocked it), not by the plan-time table.
@@ -688,10 +820,12 @@ impl Skills {
     }
 }
 
+/// Believes `o` was let go at `spot` (its sightings before were of another place).
 fn put(world: &mut World, o: &ObjectId, spot: [f64; 3]) {
     if let Some(obj) = world.object_mut(o) {
         obj.position = spot;
     }
+    world.sightings.remove(o);
     world.robot.holding = None;
 }
 
@@ -896,8 +1030,15 @@ fn free_spots_among<'a>(
     spots.sort_by(|p, q| dist_xy([p[0], p[1]], c).total_cmp(&dist_xy([q[0], q[1]], c)));
     // The middle itself when the box is narrower than the grid.
     spots.push([c[0], c[1], b.min[2]]);
+    // Its whole footprint inside the box where it fits (nothing sticks out of a drawer's front
+    // to catch the hand), else its centre.
+    let half = world
+        .object(o)
+        .map_or([0.0; 2], |x| [x.size_m[0] / 2.0, x.size_m[1] / 2.0]);
+    let fits = half[0] * 2.0 <= b.max[0] - b.min[0] && half[1] * 2.0 <= b.max[1] - b.min[1];
+    let margin = if fits { half } else { [0.0; 2] };
     spots.into_iter().filter(move |&p| {
-        b.contains_xy([p[0], p[1]], 1e-9)
+        (0..2).all(|i| p[i] - margin[i] >= b.min[i] - 1e-9 && p[i] + margin[i] <= b.max[i] + 1e-9)
             && is_free(world, o, p, OBJECT_CLEARANCE_M, Apart::Centres)
     })
 }

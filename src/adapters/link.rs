@@ -62,6 +62,10 @@ pub trait RobotLink {
     fn joint_states(&self) -> JointStates;
     /// What the camera sees now of `targets`.
     fn detections(&mut self, targets: &[ObjectId]) -> Vec<Detection>;
+    /// A close look for one object, where the robot was told it is.
+    fn look_closely(&mut self, target: &ObjectId) -> Detection {
+        self.detections(std::slice::from_ref(target)).remove(0)
+    }
     /// Whether the camera would see a point resting on `on` from where the robot stands in
     /// `world` (the sensor's model: range, field of view, what is in the way); `None` when the
     /// robot cannot tell.

@@ -20,7 +20,9 @@ use crate::motion::kin::{Chain, ChainScratch};
 use crate::motion::robot::Robot;
 
 /// How far from the hand a grasp point or a handle may be for the gripper to close on it.
-const GRIP_REACH_M: f64 = 0.03;
+/// The hand goes where the robot believes the object is, which the camera measured with 1 cm of
+/// noise per axis: the fingers close over 5 cm either way.
+const GRIP_REACH_M: f64 = 0.05;
 
 /// What the gripper holds.
 #[derive(Debug, Clone, PartialEq)]
@@ -138,16 +140,20 @@ impl SimRobot {
             return Ended::Done;
         }
         let hand = self.hand();
-        let near = |p: [f64; 3]| {
+        let gap = |p: [f64; 3]| {
             let d = [p[0] - hand[0], p[1] - hand[1], p[2] - hand[2]];
-            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() <= GRIP_REACH_M
+            (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
         };
+        let near = |p: [f64; 3]| gap(p) <= GRIP_REACH_M;
+        // The nearest object whose grasp point is within the fingers' reach.
         let object = self
             .truth
             .objects
             .iter()
-            .find(|o| skills::pregrasp_point(&self.truth, &o.id).is_some_and(near))
-            .map(|o| o.id.clone());
+            .filter_map(|o| Some((gap(skills::pregrasp_point(&self.truth, &o.id)?), &o.id)))
+            .filter(|(g, _)| *g <= GRIP_REACH_M)
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, o)| o.clone());
         if let Some(o) = object {
             if !self.faults.slips(&o) {
                 self.truth.robot.holding = Some(o.clone());
@@ -279,6 +285,10 @@ impl RobotLink for SimRobot {
 
     fn detections(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
         self.camera.observe(&self.truth, targets)
+    }
+
+    fn look_closely(&mut self, target: &ObjectId) -> Detection {
+        self.camera.observe_closely(&self.truth, target)
     }
 
     fn could_see(&self, world: &World, p: [f64; 3], on: &SiteId) -> Option<bool> {

@@ -65,6 +65,11 @@ impl fmt::Display for Unseen {
 /// Anything that can tell which objects are in view.
 pub trait Detector {
     fn observe(&mut self, world: &World, targets: &[ObjectId]) -> Vec<Detection>;
+    /// A close look for one object where the robot was told it is (the whole frame given to
+    /// finding it).
+    fn observe_closely(&mut self, world: &World, target: &ObjectId) -> Detection {
+        self.observe(world, std::slice::from_ref(target)).remove(0)
+    }
     /// Whether the camera would see a point resting on the piece `on` from where the robot
     /// stands now, whatever is there (its range, field of view and the furniture in the way):
     /// the sensor's model, for choosing where to look from. `None` when it cannot tell.
@@ -275,17 +280,20 @@ impl SimCamera {
         self.sight(world, p, None).is_ok()
     }
 
+    /// Looks for `id`; `closely`, at one object where it is said to be, a `hide` fault does not
+    /// hide it (it models a detector missing it among everything in a wide view).
     fn look_for(
         &mut self,
         cam: [f64; 3],
         world: &World,
         id: &ObjectId,
+        closely: bool,
     ) -> Result<(Location, [f64; 3]), Unseen> {
         let o = world.object(id).ok_or(Unseen::NotHere)?;
         if self.faults.lighting {
             return Err(Unseen::Dark);
         }
-        if self.faults.hidden.contains(id) {
+        if !closely && self.faults.hidden.contains(id) {
             return Err(Unseen::Hidden);
         }
         let loc = world.location_of(o);
@@ -311,6 +319,14 @@ impl SimCamera {
     }
 }
 
+fn detection(id: &ObjectId, result: Result<(Location, [f64; 3]), Unseen>) -> Detection {
+    Detection {
+        object: id.clone(),
+        unseen: result.as_ref().err().cloned(),
+        seen: result.ok(),
+    }
+}
+
 impl Detector for SimCamera {
     fn could_see(&self, world: &World, p: [f64; 3], on: &SiteId) -> Option<bool> {
         Some(self.sight(world, p, Some(on)).is_ok())
@@ -322,14 +338,15 @@ impl Detector for SimCamera {
         targets
             .iter()
             .map(|id| {
-                let result = self.look_for(cam, world, id);
-                Detection {
-                    object: id.clone(),
-                    unseen: result.as_ref().err().cloned(),
-                    seen: result.ok(),
-                }
+                let result = self.look_for(cam, world, id, false);
+                detection(id, result)
             })
             .collect()
+    }
+
+    fn observe_closely(&mut self, world: &World, target: &ObjectId) -> Detection {
+        let result = self.look_for(self.lens(world), world, target, true);
+        detection(target, result)
     }
 
     fn faults_mut(&mut self) -> Option<&mut Faults> {

@@ -19,7 +19,7 @@
 use rustc_hash::FxHashMap as HashMap;
 use std::fmt;
 
-use crate::domain::world::{Direction, DrawerId, ObjectId, SiteId};
+use crate::domain::world::{Direction, DrawerId, Location, ObjectId, SiteId};
 
 /// Most goals one answer may list.
 pub const MAX_GOALS: usize = 4;
@@ -52,6 +52,9 @@ pub enum Aim {
     Open(DrawerId),
     /// `close D`.
     Close(DrawerId),
+    /// `O is on F`, `O is in D`, `O is in C`: where the person said an unseen object is (the
+    /// robot believes it until it looks there).
+    Told(ObjectId, Location),
 }
 
 impl Aim {
@@ -79,6 +82,10 @@ impl fmt::Display for Aim {
             Self::Turn(d) => write!(f, "turn {d}"),
             Self::Open(d) => write!(f, "open {d}"),
             Self::Close(d) => write!(f, "close {d}"),
+            Self::Told(o, Location::On(s)) => write!(f, "{o} is on {s}"),
+            Self::Told(o, Location::In(d)) => write!(f, "{o} is in {d}"),
+            Self::Told(o, Location::Inside(c)) => write!(f, "{o} is in {c}"),
+            Self::Told(o, l) => write!(f, "{o} is {l}"),
         }
     }
 }
@@ -174,6 +181,8 @@ pub struct Offer {
     pub objects: Vec<ObjectId>,
     /// Objects seen this turn (`look at`, `say where`).
     pub seen: Vec<ObjectId>,
+    /// The object in the robot's hand (never `O is on F`).
+    pub held: Option<ObjectId>,
     /// Objects feasibility says cannot be reached.
     pub unreachable: Vec<ObjectId>,
     /// Furniture (destinations of `O on F`, subjects of `cannot move`).
@@ -373,6 +382,21 @@ fn offered_items(offer: &Offer) -> Vec<(String, Item)> {
         }
         for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
             aim(Aim::PutIn(o.clone(), d.clone()), &mut items);
+        }
+        // Where an object the camera does not see may be, as the person says.
+        if offer.seen.contains(o) || offer.held.as_ref() == Some(o) {
+            continue;
+        }
+        for f in offer.furniture.iter().filter(|f| is_plain(f.as_str())) {
+            let at = if offer.containers.contains(f) {
+                Location::Inside(f.clone())
+            } else {
+                Location::On(f.clone())
+            };
+            aim(Aim::Told(o.clone(), at), &mut items);
+        }
+        for d in offer.drawers.iter().filter(|d| is_plain(d.as_str())) {
+            aim(Aim::Told(o.clone(), Location::In(d.clone())), &mut items);
         }
     }
     for s in offer.sites.iter().filter(|s| is_plain(s.as_str())) {
@@ -815,6 +839,7 @@ mod tests {
         Offer {
             objects: ["apple", "cola", "cereal"].map(ObjectId::new).to_vec(),
             seen: ["apple", "cereal"].map(ObjectId::new).to_vec(),
+            held: None,
             unreachable: vec![ObjectId::new("cereal")],
             furniture: ["sofa", "kitchen table", "trash can"]
                 .map(SiteId::new)

@@ -1206,6 +1206,8 @@ pub fn goal_of(aims: &[crate::domain::answer::Aim], world: &World) -> Option<(Go
             Aim::Open(d) if !is_open(d) => required.push(Step::Open(d.clone())),
             Aim::Open(_) => {}
             Aim::Close(d) => close(d, &mut goal),
+            // What the person said is believed before planning; it asks for nothing.
+            Aim::Told(..) => {}
         }
     }
     Some((goal, required))

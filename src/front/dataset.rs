@@ -319,6 +319,7 @@ fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliase
         o.categories = k.categories.clone();
         aliases.insert(o.id.clone(), k.aliases.clone());
     }
+    w.kinds = w.objects.iter().map(|o| o.kind()).collect();
     (w, aliases)
 }
 
@@ -401,9 +402,22 @@ fn honest(aims: Vec<Aim>) -> Intent {
     })
 }
 
-/// The goals as they are (the person said where the object is).
-fn told(aims: Vec<Aim>) -> Intent {
+/// The goals as they are (the object was seen before: retried, or moved again).
+fn goals(aims: Vec<Aim>) -> Intent {
     Box::new(move |_| Some(Answer::Goals(aims.clone())))
+}
+
+/// The goals after where the person said `o` is (`O is on F; …`): the robot believes it there
+/// and goes to look; only the goals when the camera sees it after all.
+fn told(o: ObjectId, at: Location, aims: Vec<Aim>) -> Intent {
+    Box::new(move |offer: &Offer| {
+        let mut goals = Vec::new();
+        if !offer.seen.contains(&o) {
+            goals.push(Aim::Told(o.clone(), at.clone()));
+        }
+        goals.extend(aims.iter().cloned());
+        Some(Answer::Goals(goals))
+    })
 }
 
 fn exactly(a: Answer) -> Intent {
@@ -656,10 +670,18 @@ impl<'w> SceneFacts<'w> {
     }
 
     fn where_phrase(&self, o: &ObjectId) -> Option<String> {
-        match self.world.location_of(self.world.object(o)?) {
+        match self.where_of(o)? {
             Location::In(d) => Some(format!("in the {d}")),
             Location::Inside(c) => Some(format!("in the {c}")),
             Location::On(s) => Some(format!("on the {s}")),
+            _ => None,
+        }
+    }
+
+    /// Where `o` lies, when it is on, in or inside a piece of furniture.
+    fn where_of(&self, o: &ObjectId) -> Option<Location> {
+        match self.world.location_of(self.world.object(o)?) {
+            l @ (Location::In(_) | Location::Inside(_) | Location::On(_)) => Some(l),
             _ => None,
         }
     }
@@ -1049,6 +1071,7 @@ impl Composer<'_> {
                     ));
                 };
                 let wp = self.facts.where_phrase(&o)?;
+                let at = self.facts.where_of(&o)?;
                 if r < 0.14 {
                     // Vision failure: the camera does not report it; sometimes an unhelpful
                     // round first; then the person says where it is.
@@ -1062,7 +1085,7 @@ impl Composer<'_> {
                         ));
                     }
                     let h = g.where_.choose(self.rng)?.replace("{where}", &wp);
-                    lines.push((h, told(aims), Expect::Done));
+                    lines.push((h, told(o.clone(), at, aims), Expect::Done));
                     let mut c = conv(&shown, "vision failure", Some(o.clone()), template, lines);
                     c.setup.push(Setup::Fault(format!("hide {o}")));
                     return Some(c);
@@ -1110,7 +1133,7 @@ impl Composer<'_> {
                         template,
                         vec![
                             (line, honest(aims.clone()), Expect::Guidance),
-                            (h, told(aims), Expect::Done),
+                            (h, goals(aims), Expect::Done),
                         ],
                     );
                     c.setup.push(Setup::Fault(format!("slip {o} 1")));
@@ -1159,7 +1182,7 @@ impl Composer<'_> {
                         template,
                         vec![
                             (line, honest(aims), Expect::Done),
-                            (h, told(vec![aim]), Expect::Done),
+                            (h, goals(vec![aim]), Expect::Done),
                         ],
                     ));
                 }

@@ -328,12 +328,13 @@ fn run_task<M: LanguageModel>(
     let mut timings = Vec::new();
     let mut first = true;
     for line in lines {
-        let before = agent.world().clone();
-        let origin = agent
-            .world()
+        // The world as it is before the turn (the robot's belief may lack what it has not seen
+        // yet, or what the person is about to tell it).
+        let before = agent.truth().clone();
+        let origin = before
             .person_place()
             .map(|p| p.id.clone())
-            .unwrap_or_else(|| agent.world().robot.at.clone());
+            .unwrap_or_else(|| before.robot.at.clone());
         let outcome = agent.handle(line, &mut Silent);
         result.turns += 1;
         let record = agent.last_turn().clone();
@@ -350,7 +351,7 @@ fn run_task<M: LanguageModel>(
             .push(record.reply.clone().unwrap_or_default());
         result.bits += record.bits;
         // Plan success: the plan after the reply's goal, simulated symbolically from the world
-        // it was made in. A reply with no plan (a refusal, "cannot see X", a question) is the
+        // as it was when the plan was made. A reply with no plan (a refusal, "cannot see X", a question) is the
         // empty plan: it succeeds exactly when the goal already holds, which is what a refusal
         // task's goal ("holding nothing", things where they were) asks.
         let steps = record

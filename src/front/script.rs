@@ -657,7 +657,7 @@ fn run_turns<M: LanguageModel>(
         }
         let record = agent.last_turn().clone();
         for (line, e) in &turn.expects {
-            let (ok, got) = match resolve(e, agent.world()) {
+            let (ok, got) = match resolve(e, agent.truth()) {
                 Err(why) => (false, why),
                 Ok(e) => judge(&e, &outcome, &record, agent.truth(), rounds),
             };

@@ -170,22 +170,28 @@ fn vision_failure_then_guidance_then_replan() {
 fn hidden_object_found_with_guidance() {
     let mut a = agent(ScriptedModel::new([
         " cannot see chocolate bar.",
-        " chocolate bar to user.",
+        " chocolate bar is in drawer; chocolate bar to user.",
     ]));
     assert_eq!(
         a.handle("bring me the chocolate bar", &mut Recorder::default())
             .unwrap(),
         Outcome::NeedsGuidance
     );
-    // It looked where snacks are, ending at the cabinet, and asked.
-    assert_eq!(a.world().robot.at, SiteId::new("cabinet"));
+    // It looked where snacks it has seen are (the potato chips, the crackers and the cookies on
+    // the coffee table) and elsewhere, ending at the kitchen counter, and asked. It has not seen
+    // into the closed drawer, so neither the chocolate bar nor the peanuts are in its belief.
+    assert_eq!(a.world().robot.at, SiteId::new("kitchen counter"));
+    assert!(a.world().object(&ObjectId::new("chocolate bar")).is_none());
+    assert!(a.world().object(&ObjectId::new("peanuts")).is_none());
     let mut rec = Recorder::default();
     let out = a.handle("it is in the drawer", &mut rec).unwrap();
     assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
     assert_eq!(
         rec.lines[0],
-        "<robot>: chocolate bar to user. open drawer, pick chocolate bar, go back, hand over chocolate bar."
+        "<robot>: chocolate bar is in drawer; chocolate bar to user. go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar."
     );
+    // Opening the drawer showed the peanuts beside it.
+    assert!(a.world().object(&ObjectId::new("peanuts")).is_some());
     assert_eq!(
         location(&a, "chocolate bar"),
         Location::At(SiteId::new("user"))
@@ -909,8 +915,10 @@ fn behind_the_shelf() -> (tempfile::TempDir, std::path::PathBuf) {
     (dir, path)
 }
 
-/// The apple is hidden from the corner behind the shelf: the robot looks where fruit lies first
-/// (the kitchen table, with the banana and the orange) and sees it there.
+/// The apple is hidden from the corner behind the shelf, and so is the kitchen table with the
+/// banana and the orange: the robot looks where fruit it has seen lies first (the coffee table,
+/// seen from the corner with the crackers' and cookies' sweet things) and sees the apple from
+/// there.
 #[test]
 fn the_robot_looks_where_things_like_it_are_before_asking() {
     let (_dir, scene) = behind_the_shelf();
@@ -930,10 +938,10 @@ fn the_robot_looks_where_things_like_it_are_before_asking() {
         rec.lines[..5],
         [
             "<robot>: cannot see apple.",
-            "robot: I can't see the apple from the corner; I'll look where things like it are kept (kitchen table, coffee table, cabinet).",
-            "[1/3] go to kitchen table done",
-            "robot: There it is, seen from the kitchen table.",
-            "<robot>: apple to user. pick apple, go back, hand over apple.",
+            "robot: I can't see the apple from the corner; I'll look where things like it are kept (coffee table, kitchen shelf) and where I can't see from here.",
+            "[1/3] go to coffee table done",
+            "robot: There it is, seen from the coffee table.",
+            "<robot>: apple to user. go to kitchen table, pick apple, go back, hand over apple.",
         ]
     );
     // The model was asked again with what the camera saw from there.
@@ -986,12 +994,12 @@ fn what_cannot_be_found_is_asked_about_after_looking() {
         rec.lines[..2],
         [
             "<robot>: cannot see chocolate bar.",
-            "robot: I can't see the chocolate bar from the user; I'll look where things like it are kept (coffee table, kitchen table, cabinet)."
+            "robot: I can't see the chocolate bar from the user; I'll look where things like it are kept (coffee table, kitchen table, kitchen counter)."
         ]
     );
     assert!(
         rec.lines.contains(
-            &"robot: Not there either (I looked from the coffee table, the kitchen table, the cabinet)."
+            &"robot: Not there either (I looked from the coffee table, the kitchen table, the kitchen counter)."
                 .to_string()
         ),
         "{:?}",
@@ -1114,7 +1122,9 @@ fn turning_looking_and_going_are_done_when_asked() {
     let kettle = w.object(&ObjectId::new("kettle")).unwrap().position;
     let b = w.robot.base;
     let bearing = (kettle[1] - b.y_m).atan2(kettle[0] - b.x_m);
-    assert!(inteliplan::common::geometry::wrap_angle(bearing - b.yaw_rad).abs() < 1e-9);
+    // It turned to where it saw the kettle; the look after the turn took one more sighting into
+    // that (its position is the mean of what the camera measured).
+    assert!(inteliplan::common::geometry::wrap_angle(bearing - b.yaw_rad).abs() < 0.01);
     // Looking is not fetching: the kettle stays where it is.
     assert_eq!(
         location(&a, "kettle"),

@@ -12,7 +12,8 @@ use inteliplan::front::eval::{Task, load_tasks, render, run};
 
 /// Test double: answers each task's first line with its goal (the task file's predicates in the
 /// answer language) or the honest failure for what vision or feasibility rule out, and a
-/// guidance line with the goal.
+/// guidance line with the goal (after where the object is, `O is on F;`, when the line says so
+/// and the camera does not see it).
 struct GoalOracle {
     /// (instruction, goal answer, the objects it moves, categories it asks for).
     tasks: Vec<(String, String, Vec<String>, Option<String>)>,
@@ -129,6 +130,23 @@ impl LanguageModel for GoalOracle {
                     text = format!(" cannot reach {o}.");
                     break;
                 }
+            }
+        }
+        // A guidance line that says where an unseen object is ("it is in the drawer"): the goal
+        // after where it is, as a model that understood it writes it.
+        let said_where = ["on", "in"].iter().find_map(|prep| {
+            let at = user.find(&format!(" {prep} the "))?;
+            Some((*prep, &user[at + prep.len() + 6..]))
+        });
+        if !first
+            && let Some((prep, place)) = said_where
+            && let Some(o) = objects
+                .iter()
+                .find(|o| !offer.seen.contains(&ObjectId::new(o.as_str())))
+        {
+            let told = format!(" {o} is {prep} {place};{}", &text);
+            if grammar.accepts(&told) {
+                text = told;
             }
         }
         if !grammar.accepts(&text) {

@@ -4,6 +4,7 @@
 
 mod common;
 
+mod belief;
 mod dataset;
 mod dialogue_scripts;
 mod dialogues;

@@ -10,7 +10,11 @@ use inteliplan::adapters::recording::{self, Event, SessionInfo};
 use inteliplan::agent::{AgentConfig, Outcome};
 use inteliplan::front::replay;
 
-const ANSWERS: [&str; 3] = [" apple to user.", " cannot see banana.", " banana to user."];
+const ANSWERS: [&str; 3] = [
+    " apple to user.",
+    " cannot see banana.",
+    " banana is on kitchen table; banana to user.",
+];
 
 fn info() -> SessionInfo {
     common::session_info(5)
@@ -130,7 +134,11 @@ fn a_session_reads_back_and_replays_identically() {
     assert_eq!(seen.len(), 3);
 
     // Another model's answer is a different decision, and so is everything that follows from it.
-    let other = [" apple to user.", " banana to user.", " banana to user."];
+    let other = [
+        " apple to user.",
+        " banana is on kitchen table; banana to user.",
+        " nothing.",
+    ];
     let mut changed = agent_with(ScriptedModel::new(other), config(), &scene);
     let report = replay::replay(&rec, &mut changed, &mut |_, _, _| {});
     let whats: Vec<(usize, &str)> = report

@@ -5,7 +5,7 @@
 //! from positions, never stored beside them, so the two cannot disagree. Must not plan, move or
 //! print.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
@@ -370,6 +370,26 @@ pub struct Object {
     pub position: [f64; 3],
 }
 
+/// What the robot knows of an object before it has seen it: its name, categories and size — what
+/// its detector is asked to find (a real robot's object vocabulary), not where it is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Kind {
+    pub id: ObjectId,
+    pub categories: Vec<String>,
+    pub size_m: [f64; 3],
+}
+
+impl Object {
+    /// What is known of it wherever it is.
+    pub fn kind(&self) -> Kind {
+        Kind {
+            id: self.id.clone(),
+            categories: self.categories.clone(),
+            size_m: self.size_m,
+        }
+    }
+}
+
 /// Where the robot stands: the site it last drove to, and its base pose.
 #[derive(Debug, Clone)]
 pub struct RobotState {
@@ -425,7 +445,17 @@ pub struct World {
     pub places: Vec<Place>,
     pub furniture: Vec<Furniture>,
     pub drawers: Vec<Drawer>,
+    /// The objects where they are (the true world) or where the robot believes them to be (a
+    /// belief: only what it has seen, or been told of).
     pub objects: Vec<Object>,
+    /// Every object of the scene, whether or not it is in `objects`: what can be looked for.
+    pub kinds: Vec<Kind>,
+    /// In a belief, the objects that are in `objects` only because the person said where they
+    /// are: not seen there yet.
+    pub told: BTreeSet<ObjectId>,
+    /// In a belief, how many times each object has been seen where it is believed to be (its
+    /// position is the mean of those sightings).
+    pub sightings: BTreeMap<ObjectId, u32>,
     pub robot: RobotState,
     /// Distance from a furniture's front edge to the base centre when standing at it.
     pub standoff_m: f64,
@@ -441,6 +471,12 @@ const HANDOVER_HEIGHT_M: f64 = 0.8;
 const HANDOVER_REACH_M: f64 = 0.45;
 /// Thickness of a drawer's floor and walls, as obstacles.
 const DRAWER_WALL_M: f64 = 0.015;
+/// How far behind a surface's front edge a told object is guessed to lie (its near side).
+const TOLD_DEPTH_M: f64 = 0.1;
+/// How far apart the guesses along a surface's front are tried, and how far the guess keeps
+/// from what is believed beside it.
+const TOLD_STEP_M: f64 = 0.05;
+const TOLD_GAP_M: f64 = 0.02;
 /// Vertical tolerance for an object to count as standing on a surface.
 const SURFACE_TOL_M: f64 = 0.03;
 
@@ -810,6 +846,9 @@ impl World {
             furniture,
             drawers,
             objects: Vec::new(),
+            kinds: Vec::new(),
+            told: BTreeSet::new(),
+            sightings: BTreeMap::new(),
             robot: RobotState {
                 at: SiteId::new(""),
                 base: Pose2::new(0.0, 0.0, 0.0),
@@ -827,6 +866,7 @@ impl World {
                 position,
             });
         }
+        world.kinds = world.objects.iter().map(Object::kind).collect();
 
         let start = SiteId::new(file.robot.start.get_ref());
         let base = world.stand_pose(&start).ok_or_else(|| {
@@ -957,7 +997,7 @@ impl World {
         if name.is_empty() {
             return Err(format!("name an object, e.g. \"{example}\""));
         }
-        self.objects
+        self.kinds
             .iter()
             .find(|o| o.id.as_str() == name)
             .map(|o| o.id.clone())
@@ -984,6 +1024,141 @@ impl World {
 
     pub fn object_mut(&mut self, id: &ObjectId) -> Option<&mut Object> {
         self.objects.iter_mut().find(|o| &o.id == id)
+    }
+
+    /// What is known of an object of the scene, seen or not.
+    pub fn kind(&self, id: &ObjectId) -> Option<&Kind> {
+        self.kinds.iter().find(|k| &k.id == id)
+    }
+
+    /// The robot's belief before it has looked: this world's rooms, places, furniture, drawers
+    /// and robot (its map and its own state), and of the objects only the one in its hand.
+    pub fn map(&self) -> World {
+        let mut belief = self.clone();
+        let held = self.robot.holding.clone();
+        belief.objects.retain(|o| Some(&o.id) == held.as_ref());
+        belief.told.clear();
+        belief.sightings.clear();
+        belief
+    }
+
+    /// Believes the object `id` is at `position` (bottom centre), as the camera measured it: added
+    /// when it was not believed, moved when it was, seen now rather than told. False for an
+    /// object of no known kind.
+    pub fn believe_seen(&mut self, id: &ObjectId, position: [f64; 3]) -> bool {
+        self.told.remove(id);
+        self.sightings.insert(id.clone(), 1);
+        if let Some(o) = self.object_mut(id) {
+            o.position = position;
+            return true;
+        }
+        let Some(kind) = self.kind(id).cloned() else {
+            return false;
+        };
+        self.objects.push(Object {
+            id: kind.id,
+            categories: kind.categories,
+            size_m: kind.size_m,
+            position,
+        });
+        true
+    }
+
+    /// Takes one more sighting of `id` where it is believed to be into its position: the mean of
+    /// all of them.
+    pub fn seen_again(&mut self, id: &ObjectId, position: [f64; 3]) {
+        let n = self.sightings.entry(id.clone()).or_insert(0);
+        *n += 1;
+        let k = f64::from(*n);
+        if let Some(o) = self.objects.iter_mut().find(|o| &o.id == id) {
+            for (p, m) in o.position.iter_mut().zip(position) {
+                *p += (m - *p) / k;
+            }
+        }
+    }
+
+    /// No longer believes the object is anywhere (it was not where it was believed to be).
+    pub fn forget(&mut self, id: &ObjectId) {
+        self.objects.retain(|o| &o.id != id);
+        self.told.remove(id);
+        self.sightings.remove(id);
+    }
+
+    /// Believes what the person said: `id` is at `location` (on or in a piece of furniture, in
+    /// a drawer), until it is seen. Its position is a guess — on a surface `TOLD_DEPTH_M` behind
+    /// the front edge, nearest the middle of the front clear of what is believed there (the
+    /// middle of a drawer or a container's floor) — made to be looked at, not grasped.
+    pub fn tell(&mut self, id: &ObjectId, location: &Location) -> Result<(), String> {
+        let kind = self
+            .kind(id)
+            .cloned()
+            .ok_or_else(|| format!("no object \"{id}\" in the scene"))?;
+        let position = match location {
+            Location::In(d) => {
+                let d = self.drawer(d).ok_or_else(|| format!("no drawer \"{d}\""))?;
+                let b = self.drawer_box(d);
+                [
+                    (b.min[0] + b.max[0]) / 2.0,
+                    (b.min[1] + b.max[1]) / 2.0,
+                    b.min[2],
+                ]
+            }
+            Location::On(s) | Location::Inside(s) => {
+                let f = self
+                    .furniture_by_name(s.as_str())
+                    .ok_or_else(|| format!("no furniture \"{s}\""))?;
+                let b = f.support();
+                if f.container {
+                    [
+                        (b.min[0] + b.max[0]) / 2.0,
+                        (b.min[1] + b.max[1]) / 2.0,
+                        b.min[2],
+                    ]
+                } else {
+                    // Along the front, the spot nearest its middle clear of everything believed
+                    // there (a guess that blocks nothing and is blocked by nothing).
+                    let n = f.facing.normal();
+                    let t = [-n[1], n[0]];
+                    let front = f.front_xy();
+                    let r = kind.size_m[0].max(kind.size_m[1]) / 2.0;
+                    let depth = TOLD_DEPTH_M + r;
+                    let half_width = (f.size_m[0] * t[0].abs() + f.size_m[1] * t[1].abs()) / 2.0;
+                    let at = |along: f64| {
+                        [
+                            front[0] - n[0] * depth + t[0] * along,
+                            front[1] - n[1] * depth + t[1] * along,
+                            b.min[2],
+                        ]
+                    };
+                    let clear = |p: [f64; 3]| {
+                        self.objects.iter().filter(|o| &o.id != id).all(|o| {
+                            (0..2).any(|i| {
+                                (o.position[i] - p[i]).abs() >= o.size_m[i] / 2.0 + r + TOLD_GAP_M
+                            })
+                        })
+                    };
+                    let steps = ((half_width - r).max(0.0) / TOLD_STEP_M) as i32;
+                    (0..=steps)
+                        .flat_map(|k| [k, -k])
+                        .map(|k| at(f64::from(k) * TOLD_STEP_M))
+                        .find(|p| clear(*p))
+                        .unwrap_or_else(|| at(0.0))
+                }
+            }
+            other => return Err(format!("cannot believe an object is {other}")),
+        };
+        if self.robot.holding.as_ref() == Some(id) {
+            return Err(format!("the {id} is in the robot's hand"));
+        }
+        self.forget(id);
+        self.objects.push(Object {
+            id: kind.id,
+            categories: kind.categories,
+            size_m: kind.size_m,
+            position,
+        });
+        self.told.insert(id.clone());
+        Ok(())
     }
 
     /// Every site the robot can go to: furniture first, then places, in file order.
@@ -1231,7 +1406,7 @@ impl World {
     /// object on, in or inside it (fruit goes where fruit is). Only furniture with a score, best
     /// first, ties in the scene's order; where `o` itself is does not count.
     pub fn likely_sites(&self, o: &ObjectId) -> Vec<(SiteId, u32)> {
-        let Some(obj) = self.object(o) else {
+        let Some(obj) = self.kind(o) else {
             return Vec::new();
         };
         let shared = |cats: &[String]| cats.iter().filter(|c| obj.categories.contains(c)).count();
@@ -1321,6 +1496,7 @@ impl World {
         if self.objects.len() == before {
             return Err(format!("no object \"{o}\" in the scene"));
         }
+        self.kinds.retain(|k| k.id != id);
         if self.robot.holding.as_ref() == Some(&id) {
             self.robot.holding = None;
         }
@@ -1372,11 +1548,13 @@ impl World {
             .into_iter()
             .find(|&(_, x, y)| free(x, y))
             .ok_or_else(|| format!("no free spot for the {name} on the {site}"))?;
-        self.objects.push(Object {
+        let copy = Object {
             id,
             position: [x, y, top.max[2]],
             ..model
-        });
+        };
+        self.kinds.push(copy.kind());
+        self.objects.push(copy);
         Ok(())
     }
 
