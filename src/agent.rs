@@ -144,6 +144,8 @@ pub struct Agent<M: LanguageModel> {
     planner: Rc<RefCell<MotionPlanner>>,
     /// The planner's answers for the objects at the start of the current turn.
     reach: ReachTable,
+    /// The goals the plan being run is for (planned again when what it was made from changes).
+    aims: Vec<Aim>,
     model: M,
     bridge: Box<dyn Bridge>,
     prompts: PromptBook,
@@ -299,6 +301,7 @@ impl<M: LanguageModel> Agent<M> {
             bridge,
             planner,
             reach: ReachTable::default(),
+            aims: Vec::new(),
             model,
             prompts,
             config,
@@ -888,6 +891,7 @@ impl<M: LanguageModel> Agent<M> {
             }));
         }
         let started = Instant::now();
+        self.aims = aims.to_vec();
         let planned = plan::plan_goals(aims, &self.world, &self.reach, origin);
         self.record.timings.validation_s = started.elapsed().as_secs_f64();
         match planned {
@@ -1106,6 +1110,18 @@ impl<M: LanguageModel> Agent<M> {
         self.record.changes = changes.iter().map(|c| c.to_string()).collect();
         events.world_changed(&changes);
         Ok(match ran {
+            Ran::SawTold(o) => {
+                // Planned again from what the camera saw, to the same goals.
+                let more = self.replan_after_seeing(&o, origin, events)?;
+                match more {
+                    Outcome::Done { changes: later } => {
+                        let mut all = changes;
+                        all.extend(later);
+                        Outcome::Done { changes: all }
+                    }
+                    other => other,
+                }
+            }
             Ran::Stopped => {
                 self.pending = None;
                 Outcome::Cancelled
@@ -1131,6 +1147,41 @@ impl<M: LanguageModel> Agent<M> {
                 )
             }
         })
+    }
+
+    /// After the camera saw `o` where the person said it is: F for what the goals move, from the
+    /// belief now, and the shortest plan from here to the turn's goals, run.
+    fn replan_after_seeing(
+        &mut self,
+        o: &ObjectId,
+        origin: &SiteId,
+        events: &mut Tee<'_>,
+    ) -> Result<Outcome, AgentError> {
+        let aims = std::mem::take(&mut self.aims);
+        let moved: Vec<ObjectId> = aims.iter().filter_map(Aim::moved).cloned().collect();
+        let table = self.planner.borrow_mut().table_for(&self.world, &moved);
+        self.reach.entries.extend(table.entries);
+        let outcome = match plan::plan_goals(&aims, &self.world, &self.reach, origin) {
+            plan::Planned::AlreadyMet => Outcome::Done {
+                changes: Vec::new(),
+            },
+            plan::Planned::Plan { plan, .. } => {
+                events.say(&format!("I see the {o}. From here: {plan}"));
+                self.history
+                    .push(HistoryEntry::robot(&format!("(seen the {o}) {plan}")));
+                self.aims = aims.clone();
+                self.execute(plan, origin, events)?
+            }
+            plan::Planned::NoPlan | plan::Planned::TooLarge { .. } => {
+                let problem = match self.reach.get(o) {
+                    Err(v) => format!("I see the {o}, but {v}."),
+                    Ok(_) => format!("I see the {o}, but I can't find a plan from here."),
+                };
+                self.ask_for_guidance(problem, Some("What should I do?".to_string()), events)
+            }
+        };
+        self.aims = aims;
+        Ok(outcome)
     }
 
     /// The validator's verdict on `plan`, timed and kept in the turn's record.
@@ -1178,6 +1229,7 @@ impl<M: LanguageModel> Agent<M> {
                 ));
                 return Ran::Stopped;
             }
+            let told_before = self.world.told.clone();
             let mut shown = self.run_step(i + 1, total, step, origin, events);
             let mut retried = false;
             // The hand closed on nothing: the camera has looked again; an object no longer
@@ -1212,8 +1264,40 @@ impl<M: LanguageModel> Agent<M> {
                     retried,
                 };
             }
+            // Where it was told an object is, the robot looks closely; once it has seen one, the
+            // rest of the plan (made from a guess of where it lies) is made again.
+            if i + 1 < total {
+                if let Some(o) = self.told_in_view() {
+                    self.bridge.peek_closely(&mut self.world, &o);
+                }
+                if let Some(o) = told_before.iter().find(|o| {
+                    !self.world.told.contains(*o)
+                        && self.world.object(o).is_some()
+                        && self.world.robot.holding.as_ref() != Some(*o)
+                }) {
+                    return Ran::SawTold(o.clone());
+                }
+            }
         }
         Ran::All
+    }
+
+    /// An object believed only on the person's word at the furniture the robot stands at (in a
+    /// drawer there that is open).
+    fn told_in_view(&self) -> Option<ObjectId> {
+        let w = &self.world;
+        w.told
+            .iter()
+            .find(|o| {
+                w.object(o).is_some_and(|x| {
+                    let open = match w.location_of(x) {
+                        Location::In(d) => w.drawer(&d).is_some_and(|d| d.is_open()),
+                        _ => true,
+                    };
+                    open && w.furniture_holding(x).map(|f| &f.id) == Some(&w.robot.at)
+                })
+            })
+            .cloned()
     }
 
     /// "The apple is already with you.", "I am already at the sofa."
@@ -1574,6 +1658,9 @@ fn ambiguous_categories(world: &World, seen: &[ObjectId]) -> Vec<String> {
 /// How the steps of a validated plan ran (`Agent::run_steps`).
 enum Ran {
     All,
+    /// The camera saw, where the person said, an object the plan was made for on their word:
+    /// the rest of the plan came from a guess.
+    SawTold(ObjectId),
     /// The person stopped it before a step.
     Stopped,
     /// Step `number` (from 1) failed; `retried`: after a second grasp.

@@ -191,6 +191,17 @@ pub trait Bridge {
         frame
     }
 
+    /// A close look for `o` (`RobotLink::look_closely`), believed when it is seen: whether it
+    /// was.
+    fn peek_closely(&mut self, world: &mut World, o: &ObjectId) -> bool {
+        let seen = self.link_mut().look_closely(o);
+        let found = seen.seen.is_some();
+        if found {
+            believe(world, std::slice::from_ref(&seen), self.link());
+        }
+        found
+    }
+
     /// The gripper faults this bridge can be given, if it is a simulation.
     fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
         self.link_mut().gripper_faults_mut()
@@ -331,9 +342,7 @@ impl Skills {
     /// Looks closely for `o` where the belief has it (where the person said it is): believed where
     /// it is seen, or forgotten and the step fails.
     fn look_closely(&mut self, world: &mut World, o: &ObjectId) -> Result<(), ExecError> {
-        let seen = self.link.look_closely(o);
-        believe(world, std::slice::from_ref(&seen), &*self.link);
-        if !world.told.contains(o) {
+        if self.peek_closely(world, o) {
             return Ok(());
         }
         let place = match world.object(o).map(|x| world.location_of(x)) {

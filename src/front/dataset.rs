@@ -570,6 +570,8 @@ struct SceneFacts<'w> {
     aliases: &'w Aliases,
     /// Objects standing on furniture (not in drawers).
     on_furniture: Vec<ObjectId>,
+    /// Objects lying in drawers.
+    in_drawers: Vec<ObjectId>,
     /// Furniture whose top is out of reach for either robot (objects put there are unreachable).
     high: Option<SiteId>,
     /// Noun categories with at least two members, adjective categories likewise.
@@ -583,6 +585,12 @@ impl<'w> SceneFacts<'w> {
             .objects
             .iter()
             .filter(|o| matches!(world.location_of(o), Location::On(_)))
+            .map(|o| o.id.clone())
+            .collect();
+        let in_drawers = world
+            .objects
+            .iter()
+            .filter(|o| matches!(world.location_of(o), Location::In(_)))
             .map(|o| o.id.clone())
             .collect();
         let high = world
@@ -616,6 +624,7 @@ impl<'w> SceneFacts<'w> {
             world,
             aliases,
             on_furniture,
+            in_drawers,
             high,
             nouns,
             adjectives,
@@ -740,6 +749,7 @@ const MIX: &[(&str, u32)] = &[
     ("pick", 8),
     ("put", 10),
     ("drawer", 5),
+    ("in a drawer", 3),
     ("container", 3),
     ("throw away", 3),
     ("go to", 4),
@@ -1017,6 +1027,28 @@ impl Composer<'_> {
             );
             c.setup.push(Setup::RobotAt(f));
             return Some(c);
+        }
+        if family == "in a drawer" {
+            // Something lies in a closed drawer: the camera cannot see it and the robot asks; the
+            // person says which drawer, and the robot believes it is there and goes to look.
+            let o = self.facts.in_drawers.choose(self.rng)?.clone();
+            let at = self.facts.where_of(&o)?;
+            let wp = self.facts.where_phrase(&o)?;
+            let (t, i) = self.template("fetch")?;
+            let line = self.fill(&t, Some(&o), None);
+            let line = self.wrap(line);
+            let h = g.where_.choose(self.rng)?.replace("{where}", &wp);
+            let aims = vec![Aim::Bring(o.clone())];
+            return Some(conv(
+                "fetch",
+                "vision failure",
+                Some(o.clone()),
+                (t, i),
+                vec![
+                    (line, honest(aims.clone()), Expect::Guidance),
+                    (h, told(o, at, aims), Expect::Done),
+                ],
+            ));
         }
         if family == "held" {
             // The robot holds something and the person speaks of it without naming it.

@@ -114,6 +114,14 @@ fn what_the_person_says_is_believed_until_the_robot_looks() {
     assert_eq!(believed(&a, "chocolate bar"), None);
     let (out, lines) = turn(&mut a, "sorry, it is in the drawer");
     assert!(matches!(out, Outcome::Done { .. }), "{lines:?}");
+    // The plan was made from a guess of where in the drawer it lies; once the open drawer showed
+    // it, the rest was planned again from what the camera saw.
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.starts_with("robot: I see the chocolate bar. From here: pick chocolate bar")),
+        "{lines:?}"
+    );
     assert_eq!(
         really(&a, "chocolate bar"),
         Some(Location::At(SiteId::new("user")))
