@@ -216,11 +216,12 @@ const SAME_PLACE_M: f64 = 0.05;
 const ON_SURFACE_M: f64 = 0.05;
 
 /// Updates the belief `world` from one camera frame: an object seen is believed where it was
-/// measured (standing on the surface under it; kept where it was believed when the measurement
-/// is within `SAME_PLACE_M` of it); an object believed where the camera would see it now
-/// (`RobotLink::could_see`) but not seen is no longer believed there. A lost frame (too dark)
-/// changes nothing, nor does anything about the object in the hand or inside a drawer believed
-/// closed.
+/// measured, standing on the surface under it (a measurement within `SAME_PLACE_M` of where it
+/// is believed is averaged in, `World::seen_again`; one where the person only said it is
+/// replaces the guess); an object believed where the camera would see it now
+/// (`RobotLink::could_see`) but not seen is no longer believed there, unless the person said it
+/// is there (a close look decides that). A lost frame (too dark) changes nothing, nor does
+/// anything about the object in the hand or inside a drawer believed closed.
 pub fn believe(world: &mut World, frame: &[Detection], link: &dyn RobotLink) {
     if frame
         .iter()
