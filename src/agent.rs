@@ -202,16 +202,15 @@ impl Drop for Staging<'_> {
         self.bridge.link_mut().restaged();
         if let Some(t) = self.bridge.link().truth() {
             *self.belief = t.map();
-            first_look(self.bridge, self.belief);
+            look_round(self.bridge, self.belief);
         }
     }
 }
 
-/// The belief `world`, a map with only what the robot holds, after a first look round: what
-/// the camera sees from where the robot stands.
-fn first_look(bridge: &mut dyn Bridge, world: &mut World) {
+/// A look round for every object of the scene's kinds, believed (`Bridge::look`): the frame.
+fn look_round(bridge: &mut dyn Bridge, world: &mut World) -> Vec<Detection> {
     let all: Vec<ObjectId> = world.kinds.iter().map(|k| k.id.clone()).collect();
-    bridge.look(world, &all);
+    bridge.look(world, &all)
 }
 
 /// Passes events on to the front end and keeps what the recording needs.
@@ -294,7 +293,7 @@ impl<M: LanguageModel> Agent<M> {
             config.seed,
         ));
         let mut belief = world.map();
-        first_look(&mut *bridge, &mut belief);
+        look_round(&mut *bridge, &mut belief);
         Agent {
             initial_world: world,
             world: belief,
@@ -578,9 +577,8 @@ impl<M: LanguageModel> Agent<M> {
     /// scene allows in the grammar (the model decides which).
     fn prepare(&mut self, line: &str) -> Prepared {
         // Perceive: what the camera sees of every object.
-        let all: Vec<ObjectId> = self.world.kinds.iter().map(|k| k.id.clone()).collect();
         let started = Instant::now();
-        let detections = self.bridge.look(&mut self.world, &all);
+        let detections = look_round(&mut *self.bridge, &mut self.world);
         self.record.timings.vision_s = started.elapsed().as_secs_f64();
         let seen: Vec<ObjectId> = detections
             .iter()
@@ -866,21 +864,20 @@ impl<M: LanguageModel> Agent<M> {
             let (problem, question) = self.explain_unseen(o.as_str());
             return Ok(Turned::Ask { problem, question });
         }
-        let told: Vec<&Aim> = aims.iter().filter(|a| matches!(a, Aim::Told(..))).collect();
-        if told.len() == aims.len() {
+        let heard: Vec<String> = aims
+            .iter()
+            .filter_map(|a| match a {
+                Aim::Told(o, at) => {
+                    let verb = if is_plural(o.as_str()) { "are" } else { "is" };
+                    Some(format!("the {o} {verb} {}", where_is(at)))
+                }
+                _ => None,
+            })
+            .collect();
+        if heard.len() == aims.len() {
             self.end_answer(events, None);
             self.history.push(HistoryEntry::robot(&text));
             self.record.reply = Some(text);
-            let heard: Vec<String> = told
-                .iter()
-                .filter_map(|a| match a {
-                    Aim::Told(o, at) => {
-                        let verb = if is_plural(o.as_str()) { "are" } else { "is" };
-                        Some(format!("the {o} {verb} {}", where_is(at)))
-                    }
-                    _ => None,
-                })
-                .collect();
             events.say(&format!(
                 "OK: {}. What would you like me to do?",
                 and_list(&heard)
@@ -1157,7 +1154,7 @@ impl<M: LanguageModel> Agent<M> {
         origin: &SiteId,
         events: &mut Tee<'_>,
     ) -> Result<Outcome, AgentError> {
-        let aims = std::mem::take(&mut self.aims);
+        let aims = self.aims.clone();
         let moved: Vec<ObjectId> = aims.iter().filter_map(Aim::moved).cloned().collect();
         let table = self.planner.borrow_mut().table_for(&self.world, &moved);
         self.reach.entries.extend(table.entries);
@@ -1169,7 +1166,6 @@ impl<M: LanguageModel> Agent<M> {
                 events.say(&format!("I see the {o}. From here: {plan}"));
                 self.history
                     .push(HistoryEntry::robot(&format!("(seen the {o}) {plan}")));
-                self.aims = aims.clone();
                 self.execute(plan, origin, events)?
             }
             plan::Planned::NoPlan | plan::Planned::TooLarge { .. } => {
@@ -1180,7 +1176,6 @@ impl<M: LanguageModel> Agent<M> {
                 self.ask_for_guidance(problem, Some("What should I do?".to_string()), events)
             }
         };
-        self.aims = aims;
         Ok(outcome)
     }
 
@@ -1377,8 +1372,7 @@ impl<M: LanguageModel> Agent<M> {
             .execute(&mut self.world, step, origin, &self.reach);
         // What the camera sees after every step (from where the robot now stands, into a
         // drawer it opened) is believed.
-        let all: Vec<ObjectId> = self.world.kinds.iter().map(|k| k.id.clone()).collect();
-        self.bridge.look(&mut self.world, &all);
+        look_round(&mut *self.bridge, &mut self.world);
         let (shown, motion) = match result {
             Ok(m) => (Ok(()), m),
             Err(e) => {
