@@ -281,17 +281,30 @@ impl<M: LanguageModel> Agent<M> {
         config: AgentConfig,
         planner: MotionPlanner,
     ) -> Self {
+        let link = Box::new(crate::adapters::sim::SimRobot::new(
+            robot,
+            world.clone(),
+            config.seed,
+        ));
+        Self::on_link(world, model, prompts, config, planner, link)
+    }
+
+    /// An agent driving the robot behind `link` (the simulated home, or a ROS 2 robot), with
+    /// `world` as its map (what it has not seen of it is not believed).
+    pub fn on_link(
+        world: World,
+        model: M,
+        prompts: PromptBook,
+        config: AgentConfig,
+        planner: MotionPlanner,
+        link: Box<dyn crate::adapters::link::RobotLink>,
+    ) -> Self {
         let planner = Rc::new(RefCell::new(planner));
         // The fixed part of every prompt: evaluated now, before the first request, and the only
         // evaluated state the model reuses between turns (so an answer never depends on them).
         let mut model = model;
         model.warm_up(&prompts.preamble());
-        let mut bridge = Box::new(Skills::simulated(
-            planner.clone(),
-            robot,
-            world.clone(),
-            config.seed,
-        ));
+        let mut bridge = Box::new(Skills::new(planner.clone(), link));
         let mut belief = world.map();
         look_round(&mut *bridge, &mut belief);
         Agent {

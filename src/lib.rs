@@ -16,8 +16,9 @@ pub mod motion;
 pub fn init_logging() {
     use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_env("INTELIPLAN_LOG")
-        .unwrap_or_else(|_| EnvFilter::new("warn,llama_cpp_2=error,llama-cpp-2=error"));
+    let filter = EnvFilter::try_from_env("INTELIPLAN_LOG").unwrap_or_else(|_| {
+        EnvFilter::new("warn,llama_cpp_2=error,llama-cpp-2=error,rustdds=off,ros2_client=off")
+    });
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

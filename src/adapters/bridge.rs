@@ -186,8 +186,11 @@ pub trait Bridge {
     /// What the camera sees now of `targets`, and the belief `world` updated from it
     /// (`believe`).
     fn look(&mut self, world: &mut World, targets: &[ObjectId]) -> Vec<Detection> {
-        let frame = self.link_mut().detections(targets);
+        let mut frame = self.link_mut().detections(targets);
         believe(world, &frame, self.link());
+        if !self.link().places_detections() {
+            place_on_map(world, &mut frame);
+        }
         frame
     }
 
@@ -205,6 +208,16 @@ pub trait Bridge {
     /// The gripper faults this bridge can be given, if it is a simulation.
     fn faults_mut(&mut self) -> Option<&mut GripperFaults> {
         self.link_mut().gripper_faults_mut()
+    }
+}
+
+/// The location on the map of each object `frame` saw, from the belief just updated with it
+/// (for a robot whose detector reports only positions).
+fn place_on_map(world: &World, frame: &mut [Detection]) {
+    for d in frame {
+        if let (Some((loc, _)), Some(o)) = (d.seen.as_mut(), world.object(&d.object)) {
+            *loc = world.location_of(o);
+        }
     }
 }
 

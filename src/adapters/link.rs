@@ -66,6 +66,11 @@ pub trait RobotLink {
     fn look_closely(&mut self, target: &ObjectId) -> Detection {
         self.detections(std::slice::from_ref(target)).remove(0)
     }
+    /// Whether a detection's `seen` location is the robot's own (a simulation knows it); when
+    /// not, the bridge places what was seen on the map from the belief (`Bridge::look`).
+    fn places_detections(&self) -> bool {
+        true
+    }
     /// Whether the camera would see a point resting on `on` from where the robot stands in
     /// `world` (the sensor's model: range, field of view, what is in the way); `None` when the
     /// robot cannot tell.

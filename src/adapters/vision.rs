@@ -46,6 +46,8 @@ pub enum Unseen {
     Occluded(SiteId),
     /// Not in this scene.
     NotHere,
+    /// Not among what the robot's detector reported (a real robot does not say why).
+    NotReported,
 }
 
 impl fmt::Display for Unseen {
@@ -58,6 +60,7 @@ impl fmt::Display for Unseen {
             Self::OutOfView => f.write_str("outside what the head can turn to"),
             Self::Occluded(s) => write!(f, "behind the {s}"),
             Self::NotHere => f.write_str("not in this scene"),
+            Self::NotReported => f.write_str("not among what the robot's detector reported"),
         }
     }
 }

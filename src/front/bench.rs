@@ -9,6 +9,7 @@
 pub mod finetune;
 pub mod komo;
 pub mod motion;
+pub mod ros2;
 pub mod skills;
 pub mod startup;
 

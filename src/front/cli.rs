@@ -22,7 +22,9 @@ use crate::front::session::{SessionBuilder, choose_model};
 #[command(
     name = "inteliplan",
     version,
-    about = "Talk to a mobile manipulator in plain language"
+    about = "Talk to a mobile manipulator in plain language",
+    // `inteliplan --scene X chat` would otherwise drop the options before `chat` silently.
+    args_conflicts_with_subcommands = true
 )]
 pub struct Cli {
     #[command(subcommand)]
@@ -57,6 +59,78 @@ pub enum Command {
     /// LoRA fine-tuning of the embedded model on `dataset generate`'s records (CPU), exported as
     /// a llama.cpp adapter that `--lora` loads; a checkpoint, log and loss curve beside it.
     Finetune(FinetuneArgs),
+    /// The simulated home as a separate robot: `--ros2` serves it over ROS 2 (the interfaces
+    /// `chat --bridge ros2` drives) until Ctrl-C.
+    Sim(SimArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct SimArgs {
+    /// Serve over ROS 2 (the only way it serves today).
+    #[arg(long)]
+    pub ros2: bool,
+    /// Scene file (the true world).
+    #[arg(long, value_name = "PATH")]
+    pub scene: Option<PathBuf>,
+    /// Robot: a name under robots/ or a folder holding robot.toml (its `[ros2]` names).
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
+    #[command(flatten)]
+    pub ros: Ros2Args,
+    /// How fast trajectories run against their timing: 1 is real time, 0 each at once.
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    /// Seed of the simulated camera's noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u32,
+}
+
+/// Where a ROS 2 robot is.
+#[derive(Debug, Clone, Args)]
+pub struct Ros2Args {
+    /// The DDS domain (ROS_DOMAIN_ID; default: $ROS_DOMAIN_ID, else 0).
+    #[arg(long, value_name = "N")]
+    pub domain: Option<u16>,
+    /// The namespace the robot's relative topic and action names are in.
+    #[arg(long, value_name = "NS", default_value = "/")]
+    pub namespace: String,
+    /// A network interface DDS may use, by its address (repeat for several; default: all, as
+    /// ROS 2 does). `--interface 127.0.0.1` keeps everything on this machine.
+    #[arg(long = "interface", value_name = "ADDR")]
+    pub interfaces: Vec<std::net::IpAddr>,
+}
+
+impl Ros2Args {
+    pub fn endpoint(&self) -> anyhow::Result<crate::adapters::ros2::Endpoint> {
+        let domain = match self.domain {
+            Some(d) => d,
+            None => match std::env::var("ROS_DOMAIN_ID") {
+                Ok(v) if !v.trim().is_empty() => v
+                    .trim()
+                    .parse()
+                    .with_context(|| format!("ROS_DOMAIN_ID \"{v}\" is not a domain number"))?,
+                _ => 0,
+            },
+        };
+        // DDS's port mapping allows domains 0 to 232.
+        if domain > 232 {
+            bail!("domain {domain} is out of range: DDS domains go from 0 to 232");
+        }
+        Ok(crate::adapters::ros2::Endpoint {
+            domain,
+            namespace: self.namespace.clone(),
+            interfaces: self.interfaces.clone(),
+        })
+    }
+}
+
+/// What the agent drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum BridgeArg {
+    /// The simulated home, in this process.
+    Sim,
+    /// A ROS 2 robot (or `inteliplan sim --ros2`).
+    Ros2,
 }
 
 /// The shape of a LoRA to train.
@@ -305,6 +379,27 @@ pub enum BenchCommand {
     /// by a harder search, drawers opened and closed, put-downs that keep things reachable,
     /// searches that find what is visible from elsewhere.
     Skills(BenchSkillsArgs),
+    /// The ROS 2 bridge on loopback: discovery time, and each step's overhead over the
+    /// in-process simulated home (p50, p95).
+    Ros2(BenchRos2Args),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchRos2Args {
+    #[arg(long, default_value = "hsr")]
+    pub robot: String,
+    /// Discovery measurements (each on a fresh DDS domain).
+    #[arg(long, default_value_t = 5)]
+    pub starts: usize,
+    /// Rounds of four steps (to the table, pick, put down, back).
+    #[arg(long, default_value_t = 10)]
+    pub rounds: usize,
+    /// The first DDS domain used.
+    #[arg(long, default_value_t = 200)]
+    pub domain: u16,
+    /// Print JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -527,6 +622,11 @@ pub struct ChatArgs {
     /// first looks for what it cannot see where things like it are and nearby, and says so).
     #[arg(long)]
     pub no_retry: bool,
+    /// What the robot is: the simulated home in this process, or a ROS 2 robot.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub bridge: BridgeArg,
+    #[command(flatten)]
+    pub ros: Ros2Args,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -577,6 +677,27 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             })?;
             Ok(ExitCode::SUCCESS)
         }
+        Some(Command::Bench(BenchCommand::Ros2(a))) => {
+            if a.rounds == 0 || a.starts == 0 {
+                bail!("--rounds and --starts must be at least 1");
+            }
+            if usize::from(a.domain) + a.starts > 232 {
+                bail!(
+                    "--domain {} with {} starts goes past DDS domain 232",
+                    a.domain,
+                    a.starts
+                );
+            }
+            crate::front::bench::ros2::ros2(&crate::front::bench::ros2::Ros2BenchArgs {
+                root: &data_root(),
+                robot: &a.robot,
+                starts: a.starts,
+                rounds: a.rounds,
+                domain: a.domain,
+                json: a.json,
+            })?;
+            Ok(ExitCode::SUCCESS)
+        }
         Some(Command::Graph(g)) => graph_command(&g),
         Some(Command::Scene(SceneCommand::Generate(a))) => scene_generate(&a),
         Some(Command::Replay(a)) => replay(&a),
@@ -585,6 +706,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Dataset(DatasetCommand::Lint(a))) => dataset_lint(&a),
         Some(Command::Eval(a)) => eval(&a),
         Some(Command::Finetune(a)) => finetune(&a),
+        Some(Command::Sim(a)) => sim(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::front::bench::motion::traj(&crate::front::bench::motion::TrajBenchArgs {
                 root: &data_root(),
@@ -1083,7 +1205,21 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         hashing.join().ok().flatten(),
         &config,
     );
-    let mut agent = session.agent(runtime, prompts, config, planner);
+    let mut agent = match args.bridge {
+        BridgeArg::Sim => session.agent(runtime, prompts, config, planner),
+        BridgeArg::Ros2 => {
+            let endpoint = args.ros.endpoint()?;
+            let mut link = crate::adapters::ros2::Ros2Link::connect(&session.robot, &endpoint)
+                .map_err(anyhow::Error::msg)?;
+            link.set_cancel_flag(cancel.clone());
+            link.set_progress(repl::progress_line());
+            println!(
+                "robot: ROS 2 on domain {}, namespace {}",
+                endpoint.domain, endpoint.namespace
+            );
+            session.agent_on(runtime, prompts, config, planner, Box::new(link))
+        }
+    };
     agent.set_cancel_flag(cancel.clone());
     println!(
         "model: {description}, ready in {:.1} s",
@@ -1168,6 +1304,59 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
         Box::new(PlainLines::new(std::io::stdin().lock()))
     };
     repl::run(&mut agent, input.as_mut(), &mut stdout, style)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `inteliplan sim --ros2`: the simulated home served over ROS 2 until Ctrl-C or SIGTERM.
+fn sim(args: &SimArgs) -> anyhow::Result<ExitCode> {
+    if !args.ros2 {
+        bail!("say how to serve the simulation: --ros2 (the only way today)");
+    }
+    if !(args.speed.is_finite() && args.speed >= 0.0) {
+        bail!("--speed {} must be 0 or more", args.speed);
+    }
+    let root = data_root();
+    let session = SessionBuilder::new(&root, &args.robot)
+        .scene(args.scene.as_deref())
+        .load()?;
+    let options = crate::adapters::ros2::sim_node::SimNodeOptions {
+        endpoint: args.ros.endpoint()?,
+        speed: args.speed,
+        seed: u64::from(args.seed),
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let on_int = stop.clone();
+        let _ = ctrlc::set_handler(move || on_int.store(true, std::sync::atomic::Ordering::SeqCst));
+        if let Ok(mut signals) = signal_hook::iterator::Signals::new([
+            signal_hook::consts::SIGTERM,
+            signal_hook::consts::SIGHUP,
+        ]) {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                if signals.forever().next().is_some() {
+                    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+                }
+            });
+        }
+    }
+    println!(
+        "sim: {} in {} over ROS 2 (domain {}, namespace {}); Ctrl-C stops it",
+        session.robot.config.name,
+        session.scene_path.display(),
+        options.endpoint.domain,
+        options.endpoint.namespace
+    );
+    crate::adapters::ros2::sim_node::serve(
+        &session.robot,
+        session.world,
+        &options,
+        &stop,
+        Box::new(|line| println!("sim: {line}")),
+        || {},
+    )
+    .map_err(anyhow::Error::msg)?;
+    println!("sim: stopped");
     Ok(ExitCode::SUCCESS)
 }
 

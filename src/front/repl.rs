@@ -234,7 +234,28 @@ impl Events for Printer<'_> {
     }
 }
 
-/// Set while the model generates, so Ctrl-C cancels it instead of ending the program.
+/// How far a motion on a ROS 2 robot has got, as its feedback comes: one line on a terminal's
+/// stderr, rewritten in place and cleared when the motion ends (nothing when stderr is not a
+/// terminal).
+pub fn progress_line() -> crate::adapters::ros2::Progress {
+    use std::io::IsTerminal;
+    let tty = std::io::stderr().is_terminal();
+    Box::new(move |done, of| {
+        if !tty {
+            return;
+        }
+        let mut e = std::io::stderr();
+        let _ = if done >= of {
+            write!(e, "\r\x1b[K")
+        } else {
+            write!(e, "\r  moving: waypoint {done} of {of} (Ctrl-C stops)")
+        };
+        let _ = e.flush();
+    })
+}
+
+/// Set while the model generates or the robot runs a plan, so Ctrl-C cancels it (the active
+/// goal of a ROS 2 robot too) instead of ending the program.
 static GENERATING: AtomicBool = AtomicBool::new(false);
 
 /// Installs the signal handlers. Ctrl-C (SIGINT) cancels generation when the model generates

@@ -142,6 +142,18 @@ impl Session {
     ) -> Agent<M> {
         Agent::with_planner(self.world, &self.robot, model, prompts, config, planner)
     }
+
+    /// `agent` on the robot behind `link` (a ROS 2 robot) instead of the simulated home.
+    pub fn agent_on<M: LanguageModel>(
+        self,
+        model: M,
+        prompts: PromptBook,
+        config: AgentConfig,
+        planner: MotionPlanner,
+        link: Box<dyn crate::adapters::link::RobotLink>,
+    ) -> Agent<M> {
+        Agent::on_link(self.world, model, prompts, config, planner, link)
+    }
 }
 
 impl ModelChoice {

@@ -51,6 +51,66 @@ pub struct RobotConfig {
     /// other by design, or that only meet because primitives are coarser than the real links).
     #[serde(default)]
     pub allowed_collisions: Vec<[String; 2]>,
+    /// How the robot is reached over ROS 2 (`chat --bridge ros2`, `sim --ros2`).
+    #[serde(default)]
+    pub ros2: Ros2Interfaces,
+}
+
+/// `[ros2]` in `robot.toml`: the topic and action names a ROS 2 robot serves (relative names
+/// are resolved in the namespace given with `--namespace`), the frames, the names its
+/// controllers give our joints, and the limits the bridge times trajectories with.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct Ros2Interfaces {
+    /// `sensor_msgs/msg/JointState` in.
+    pub joint_states: String,
+    /// `tf2_msgs/msg/TFMessage` in: the base's pose, `map_frame` to `base_frame`.
+    pub tf: String,
+    /// `vision_msgs/msg/Detection3DArray` in, the class id of each hypothesis an object's name.
+    pub detections: String,
+    /// `control_msgs/action/FollowJointTrajectory` out: the whole body, the base as its three
+    /// virtual joints (a holonomic base).
+    pub follow_joint_trajectory: String,
+    /// `control_msgs/action/GripperCommand` out.
+    pub gripper_command: String,
+    pub map_frame: String,
+    pub base_frame: String,
+    /// Our joint names (`base_joints`, `arm_joints`) as the robot's controllers call them;
+    /// a joint not listed keeps its name.
+    pub joint_names: BTreeMap<String, String>,
+    /// The finger gap that opens the gripper, metres, and the force it closes with, newtons.
+    pub gripper_open_m: f64,
+    pub gripper_effort_n: f64,
+    /// The speeds a trajectory is timed with (the slowest joint sets each segment's time).
+    pub max_speed_m_s: f64,
+    pub max_speed_rad_s: f64,
+    /// How long a goal may run past its trajectory's end, and how long the robot has to accept
+    /// a goal or send a camera frame, seconds.
+    pub timeout_s: f64,
+    /// The request/reply mapping of the robot's DDS: `enhanced` (Fast DDS, ROS 2's default),
+    /// `cyclone` or `basic`.
+    pub service_mapping: String,
+}
+
+impl Default for Ros2Interfaces {
+    fn default() -> Self {
+        Ros2Interfaces {
+            joint_states: "joint_states".into(),
+            tf: "/tf".into(),
+            detections: "detections".into(),
+            follow_joint_trajectory: "whole_body_controller/follow_joint_trajectory".into(),
+            gripper_command: "gripper_controller/gripper_cmd".into(),
+            map_frame: "map".into(),
+            base_frame: "base_link".into(),
+            joint_names: BTreeMap::new(),
+            gripper_open_m: 0.1,
+            gripper_effort_n: 50.0,
+            max_speed_m_s: 0.3,
+            max_speed_rad_s: 1.0,
+            timeout_s: 3.0,
+            service_mapping: "enhanced".into(),
+        }
+    }
 }
 
 /// Largest offset in a robot description (joint and collision origins), metres.
@@ -80,10 +140,21 @@ fn check_config(c: &RobotConfig) -> Result<(), String> {
         ),
         ("camera_model.vertical_fov_deg", m.vertical_fov_deg, 180.0),
         ("camera_model.range_m", m.range_m, 100.0),
+        ("ros2.gripper_open_m", c.ros2.gripper_open_m, 1.0),
+        ("ros2.gripper_effort_n", c.ros2.gripper_effort_n, 10_000.0),
+        ("ros2.max_speed_m_s", c.ros2.max_speed_m_s, 10.0),
+        ("ros2.max_speed_rad_s", c.ros2.max_speed_rad_s, 20.0),
+        ("ros2.timeout_s", c.ros2.timeout_s, 3600.0),
     ] {
         if !(v.is_finite() && v > 0.0 && v <= max) {
             return Err(format!("{field} {v} must be positive and at most {max}"));
         }
+    }
+    if !["enhanced", "cyclone", "basic"].contains(&c.ros2.service_mapping.as_str()) {
+        return Err(format!(
+            "ros2.service_mapping \"{}\" must be enhanced, cyclone or basic",
+            c.ros2.service_mapping
+        ));
     }
     if let Some((name, v)) = c.nominal.iter().find(|(_, v)| !v.is_finite()) {
         return Err(format!(
@@ -763,6 +834,14 @@ mod tests {
             (
                 with(&|c| c.camera_model.range_m = f64::INFINITY),
                 "camera_model.range_m inf must be positive",
+            ),
+            (
+                with(&|c| c.ros2.timeout_s = 0.0),
+                "ros2.timeout_s 0 must be positive",
+            ),
+            (
+                with(&|c| c.ros2.service_mapping = "zenoh".into()),
+                "ros2.service_mapping \"zenoh\" must be enhanced, cyclone or basic",
             ),
         ] {
             assert!(e.contains(expected), "{e}\nexpected: {expected}");

@@ -21,5 +21,6 @@ mod real_model;
 mod recording;
 mod repl;
 mod repl_fuzz;
+mod ros2;
 mod skills_motion;
 mod traj_clarabel;

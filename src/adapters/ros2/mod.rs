@@ -1,0 +1,832 @@
+//! A ROS 2 robot behind the robot seam (`adapters::link::RobotLink`), over DDS with `ros2-client`
+//! (pure Rust, no ROS install): whole-body trajectories out as
+//! `control_msgs/action/FollowJointTrajectory` goals, the gripper as
+//! `control_msgs/action/GripperCommand` goals; `sensor_msgs/msg/JointState`, `tf2_msgs/msg/TFMessage`
+//! and `vision_msgs/msg/Detection3DArray` (each hypothesis's class id the object's name, the box's
+//! centre and size in the map frame or the base frame) in. The names live in the robot's
+//! `robot.toml` (`[ros2]`, `motion::robot::Ros2Interfaces`). `sim_node` serves the same interfaces
+//! from the simulated home. Must not print: progress goes to the `Progress` callback.
+
+pub mod msgs;
+pub mod sim_node;
+
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ros2_client::action::{ActionClient, ActionClientQosPolicies, GoalId, GoalStatusEnum};
+use ros2_client::qos::{Durability, History};
+use ros2_client::{
+    ActionTypeName, Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile,
+    RmwRequestId, ServiceMapping, Subscription,
+};
+
+use crate::adapters::link::{Command, Ended, Goal, JointStates, RobotLink};
+use crate::adapters::vision::{Detection, Detector, SimCamera, Unseen};
+use crate::domain::world::{Location, ObjectId, SiteId, World};
+use crate::motion::kin::Chain;
+use crate::motion::robot::{Robot, Ros2Interfaces};
+use msgs::*;
+
+/// Where on the wire: the DDS domain, the namespace relative names are resolved in, and the
+/// network interfaces DDS may use (by address; empty: all of them, as ROS 2 does).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint {
+    pub domain: u16,
+    pub namespace: String,
+    pub interfaces: Vec<std::net::IpAddr>,
+}
+
+impl Default for Endpoint {
+    fn default() -> Self {
+        Endpoint {
+            domain: 0,
+            namespace: "/".into(),
+            interfaces: Vec::new(),
+        }
+    }
+}
+
+impl Endpoint {
+    /// `domain` on this machine only: discovery and data over the loopback interface.
+    pub fn loopback(domain: u16) -> Endpoint {
+        Endpoint {
+            domain,
+            namespace: "/".into(),
+            interfaces: vec![std::net::IpAddr::V4(std::net::Ipv4Addr::LOCALHOST)],
+        }
+    }
+}
+
+/// The full name of a topic or action: an absolute name as it is, a relative one under the
+/// namespace.
+pub fn resolve(namespace: &str, name: &str) -> Result<Name, String> {
+    let full = if name.starts_with('/') {
+        name.to_string()
+    } else {
+        format!("{}/{name}", namespace.trim_end_matches('/'))
+    };
+    let full = if full.starts_with('/') {
+        full
+    } else {
+        format!("/{full}")
+    };
+    Name::parse(&full).map_err(|e| format!("\"{full}\" is not a ROS 2 name: {e:?}"))
+}
+
+/// A node on `endpoint`, its spinner (discovery of the ROS graph) running on its own thread.
+pub fn start_node(endpoint: &Endpoint, name: &str) -> Result<Node, String> {
+    let mut participant = ros2_client::dds::rustdds::DomainParticipantBuilder::new(endpoint.domain);
+    if !endpoint.interfaces.is_empty() {
+        participant = participant.with_only_networks(endpoint.interfaces.iter().copied());
+    }
+    let joined =
+        |e: &dyn std::fmt::Debug| format!("cannot join DDS domain {}: {e:?}", endpoint.domain);
+    let participant = participant.build().map_err(|e| joined(&e))?;
+    let context = Context::from_domain_participant(participant).map_err(|e| joined(&e))?;
+    let ns = if endpoint.namespace.starts_with('/') {
+        endpoint.namespace.clone()
+    } else {
+        format!("/{}", endpoint.namespace)
+    };
+    let mut node = context
+        .new_node(
+            NodeName::new(&ns, name).map_err(|e| format!("bad node name: {e:?}"))?,
+            NodeOptions::new(),
+        )
+        .map_err(|e| format!("cannot start a ROS 2 node: {e:?}"))?;
+    let spinner = node
+        .spinner()
+        .map_err(|e| format!("cannot start the node's spinner: {e:?}"))?;
+    std::thread::Builder::new()
+        .name("ros2-spinner".into())
+        .spawn(move || {
+            let _ = smol::block_on(spinner.spin());
+        })
+        .map_err(|e| format!("cannot start the node's spinner: {e}"))?;
+    Ok(node)
+}
+
+/// The request/reply mapping `robot.toml` names (checked when it loads).
+pub fn service_mapping(name: &str) -> ServiceMapping {
+    match name {
+        "cyclone" => ServiceMapping::Cyclone,
+        "basic" => ServiceMapping::Basic,
+        _ => ServiceMapping::Enhanced,
+    }
+}
+
+/// ROS 2's default QoS for topics and services: reliable, volatile, the last 10.
+pub fn default_qos() -> QosProfile {
+    QosProfile::publisher_default().history(History::KeepLast { depth: 10 })
+}
+
+/// An action's status topic keeps the last status for late joiners.
+pub fn status_qos() -> QosProfile {
+    default_qos()
+        .durability(Durability::TransientLocal)
+        .history(History::KeepLast { depth: 1 })
+}
+
+pub type FollowClient = ActionClient<
+    FollowJointTrajectoryGoal,
+    FollowJointTrajectoryResult,
+    FollowJointTrajectoryFeedback,
+>;
+pub type GripperClient =
+    ActionClient<GripperCommandGoal, GripperCommandResult, GripperCommandResult>;
+
+pub fn follow_type() -> ActionTypeName {
+    ActionTypeName::new("control_msgs", "FollowJointTrajectory")
+}
+
+pub fn gripper_type() -> ActionTypeName {
+    ActionTypeName::new("control_msgs", "GripperCommand")
+}
+
+/// What a step's run reports while it goes: the waypoint reached of how many.
+pub type Progress = Box<dyn FnMut(usize, usize)>;
+
+/// The robot's joint names in the layout of a `Motion` waypoint (base x, y, yaw, then the
+/// chain's joints), as its controllers call them.
+pub fn wire_joint_names(robot: &Robot, ifaces: &Ros2Interfaces) -> Vec<String> {
+    let chain = Chain::new(robot, &robot.config.end_effector)
+        .expect("a robot's end effector is checked when it loads");
+    chain
+        .vars
+        .iter()
+        .map(|&v| {
+            let ours = &robot.active_names[v];
+            ifaces.joint_names.get(ours).unwrap_or(ours).clone()
+        })
+        .collect()
+}
+
+/// The times from the start of each waypoint of `motion` when the slowest joint moves at the
+/// interface's speed limit (`prismatic[i]`: joint i is a length).
+pub fn waypoint_times(
+    motion: &[Vec<f64>],
+    prismatic: &[bool],
+    ifaces: &Ros2Interfaces,
+) -> Vec<f64> {
+    let mut t = 0.0;
+    let mut times = Vec::with_capacity(motion.len());
+    for (k, q) in motion.iter().enumerate() {
+        if k > 0 {
+            let prev = &motion[k - 1];
+            let seg = q
+                .iter()
+                .zip(prev)
+                .enumerate()
+                .map(|(i, (a, b))| {
+                    let v = if prismatic.get(i).copied().unwrap_or(false) {
+                        ifaces.max_speed_m_s
+                    } else {
+                        ifaces.max_speed_rad_s
+                    };
+                    (a - b).abs() / v
+                })
+                .fold(0.0, f64::max);
+            t += seg;
+        }
+        times.push(t);
+    }
+    times
+}
+
+/// A goal handed to the robot, until its result comes.
+enum Running {
+    Follow {
+        id: GoalId,
+        result: RmwRequestId,
+        last: Vec<f64>,
+        /// Each waypoint's time from the start.
+        times: Vec<f64>,
+        reached: usize,
+        deadline: Instant,
+    },
+    Gripper {
+        id: GoalId,
+        result: RmwRequestId,
+        closing: bool,
+        deadline: Instant,
+    },
+    /// Refused, or never answered: why.
+    Failed(String),
+}
+
+/// How long a goal waits for its answer before it is sent again.
+const RESEND: Duration = Duration::from_secs(1);
+
+/// How often the wait for a result looks at what came in.
+const POLL: Duration = Duration::from_micros(200);
+
+/// How near the joint states must come to a trajectory's last waypoint before the motion is
+/// taken as ended where it was sent (a controller reports success within its goal tolerance).
+const SETTLED: f64 = 0.01;
+
+/// A ROS 2 robot.
+pub struct Ros2Link {
+    node: Node,
+    follow: FollowClient,
+    gripper: GripperClient,
+    joint_sub: Subscription<JointState>,
+    tf_sub: Subscription<TfMessage>,
+    detections_sub: Subscription<Detection3DArray>,
+    ifaces: Ros2Interfaces,
+    names: Vec<String>,
+    prismatic: Vec<bool>,
+    /// The sensor's model (range, field of view, occlusion) for `could_see`.
+    camera: SimCamera,
+    state: RefCell<Vec<f64>>,
+    gripping: bool,
+    /// The newest camera frame and when it came.
+    frame: Option<(Instant, Detection3DArray)>,
+    /// When the last goal ended: a camera frame from before it shows the world as it was.
+    settled: Instant,
+    next_goal: u64,
+    running: HashMap<u64, Running>,
+    cancel: Option<Arc<AtomicBool>>,
+    progress: Option<Progress>,
+}
+
+impl Ros2Link {
+    /// Joins the robot on `endpoint` and waits (up to the interface's timeout) until its action
+    /// servers and its joint states are seen.
+    pub fn connect(robot: &Robot, endpoint: &Endpoint) -> Result<Ros2Link, String> {
+        let mut link = Self::join(robot, endpoint)?;
+        link.wait_for_robot()?;
+        Ok(link)
+    }
+
+    /// The link on `endpoint` without waiting for anyone to answer (`connect` waits).
+    pub fn join(robot: &Robot, endpoint: &Endpoint) -> Result<Ros2Link, String> {
+        let ifaces = robot.config.ros2.clone();
+        let mut node = start_node(endpoint, "inteliplan")?;
+        let ns = endpoint.namespace.as_str();
+        let mapping = service_mapping(&ifaces.service_mapping);
+        let qos = || ActionClientQosPolicies {
+            goal_service: default_qos(),
+            result_service: default_qos(),
+            cancel_service: default_qos(),
+            feedback_subscription: default_qos(),
+            status_subscription: status_qos(),
+        };
+        let err = |what: &str, e: &dyn std::fmt::Debug| format!("cannot create {what}: {e:?}");
+        let follow = node
+            .create_action_client(
+                mapping,
+                &resolve(ns, &ifaces.follow_joint_trajectory)?,
+                &follow_type(),
+                qos(),
+            )
+            .map_err(|e| err("the trajectory action client", &e))?;
+        let gripper = node
+            .create_action_client(
+                mapping,
+                &resolve(ns, &ifaces.gripper_command)?,
+                &gripper_type(),
+                qos(),
+            )
+            .map_err(|e| err("the gripper action client", &e))?;
+        let subscribe = |name: &str, pkg: &str, ty: &str| {
+            node.create_topic(
+                &resolve(ns, name)?,
+                MessageTypeName::new(pkg, ty),
+                &default_qos(),
+            )
+            .map_err(|e| err(name, &e))
+        };
+        let joint_topic = subscribe(&ifaces.joint_states, "sensor_msgs", "JointState")?;
+        let tf_topic = subscribe(&ifaces.tf, "tf2_msgs", "TFMessage")?;
+        let det_topic = subscribe(&ifaces.detections, "vision_msgs", "Detection3DArray")?;
+        let joint_sub = node
+            .create_subscription(&joint_topic, None)
+            .map_err(|e| err("the joint state subscription", &e))?;
+        let tf_sub = node
+            .create_subscription(&tf_topic, None)
+            .map_err(|e| err("the TF subscription", &e))?;
+        let detections_sub = node
+            .create_subscription(&det_topic, None)
+            .map_err(|e| err("the detections subscription", &e))?;
+        let chain = Chain::new(robot, &robot.config.end_effector)
+            .expect("a robot's end effector is checked when it loads");
+        let mut nominal = vec![0.0; chain.dof()];
+        chain.vars_of(&robot.nominal(), &mut nominal);
+        Ok(Ros2Link {
+            names: wire_joint_names(robot, &ifaces),
+            prismatic: chain.prismatic.clone(),
+            camera: SimCamera::new(robot, 0),
+            state: RefCell::new(nominal),
+            gripping: false,
+            frame: None,
+            settled: Instant::now(),
+            next_goal: 0,
+            running: HashMap::new(),
+            cancel: None,
+            progress: None,
+            node,
+            follow,
+            gripper,
+            joint_sub,
+            tf_sub,
+            detections_sub,
+            ifaces,
+        })
+    }
+
+    /// The flag a Ctrl-C sets: the running goal is cancelled when it is.
+    pub fn set_cancel_flag(&mut self, cancel: Arc<AtomicBool>) {
+        self.cancel = Some(cancel);
+    }
+
+    /// Where the progress of a trajectory goes as its feedback comes.
+    pub fn set_progress(&mut self, progress: Progress) {
+        self.progress = Some(progress);
+    }
+
+    fn timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.ifaces.timeout_s)
+    }
+
+    /// Until the robot's action servers are matched and a joint state has come.
+    fn wait_for_robot(&mut self) -> Result<(), String> {
+        use smol::future::FutureExt;
+        let timeout = self.timeout();
+        let until = Instant::now() + timeout;
+        let (follow, gripper, node) = (&self.follow, &self.gripper, &self.node);
+        let servers = smol::block_on(
+            async {
+                follow.goal_client().wait_for_service(node).await;
+                follow.result_client().wait_for_service(node).await;
+                follow.cancel_client().wait_for_service(node).await;
+                gripper.goal_client().wait_for_service(node).await;
+                gripper.result_client().wait_for_service(node).await;
+                gripper.cancel_client().wait_for_service(node).await;
+                true
+            }
+            .or(async {
+                smol::Timer::after(timeout).await;
+                false
+            }),
+        );
+        let mut states = false;
+        while !states && Instant::now() < until {
+            states = self.drain_states();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        if states && servers {
+            return Ok(());
+        }
+        let mut missing = Vec::new();
+        if !states {
+            missing.push(format!("no joint states on {}", self.ifaces.joint_states));
+        }
+        if !servers {
+            missing.push(format!(
+                "no action servers for {} and {}",
+                self.ifaces.follow_joint_trajectory, self.ifaces.gripper_command
+            ));
+        }
+        Err(format!(
+            "no ROS 2 robot answered within {:.0} s ({}): is it running, on this domain?",
+            self.ifaces.timeout_s,
+            missing.join(", ")
+        ))
+    }
+
+    /// Takes every joint state and TF message that came: whether any joint state did.
+    fn drain_states(&self) -> bool {
+        let mut any = false;
+        let mut state = self.state.borrow_mut();
+        while let Ok(Some((m, _))) = self.joint_sub.take() {
+            any = true;
+            for (name, p) in m.name.iter().zip(&m.position) {
+                if let Some(i) = self.names.iter().position(|n| n == name) {
+                    state[i] = *p;
+                }
+            }
+        }
+        while let Ok(Some((m, _))) = self.tf_sub.take() {
+            for t in m.transforms.iter().filter(|t| {
+                t.header.frame_id == self.ifaces.map_frame
+                    && t.child_frame_id == self.ifaces.base_frame
+            }) {
+                state[0] = t.transform.translation.x;
+                state[1] = t.transform.translation.y;
+                state[2] = t.transform.rotation.to_yaw();
+            }
+        }
+        any
+    }
+
+    fn drain_frames(&mut self) {
+        while let Ok(Some((m, _))) = self.detections_sub.take() {
+            self.frame = Some((Instant::now(), m));
+        }
+    }
+
+    fn cancelled_by_person(&self) -> bool {
+        self.cancel
+            .as_ref()
+            .is_some_and(|c| c.load(Ordering::SeqCst))
+    }
+
+    fn send_follow(&mut self, motion: Vec<Vec<f64>>) -> Running {
+        let times = waypoint_times(&motion, &self.prismatic, &self.ifaces);
+        let total = times.last().copied().unwrap_or(0.0);
+        let goal = FollowJointTrajectoryGoal {
+            trajectory: JointTrajectory {
+                header: Header::now(&self.ifaces.map_frame),
+                joint_names: self.names.clone(),
+                points: motion
+                    .iter()
+                    .zip(&times)
+                    .map(|(q, t)| JointTrajectoryPoint {
+                        positions: q.clone(),
+                        time_from_start: msgs::Duration::from_secs_f64(*t),
+                        ..Default::default()
+                    })
+                    .collect(),
+            },
+            ..Default::default()
+        };
+        let last = motion.last().cloned().unwrap_or_default();
+        match self.accepted(Which::Follow, goal, None) {
+            Ok((id, result)) => Running::Follow {
+                id,
+                result,
+                last,
+                times,
+                reached: 0,
+                deadline: Instant::now() + self.timeout() + Duration::from_secs_f64(total),
+            },
+            Err(why) => Running::Failed(why),
+        }
+    }
+
+    fn send_gripper(&mut self, closing: bool) -> Running {
+        let goal = GripperCommandGoal {
+            command: GripperCommand {
+                position: if closing {
+                    0.0
+                } else {
+                    self.ifaces.gripper_open_m
+                },
+                max_effort: self.ifaces.gripper_effort_n,
+            },
+        };
+        match self.accepted(
+            Which::Gripper,
+            FollowJointTrajectoryGoal::default(),
+            Some(goal),
+        ) {
+            Ok((id, result)) => Running::Gripper {
+                id,
+                result,
+                closing,
+                deadline: Instant::now() + self.timeout(),
+            },
+            Err(why) => Running::Failed(why),
+        }
+    }
+
+    /// Sends a goal, waits for it to be accepted and asks for its result.
+    fn accepted(
+        &mut self,
+        which: Which,
+        follow: FollowJointTrajectoryGoal,
+        grip: Option<GripperCommandGoal>,
+    ) -> Result<(GoalId, RmwRequestId), String> {
+        let what = which.what(&self.ifaces);
+        // A robot that went away and came back is matched again before the goal goes out.
+        if !self.servers_ready(which) {
+            return Err(format!(
+                "{what} is not there: no action server answered within {:.0} s",
+                self.ifaces.timeout_s
+            ));
+        }
+        // A request can be lost when the server is new and not matched yet (a robot that went
+        // away still looks matched until its lease runs out): the goal is sent again each
+        // `RESEND` until one is answered or the timeout passes.
+        let send = |link: &mut Self| match (which, grip) {
+            (Which::Gripper, Some(g)) => link.gripper.send_goal(g),
+            _ => link.follow.send_goal(follow.clone()),
+        };
+        let (mut req, mut id) =
+            send(self).map_err(|e| format!("could not send the goal to {what}: {e:?}"))?;
+        let started = Instant::now();
+        let until = started + self.timeout();
+        let mut resent = started;
+        let response = loop {
+            let r = match which {
+                Which::Follow => self.follow.receive_goal_response(req),
+                Which::Gripper => self.gripper.receive_goal_response(req),
+            };
+            match r {
+                Ok(Some(r)) => break r,
+                Ok(None) if Instant::now() >= until => {
+                    return Err(format!(
+                        "{what} did not answer within {:.0} s",
+                        self.ifaces.timeout_s
+                    ));
+                }
+                Ok(None) if resent.elapsed() >= RESEND => {
+                    (req, id) = send(self)
+                        .map_err(|e| format!("could not send the goal to {what}: {e:?}"))?;
+                    resent = Instant::now();
+                }
+                Ok(None) => std::thread::sleep(POLL),
+                Err(e) => return Err(format!("{what} answered unreadably: {e:?}")),
+            }
+        };
+        if !response.accepted {
+            return Err(format!("{what} rejected the goal"));
+        }
+        let result = match which {
+            Which::Follow => self.follow.request_result(id),
+            Which::Gripper => self.gripper.request_result(id),
+        }
+        .map_err(|e| format!("could not ask {what} for the result: {e:?}"))?;
+        Ok((id, result))
+    }
+
+    /// Whether the action's goal and result services are matched (waiting up to the timeout).
+    fn servers_ready(&self, which: Which) -> bool {
+        use smol::future::FutureExt;
+        let timeout = self.timeout();
+        let node = &self.node;
+        let (follow, gripper) = (&self.follow, &self.gripper);
+        smol::block_on(
+            async {
+                match which {
+                    Which::Follow => {
+                        follow.goal_client().wait_for_service(node).await;
+                        follow.result_client().wait_for_service(node).await;
+                    }
+                    Which::Gripper => {
+                        gripper.goal_client().wait_for_service(node).await;
+                        gripper.result_client().wait_for_service(node).await;
+                    }
+                }
+                true
+            }
+            .or(async {
+                smol::Timer::after(timeout).await;
+                false
+            }),
+        )
+    }
+
+    /// Waits until the joint states reach `last` (or a moment passes).
+    fn settle_at(&self, last: &[f64]) {
+        let until = Instant::now() + Duration::from_millis(500);
+        loop {
+            self.drain_states();
+            let there = {
+                let s = self.state.borrow();
+                s.iter().zip(last).all(|(a, b)| (a - b).abs() < SETTLED)
+            };
+            if there || Instant::now() > until {
+                return;
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Which {
+    Follow,
+    Gripper,
+}
+
+impl Which {
+    fn what(&self, ifaces: &Ros2Interfaces) -> String {
+        match self {
+            Which::Follow => format!(
+                "the trajectory controller ({})",
+                ifaces.follow_joint_trajectory
+            ),
+            Which::Gripper => format!("the gripper ({})", ifaces.gripper_command),
+        }
+    }
+}
+
+impl RobotLink for Ros2Link {
+    fn send(&mut self, command: Command) -> Goal {
+        self.next_goal += 1;
+        let running = match command {
+            Command::Follow(m) => self.send_follow(m),
+            Command::Grip => self.send_gripper(true),
+            Command::Release => self.send_gripper(false),
+        };
+        self.running.insert(self.next_goal, running);
+        Goal(self.next_goal)
+    }
+
+    fn wait(&mut self, goal: Goal) -> Ended {
+        let Some(mut running) = self.running.remove(&goal.0) else {
+            return Ended::Aborted(format!("no goal {} is running", goal.0));
+        };
+        let mut cancel_sent = false;
+        let ended = loop {
+            self.drain_states();
+            if self.cancelled_by_person() && !cancel_sent {
+                cancel_sent = true;
+                let _ = match &running {
+                    Running::Follow { id, .. } => self.follow.cancel_goal(*id).map(|_| ()),
+                    Running::Gripper { id, .. } => self.gripper.cancel_goal(*id).map(|_| ()),
+                    Running::Failed(_) => Ok(()),
+                };
+            }
+            match &mut running {
+                Running::Failed(why) => break Ended::Aborted(why.clone()),
+                Running::Follow {
+                    id,
+                    result,
+                    last,
+                    times,
+                    reached,
+                    deadline,
+                } => {
+                    while let Ok(Some(fb)) = self.follow.receive_feedback(*id) {
+                        // The waypoints whose times the controller has passed.
+                        let t = fb.desired.time_from_start.as_secs_f64();
+                        *reached = times.partition_point(|x| *x <= t + 1e-6);
+                        if let Some(p) = self.progress.as_mut() {
+                            p(*reached, times.len());
+                        }
+                    }
+                    match self.follow.receive_result(*result) {
+                        Ok(Some((status, r))) => {
+                            break match status {
+                                GoalStatusEnum::Succeeded
+                                    if r.error_code == FollowJointTrajectoryResult::SUCCESSFUL =>
+                                {
+                                    let last = last.clone();
+                                    self.settle_at(&last);
+                                    Ended::Done
+                                }
+                                GoalStatusEnum::Canceled => Ended::Cancelled { at: *reached },
+                                _ => Ended::Aborted(if r.error_string.is_empty() {
+                                    format!(
+                                        "the trajectory controller gave up (error code {})",
+                                        r.error_code
+                                    )
+                                } else {
+                                    format!("the trajectory controller gave up: {}", r.error_string)
+                                }),
+                            };
+                        }
+                        Ok(None) => {}
+                        Err(e) => break Ended::Aborted(format!("an unreadable result: {e:?}")),
+                    }
+                    if Instant::now() > *deadline {
+                        let _ = self.follow.cancel_goal(*id);
+                        break Ended::Aborted(format!(
+                            "the trajectory controller sent no result in time ({:.0} s past the \
+                             trajectory's end); the goal was cancelled",
+                            self.ifaces.timeout_s
+                        ));
+                    }
+                }
+                Running::Gripper {
+                    id,
+                    result,
+                    closing,
+                    deadline,
+                } => match self.gripper.receive_result(*result) {
+                    Ok(Some((status, r))) => {
+                        break match status {
+                            GoalStatusEnum::Succeeded => {
+                                // Closed on something: the fingers stopped before they met.
+                                self.gripping = *closing && r.stalled;
+                                Ended::Done
+                            }
+                            GoalStatusEnum::Canceled => Ended::Cancelled { at: 0 },
+                            _ => Ended::Aborted("the gripper gave up".into()),
+                        };
+                    }
+                    Ok(None) if Instant::now() > *deadline => {
+                        let _ = self.gripper.cancel_goal(*id);
+                        break Ended::Aborted(format!(
+                            "the gripper sent no result within {:.0} s",
+                            self.ifaces.timeout_s
+                        ));
+                    }
+                    Ok(None) => {}
+                    Err(e) => break Ended::Aborted(format!("an unreadable result: {e:?}")),
+                },
+            }
+            std::thread::sleep(POLL);
+        };
+        self.settled = Instant::now();
+        ended
+    }
+
+    fn cancel(&mut self, goal: Goal) {
+        match self.running.get(&goal.0) {
+            Some(Running::Follow { id, .. }) => {
+                let _ = self.follow.cancel_goal(*id);
+            }
+            Some(Running::Gripper { id, .. }) => {
+                let _ = self.gripper.cancel_goal(*id);
+            }
+            _ => {}
+        }
+    }
+
+    fn joint_states(&self) -> JointStates {
+        self.drain_states();
+        JointStates {
+            positions: self.state.borrow().clone(),
+            gripping: self.gripping,
+        }
+    }
+
+    fn detections(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
+        // A frame taken after the last motion ended.
+        let until = Instant::now() + self.timeout();
+        loop {
+            self.drain_frames();
+            if self.frame.as_ref().is_some_and(|(t, _)| *t >= self.settled) {
+                break;
+            }
+            if Instant::now() > until {
+                // No frame: as a lost one, it tells nothing.
+                return targets
+                    .iter()
+                    .map(|o| Detection {
+                        object: o.clone(),
+                        seen: None,
+                        unseen: Some(Unseen::Dark),
+                    })
+                    .collect();
+            }
+            std::thread::sleep(POLL);
+        }
+        let base = {
+            self.drain_states();
+            let s = self.state.borrow();
+            [s[0], s[1], s[2]]
+        };
+        let frame = &self.frame.as_ref().expect("a frame came").1;
+        targets
+            .iter()
+            .map(|o| {
+                let seen = frame.detections.iter().find(|d| {
+                    d.results
+                        .iter()
+                        .any(|h| h.hypothesis.class_id == o.as_str())
+                });
+                match seen {
+                    Some(d) => {
+                        let c = d.bbox.center.position;
+                        let mut p = [c.x, c.y, c.z - d.bbox.size.z / 2.0];
+                        let frame_id = if d.header.frame_id.is_empty() {
+                            &frame.header.frame_id
+                        } else {
+                            &d.header.frame_id
+                        };
+                        if *frame_id == self.ifaces.base_frame {
+                            let (s, c) = base[2].sin_cos();
+                            p = [
+                                base[0] + c * p[0] - s * p[1],
+                                base[1] + s * p[0] + c * p[1],
+                                p[2],
+                            ];
+                        }
+                        Detection {
+                            object: o.clone(),
+                            // Where on the map it stands is the belief's to say (`places`).
+                            seen: Some((Location::Floor, p)),
+                            unseen: None,
+                        }
+                    }
+                    None => Detection {
+                        object: o.clone(),
+                        seen: None,
+                        unseen: Some(Unseen::NotReported),
+                    },
+                }
+            })
+            .collect()
+    }
+
+    fn places_detections(&self) -> bool {
+        false
+    }
+
+    fn could_see(&self, world: &World, p: [f64; 3], on: &SiteId) -> Option<bool> {
+        self.camera.could_see(world, p, on)
+    }
+}
+
+impl Drop for Ros2Link {
+    fn drop(&mut self) {
+        self.node.stop_spinner();
+    }
+}

@@ -1,0 +1,411 @@
+//! The skills driving the simulated home over ROS 2: `sim_node::serve` (what `inteliplan sim
+//! --ros2` runs) on one DDS participant, `Ros2Link` on another, on this machine's loopback. Each
+//! test has its own DDS domain, so they run side by side without hearing each other.
+
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::common::root;
+use inteliplan::adapters::bridge::{Bridge, ExecError, Skills};
+use inteliplan::adapters::link::{Command, Ended, RobotLink};
+use inteliplan::adapters::ros2::sim_node::{SimNodeOptions, serve};
+use inteliplan::adapters::ros2::{Endpoint, Ros2Link};
+use inteliplan::domain::feasibility::MotionPlanner;
+use inteliplan::domain::skills::Step;
+use inteliplan::domain::world::{Location, ObjectId, SiteId, World};
+use inteliplan::motion::robot::Robot;
+
+/// The simulated home served on its own thread.
+struct Served {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<Result<World, String>>>,
+}
+
+impl Served {
+    fn start(robot: &Robot, world: &World, domain: u16, speed: f64) -> Served {
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let options = SimNodeOptions {
+            endpoint: Endpoint::loopback(domain),
+            speed,
+            seed: 0,
+        };
+        let thread = {
+            let (robot, world, stop) = (robot.clone(), world.clone(), stop.clone());
+            std::thread::spawn(move || {
+                serve(
+                    &robot,
+                    world,
+                    &options,
+                    &stop,
+                    Box::new(|_| {}),
+                    move || {
+                        let _ = ready_tx.send(());
+                    },
+                )
+            })
+        };
+        ready_rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("the simulated robot starts");
+        Served {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops it: the true world it ended with.
+    fn stop(mut self) -> World {
+        self.stop.store(true, Ordering::SeqCst);
+        self.thread
+            .take()
+            .unwrap()
+            .join()
+            .expect("the node's thread ends")
+            .expect("the node served")
+    }
+}
+
+impl Drop for Served {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn home() -> (Robot, World) {
+    let robot = Robot::load(&root().join("robots/hsr")).unwrap();
+    let world = World::load(
+        &root().join("datasets/scenes/home.toml"),
+        robot.config.base_radius_m,
+    )
+    .unwrap();
+    (robot, world)
+}
+
+fn endpoint(domain: u16) -> Endpoint {
+    Endpoint::loopback(domain)
+}
+
+/// Runs `steps` on `bridge` from the belief's first look, each step's reach from the planner.
+fn run_steps(
+    bridge: &mut Skills,
+    planner: &Rc<RefCell<MotionPlanner>>,
+    belief: &mut World,
+    steps: &[Step],
+) -> Result<(), ExecError> {
+    let origin: SiteId = belief.robot.at.clone();
+    for step in steps {
+        let objects: Vec<ObjectId> = belief.objects.iter().map(|o| o.id.clone()).collect();
+        let reach = planner.borrow_mut().table_for(belief, &objects);
+        bridge.execute(belief, step, &origin, &reach)?;
+        let kinds: Vec<ObjectId> = belief.kinds.iter().map(|k| k.id.clone()).collect();
+        bridge.look(belief, &kinds);
+    }
+    Ok(())
+}
+
+fn fetch_apple() -> Vec<Step> {
+    let o = ObjectId::new("apple");
+    vec![
+        Step::GoTo(SiteId::new("kitchen table")),
+        Step::Pick(o.clone()),
+        Step::GoBack,
+        Step::HandOver(o),
+    ]
+}
+
+#[test]
+fn skills_over_ros2_do_what_they_do_in_process() {
+    let (robot, world) = home();
+    let planner = Rc::new(RefCell::new(MotionPlanner::new(&robot, &world, None)));
+    let kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+
+    // In process.
+    let mut local = Skills::simulated(planner.clone(), &robot, world.clone(), 0);
+    let mut local_belief = world.map();
+    local.look(&mut local_belief, &kinds);
+    run_steps(&mut local, &planner, &mut local_belief, &fetch_apple()).unwrap();
+    let local_truth = local.link().truth().unwrap().clone();
+
+    // Over ROS 2.
+    let served = Served::start(&robot, &world, 151, 0.0);
+    let started = Instant::now();
+    let link = Ros2Link::connect(&robot, &endpoint(151)).expect("the robot is found");
+    let discovery = started.elapsed();
+    let mut remote = Skills::new(planner.clone(), Box::new(link));
+    let mut belief = world.map();
+    let first = remote.look(&mut belief, &kinds);
+    assert!(
+        first.iter().any(|d| d.seen.is_some()),
+        "the first frame shows something"
+    );
+    // Detections come as positions: the bridge places them on the map from the belief.
+    let apple = first.iter().find(|d| d.object.as_str() == "apple").unwrap();
+    assert_eq!(
+        apple.seen.as_ref().map(|(l, _)| l.clone()),
+        Some(Location::On(SiteId::new("kitchen table")))
+    );
+    run_steps(&mut remote, &planner, &mut belief, &fetch_apple()).expect("the steps run");
+    let truth = served.stop();
+
+    let where_ = |w: &World, o: &str| {
+        let o = w.object(&ObjectId::new(o)).unwrap();
+        w.location_of(o)
+    };
+    for o in ["apple", "banana", "cola"] {
+        assert_eq!(where_(&truth, o), where_(&local_truth, o), "{o}");
+        assert_eq!(where_(&belief, o), where_(&truth, o), "{o} believed");
+    }
+    assert_eq!(
+        where_(&truth, "apple"),
+        Location::At(SiteId::new("user")),
+        "handed over"
+    );
+    let b = truth.robot.base;
+    let lb = local_truth.robot.base;
+    assert!((b.x_m - lb.x_m).abs() < 1e-9 && (b.y_m - lb.y_m).abs() < 1e-9);
+    // Discovery on loopback: the issue's target is 1 s; a generous bound against a hang only.
+    assert!(discovery < Duration::from_secs(3), "{discovery:?}");
+}
+
+#[test]
+fn a_cancelled_trajectory_stops_between_waypoints_and_says_where() {
+    let (robot, world) = home();
+    // Real time: a turn on the spot of 3 rad takes 3 s at 1 rad/s.
+    let served = Served::start(&robot, &world, 152, 1.0);
+    let mut link = Ros2Link::connect(&robot, &endpoint(152)).unwrap();
+    let start = link.joint_states().positions;
+    let motion: Vec<Vec<f64>> = (0..=30)
+        .map(|k| {
+            let mut q = start.clone();
+            q[2] += 0.1 * k as f64;
+            q
+        })
+        .collect();
+    let cancel = Arc::new(AtomicBool::new(false));
+    link.set_cancel_flag(cancel.clone());
+    // Ctrl-C once the third waypoint is reported reached.
+    {
+        let cancel = cancel.clone();
+        link.set_progress(Box::new(move |done, _| {
+            if done >= 3 {
+                cancel.store(true, Ordering::SeqCst);
+            }
+        }));
+    }
+    let goal = link.send(Command::Follow(motion));
+    let ended = link.wait(goal);
+    let Ended::Cancelled { at } = ended else {
+        panic!("cancelled, not {ended:?}");
+    };
+    assert!((3..31).contains(&at), "stopped part way: {at}");
+    let yaw = link.joint_states().positions[2] - start[2];
+    assert!(
+        yaw > 0.05 && yaw < 2.95,
+        "the base turned part of the way: {yaw}"
+    );
+    drop(served);
+}
+
+/// A child process, killed when dropped (a failing test leaves none behind).
+struct Kill(std::process::Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `inteliplan sim --ros2` as its own process on `domain`, on loopback, once it serves.
+fn sim_process(domain: u16, speed: f64) -> Kill {
+    use std::io::BufRead;
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_inteliplan"))
+        .args(["sim", "--ros2", "--interface", "127.0.0.1", "--domain"])
+        .arg(domain.to_string())
+        .arg("--speed")
+        .arg(speed.to_string())
+        .env("INTELIPLAN_ROOT", root())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("inteliplan sim starts");
+    let mut child = Kill(child);
+    let mut out = std::io::BufReader::new(child.0.stdout.take().unwrap());
+    let mut line = String::new();
+    while out.read_line(&mut line).expect("sim's output") > 0 {
+        if line.contains("serving") {
+            // The rest of its output is not needed (and must not fill the pipe).
+            std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
+            return child;
+        }
+        line.clear();
+    }
+    panic!("inteliplan sim ended before serving");
+}
+
+#[test]
+fn a_simulator_killed_mid_step_is_an_execution_failure_and_a_restarted_one_goes_on() {
+    let (robot, world) = home();
+    let mut sim = sim_process(153, 1.0);
+    let planner = Rc::new(RefCell::new(MotionPlanner::new(&robot, &world, None)));
+    let link = Ros2Link::connect(&robot, &endpoint(153)).unwrap();
+    let timeout = Duration::from_secs_f64(robot.config.ros2.timeout_s);
+    let mut bridge = Skills::new(planner.clone(), Box::new(link));
+    let mut belief = world.map();
+    let kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+    bridge.look(&mut belief, &kinds);
+    // kill -9 while the drive to the table runs (it takes seconds in real time).
+    let pid = sim.0.id();
+    let killer = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(300));
+        // SAFETY: a plain signal to our own child.
+        unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    });
+    let started = Instant::now();
+    let failed = run_steps(
+        &mut bridge,
+        &planner,
+        &mut belief,
+        &[Step::GoTo(SiteId::new("kitchen table"))],
+    );
+    killer.join().unwrap();
+    let _ = sim.0.wait();
+    let took = started.elapsed();
+    let Err(ExecError::Stopped { why }) = failed else {
+        panic!("an execution failure, not {failed:?}");
+    };
+    assert!(why.contains("no result"), "{why}");
+    // Its timeout past the motion's end, not a hang.
+    assert!(took < timeout * 4 + Duration::from_secs(20), "{took:?}");
+
+    // The simulator started again: the session goes on.
+    let sim = sim_process(153, 0.0);
+    let mut fresh = world.map();
+    bridge.look(&mut fresh, &kinds);
+    let went = run_steps(
+        &mut bridge,
+        &planner,
+        &mut fresh,
+        &[Step::GoTo(SiteId::new("kitchen table"))],
+    );
+    drop(sim);
+    went.expect("the restarted simulator drives");
+    assert_eq!(fresh.robot.at, SiteId::new("kitchen table"));
+}
+
+const CYCLONE: &str = "cyclonedds==11.0.1";
+
+/// Cyclone DDS on this machine's loopback only, discovering its peers by unicast.
+const CYCLONE_LOOPBACK: &str = r#"<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>40</MaxAutoParticipantIndex><Peers><Peer Address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>"#;
+
+/// A venv's python with Cyclone DDS's Python binding (PyPI `cyclonedds`, a wheel that brings its
+/// own C library), made once under `target/`. Never shipped: only this test uses it.
+fn cyclone_python() -> std::path::PathBuf {
+    use std::process::Command;
+    static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _once = VENV.lock().unwrap_or_else(|p| p.into_inner());
+    let venv = root().join("target/cyclonedds-venv");
+    let python = venv.join("bin/python");
+    let ready = Command::new(&python)
+        .args(["-c", "import cyclonedds.domain"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ready {
+        let made = Command::new("python3")
+            .arg("-m")
+            .arg("venv")
+            .arg(&venv)
+            .status()
+            .expect("python3 runs");
+        assert!(made.success(), "python3 -m venv {}", venv.display());
+        let installed = Command::new(venv.join("bin/pip"))
+            .args(["install", "-q", "--only-binary", ":all:", CYCLONE])
+            .status()
+            .expect("pip runs");
+        assert!(installed.success(), "pip install {CYCLONE}");
+    }
+    python
+}
+
+#[test]
+fn a_cyclone_dds_participant_speaking_ros2_conventions_talks_with_the_bridge() {
+    use inteliplan::adapters::ros2::wire_joint_names;
+    use std::io::BufRead;
+    use std::process::Stdio;
+    let python = cyclone_python();
+    let (robot, _) = home();
+    let names = wire_joint_names(&robot, &robot.config.ros2);
+    let positions: Vec<f64> = (0..names.len()).map(|i| 0.1 * (i + 1) as f64).collect();
+    let domain = 154;
+    let mut peer = std::process::Command::new(python)
+        .arg(root().join("tests/interop/cyclone_peer.py"))
+        .arg(domain.to_string())
+        .arg(serde_json::to_string(&names).unwrap())
+        .arg(serde_json::to_string(&positions).unwrap())
+        .env("CYCLONEDDS_URI", CYCLONE_LOOPBACK)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("the Cyclone DDS peer starts");
+    let stdout = peer.stdout.take().unwrap();
+    let _peer = Kill(peer);
+    let mut link = Ros2Link::join(&robot, &endpoint(domain)).unwrap();
+
+    // Its joint states come in, by name.
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let got = link.joint_states().positions;
+        if got
+            .iter()
+            .zip(&positions)
+            .all(|(a, b)| (a - b).abs() < 1e-12)
+        {
+            break;
+        }
+        assert!(
+            Instant::now() < until,
+            "no joint states from the peer: {got:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Its detection: the apple's box centre in the map frame, 4 cm above its bottom.
+    let frame = link.detections(&[ObjectId::new("apple"), ObjectId::new("banana")]);
+    let (_, p) = frame[0].seen.clone().expect("the peer's apple is seen");
+    assert!((p[0] + 0.3).abs() < 1e-9 && (p[1] - 0.1).abs() < 1e-9 && (p[2] - 0.76).abs() < 1e-9);
+    assert!(frame[1].seen.is_none(), "nothing reported the banana");
+
+    // A trajectory goal goes to it on the action's send_goal service.
+    let mut second = positions.clone();
+    second[2] += 0.5;
+    let goal = link.send(Command::Follow(vec![positions.clone(), second.clone()]));
+    let ended = link.wait(goal);
+    let Ended::Aborted(why) = ended else {
+        panic!("the peer never answers goals, but: {ended:?}");
+    };
+    assert!(why.contains("did not answer"), "{why}");
+    let mut line = String::new();
+    std::io::BufReader::new(stdout)
+        .read_line(&mut line)
+        .expect("the peer reports");
+    let got: serde_json::Value = serde_json::from_str(&line).expect("JSON from the peer");
+    assert_eq!(got["joint_names"], serde_json::json!(names), "{line}");
+    assert_eq!(
+        got["points"],
+        serde_json::json!([positions, second]),
+        "{line}"
+    );
+    assert_eq!(got["frame_id"], "map");
+    // Timed at the interface's speed: half a radian at 1 rad/s.
+    let t = got["times"][1].as_f64().unwrap();
+    assert!(
+        (t - 0.5 / robot.config.ros2.max_speed_rad_s).abs() < 1e-6,
+        "{t}"
+    );
+}
