@@ -75,6 +75,11 @@ impl SimRobot {
         sim
     }
 
+    /// The camera's noise drawn from `seed` again, from the start (as `new` with `seed`).
+    pub fn reseed_camera(&mut self, seed: u64) {
+        self.camera.reseed(seed);
+    }
+
     /// The robot as the true world now says (after staging): the configuration's base from its
     /// pose, the gripper holding what it holds.
     fn follow_truth(&mut self) {

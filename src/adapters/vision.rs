@@ -204,6 +204,11 @@ impl SimCamera {
         }
     }
 
+    /// Its noise drawn from `seed` again, from the start (as `new` with `seed`).
+    pub fn reseed(&mut self, seed: u64) {
+        self.rng = Pcg64Mcg::seed_from_u64(seed);
+    }
+
     /// Where the lens is with the robot standing at its current base pose.
     pub fn lens(&self, world: &World) -> [f64; 3] {
         let mut q = self.q_nominal.clone();

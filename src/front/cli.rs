@@ -276,6 +276,12 @@ pub struct ScriptRunArgs {
     /// Print every turn's transcript, not only the failing ones'.
     #[arg(long, short)]
     pub verbose: bool,
+    /// Where the simulated robot is: in this process, or another process over ROS 2
+    /// (`inteliplan sim --ros2 --robot R` on the same domain; each script stages its scene there).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub bridge: BridgeArg,
+    #[command(flatten)]
+    pub ros: Ros2Args,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -1385,7 +1391,13 @@ pub fn script_files(paths: &[PathBuf]) -> anyhow::Result<Vec<PathBuf>> {
 fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
     use crate::front::script::{Script, Setup, run_on, run_scripted};
     let root = data_root();
-    let setup = Setup::new(&root);
+    let setup = Setup {
+        ros2: match args.bridge {
+            BridgeArg::Sim => None,
+            BridgeArg::Ros2 => Some(args.ros.endpoint()?),
+        },
+        ..Setup::new(&root)
+    };
     // The real model, started for the first script that needs it, with its prompt set.
     let mut runtime: Option<(LlamaRuntime, String)> = None;
     let (mut failed, mut met, mut all) = (0, 0, 0);
@@ -1425,6 +1437,7 @@ fn script_run(args: &ScriptRunArgs) -> anyhow::Result<ExitCode> {
                 );
                 let real = Setup {
                     prompt_set: &prompt_set,
+                    ros2: setup.ros2.clone(),
                     ..Setup::new(&root)
                 };
                 let (report, model) = run_on(&script, &real, model)?;

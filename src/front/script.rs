@@ -498,6 +498,9 @@ pub struct Setup<'a> {
     pub root: &'a Path,
     /// The prompt set turns are rendered with (the real model's adapter's, else the prompted one).
     pub prompt_set: &'a str,
+    /// Where the simulator runs when it is another process over ROS 2 (`inteliplan sim
+    /// --ros2`); `None`: in this process. Each script stages its scene in it.
+    pub ros2: Option<crate::adapters::ros2::Endpoint>,
 }
 
 impl<'a> Setup<'a> {
@@ -506,6 +509,7 @@ impl<'a> Setup<'a> {
         Setup {
             root,
             prompt_set: crate::domain::prompt::DEFAULT_SET,
+            ros2: None,
         }
     }
 
@@ -557,7 +561,22 @@ impl<'a> Setup<'a> {
             autonomous_retries: script.retries,
         };
         let planner = session.planner();
-        Ok(session.agent(model, prompts, config, planner))
+        let Some(endpoint) = &self.ros2 else {
+            return Ok(session.agent(model, prompts, config, planner));
+        };
+        let link = crate::adapters::ros2::Ros2Link::connect_simulation(
+            &session.robot,
+            endpoint,
+            script.seed,
+        )
+        .map_err(|message| ScriptError::Setup {
+            path: script.path.display().to_string(),
+            message,
+        })?;
+        let mut agent = session.agent_on(model, prompts, config, planner, Box::new(link));
+        // The simulator's world becomes the script's scene, as it starts in process.
+        agent.reset();
+        Ok(agent)
     }
 }
 

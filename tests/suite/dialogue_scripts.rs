@@ -9,7 +9,8 @@ use crate::common::root;
 use inteliplan::adapters::llm::{LlamaRuntime, RuntimeOptions};
 use inteliplan::front::script::{Script, Setup, run_on, run_scripted};
 
-fn scripts() -> Vec<Script> {
+/// Every script of `tests/dialogues`.
+pub(crate) fn scripts() -> Vec<Script> {
     let files = inteliplan::front::cli::script_files(&[root().join("tests/dialogues")]).unwrap();
     assert!(files.len() >= 8, "{files:?}");
     files

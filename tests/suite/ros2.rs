@@ -12,11 +12,13 @@ use std::time::{Duration, Instant};
 use crate::common::root;
 use inteliplan::adapters::bridge::{Bridge, ExecError, Skills};
 use inteliplan::adapters::link::{Command, Ended, RobotLink};
+use inteliplan::adapters::llm::{LlamaRuntime, RuntimeOptions};
 use inteliplan::adapters::ros2::sim_node::{SimNodeOptions, serve};
 use inteliplan::adapters::ros2::{Endpoint, Ros2Link};
 use inteliplan::domain::feasibility::MotionPlanner;
 use inteliplan::domain::skills::Step;
 use inteliplan::domain::world::{Location, ObjectId, SiteId, World};
+use inteliplan::front::script::{Script, Setup, run_on, run_scripted};
 use inteliplan::motion::robot::Robot;
 
 /// The simulated home served on its own thread.
@@ -226,9 +228,22 @@ impl Drop for Kill {
 
 /// `inteliplan sim --ros2` as its own process on `domain`, on loopback, once it serves.
 fn sim_process(domain: u16, speed: f64) -> Kill {
+    sim_process_of("hsr", domain, speed)
+}
+
+/// `sim_process` for `robot`.
+fn sim_process_of(robot: &str, domain: u16, speed: f64) -> Kill {
     use std::io::BufRead;
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_inteliplan"))
-        .args(["sim", "--ros2", "--interface", "127.0.0.1", "--domain"])
+        .args([
+            "sim",
+            "--ros2",
+            "--interface",
+            "127.0.0.1",
+            "--robot",
+            robot,
+            "--domain",
+        ])
         .arg(domain.to_string())
         .arg("--speed")
         .arg(speed.to_string())
@@ -408,4 +423,112 @@ fn a_cyclone_dds_participant_speaking_ros2_conventions_talks_with_the_bridge() {
         (t - 0.5 / robot.config.ros2.max_speed_rad_s).abs() < 1e-6,
         "{t}"
     );
+}
+
+/// What each turn of a script's run printed, by line.
+fn transcripts(report: &inteliplan::front::script::Report) -> Vec<(usize, Vec<String>)> {
+    report
+        .turns
+        .iter()
+        .map(|t| (t.line, t.transcript.clone()))
+        .collect()
+}
+
+/// One simulator process per robot the scripts use, on domains from `first`.
+fn simulators(scripts: &[Script], first: u16) -> std::collections::BTreeMap<String, (Kill, u16)> {
+    let robots: std::collections::BTreeSet<&str> =
+        scripts.iter().map(|s| s.robot.as_str()).collect();
+    robots
+        .into_iter()
+        .zip(first..)
+        .map(|(r, d)| (r.to_string(), (sim_process_of(r, d, 0.0), d)))
+        .collect()
+}
+
+#[test]
+fn the_dialogue_scripts_pass_with_the_simulator_in_another_process() {
+    let root = root();
+    let scripts: Vec<Script> = crate::dialogue_scripts::scripts()
+        .into_iter()
+        .filter(|s| s.has_answers())
+        .collect();
+    let sims = simulators(&scripts, 160);
+    let in_process = Setup::new(&root);
+    let mut ran = 0;
+    for script in &scripts {
+        let over_ros2 = Setup {
+            ros2: Some(endpoint(sims[&script.robot].1)),
+            ..Setup::new(&root)
+        };
+        let report = run_scripted(script, &over_ros2).unwrap_or_else(|e| panic!("{e}"));
+        print!("{}", report.render());
+        assert!(report.passed(), "{}", report.render());
+        // Each turn said and did what it does in process (the camera's noise too).
+        let local = run_scripted(script, &in_process).unwrap();
+        assert_eq!(transcripts(&report), transcripts(&local));
+        assert!(report.score().1 > 0, "{}", script.path.display());
+        ran += 1;
+    }
+    assert!(ran >= 8);
+}
+
+#[test]
+fn the_model_in_the_loop_scripts_run_with_the_simulator_in_another_process() {
+    let (path, entry) = crate::common::embedded_model();
+    let mut model = LlamaRuntime::start(
+        &path,
+        RuntimeOptions {
+            format: Some(entry.prompt_format),
+            ..RuntimeOptions::default()
+        },
+    )
+    .unwrap();
+    let root = root();
+    let scripts: Vec<Script> = crate::dialogue_scripts::scripts()
+        .into_iter()
+        .filter(|s| !s.has_answers())
+        .collect();
+    let sims = simulators(&scripts, 170);
+    let mut ran = 0;
+    for script in &scripts {
+        let setup = Setup {
+            ros2: Some(endpoint(sims[&script.robot].1)),
+            ..Setup::new(&root)
+        };
+        let (report, m) = run_on(script, &setup, model).unwrap_or_else(|e| panic!("{e}"));
+        // The same model on the same prompts: the same answers as in process.
+        let (local, m) = run_on(script, &Setup::new(&root), m).unwrap();
+        model = m;
+        print!("{}", report.render());
+        assert_eq!(report.errors(), 0, "{}", report.render());
+        assert_eq!(transcripts(&report), transcripts(&local));
+        let (met, all) = report.score();
+        println!("{} over ROS 2: accuracy {met}/{all}", script.path.display());
+        ran += 1;
+    }
+    assert!(ran >= 1);
+}
+
+#[test]
+fn a_script_is_refused_where_no_simulator_or_another_robot_serves() {
+    let root = root();
+    let script = crate::dialogue_scripts::scripts()
+        .into_iter()
+        .find(|s| s.has_answers() && s.robot == "hsr")
+        .unwrap();
+    // Nobody on the domain.
+    let nobody = Setup {
+        ros2: Some(endpoint(180)),
+        ..Setup::new(&root)
+    };
+    let e = run_scripted(&script, &nobody).unwrap_err().to_string();
+    assert!(e.contains("no ROS 2 robot answered"), "{e}");
+    // A PR2 where the script needs an HSR: its joints are not the HSR's.
+    let _pr2 = sim_process_of("pr2", 181, 0.0);
+    let wrong = Setup {
+        ros2: Some(endpoint(181)),
+        ..Setup::new(&root)
+    };
+    let e = run_scripted(&script, &wrong).unwrap_err().to_string();
+    assert!(e.contains("serves pr2, not hsr"), "{e}");
 }

@@ -7,6 +7,7 @@
 //! `robot.toml` (`[ros2]`, `motion::robot::Ros2Interfaces`). `sim_node` serves the same interfaces
 //! from the simulated home. Must not print: progress goes to the `Progress` callback.
 
+pub mod control;
 pub mod msgs;
 pub mod sim_node;
 
@@ -19,15 +20,17 @@ use std::time::{Duration, Instant};
 use ros2_client::action::{ActionClient, ActionClientQosPolicies, GoalId, GoalStatusEnum};
 use ros2_client::qos::{Durability, History};
 use ros2_client::{
-    ActionTypeName, Context, MessageTypeName, Name, Node, NodeName, NodeOptions, QosProfile,
-    RmwRequestId, ServiceMapping, Subscription,
+    ActionTypeName, Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
+    QosProfile, RmwRequestId, ServiceMapping, Subscription,
 };
 
+use crate::adapters::bridge::GripperFaults;
 use crate::adapters::link::{Command, Ended, Goal, JointStates, RobotLink};
-use crate::adapters::vision::{Detection, Detector, SimCamera, Unseen};
+use crate::adapters::vision::{Detection, Detector, Faults, SimCamera, Unseen};
 use crate::domain::world::{Location, ObjectId, SiteId, World};
 use crate::motion::kin::Chain;
 use crate::motion::robot::{Robot, Ros2Interfaces};
+use control::{StageRequest, TruthReport};
 use msgs::*;
 
 /// Where on the wire: the DDS domain, the namespace relative names are resolved in, and the
@@ -250,6 +253,29 @@ pub struct Ros2Link {
     running: HashMap<u64, Running>,
     cancel: Option<Arc<AtomicBool>>,
     progress: Option<Progress>,
+    /// The simulation's true world and faults, when the robot is our simulator
+    /// (`connect_simulation`).
+    mirror: Option<Mirror>,
+}
+
+/// A simulation's truth as its last report said, with what the chat has changed of it since.
+struct Mirror {
+    stage: Publisher<StdString>,
+    reports: Subscription<StdString>,
+    seq: u64,
+    world: Option<World>,
+    /// The world was handed out to be changed: it goes to the simulator before the next goal.
+    world_dirty: bool,
+    camera: Faults,
+    gripper: GripperFaults,
+    /// The faults as the simulator has them.
+    sim_camera: Faults,
+    sim_gripper: GripperFaults,
+    ended: Vec<GoalId>,
+    frame_after: Time,
+    frame_lost: bool,
+    /// The camera's seed, for the next restage.
+    seed: Option<u64>,
 }
 
 impl Ros2Link {
@@ -259,6 +285,106 @@ impl Ros2Link {
         let mut link = Self::join(robot, endpoint)?;
         link.wait_for_robot()?;
         Ok(link)
+    }
+
+    /// `connect` to our simulator (`inteliplan sim --ros2`), with its control channel
+    /// (`control`): the true world to judge goals on, staging and faults, and a camera that
+    /// takes a frame for each look, its noise drawn from `seed` from the next restage on — as in
+    /// process. A robot that does not answer on that channel, or that is another robot than
+    /// `robot`, is refused.
+    pub fn connect_simulation(
+        robot: &Robot,
+        endpoint: &Endpoint,
+        seed: u64,
+    ) -> Result<Ros2Link, String> {
+        let mut link = Self::connect(robot, endpoint)?;
+        let ns = endpoint.namespace.clone();
+        let err = |what: &str, e: &dyn std::fmt::Debug| format!("cannot create {what}: {e:?}");
+        let topic = |link: &mut Ros2Link, name: &str| {
+            link.node
+                .create_topic(
+                    &resolve(&ns, name)?,
+                    MessageTypeName::new("std_msgs", "String"),
+                    &default_qos(),
+                )
+                .map_err(|e| err(name, &e))
+        };
+        let stage_topic = topic(&mut link, control::STAGE_TOPIC)?;
+        let truth_topic = topic(&mut link, control::TRUTH_TOPIC)?;
+        let stage = link
+            .node
+            .create_publisher(&stage_topic, None)
+            .map_err(|e| err("the stage publisher", &e))?;
+        let reports = link
+            .node
+            .create_subscription(&truth_topic, None)
+            .map_err(|e| err("the truth subscription", &e))?;
+        let mut mirror = Mirror {
+            stage,
+            reports,
+            seq: 0,
+            world: None,
+            world_dirty: false,
+            camera: Faults::default(),
+            gripper: GripperFaults::default(),
+            sim_camera: Faults::default(),
+            sim_gripper: GripperFaults::default(),
+            ended: Vec::new(),
+            frame_after: Time::default(),
+            frame_lost: false,
+            seed: Some(seed),
+        };
+        let report = mirror
+            .request(StageRequest::default(), link.timeout())
+            .map_err(|why| {
+                format!(
+                    "the robot on domain {} is not inteliplan's simulator ({why}): a dialogue \
+                     script stages its scene in `inteliplan sim --ros2`",
+                    endpoint.domain
+                )
+            })?;
+        if report.robot != robot.config.name {
+            return Err(format!(
+                "the simulator on domain {} serves {}, not {}: start it with --robot {}",
+                endpoint.domain, report.robot, robot.config.name, robot.config.name
+            ));
+        }
+        link.mirror = Some(mirror);
+        Ok(link)
+    }
+
+    /// Hands what the chat changed of the simulation (the world, the faults) to the simulator,
+    /// and with `restage` has the robot stand and hold as the world says: waits for its report.
+    fn sync(&mut self, restage: bool) {
+        let timeout = self.timeout();
+        let Some(m) = self.mirror.as_mut() else {
+            return;
+        };
+        let request = StageRequest {
+            world: if m.world_dirty { m.world.clone() } else { None },
+            camera: (m.camera != m.sim_camera).then(|| m.camera.clone()),
+            gripper: (m.gripper != m.sim_gripper).then(|| m.gripper.clone()),
+            restage,
+            seed: if restage { m.seed.take() } else { None },
+            ..StageRequest::default()
+        };
+        if !request.is_empty() {
+            // A simulator that went away: the next goal says so.
+            let _ = m.request(request, timeout);
+        }
+    }
+
+    /// After `id` ended: the simulator's report of the world it left.
+    fn refresh_after(&mut self, id: GoalId) {
+        let timeout = self.timeout();
+        if let Some(m) = self.mirror.as_mut() {
+            let until = Instant::now() + timeout;
+            while !m.ended.contains(&id) && Instant::now() < until {
+                if !m.take_reports() {
+                    std::thread::sleep(POLL);
+                }
+            }
+        }
     }
 
     /// The link on `endpoint` without waiting for anyone to answer (`connect` waits).
@@ -327,6 +453,7 @@ impl Ros2Link {
             running: HashMap::new(),
             cancel: None,
             progress: None,
+            mirror: None,
             node,
             follow,
             gripper,
@@ -597,6 +724,70 @@ impl Ros2Link {
     }
 }
 
+impl Mirror {
+    /// Sends `request` (again each `RESEND`) until the report that answers it comes.
+    fn request(
+        &mut self,
+        mut request: StageRequest,
+        timeout: Duration,
+    ) -> Result<TruthReport, String> {
+        self.seq += 1;
+        request.seq = self.seq;
+        let data = serde_json::to_string(&request).map_err(|e| e.to_string())?;
+        let until = Instant::now() + timeout;
+        let mut sent = Instant::now() - RESEND;
+        loop {
+            if sent.elapsed() >= RESEND {
+                self.stage
+                    .publish(StdString { data: data.clone() })
+                    .map_err(|e| format!("could not send to {}: {e:?}", control::STAGE_TOPIC))?;
+                sent = Instant::now();
+            }
+            while let Ok(Some((m, _))) = self.reports.take() {
+                if let Ok(r) = serde_json::from_str::<TruthReport>(&m.data) {
+                    let answer = r.seq >= request.seq;
+                    self.apply(&r);
+                    if answer {
+                        return Ok(r);
+                    }
+                }
+            }
+            if Instant::now() >= until {
+                return Err(format!(
+                    "no report on {} within {:.0} s",
+                    control::TRUTH_TOPIC,
+                    timeout.as_secs_f64()
+                ));
+            }
+            std::thread::sleep(POLL);
+        }
+    }
+
+    /// Takes the reports that came: whether any did.
+    fn take_reports(&mut self) -> bool {
+        let mut any = false;
+        while let Ok(Some((m, _))) = self.reports.take() {
+            if let Ok(r) = serde_json::from_str::<TruthReport>(&m.data) {
+                self.apply(&r);
+                any = true;
+            }
+        }
+        any
+    }
+
+    fn apply(&mut self, r: &TruthReport) {
+        self.world = Some(r.world.clone());
+        self.world_dirty = false;
+        self.camera = r.camera.clone();
+        self.sim_camera = r.camera.clone();
+        self.gripper = r.gripper.clone();
+        self.sim_gripper = r.gripper.clone();
+        self.ended = r.ended.clone();
+        self.frame_after = r.frame_after;
+        self.frame_lost = r.frame_lost;
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 enum Which {
     Follow,
@@ -617,6 +808,7 @@ impl Which {
 
 impl RobotLink for Ros2Link {
     fn send(&mut self, command: Command) -> Goal {
+        self.sync(false);
         self.next_goal += 1;
         let running = match command {
             Command::Follow(m) => self.send_follow(m),
@@ -723,6 +915,10 @@ impl RobotLink for Ros2Link {
             }
             std::thread::sleep(POLL);
         };
+        match &running {
+            Running::Follow { id, .. } | Running::Gripper { id, .. } => self.refresh_after(*id),
+            Running::Failed(_) => {}
+        }
         self.settled = Instant::now();
         ended
     }
@@ -748,14 +944,34 @@ impl RobotLink for Ros2Link {
     }
 
     fn detections(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
-        // A frame taken after the last motion ended.
-        let until = Instant::now() + self.timeout();
+        self.sync(false);
+        // A simulator takes the frame when asked (and says when it was lost); a robot's camera
+        // streams: the newest frame taken after the last motion ended.
+        let timeout = self.timeout();
+        let lost = self.mirror.as_mut().is_some_and(|m| {
+            let look = StageRequest {
+                look: Some(targets.to_vec()),
+                ..StageRequest::default()
+            };
+            m.request(look, timeout).map_or(true, |r| r.frame_lost)
+        });
+        let until = Instant::now() + timeout;
         loop {
             self.drain_frames();
-            if self.frame.as_ref().is_some_and(|(t, _)| *t >= self.settled) {
+            let fresh = self
+                .frame
+                .as_ref()
+                .is_some_and(|(t, f)| match &self.mirror {
+                    Some(m) => {
+                        (f.header.stamp.sec, f.header.stamp.nanosec)
+                            >= (m.frame_after.sec, m.frame_after.nanosec)
+                    }
+                    None => *t >= self.settled,
+                });
+            if fresh && !lost {
                 break;
             }
-            if Instant::now() > until {
+            if lost || Instant::now() > until {
                 // No frame: as a lost one, it tells nothing.
                 return targets
                     .iter()
@@ -822,6 +1038,45 @@ impl RobotLink for Ros2Link {
 
     fn could_see(&self, world: &World, p: [f64; 3], on: &SiteId) -> Option<bool> {
         self.camera.could_see(world, p, on)
+    }
+
+    fn look_closely(&mut self, target: &ObjectId) -> Detection {
+        self.sync(false);
+        let timeout = self.timeout();
+        let closely = self.mirror.as_mut().and_then(|m| {
+            let request = StageRequest {
+                look_closely: Some(target.clone()),
+                ..StageRequest::default()
+            };
+            m.request(request, timeout).ok()?.closely
+        });
+        match closely {
+            Some(d) => d,
+            None => self.detections(std::slice::from_ref(target)).remove(0),
+        }
+    }
+
+    fn camera_faults_mut(&mut self) -> Option<&mut Faults> {
+        self.mirror.as_mut().map(|m| &mut m.camera)
+    }
+
+    fn gripper_faults_mut(&mut self) -> Option<&mut GripperFaults> {
+        self.mirror.as_mut().map(|m| &mut m.gripper)
+    }
+
+    fn truth(&self) -> Option<&World> {
+        self.mirror.as_ref().and_then(|m| m.world.as_ref())
+    }
+
+    fn truth_mut(&mut self) -> Option<&mut World> {
+        self.mirror.as_mut().and_then(|m| {
+            m.world_dirty = true;
+            m.world.as_mut()
+        })
+    }
+
+    fn restaged(&mut self) {
+        self.sync(true);
     }
 }
 

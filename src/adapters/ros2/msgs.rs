@@ -2,7 +2,8 @@
 //! definitions (ROS 2 Jazzy) lay them out, so that the CDR encoding (serde through RustDDS) is
 //! the one every ROS 2 node reads: `sensor_msgs/JointState`, `tf2_msgs/TFMessage`,
 //! `vision_msgs/Detection3DArray`, `trajectory_msgs/JointTrajectory`, and the goals, results and
-//! feedback of `control_msgs/action/FollowJointTrajectory` and `control_msgs/action/GripperCommand`.
+//! feedback of `control_msgs/action/FollowJointTrajectory` and `control_msgs/action/GripperCommand`,
+//! and `std_msgs/String` (the simulator's control channel, `control`).
 //! Field order is the wire format: never reorder.
 
 use ros2_client::Message;
@@ -64,6 +65,13 @@ impl Header {
         }
     }
 }
+
+/// `std_msgs/String`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct StdString {
+    pub data: String,
+}
+impl Message for StdString {}
 
 /// `geometry_msgs/Vector3` (also `Point`: the same fields).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -2,8 +2,9 @@
 //! the true world behind the interfaces `Ros2Link` drives — a `FollowJointTrajectory` action
 //! server that moves the whole body waypoint by waypoint (feedback at each, cancellable between
 //! them), a `GripperCommand` action server, joint states and the base's TF at 50 Hz, and the
-//! simulated camera's detections at 10 Hz and after every goal. Must not print: what it serves
-//! goes to the `Log` callback.
+//! simulated camera's detections at 10 Hz and after every goal, and the simulator's control
+//! channel (`control`: staging, faults, the true world). Must not print: what it serves goes to
+//! the `Log` callback.
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,8 +15,9 @@ use ros2_client::action::{
     SendGoalResponse,
 };
 use ros2_client::action_msgs::{CancelGoalResponseEnum, GoalStatus, GoalStatusArray};
-use ros2_client::{MessageTypeName, Publisher, RmwRequestId};
+use ros2_client::{MessageTypeName, Publisher, RmwRequestId, Subscription};
 
+use super::control::{STAGE_TOPIC, StageRequest, TRUTH_TOPIC, TruthReport};
 use super::msgs::*;
 use super::{
     Endpoint, default_qos, follow_type, gripper_type, resolve, service_mapping, start_node,
@@ -23,6 +25,7 @@ use super::{
 };
 use crate::adapters::link::{Command, Ended, RobotLink};
 use crate::adapters::sim::SimRobot;
+use crate::adapters::vision::Detection;
 use crate::domain::world::{ObjectId, World};
 use crate::motion::kin::Chain;
 use crate::motion::robot::Robot;
@@ -137,6 +140,8 @@ pub fn serve(
     let joint_topic = publisher(&ifaces.joint_states, "sensor_msgs", "JointState")?;
     let tf_topic = publisher(&ifaces.tf, "tf2_msgs", "TFMessage")?;
     let det_topic = publisher(&ifaces.detections, "vision_msgs", "Detection3DArray")?;
+    let stage_topic = publisher(STAGE_TOPIC, "std_msgs", "String")?;
+    let truth_topic = publisher(TRUTH_TOPIC, "std_msgs", "String")?;
     let joints: Publisher<JointState> = node
         .create_publisher(&joint_topic, None)
         .map_err(|e| err("the joint state publisher", &e))?;
@@ -146,17 +151,27 @@ pub fn serve(
     let detections: Publisher<Detection3DArray> = node
         .create_publisher(&det_topic, None)
         .map_err(|e| err("the detections publisher", &e))?;
+    let stage_sub: Subscription<StdString> = node
+        .create_subscription(&stage_topic, None)
+        .map_err(|e| err("the stage subscription", &e))?;
+    let truth: Publisher<StdString> = node
+        .create_publisher(&truth_topic, None)
+        .map_err(|e| err("the truth publisher", &e))?;
 
     let names = wire_joint_names(robot, &ifaces);
     let prismatic = Chain::new(robot, &robot.config.end_effector)
         .expect("a robot's end effector is checked when it loads")
         .prismatic;
-    let kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+    let mut kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
     let mut sim = SimRobot::new(robot, world, options.seed);
     let mut goals = Goals::default();
     let mut active: Option<Following> = None;
     let mut last_state = Instant::now() - STATE_PERIOD;
     let mut last_frame = Instant::now() - FRAME_PERIOD;
+    // Whether anyone has used the control channel (reports go out only then) and the last
+    // request applied.
+    let mut mirrored = false;
+    let mut last_seq = 0;
     ready();
     log(&format!(
         "serving {} on domain {} ({} joints)",
@@ -335,16 +350,79 @@ pub fn serve(
                 ended = true;
             }
         }
-        // The results, then the state they leave: joint states and a camera frame (a frame that
-        // comes after a goal's result shows the world as the goal left it).
+        // Requests on the control channel: staged at once (a trajectory running is aborted).
+        let mut staged = false;
+        let mut closely = None;
+        // A frame asked for: what it saw, or `None` when it was lost.
+        let mut look: Option<Option<Vec<Detection>>> = None;
+        while let Ok(Some((m, _))) = stage_sub.take() {
+            let r = match serde_json::from_str::<StageRequest>(&m.data) {
+                Ok(r) => r,
+                Err(e) => {
+                    log(&format!("an unreadable stage request: {e}"));
+                    continue;
+                }
+            };
+            if let Some(w) = r.world {
+                if let Some(a) = active.take() {
+                    goals.end_follow(a.id, GoalStatusEnum::Aborted, "the simulation was restaged");
+                    publish_status(&follow, &goals.follow_status);
+                    ended = true;
+                }
+                kinds = w.objects.iter().map(|o| o.id.clone()).collect();
+                if let Some(t) = sim.truth_mut() {
+                    *t = w;
+                }
+            }
+            if let Some(c) = r.camera
+                && let Some(f) = sim.camera_faults_mut()
+            {
+                *f = c;
+            }
+            if let Some(g) = r.gripper {
+                sim.faults = g;
+            }
+            if r.restage {
+                sim.restaged();
+            }
+            if let Some(seed) = r.seed {
+                sim.reseed_camera(seed);
+            }
+            if let Some(o) = r.look_closely {
+                closely = Some(sim.look_closely(&o));
+            }
+            if let Some(targets) = r.look {
+                look = Some(frame_of(&mut sim, &targets));
+            }
+            last_seq = r.seq;
+            mirrored = true;
+            staged = true;
+        }
+        // The results, then the truth and the state they leave: the report, joint states and a
+        // camera frame (a frame that comes after a goal's result shows the world as the goal
+        // left it). Once the control channel is used, the camera takes frames only when asked.
         let answered = goals.answer(&follow, &gripper);
-        let ended = ended || answered;
+        if mirrored && (ended || staged) {
+            let report = Report {
+                robot: &robot.config.name,
+                seq: last_seq,
+                closely,
+                frame_lost: matches!(look, Some(None)),
+            };
+            publish_truth(&mut sim, report, &goals, &truth);
+            if let Some(Some(frame)) = &look {
+                publish_frame(&sim, frame, &ifaces.map_frame, &detections);
+            }
+        }
+        let ended = ended || answered || staged;
         if ended || last_state.elapsed() >= STATE_PERIOD {
             publish_state(&sim, &names, &ifaces, &joints, &tf);
             last_state = Instant::now();
         }
-        if ended || last_frame.elapsed() >= FRAME_PERIOD {
-            publish_frame(&mut sim, &kinds, &ifaces.map_frame, &detections);
+        if !mirrored && (ended || last_frame.elapsed() >= FRAME_PERIOD) {
+            if let Some(frame) = frame_of(&mut sim, &kinds) {
+                publish_frame(&sim, &frame, &ifaces.map_frame, &detections);
+            }
             last_frame = Instant::now();
         }
         std::thread::sleep(POLL);
@@ -535,22 +613,49 @@ fn publish_state(
     });
 }
 
-/// What the camera sees of every object, as boxes in the map frame.
+/// What a report says besides the truth and the goals.
+struct Report<'a> {
+    robot: &'a str,
+    seq: u64,
+    closely: Option<Detection>,
+    frame_lost: bool,
+}
+
+/// The control channel's report: the true world and faults now, the goals that have ended.
+fn publish_truth(sim: &mut SimRobot, r: Report<'_>, goals: &Goals, truth: &Publisher<StdString>) {
+    let report = TruthReport {
+        robot: r.robot.to_string(),
+        seq: r.seq,
+        ended: goals.ended.iter().copied().collect(),
+        world: sim.truth().cloned().expect("a simulation has a true world"),
+        camera: sim.camera_faults_mut().cloned().unwrap_or_default(),
+        gripper: sim.faults.clone(),
+        closely: r.closely,
+        frame_after: Time::now(),
+        frame_lost: r.frame_lost,
+    };
+    if let Ok(data) = serde_json::to_string(&report) {
+        let _ = truth.publish(StdString { data });
+    }
+}
+
+/// What the camera sees of `targets` now; `None` when the frame is lost (it is not sent).
+fn frame_of(sim: &mut SimRobot, targets: &[ObjectId]) -> Option<Vec<Detection>> {
+    let frame = sim.detections(targets);
+    let lost = frame
+        .iter()
+        .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark));
+    (!lost).then_some(frame)
+}
+
+/// A frame of the camera, as boxes in the map frame.
 fn publish_frame(
-    sim: &mut SimRobot,
-    kinds: &[ObjectId],
+    sim: &SimRobot,
+    frame: &[Detection],
     map_frame: &str,
     detections: &Publisher<Detection3DArray>,
 ) {
     let header = Header::now(map_frame);
-    let frame = sim.detections(kinds);
-    if frame
-        .iter()
-        .any(|d| d.unseen == Some(crate::adapters::vision::Unseen::Dark))
-    {
-        // A lost frame is not sent.
-        return;
-    }
     let size = |o: &ObjectId| {
         sim.truth()
             .and_then(|w| w.object(o))

@@ -207,7 +207,7 @@ struct ObjectFile {
 // ---- continuous world --------------------------------------------------------------------------
 
 /// The side of a piece of furniture the robot approaches from (and drawers open towards).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Facing {
     PlusX,
     MinusX,
@@ -237,7 +237,7 @@ impl Facing {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Room {
     pub name: String,
     pub min: [f64; 2],
@@ -245,14 +245,14 @@ pub struct Room {
 }
 
 /// A named place that is not furniture (`user`, `start`).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Place {
     pub id: SiteId,
     pub pose: Pose2,
     pub description: String,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Furniture {
     pub id: SiteId,
     pub center_xy: [f64; 2],
@@ -341,7 +341,7 @@ impl Furniture {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Drawer {
     pub id: DrawerId,
     pub cabinet: SiteId,
@@ -361,7 +361,7 @@ impl Drawer {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Object {
     pub id: ObjectId,
     pub categories: Vec<String>,
@@ -372,7 +372,7 @@ pub struct Object {
 
 /// What the robot knows of an object before it has seen it: its name, categories and size — what
 /// its detector is asked to find (a real robot's object vocabulary), not where it is.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Kind {
     pub id: ObjectId,
     pub categories: Vec<String>,
@@ -391,7 +391,7 @@ impl Object {
 }
 
 /// Where the robot stands: the site it last drove to, and its base pose.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RobotState {
     pub at: SiteId,
     pub base: Pose2,
@@ -437,7 +437,7 @@ impl fmt::Display for Location {
 }
 
 /// The simulated home: continuous state. Clone it to simulate what a plan would do.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct World {
     pub name: String,
     pub path: PathBuf,
