@@ -902,6 +902,8 @@ impl<M: LanguageModel> Agent<M> {
         }
         let started = Instant::now();
         self.aims = aims.to_vec();
+        let reclosed = plan::reclosed(aims, &self.world);
+        self.aims.extend(reclosed.into_iter().map(Aim::Close));
         let planned = plan::plan_goals(aims, &self.world, &self.reach, origin);
         self.record.timings.validation_s = started.elapsed().as_secs_f64();
         match planned {

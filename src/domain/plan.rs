@@ -1210,7 +1210,31 @@ pub fn goal_of(aims: &[crate::domain::answer::Aim], world: &World) -> Option<(Go
             Aim::Told(..) => {}
         }
     }
+    for d in reclosed(aims, world) {
+        close(&d, &mut goal);
+    }
     Some((goal, required))
+}
+
+/// The closed drawers `aims` take something out of in `world`: closed again at the end of the
+/// plan, unless the person asked for one open, or the object is to stay in the hand (closing
+/// takes the hand). A turn keeps them as `close` aims, so that a plan made again halfway (the
+/// drawer open by then) still closes them.
+pub fn reclosed(aims: &[crate::domain::answer::Aim], world: &World) -> Vec<DrawerId> {
+    use crate::domain::answer::Aim;
+    let mut out: Vec<DrawerId> = Vec::new();
+    for aim in aims {
+        if let Some(o) = aim.moved()
+            && !matches!(aim, Aim::Hold(_))
+            && let Some(Location::In(d)) = world.object(o).map(|obj| world.location_of(obj))
+            && world.drawer(&d).is_some_and(|x| !x.is_open())
+            && !aims.iter().any(|a| matches!(a, Aim::Open(x) if *x == d))
+            && !out.contains(&d)
+        {
+            out.push(d);
+        }
+    }
+    out
 }
 
 /// The shortest valid plan to `aims` (the planner's first in byte order when several are as
@@ -1353,6 +1377,44 @@ mod tests {
         };
         let g = ReplyGrammar::new(&lang, &allowed, world, env, &world.robot.at);
         (lang, g)
+    }
+
+    #[test]
+    fn a_drawer_opened_to_take_something_out_is_closed_again_unless_asked_open() {
+        use crate::domain::answer::Aim;
+        let (world, env) = setup();
+        let origin = world.robot.at.clone();
+        let bar = ObjectId::new("chocolate bar");
+        let drawer = DrawerId::new("drawer");
+        assert_eq!(
+            world.location_of(world.object(&bar).unwrap()),
+            Location::In(drawer.clone())
+        );
+        let plan = |aims: &[Aim]| match plan_goals(aims, &world, &env, &origin) {
+            Planned::Plan { plan, .. } => plan.steps,
+            other => panic!("{aims:?}: {other:?}"),
+        };
+        // Handed over, then the drawer closed: the hand is free only once the bar is given.
+        let brought = plan(&[Aim::Bring(bar.clone())]);
+        assert_eq!(
+            brought.last(),
+            Some(&Step::Close(drawer.clone())),
+            "{brought:?}"
+        );
+        assert_eq!(
+            reclosed(&[Aim::Bring(bar.clone())], &world),
+            vec![drawer.clone()]
+        );
+        // Asked open, or the bar to stay in the hand: left open.
+        let asked = [Aim::Open(drawer.clone()), Aim::Bring(bar.clone())];
+        assert!(!plan(&asked).contains(&Step::Close(drawer.clone())));
+        assert!(reclosed(&asked, &world).is_empty());
+        let held = [Aim::Hold(bar.clone())];
+        assert!(!plan(&held).contains(&Step::Close(drawer.clone())));
+        // Taken from an open drawer: nothing to close.
+        let mut open = world.clone();
+        open.drawers[0].opening_m = open.drawers[0].travel_m;
+        assert!(reclosed(&[Aim::Bring(bar)], &open).is_empty());
     }
 
     #[test]

@@ -6,7 +6,6 @@
 use crate::common;
 
 use crate::common::root;
-use inteliplan::adapters::llm::{LlamaRuntime, RuntimeOptions};
 use inteliplan::front::script::{Script, Setup, run_on, run_scripted};
 
 /// Every script of `tests/dialogues`.
@@ -40,15 +39,7 @@ fn the_pipeline_scripts_pass() {
 
 #[test]
 fn the_model_in_the_loop_scripts_run_and_are_scored() {
-    let (path, entry) = common::embedded_model();
-    let mut model = LlamaRuntime::start(
-        &path,
-        RuntimeOptions {
-            format: Some(entry.prompt_format),
-            ..RuntimeOptions::default()
-        },
-    )
-    .unwrap();
+    let mut model = common::embedded_runtime();
     let root = root();
     let setup = Setup::new(&root);
     let mut ran = 0;

@@ -188,10 +188,16 @@ fn hidden_object_found_with_guidance() {
     assert!(matches!(out, Outcome::Done { .. }), "{:?}", rec.lines);
     assert_eq!(
         rec.lines[0],
-        "<robot>: chocolate bar is in drawer; chocolate bar to user. go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar."
+        "<robot>: chocolate bar is in drawer; chocolate bar to user. go to cabinet, open drawer, pick chocolate bar, go back, hand over chocolate bar, go to cabinet, close drawer."
     );
-    // Opening the drawer showed the peanuts beside it.
+    // Opening the drawer showed the peanuts beside it; the drawer is closed again after.
     assert!(a.world().object(&ObjectId::new("peanuts")).is_some());
+    assert!(
+        !a.truth()
+            .drawer(&DrawerId::new("drawer"))
+            .unwrap()
+            .is_open()
+    );
     assert_eq!(
         location(&a, "chocolate bar"),
         Location::At(SiteId::new("user"))

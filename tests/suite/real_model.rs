@@ -10,14 +10,9 @@ use inteliplan::adapters::llm::{LanguageModel, LlamaRuntime, Manifest, Mode, Run
 use inteliplan::agent::Outcome;
 use inteliplan::domain::world::{Location, ObjectId, SiteId};
 
-/// The embedded model on the real runtime, as `inteliplan chat` starts it.
+/// The embedded model on the real runtime.
 fn embedded() -> LlamaRuntime {
-    let (path, entry) = common::embedded_model();
-    let options = RuntimeOptions {
-        format: Some(entry.prompt_format),
-        ..RuntimeOptions::default()
-    };
-    LlamaRuntime::start(&path, options).unwrap()
+    common::embedded_runtime()
 }
 
 /// The shipped adapter, as `make run` starts it: what the person means, decided by the model.

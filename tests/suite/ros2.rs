@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 use crate::common::root;
 use inteliplan::adapters::bridge::{Bridge, ExecError, Skills};
 use inteliplan::adapters::link::{Command, Ended, RobotLink};
-use inteliplan::adapters::llm::{LlamaRuntime, RuntimeOptions};
 use inteliplan::adapters::ros2::sim_node::{SimNodeOptions, serve};
 use inteliplan::adapters::ros2::{Endpoint, Ros2Link};
 use inteliplan::domain::feasibility::MotionPlanner;
@@ -474,15 +473,7 @@ fn the_dialogue_scripts_pass_with_the_simulator_in_another_process() {
 
 #[test]
 fn the_model_in_the_loop_scripts_run_with_the_simulator_in_another_process() {
-    let (path, entry) = crate::common::embedded_model();
-    let mut model = LlamaRuntime::start(
-        &path,
-        RuntimeOptions {
-            format: Some(entry.prompt_format),
-            ..RuntimeOptions::default()
-        },
-    )
-    .unwrap();
+    let mut model = crate::common::embedded_runtime();
     let root = root();
     let scripts: Vec<Script> = crate::dialogue_scripts::scripts()
         .into_iter()

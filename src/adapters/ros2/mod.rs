@@ -220,6 +220,9 @@ enum Running {
     Failed(String),
 }
 
+/// The least time discovery is given (`Ros2Link::discovery`).
+const DISCOVERY: Duration = Duration::from_secs(10);
+
 /// How long a goal waits for its answer before it is sent again.
 const RESEND: Duration = Duration::from_secs(1);
 
@@ -478,10 +481,16 @@ impl Ros2Link {
         Duration::from_secs_f64(self.ifaces.timeout_s)
     }
 
+    /// How long the robot's action servers and joint states may take to be found (on a busy
+    /// machine DDS discovery can take seconds; a goal's answer may not).
+    fn discovery(&self) -> Duration {
+        self.timeout().max(DISCOVERY)
+    }
+
     /// Until the robot's action servers are matched and a joint state has come.
     fn wait_for_robot(&mut self) -> Result<(), String> {
         use smol::future::FutureExt;
-        let timeout = self.timeout();
+        let timeout = self.discovery();
         let until = Instant::now() + timeout;
         let (follow, gripper, node) = (&self.follow, &self.gripper, &self.node);
         let servers = smol::block_on(
@@ -519,7 +528,7 @@ impl Ros2Link {
         }
         Err(format!(
             "no ROS 2 robot answered within {:.0} s ({}): is it running, on this domain?",
-            self.ifaces.timeout_s,
+            timeout.as_secs_f64(),
             missing.join(", ")
         ))
     }
@@ -632,7 +641,7 @@ impl Ros2Link {
         if !self.servers_ready(which) {
             return Err(format!(
                 "{what} is not there: no action server answered within {:.0} s",
-                self.ifaces.timeout_s
+                self.discovery().as_secs_f64()
             ));
         }
         // A request can be lost when the server is new and not matched yet (a robot that went
@@ -683,7 +692,7 @@ impl Ros2Link {
     /// Whether the action's goal and result services are matched (waiting up to the timeout).
     fn servers_ready(&self, which: Which) -> bool {
         use smol::future::FutureExt;
-        let timeout = self.timeout();
+        let timeout = self.discovery();
         let node = &self.node;
         let (follow, gripper) = (&self.follow, &self.gripper);
         smol::block_on(

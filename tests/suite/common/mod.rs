@@ -52,6 +52,16 @@ pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path)
     robot_agent(model, config, scene, "hsr")
 }
 
+/// The embedded model on the real runtime, no adapter, as `inteliplan chat --no-adapter` starts it.
+pub fn embedded_runtime() -> inteliplan::adapters::llm::LlamaRuntime {
+    let (path, entry) = embedded_model();
+    let options = inteliplan::adapters::llm::RuntimeOptions {
+        format: Some(entry.prompt_format),
+        ..Default::default()
+    };
+    inteliplan::adapters::llm::LlamaRuntime::start(&path, options).unwrap()
+}
+
 /// The embedded model with the shipped adapter and its prompt set, as `make run` starts it.
 pub fn shipped_model() -> (inteliplan::adapters::llm::LlamaRuntime, PromptBook) {
     use inteliplan::adapters::llm::{LoraSpec, Manifest, RuntimeOptions};
