@@ -160,6 +160,8 @@ pub struct Agent<M: LanguageModel> {
     /// Where the time of every turn so far went.
     timings: Vec<Timings>,
     recorder: Option<SessionWriter>,
+    /// What a ROS 2 link sent and received, for the recording (emptied after each turn).
+    wire: Option<crate::adapters::recording::WireTap>,
     /// What the session was started with (kept to start a new recording file).
     session: Option<SessionInfo>,
     /// The last problem writing the recording (the session goes on without it).
@@ -323,6 +325,7 @@ impl<M: LanguageModel> Agent<M> {
             record: TurnRecord::default(),
             timings: Vec::new(),
             recorder: None,
+            wire: None,
             session: None,
             recording_problem: None,
             cancel: None,
@@ -369,7 +372,7 @@ impl<M: LanguageModel> Agent<M> {
                 path: path.to_path_buf(),
             });
         }
-        let writer = {
+        let mut writer = {
             let planner = self.planner.borrow();
             let graph = planner.graph();
             SessionWriter::create(
@@ -381,11 +384,18 @@ impl<M: LanguageModel> Agent<M> {
                 replace,
             )?
         };
+        writer.set_wire_tap(self.wire.clone());
         if let Some(old) = self.recorder.replace(writer) {
             let _ = old.finish();
         }
         self.session = Some(info.clone());
         Ok(())
+    }
+
+    /// Where the ROS 2 link leaves what it sends and receives: recorded with each turn from the
+    /// next recording started on.
+    pub fn set_wire_tap(&mut self, tap: crate::adapters::recording::WireTap) {
+        self.wire = Some(tap);
     }
 
     /// What the session was started with (model, scene, robot, seed), for recordings started
@@ -707,6 +717,8 @@ impl<M: LanguageModel> Agent<M> {
         if let Some(r) = self.recorder.as_mut() {
             let written = r.turn(&self.record, &self.world);
             self.recorded(written);
+        } else if let Some(t) = &self.wire {
+            t.lock().unwrap_or_else(|p| p.into_inner()).clear();
         }
         result
     }

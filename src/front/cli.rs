@@ -1219,11 +1219,15 @@ fn chat(args: &ChatArgs) -> anyhow::Result<ExitCode> {
                 .map_err(anyhow::Error::msg)?;
             link.set_cancel_flag(cancel.clone());
             link.set_progress(repl::progress_line());
+            let tap = crate::adapters::recording::WireTap::default();
+            link.set_wire_tap(tap.clone());
             println!(
                 "robot: ROS 2 on domain {}, namespace {}",
                 endpoint.domain, endpoint.namespace
             );
-            session.agent_on(runtime, prompts, config, planner, Box::new(link))
+            let mut agent = session.agent_on(runtime, prompts, config, planner, Box::new(link));
+            agent.set_wire_tap(tap);
+            agent
         }
     };
     agent.set_cancel_flag(cancel.clone());

@@ -16,29 +16,7 @@ const READER: &str = "mcap==1.6.0";
 
 /// The venv's python with the `mcap` reader, made once for all tests of this binary.
 fn python() -> PathBuf {
-    static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _once = VENV.lock().unwrap_or_else(|p| p.into_inner());
-    let venv = root().join("target/mcap-reader-venv");
-    let python = venv.join("bin/python");
-    let ready = Command::new(&python)
-        .args(["-c", "import mcap.reader"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ready {
-        let made = Command::new("python3")
-            .arg("-m")
-            .arg("venv")
-            .arg(&venv)
-            .status()
-            .expect("python3 runs");
-        assert!(made.success(), "python3 -m venv {}", venv.display());
-        let installed = Command::new(venv.join("bin/pip"))
-            .args(["install", "-q", "--only-binary", ":all:", READER])
-            .status()
-            .expect("pip runs");
-        assert!(installed.success(), "pip install {READER}");
-    }
-    python
+    crate::common::venv_python("mcap-reader-venv", &[READER], "import mcap.reader")
 }
 
 /// What the Python reader makes of a file: messages per topic, and whether it has a summary.

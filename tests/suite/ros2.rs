@@ -322,30 +322,7 @@ const CYCLONE_LOOPBACK: &str = r#"<CycloneDDS><Domain Id="any"><General><Interfa
 /// A venv's python with Cyclone DDS's Python binding (PyPI `cyclonedds`, a wheel that brings its
 /// own C library), made once under `target/`. Never shipped: only this test uses it.
 fn cyclone_python() -> std::path::PathBuf {
-    use std::process::Command;
-    static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _once = VENV.lock().unwrap_or_else(|p| p.into_inner());
-    let venv = root().join("target/cyclonedds-venv");
-    let python = venv.join("bin/python");
-    let ready = Command::new(&python)
-        .args(["-c", "import cyclonedds.domain"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if !ready {
-        let made = Command::new("python3")
-            .arg("-m")
-            .arg("venv")
-            .arg(&venv)
-            .status()
-            .expect("python3 runs");
-        assert!(made.success(), "python3 -m venv {}", venv.display());
-        let installed = Command::new(venv.join("bin/pip"))
-            .args(["install", "-q", "--only-binary", ":all:", CYCLONE])
-            .status()
-            .expect("pip runs");
-        assert!(installed.success(), "pip install {CYCLONE}");
-    }
-    python
+    crate::common::venv_python("cyclonedds-venv", &[CYCLONE], "import cyclonedds.domain")
 }
 
 #[test]
@@ -522,4 +499,169 @@ fn a_script_is_refused_where_no_simulator_or_another_robot_serves() {
     };
     let e = run_scripted(&script, &wrong).unwrap_err().to_string();
     assert!(e.contains("serves pr2, not hsr"), "{e}");
+}
+
+/// An independent reader of ROS 2 data in MCAP: Foxglove's `mcap-ros2-support` (it parses the
+/// `ros2msg` schemas and decodes the CDR itself), for this test only.
+const ROS2_READER: [&str; 2] = ["mcap==1.6.0", "mcap-ros2-support==0.6.0"];
+
+#[test]
+fn a_session_over_ros2_records_what_went_over_the_wire_as_ros2_data() {
+    use inteliplan::adapters::llm::ScriptedModel;
+    use inteliplan::adapters::recording::WireTap;
+    use inteliplan::agent::{Agent, AgentConfig, Outcome};
+    use inteliplan::domain::prompt::PromptBook;
+
+    let (robot, world) = home();
+    let served = Served::start(&robot, &world, 157, 0.0);
+    let mut link = Ros2Link::connect(&robot, &endpoint(157)).unwrap();
+    let tap = WireTap::default();
+    link.set_wire_tap(tap.clone());
+    let planner = MotionPlanner::new(&robot, &world, None);
+    let prompts = PromptBook::load(&root().join("prompts")).unwrap();
+    let model = ScriptedModel::new([" apple to user."]);
+    let config = AgentConfig::default();
+    let mut agent = Agent::on_link(world, model, prompts, config, planner, Box::new(link));
+    agent.set_wire_tap(tap);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ros2.mcap");
+    agent
+        .record_to(&path, &crate::common::session_info(0), false)
+        .unwrap();
+    let mut events = crate::common::Recorder::default();
+    let out = agent.handle("bring me the apple", &mut events).unwrap();
+    assert!(matches!(out, Outcome::Done { .. }), "{:?}", events.lines);
+    agent.stop_recording().unwrap().unwrap();
+    drop(agent);
+    served.stop();
+
+    // The ROS 2 channels: ros2msg schemas, cdr messages; the session's own channels stay.
+    let bytes = std::fs::read(&path).unwrap();
+    let mut topics: std::collections::BTreeMap<String, (String, usize)> = Default::default();
+    let mut joint_state = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        let schema = m.channel.schema.as_ref().unwrap();
+        if m.channel.message_encoding == "cdr" {
+            assert_eq!(schema.encoding, "ros2msg", "{}", m.channel.topic);
+            if m.channel.topic == "/joint_states" && joint_state.is_none() {
+                joint_state = Some(m.data.to_vec());
+            }
+        } else {
+            assert_eq!(m.channel.message_encoding, "json");
+        }
+        let e = topics
+            .entry(m.channel.topic.clone())
+            .or_insert((schema.name.clone(), 0));
+        e.1 += 1;
+    }
+    for (topic, ty) in [
+        ("/joint_states", "sensor_msgs/msg/JointState"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/detections", "vision_msgs/msg/Detection3DArray"),
+        (
+            "/whole_body_controller/follow_joint_trajectory/goal",
+            "control_msgs/action/FollowJointTrajectory_Goal",
+        ),
+        (
+            "/whole_body_controller/follow_joint_trajectory/feedback",
+            "control_msgs/action/FollowJointTrajectory_Feedback",
+        ),
+        (
+            "/whole_body_controller/follow_joint_trajectory/result",
+            "control_msgs/action/FollowJointTrajectory_Result",
+        ),
+        (
+            "/gripper_controller/gripper_cmd/goal",
+            "control_msgs/action/GripperCommand_Goal",
+        ),
+        (
+            "/gripper_controller/gripper_cmd/result",
+            "control_msgs/action/GripperCommand_Result",
+        ),
+        ("/turn", "inteliplan.Turn"),
+    ] {
+        let got = topics
+            .get(topic)
+            .unwrap_or_else(|| panic!("{topic}: {topics:?}"));
+        assert_eq!(got.0, ty, "{topic}");
+        assert!(got.1 > 0);
+    }
+    // Our own reading of one: the encapsulation header, then the JointState as sent.
+    let js = joint_state.unwrap();
+    assert_eq!(&js[..4], &[0, 1, 0, 0]);
+    let m: inteliplan::adapters::ros2::msgs::JointState =
+        ros2_client::dds::rustdds::serialization::from_bytes::<_, byteorder::LittleEndian>(
+            &js[4..],
+        )
+        .unwrap()
+        .0;
+    assert_eq!(m.name, wire_names(&robot));
+
+    // An independent reader decodes every ROS 2 message from its schema alone.
+    let python =
+        crate::common::venv_python("mcap-ros2-venv", &ROS2_READER, "import mcap_ros2.decoder");
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+seen = {}
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for schema, channel, message, decoded in reader.iter_decoded_messages(
+        topics=[t for t in sys.argv[2:]]
+    ):
+        s = seen.setdefault(channel.topic, {"count": 0})
+        s["count"] += 1
+        if channel.topic == "/joint_states":
+            s["name"] = list(decoded.name)
+        if channel.topic.endswith("follow_joint_trajectory/goal"):
+            s["points"] = len(decoded.trajectory.points)
+            s["joints"] = list(decoded.trajectory.joint_names)
+        if channel.topic == "/detections":
+            s["classes"] = sorted({r.hypothesis.class_id for d in decoded.detections for r in d.results})
+print(json.dumps(seen))
+"#;
+    let ros_topics: Vec<&String> = topics
+        .iter()
+        .filter(|(_, (ty, _))| ty.contains("/msg/") || ty.contains("/action/"))
+        .map(|(t, _)| t)
+        .collect();
+    let out = std::process::Command::new(python)
+        .args(["-c", script])
+        .arg(&path)
+        .args(&ros_topics)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for t in &ros_topics {
+        assert_eq!(
+            seen[t.as_str()]["count"].as_u64(),
+            Some(topics[*t].1 as u64),
+            "{t}: {seen}"
+        );
+    }
+    let names = wire_names(&robot);
+    assert_eq!(seen["/joint_states"]["name"], serde_json::json!(names));
+    assert_eq!(
+        seen["/whole_body_controller/follow_joint_trajectory/goal"]["joints"],
+        serde_json::json!(names)
+    );
+    assert!(
+        seen["/detections"]["classes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "apple"),
+        "{seen}"
+    );
+}
+
+fn wire_names(robot: &Robot) -> Vec<String> {
+    inteliplan::adapters::ros2::wire_joint_names(robot, &robot.config.ros2)
 }

@@ -213,7 +213,7 @@ pub fn new_session_path(dir: &Path) -> PathBuf {
     p
 }
 
-fn now_ns() -> u64 {
+pub(crate) fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .map(|d| d.as_nanos() as u64)
@@ -234,6 +234,21 @@ struct Channels {
     joints: u16,
 }
 
+/// A ROS 2 message as it went over the wire, for the recording: its topic, its type
+/// (`pkg/msg/Type`, a definition `ros2::schemas` knows), its CDR bytes with the encapsulation
+/// header, and when it was sent or taken (ns since the epoch).
+#[derive(Debug, Clone)]
+pub struct WireMessage {
+    pub topic: String,
+    pub type_name: &'static str,
+    pub cdr: Vec<u8>,
+    pub at_ns: u64,
+}
+
+/// Where a ROS 2 link leaves what it sends and receives until the recording takes it (after
+/// each turn).
+pub type WireTap = Arc<Mutex<Vec<WireMessage>>>;
+
 /// Writes one session.
 ///
 /// The file is always a complete MCAP as of the last finished turn: the writer appends to a
@@ -245,6 +260,8 @@ struct Channels {
 pub struct SessionWriter {
     path: PathBuf,
     open: Arc<Mutex<Option<Writer>>>,
+    /// The ROS 2 messages to record with each turn.
+    tap: Option<WireTap>,
 }
 
 /// Recordings being written, for the signal handlers to finish before the process exits.
@@ -384,6 +401,7 @@ impl SessionWriter {
             robot: robot.clone(),
             chain: chain.clone(),
             joint_names,
+            wire_channels: BTreeMap::new(),
         };
         let start = SessionStart {
             info: info.clone(),
@@ -400,7 +418,22 @@ impl SessionWriter {
         Ok(SessionWriter {
             path: path.to_path_buf(),
             open,
+            tap: None,
         })
+    }
+
+    /// Records, with each turn, the ROS 2 messages left in `tap` (as `ros2msg` / `cdr`
+    /// channels, one per topic).
+    pub fn set_wire_tap(&mut self, tap: Option<WireTap>) {
+        self.tap = tap;
+    }
+
+    /// The ROS 2 messages the tap holds, taken.
+    fn take_wire(&self) -> Vec<WireMessage> {
+        self.tap
+            .as_ref()
+            .map(|t| std::mem::take(&mut *t.lock().unwrap_or_else(|p| p.into_inner())))
+            .unwrap_or_default()
     }
 
     pub fn path(&self) -> &Path {
@@ -424,7 +457,11 @@ impl SessionWriter {
     /// One turn: the record, the conversation lines, every trajectory frame by frame, and the
     /// world after it.
     pub fn turn(&mut self, record: &TurnRecord, world: &World) -> Result<(), RecordingError> {
-        self.with(|w| w.turn(record, world))
+        let wire = self.take_wire();
+        self.with(|w| {
+            w.wire(&wire)?;
+            w.turn(record, world)
+        })
     }
 
     pub fn fault(&mut self, record: &FaultRecord) -> Result<(), RecordingError> {
@@ -468,6 +505,8 @@ struct Writer {
     robot: Robot,
     chain: Chain,
     joint_names: Vec<String>,
+    /// The ROS 2 channels made so far, by topic and type.
+    wire_channels: BTreeMap<(String, &'static str), u16>,
 }
 
 impl Writer {
@@ -491,17 +530,28 @@ impl Writer {
         at: Option<u64>,
     ) -> Result<(), RecordingError> {
         let t = self.tick(at);
-        self.sequence += 1;
         let data = serde_json::to_vec(body).expect("a message serialises");
+        self.write_bytes(channel, &data, t, t)
+    }
+
+    /// One message's bytes on `channel`, logged at `log_time` (from `tick`).
+    fn write_bytes(
+        &mut self,
+        channel: u16,
+        data: &[u8],
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), RecordingError> {
+        self.sequence += 1;
         self.mcap
             .write_to_known_channel(
                 &mcap::records::MessageHeader {
                     channel_id: channel,
                     sequence: self.sequence,
-                    log_time: t,
-                    publish_time: t,
+                    log_time,
+                    publish_time,
                 },
-                &data,
+                data,
             )
             .map_err(|e| self.err(&e))
     }
@@ -549,6 +599,35 @@ impl Writer {
         self.write(self.channels.world, &snapshot(world), Some(t))?;
         let scene = self.scene(world, x, t);
         self.write(self.channels.scene, &scene, Some(t))
+    }
+
+    /// ROS 2 messages, each on its topic's channel (`ros2msg` schema, `cdr` encoding, as ROS 2
+    /// bags keep them), published when they were sent or taken.
+    fn wire(&mut self, messages: &[WireMessage]) -> Result<(), RecordingError> {
+        for m in messages {
+            let key = (m.topic.clone(), m.type_name);
+            let channel = match self.wire_channels.get(&key) {
+                Some(c) => *c,
+                None => {
+                    let Some(text) = crate::adapters::ros2::schemas::definition(m.type_name) else {
+                        continue;
+                    };
+                    let schema = self
+                        .mcap
+                        .add_schema(m.type_name, "ros2msg", text.as_bytes())
+                        .map_err(|e| self.err(&e))?;
+                    let c = self
+                        .mcap
+                        .add_channel(schema, &m.topic, "cdr", &BTreeMap::new())
+                        .map_err(|e| self.err(&e))?;
+                    self.wire_channels.insert(key, c);
+                    c
+                }
+            };
+            let t = self.tick(Some(m.at_ns));
+            self.write_bytes(channel, &m.cdr, t, m.at_ns)?;
+        }
+        Ok(())
     }
 
     fn turn(&mut self, record: &TurnRecord, world: &World) -> Result<(), RecordingError> {
@@ -863,6 +942,10 @@ pub fn read(path: &Path) -> Result<Recording, RecordingError> {
             }
             Err(e) => return Err(format(e.to_string())),
         };
+        // A ROS 2 robot's messages (`cdr`) are for ROS 2 tools; replay reads its own.
+        if message.channel.message_encoding != "json" {
+            continue;
+        }
         let data: Cow<'_, [u8]> = message.data;
         let what = |e: serde_json::Error| {
             format(format!(

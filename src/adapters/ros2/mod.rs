@@ -9,6 +9,7 @@
 
 pub mod control;
 pub mod msgs;
+pub mod schemas;
 pub mod sim_node;
 
 use std::cell::RefCell;
@@ -26,6 +27,7 @@ use ros2_client::{
 
 use crate::adapters::bridge::GripperFaults;
 use crate::adapters::link::{Command, Ended, Goal, JointStates, RobotLink};
+use crate::adapters::recording::{WireMessage, WireTap};
 use crate::adapters::vision::{Detection, Detector, Faults, SimCamera, Unseen};
 use crate::domain::world::{Location, ObjectId, SiteId, World};
 use crate::motion::kin::Chain;
@@ -66,17 +68,22 @@ impl Endpoint {
 /// The full name of a topic or action: an absolute name as it is, a relative one under the
 /// namespace.
 pub fn resolve(namespace: &str, name: &str) -> Result<Name, String> {
+    let full = full_name(namespace, name);
+    Name::parse(&full).map_err(|e| format!("\"{full}\" is not a ROS 2 name: {e:?}"))
+}
+
+/// `resolve`'s name as text (`/ns/name`).
+pub fn full_name(namespace: &str, name: &str) -> String {
     let full = if name.starts_with('/') {
         name.to_string()
     } else {
         format!("{}/{name}", namespace.trim_end_matches('/'))
     };
-    let full = if full.starts_with('/') {
+    if full.starts_with('/') {
         full
     } else {
         format!("/{full}")
-    };
-    Name::parse(&full).map_err(|e| format!("\"{full}\" is not a ROS 2 name: {e:?}"))
+    }
 }
 
 /// A node on `endpoint`, its spinner (discovery of the ROS graph) running on its own thread.
@@ -259,6 +266,18 @@ pub struct Ros2Link {
     /// The simulation's true world and faults, when the robot is our simulator
     /// (`connect_simulation`).
     mirror: Option<Mirror>,
+    /// Where what goes over the wire is left for the recording, and the full names it goes by.
+    tap: Option<WireTap>,
+    wire: WireNames,
+}
+
+/// The full names of the robot's topics and actions, as a recording keeps them.
+struct WireNames {
+    joint_states: String,
+    tf: String,
+    detections: String,
+    follow: String,
+    gripper: String,
 }
 
 /// A simulation's truth as its last report said, with what the chat has changed of it since.
@@ -457,6 +476,14 @@ impl Ros2Link {
             cancel: None,
             progress: None,
             mirror: None,
+            tap: None,
+            wire: WireNames {
+                joint_states: full_name(ns, &ifaces.joint_states),
+                tf: full_name(ns, &ifaces.tf),
+                detections: full_name(ns, &ifaces.detections),
+                follow: full_name(ns, &ifaces.follow_joint_trajectory),
+                gripper: full_name(ns, &ifaces.gripper_command),
+            },
             node,
             follow,
             gripper,
@@ -470,6 +497,25 @@ impl Ros2Link {
     /// The flag a Ctrl-C sets: the running goal is cancelled when it is.
     pub fn set_cancel_flag(&mut self, cancel: Arc<AtomicBool>) {
         self.cancel = Some(cancel);
+    }
+
+    /// Where the messages sent and received go for the session's recording.
+    pub fn set_wire_tap(&mut self, tap: WireTap) {
+        self.tap = Some(tap);
+    }
+
+    /// Leaves `m` in the tap, if there is one.
+    fn tapped<T: serde::Serialize>(&self, topic: &str, type_name: &'static str, m: &T) {
+        if let Some(t) = &self.tap {
+            t.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .push(WireMessage {
+                    topic: topic.to_string(),
+                    type_name,
+                    cdr: to_cdr(m),
+                    at_ns: crate::adapters::recording::now_ns(),
+                });
+        }
     }
 
     /// Where the progress of a trajectory goes as its feedback comes.
@@ -539,6 +585,7 @@ impl Ros2Link {
         let mut state = self.state.borrow_mut();
         while let Ok(Some((m, _))) = self.joint_sub.take() {
             any = true;
+            self.tapped(&self.wire.joint_states, "sensor_msgs/msg/JointState", &m);
             for (name, p) in m.name.iter().zip(&m.position) {
                 if let Some(i) = self.names.iter().position(|n| n == name) {
                     state[i] = *p;
@@ -546,6 +593,7 @@ impl Ros2Link {
             }
         }
         while let Ok(Some((m, _))) = self.tf_sub.take() {
+            self.tapped(&self.wire.tf, "tf2_msgs/msg/TFMessage", &m);
             for t in m.transforms.iter().filter(|t| {
                 t.header.frame_id == self.ifaces.map_frame
                     && t.child_frame_id == self.ifaces.base_frame
@@ -560,6 +608,11 @@ impl Ros2Link {
 
     fn drain_frames(&mut self) {
         while let Ok(Some((m, _))) = self.detections_sub.take() {
+            self.tapped(
+                &self.wire.detections,
+                "vision_msgs/msg/Detection3DArray",
+                &m,
+            );
             self.frame = Some((Instant::now(), m));
         }
     }
@@ -590,6 +643,11 @@ impl Ros2Link {
             ..Default::default()
         };
         let last = motion.last().cloned().unwrap_or_default();
+        self.tapped(
+            &format!("{}/goal", self.wire.follow),
+            "control_msgs/action/FollowJointTrajectory_Goal",
+            &goal,
+        );
         match self.accepted(Which::Follow, goal, None) {
             Ok((id, result)) => Running::Follow {
                 id,
@@ -614,6 +672,11 @@ impl Ros2Link {
                 max_effort: self.ifaces.gripper_effort_n,
             },
         };
+        self.tapped(
+            &format!("{}/goal", self.wire.gripper),
+            "control_msgs/action/GripperCommand_Goal",
+            &goal,
+        );
         match self.accepted(
             Which::Gripper,
             FollowJointTrajectoryGoal::default(),
@@ -854,6 +917,11 @@ impl RobotLink for Ros2Link {
                     deadline,
                 } => {
                     while let Ok(Some(fb)) = self.follow.receive_feedback(*id) {
+                        self.tapped(
+                            &format!("{}/feedback", self.wire.follow),
+                            "control_msgs/action/FollowJointTrajectory_Feedback",
+                            &fb,
+                        );
                         // The waypoints whose times the controller has passed.
                         let t = fb.desired.time_from_start.as_secs_f64();
                         *reached = times.partition_point(|x| *x <= t + 1e-6);
@@ -863,6 +931,11 @@ impl RobotLink for Ros2Link {
                     }
                     match self.follow.receive_result(*result) {
                         Ok(Some((status, r))) => {
+                            self.tapped(
+                                &format!("{}/result", self.wire.follow),
+                                "control_msgs/action/FollowJointTrajectory_Result",
+                                &r,
+                            );
                             break match status {
                                 GoalStatusEnum::Succeeded
                                     if r.error_code == FollowJointTrajectoryResult::SUCCESSFUL =>
@@ -901,6 +974,11 @@ impl RobotLink for Ros2Link {
                     deadline,
                 } => match self.gripper.receive_result(*result) {
                     Ok(Some((status, r))) => {
+                        self.tapped(
+                            &format!("{}/result", self.wire.gripper),
+                            "control_msgs/action/GripperCommand_Result",
+                            &r,
+                        );
                         break match status {
                             GoalStatusEnum::Succeeded => {
                                 // Closed on something: the fingers stopped before they met.

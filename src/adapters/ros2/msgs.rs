@@ -367,14 +367,25 @@ pub struct GripperCommandResult {
 }
 impl Message for GripperCommandResult {}
 
+/// A message as it goes on the wire: the CDR encapsulation header (little-endian CDR), then the
+/// CDR bytes as RustDDS writes them (what an MCAP channel with `cdr` encoding holds).
+pub fn to_cdr<T: Serialize>(m: &T) -> Vec<u8> {
+    let mut out = vec![0x00, 0x01, 0x00, 0x00];
+    if let Ok(body) =
+        ros2_client::dds::rustdds::serialization::to_vec::<T, byteorder::LittleEndian>(m)
+    {
+        out.extend(body);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     /// CDR (little-endian, the encapsulation header left out) as RustDDS writes it.
     fn cdr<T: Serialize>(m: &T) -> Vec<u8> {
-        ros2_client::dds::rustdds::serialization::to_vec::<T, byteorder::LittleEndian>(m)
-            .expect("serialises")
+        to_cdr(m)[4..].to_vec()
     }
 
     #[test]

@@ -52,6 +52,36 @@ pub fn agent_with<M: LanguageModel>(model: M, config: AgentConfig, scene: &Path)
     robot_agent(model, config, scene, "hsr")
 }
 
+/// The python of a venv under `target/NAME` holding `packages` (wheels from PyPI, for tests
+/// only, never shipped), made once: `check` is the import that shows it is ready.
+pub fn venv_python(name: &str, packages: &[&str], check: &str) -> PathBuf {
+    use std::process::Command;
+    static VENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _once = VENV.lock().unwrap_or_else(|p| p.into_inner());
+    let venv = root().join("target").join(name);
+    let python = venv.join("bin/python");
+    let ready = Command::new(&python)
+        .args(["-c", check])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ready {
+        let made = Command::new("python3")
+            .arg("-m")
+            .arg("venv")
+            .arg(&venv)
+            .status()
+            .expect("python3 runs");
+        assert!(made.success(), "python3 -m venv {}", venv.display());
+        let installed = Command::new(venv.join("bin/pip"))
+            .args(["install", "-q", "--only-binary", ":all:"])
+            .args(packages)
+            .status()
+            .expect("pip runs");
+        assert!(installed.success(), "pip install {packages:?}");
+    }
+    python
+}
+
 /// The embedded model on the real runtime, no adapter, as `inteliplan chat --no-adapter` starts it.
 pub fn embedded_runtime() -> inteliplan::adapters::llm::LlamaRuntime {
     let (path, entry) = embedded_model();
