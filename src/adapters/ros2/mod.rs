@@ -271,13 +271,34 @@ pub struct Ros2Link {
     wire: WireNames,
 }
 
-/// The full names of the robot's topics and actions, as a recording keeps them.
+/// The full names of the robot's topics, and of its actions' goals, feedback and results, as a
+/// recording keeps them.
 struct WireNames {
     joint_states: String,
     tf: String,
     detections: String,
-    follow: String,
-    gripper: String,
+    follow_goal: String,
+    follow_feedback: String,
+    follow_result: String,
+    gripper_goal: String,
+    gripper_result: String,
+}
+
+impl WireNames {
+    fn new(ns: &str, ifaces: &Ros2Interfaces) -> WireNames {
+        let follow = full_name(ns, &ifaces.follow_joint_trajectory);
+        let gripper = full_name(ns, &ifaces.gripper_command);
+        WireNames {
+            joint_states: full_name(ns, &ifaces.joint_states),
+            tf: full_name(ns, &ifaces.tf),
+            detections: full_name(ns, &ifaces.detections),
+            follow_goal: format!("{follow}/goal"),
+            follow_feedback: format!("{follow}/feedback"),
+            follow_result: format!("{follow}/result"),
+            gripper_goal: format!("{gripper}/goal"),
+            gripper_result: format!("{gripper}/result"),
+        }
+    }
 }
 
 /// A simulation's truth as its last report said, with what the chat has changed of it since.
@@ -375,25 +396,27 @@ impl Ros2Link {
         Ok(link)
     }
 
-    /// Hands what the chat changed of the simulation (the world, the faults) to the simulator,
-    /// and with `restage` has the robot stand and hold as the world says: waits for its report.
-    fn sync(&mut self, restage: bool) {
+    /// Asks the simulator for `request`, with what the chat changed of the simulation since its
+    /// last report (the world, the faults; the camera's seed with a restage): its answer, or why
+    /// none came. `None` when the robot is not our simulator, or there is nothing to ask.
+    fn ask(&mut self, mut request: StageRequest) -> Option<Result<TruthReport, String>> {
         let timeout = self.timeout();
-        let Some(m) = self.mirror.as_mut() else {
-            return;
-        };
-        let request = StageRequest {
-            world: if m.world_dirty { m.world.clone() } else { None },
-            camera: (m.camera != m.sim_camera).then(|| m.camera.clone()),
-            gripper: (m.gripper != m.sim_gripper).then(|| m.gripper.clone()),
-            restage,
-            seed: if restage { m.seed.take() } else { None },
-            ..StageRequest::default()
-        };
-        if !request.is_empty() {
-            // A simulator that went away: the next goal says so.
-            let _ = m.request(request, timeout);
+        let m = self.mirror.as_mut()?;
+        if m.world_dirty {
+            request.world = m.world.clone();
         }
+        request.camera = (m.camera != m.sim_camera).then(|| m.camera.clone());
+        request.gripper = (m.gripper != m.sim_gripper).then(|| m.gripper.clone());
+        if request.restage {
+            request.seed = m.seed.take();
+        }
+        (!request.is_empty()).then(|| m.request(request, timeout))
+    }
+
+    /// Hands what the chat changed of the simulation to the simulator before a goal goes out (a
+    /// simulator that went away: the goal says so).
+    fn sync(&mut self) {
+        let _ = self.ask(StageRequest::default());
     }
 
     /// After `id` ended: the simulator's report of the world it left.
@@ -401,10 +424,12 @@ impl Ros2Link {
         let timeout = self.timeout();
         if let Some(m) = self.mirror.as_mut() {
             let until = Instant::now() + timeout;
-            while !m.ended.contains(&id) && Instant::now() < until {
-                if !m.take_reports() {
-                    std::thread::sleep(POLL);
+            loop {
+                m.take_reports(u64::MAX);
+                if m.ended.contains(&id) || Instant::now() >= until {
+                    break;
                 }
+                std::thread::sleep(POLL);
             }
         }
     }
@@ -477,13 +502,7 @@ impl Ros2Link {
             progress: None,
             mirror: None,
             tap: None,
-            wire: WireNames {
-                joint_states: full_name(ns, &ifaces.joint_states),
-                tf: full_name(ns, &ifaces.tf),
-                detections: full_name(ns, &ifaces.detections),
-                follow: full_name(ns, &ifaces.follow_joint_trajectory),
-                gripper: full_name(ns, &ifaces.gripper_command),
-            },
+            wire: WireNames::new(ns, &ifaces),
             node,
             follow,
             gripper,
@@ -644,7 +663,7 @@ impl Ros2Link {
         };
         let last = motion.last().cloned().unwrap_or_default();
         self.tapped(
-            &format!("{}/goal", self.wire.follow),
+            &self.wire.follow_goal,
             "control_msgs/action/FollowJointTrajectory_Goal",
             &goal,
         );
@@ -673,7 +692,7 @@ impl Ros2Link {
             },
         };
         self.tapped(
-            &format!("{}/goal", self.wire.gripper),
+            &self.wire.gripper_goal,
             "control_msgs/action/GripperCommand_Goal",
             &goal,
         );
@@ -815,14 +834,8 @@ impl Mirror {
                     .map_err(|e| format!("could not send to {}: {e:?}", control::STAGE_TOPIC))?;
                 sent = Instant::now();
             }
-            while let Ok(Some((m, _))) = self.reports.take() {
-                if let Ok(r) = serde_json::from_str::<TruthReport>(&m.data) {
-                    let answer = r.seq >= request.seq;
-                    self.apply(&r);
-                    if answer {
-                        return Ok(r);
-                    }
-                }
+            if let Some(r) = self.take_reports(request.seq) {
+                return Ok(r);
             }
             if Instant::now() >= until {
                 return Err(format!(
@@ -835,16 +848,19 @@ impl Mirror {
         }
     }
 
-    /// Takes the reports that came: whether any did.
-    fn take_reports(&mut self) -> bool {
-        let mut any = false;
+    /// Takes the reports that came, each applied in turn: the first that answers request
+    /// `seq`, if one came.
+    fn take_reports(&mut self, seq: u64) -> Option<TruthReport> {
+        let mut answer = None;
         while let Ok(Some((m, _))) = self.reports.take() {
             if let Ok(r) = serde_json::from_str::<TruthReport>(&m.data) {
                 self.apply(&r);
-                any = true;
+                if answer.is_none() && r.seq >= seq {
+                    answer = Some(r);
+                }
             }
         }
-        any
+        answer
     }
 
     fn apply(&mut self, r: &TruthReport) {
@@ -880,7 +896,7 @@ impl Which {
 
 impl RobotLink for Ros2Link {
     fn send(&mut self, command: Command) -> Goal {
-        self.sync(false);
+        self.sync();
         self.next_goal += 1;
         let running = match command {
             Command::Follow(m) => self.send_follow(m),
@@ -918,7 +934,7 @@ impl RobotLink for Ros2Link {
                 } => {
                     while let Ok(Some(fb)) = self.follow.receive_feedback(*id) {
                         self.tapped(
-                            &format!("{}/feedback", self.wire.follow),
+                            &self.wire.follow_feedback,
                             "control_msgs/action/FollowJointTrajectory_Feedback",
                             &fb,
                         );
@@ -932,7 +948,7 @@ impl RobotLink for Ros2Link {
                     match self.follow.receive_result(*result) {
                         Ok(Some((status, r))) => {
                             self.tapped(
-                                &format!("{}/result", self.wire.follow),
+                                &self.wire.follow_result,
                                 "control_msgs/action/FollowJointTrajectory_Result",
                                 &r,
                             );
@@ -975,7 +991,7 @@ impl RobotLink for Ros2Link {
                 } => match self.gripper.receive_result(*result) {
                     Ok(Some((status, r))) => {
                         self.tapped(
-                            &format!("{}/result", self.wire.gripper),
+                            &self.wire.gripper_result,
                             "control_msgs/action/GripperCommand_Result",
                             &r,
                         );
@@ -1031,17 +1047,16 @@ impl RobotLink for Ros2Link {
     }
 
     fn detections(&mut self, targets: &[ObjectId]) -> Vec<Detection> {
-        self.sync(false);
         // A simulator takes the frame when asked (and says when it was lost); a robot's camera
         // streams: the newest frame taken after the last motion ended.
         let timeout = self.timeout();
-        let lost = self.mirror.as_mut().is_some_and(|m| {
-            let look = StageRequest {
-                look: Some(targets.to_vec()),
-                ..StageRequest::default()
-            };
-            m.request(look, timeout).map_or(true, |r| r.frame_lost)
-        });
+        let look = StageRequest {
+            look: Some(targets.to_vec()),
+            ..StageRequest::default()
+        };
+        let lost = self
+            .ask(look)
+            .is_some_and(|r| r.map_or(true, |r| r.frame_lost));
         let until = Instant::now() + timeout;
         loop {
             self.drain_frames();
@@ -1128,15 +1143,11 @@ impl RobotLink for Ros2Link {
     }
 
     fn look_closely(&mut self, target: &ObjectId) -> Detection {
-        self.sync(false);
-        let timeout = self.timeout();
-        let closely = self.mirror.as_mut().and_then(|m| {
-            let request = StageRequest {
-                look_closely: Some(target.clone()),
-                ..StageRequest::default()
-            };
-            m.request(request, timeout).ok()?.closely
-        });
+        let request = StageRequest {
+            look_closely: Some(target.clone()),
+            ..StageRequest::default()
+        };
+        let closely = self.ask(request).and_then(|r| r.ok()?.closely);
         match closely {
             Some(d) => d,
             None => self.detections(std::slice::from_ref(target)).remove(0),
@@ -1163,7 +1174,10 @@ impl RobotLink for Ros2Link {
     }
 
     fn restaged(&mut self) {
-        self.sync(true);
+        let _ = self.ask(StageRequest {
+            restage: true,
+            ..StageRequest::default()
+        });
     }
 }
 
