@@ -68,9 +68,14 @@ pub struct Ros2Interfaces {
     pub tf: String,
     /// `vision_msgs/msg/Detection3DArray` in, the class id of each hypothesis an object's name.
     pub detections: String,
-    /// `control_msgs/action/FollowJointTrajectory` out: the whole body, the base as its three
-    /// virtual joints (a holonomic base).
-    pub follow_joint_trajectory: String,
+    /// The `control_msgs/action/FollowJointTrajectory` controllers a motion goes out to, each
+    /// with the joints it drives: one goal to each controller whose joints the motion moves, all
+    /// timed alike.
+    pub controllers: Vec<TrajectoryController>,
+    /// How the base moves: as three joints of a trajectory controller (a holonomic base), or
+    /// through `nav2_msgs/action/NavigateToPose` on `navigate_to_pose`.
+    pub base: BaseMotion,
+    pub navigate_to_pose: String,
     /// `control_msgs/action/GripperCommand` out.
     pub gripper_command: String,
     pub map_frame: String,
@@ -92,13 +97,104 @@ pub struct Ros2Interfaces {
     pub service_mapping: String,
 }
 
+/// One `FollowJointTrajectory` controller of `[[ros2.controllers]]`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrajectoryController {
+    /// The action's name.
+    pub action: String,
+    /// The joints it drives, by our names (`base_joints`, `arm_joints`); none: every joint no
+    /// other controller lists.
+    #[serde(default)]
+    pub joints: Vec<String>,
+}
+
+/// `ros2.base`: how base motions go out.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum BaseMotion {
+    /// The base's x, y and yaw are joints of a trajectory controller.
+    Trajectory,
+    /// Each base motion is a `NavigateToPose` goal to where it ends (the navigation stack
+    /// drives its own path there); the arm moves while the base stands.
+    Navigate,
+}
+
+impl Ros2Interfaces {
+    /// Each controller's joints among `layout` (our joint names, base first), as indices into
+    /// it; why not when a controller names a joint the robot has not, two name one joint, or a
+    /// joint is driven by none (the base's with `base = "navigate"` by none but the navigation).
+    pub fn controller_columns(&self, layout: &[String]) -> Result<Vec<Vec<usize>>, String> {
+        let navigated = |i: usize| self.base == BaseMotion::Navigate && i < 3;
+        let mut owner: Vec<Option<usize>> = vec![None; layout.len()];
+        let mut rest = None;
+        for (k, c) in self.controllers.iter().enumerate() {
+            if c.action.trim().is_empty() {
+                return Err(format!("ros2.controllers[{k}] has no action name"));
+            }
+            if c.joints.is_empty() {
+                if rest.replace(k).is_some() {
+                    return Err(
+                        "two ros2.controllers list no joints (only one may take the rest)".into(),
+                    );
+                }
+                continue;
+            }
+            for j in &c.joints {
+                let i = layout.iter().position(|n| n == j).ok_or_else(|| {
+                    format!(
+                        "ros2.controllers[{k}] ({}) names joint \"{j}\", which is not one of \
+                         base_joints or arm_joints",
+                        c.action
+                    )
+                })?;
+                if navigated(i) {
+                    return Err(format!(
+                        "ros2.controllers[{k}] ({}) names base joint \"{j}\", but base = \
+                         \"navigate\" moves the base through {}",
+                        c.action, self.navigate_to_pose
+                    ));
+                }
+                if owner[i].replace(k).is_some() {
+                    return Err(format!("joint \"{j}\" is in two ros2.controllers"));
+                }
+            }
+        }
+        let mut columns = vec![Vec::new(); self.controllers.len()];
+        for (i, o) in owner.iter().enumerate() {
+            match (*o, rest) {
+                (None, _) if navigated(i) => {}
+                (Some(k), _) | (None, Some(k)) => columns[k].push(i),
+                (None, None) => {
+                    return Err(format!(
+                        "joint \"{}\" is in none of ros2.controllers",
+                        layout[i]
+                    ));
+                }
+            }
+        }
+        if let Some((k, _)) = columns.iter().enumerate().find(|(_, c)| c.is_empty()) {
+            return Err(format!(
+                "ros2.controllers[{k}] ({}) drives no joint",
+                self.controllers[k].action
+            ));
+        }
+        Ok(columns)
+    }
+}
+
 impl Default for Ros2Interfaces {
     fn default() -> Self {
         Ros2Interfaces {
             joint_states: "joint_states".into(),
             tf: "/tf".into(),
             detections: "detections".into(),
-            follow_joint_trajectory: "whole_body_controller/follow_joint_trajectory".into(),
+            controllers: vec![TrajectoryController {
+                action: "whole_body_controller/follow_joint_trajectory".into(),
+                joints: Vec::new(),
+            }],
+            base: BaseMotion::Trajectory,
+            navigate_to_pose: "navigate_to_pose".into(),
             gripper_command: "gripper_controller/gripper_cmd".into(),
             map_frame: "map".into(),
             base_frame: "base_link".into(),
@@ -150,6 +246,9 @@ fn check_config(c: &RobotConfig) -> Result<(), String> {
             return Err(format!("{field} {v} must be positive and at most {max}"));
         }
     }
+    let mut layout: Vec<String> = c.base_joints.to_vec();
+    layout.extend(c.arm_joints.iter().cloned());
+    c.ros2.controller_columns(&layout)?;
     if !["enhanced", "cyclone", "basic"].contains(&c.ros2.service_mapping.as_str()) {
         return Err(format!(
             "ros2.service_mapping \"{}\" must be enhanced, cyclone or basic",
@@ -770,6 +869,72 @@ mod tests {
             (moved[0] - (1.0 - 0.078)).abs() < 1e-9 && (moved[1] - reach[0]).abs() < 1e-9,
             "{moved:?}"
         );
+    }
+
+    #[test]
+    fn the_controllers_split_the_joints_and_a_bad_split_is_refused() {
+        let layout: Vec<String> = ["bx", "by", "byaw", "lift", "flex"]
+            .map(String::from)
+            .to_vec();
+        let c = |action: &str, joints: &[&str]| TrajectoryController {
+            action: action.into(),
+            joints: joints.iter().map(|j| j.to_string()).collect(),
+        };
+        let mut f = Ros2Interfaces::default();
+        // The default: one controller takes everything.
+        assert_eq!(f.controller_columns(&layout), Ok(vec![vec![0, 1, 2, 3, 4]]));
+        f.controllers = vec![c("arm", &["flex", "lift"]), c("base", &[])];
+        assert_eq!(
+            f.controller_columns(&layout),
+            Ok(vec![vec![3, 4], vec![0, 1, 2]])
+        );
+        f.base = BaseMotion::Navigate;
+        f.controllers = vec![c("arm", &["lift", "flex"])];
+        assert_eq!(f.controller_columns(&layout), Ok(vec![vec![3, 4]]));
+        let refused = |controllers: Vec<TrajectoryController>, base: BaseMotion, says: &str| {
+            let f = Ros2Interfaces {
+                controllers,
+                base,
+                ..Ros2Interfaces::default()
+            };
+            let e = f.controller_columns(&layout).unwrap_err();
+            assert!(e.contains(says), "{e}");
+        };
+        use BaseMotion::*;
+        refused(vec![c("arm", &["lift"])], Trajectory, "\"bx\" is in none");
+        refused(
+            vec![c("arm", &["elbow"])],
+            Trajectory,
+            "names joint \"elbow\"",
+        );
+        refused(
+            vec![c("a", &["lift"]), c("b", &["lift"])],
+            Trajectory,
+            "in two",
+        );
+        refused(
+            vec![c("a", &[]), c("b", &[])],
+            Trajectory,
+            "two ros2.controllers",
+        );
+        refused(
+            vec![c("a", &["bx", "lift", "flex"])],
+            Navigate,
+            "base = \"navigate\"",
+        );
+        refused(vec![c("", &[])], Trajectory, "no action name");
+        refused(
+            vec![c("a", &[]), c("b", &[])],
+            Navigate,
+            "two ros2.controllers",
+        );
+        refused(
+            vec![c("a", &["bx", "by", "byaw", "lift", "flex"]), c("b", &[])],
+            Trajectory,
+            "drives no joint",
+        );
+        // The shipped robots load with theirs.
+        assert_eq!(hsr().config.ros2.controllers.len(), 2);
     }
 
     #[test]

@@ -81,7 +81,11 @@ impl Drop for Served {
 }
 
 fn home() -> (Robot, World) {
-    let robot = Robot::load(&root().join("robots/hsr")).unwrap();
+    home_of("hsr")
+}
+
+fn home_of(name: &str) -> (Robot, World) {
+    let robot = Robot::load(&root().join("robots").join(name)).unwrap();
     let world = World::load(
         &root().join("datasets/scenes/home.toml"),
         robot.config.base_radius_m,
@@ -125,21 +129,93 @@ fn fetch_apple() -> Vec<Step> {
 #[test]
 fn skills_over_ros2_do_what_they_do_in_process() {
     let (robot, world) = home();
-    let planner = Rc::new(RefCell::new(MotionPlanner::new(&robot, &world, None)));
+    let (_, discovery) = parity(&robot, &world, 151);
+    // Discovery on loopback: the issue's target is 1 s; a generous bound against a hang only.
+    assert!(discovery < Duration::from_secs(3), "{discovery:?}");
+}
+
+/// The PR2's controllers are split (torso, right arm) and its base goes by navigation: the same
+/// fetch leaves the same world, each trajectory goal names only its controller's joints, and
+/// every base motion is a `NavigateToPose` goal on the map.
+#[test]
+fn split_controllers_and_a_navigated_base_do_what_the_whole_body_does_in_process() {
+    use inteliplan::adapters::ros2::msgs::{FollowJointTrajectoryGoal, NavigateToPoseGoal};
+    let (robot, world) = home_of("pr2");
+    let (wire, _) = parity(&robot, &world, 158);
+    let decode = |cdr: &[u8]| cdr[4..].to_vec();
+    let mut goals: std::collections::BTreeMap<String, Vec<Vec<String>>> = Default::default();
+    let mut navigations = Vec::new();
+    for m in &wire {
+        if m.type_name == "control_msgs/action/FollowJointTrajectory_Goal" {
+            let g: FollowJointTrajectoryGoal =
+                ros2_client::dds::rustdds::serialization::from_bytes::<_, byteorder::LittleEndian>(
+                    &decode(&m.cdr),
+                )
+                .unwrap()
+                .0;
+            goals
+                .entry(m.topic.clone())
+                .or_default()
+                .push(g.trajectory.joint_names);
+        }
+        if m.type_name == "nav2_msgs/action/NavigateToPose_Goal" {
+            let g: NavigateToPoseGoal = ros2_client::dds::rustdds::serialization::from_bytes::<
+                _,
+                byteorder::LittleEndian,
+            >(&decode(&m.cdr))
+            .unwrap()
+            .0;
+            assert_eq!(m.topic, "/navigate_to_pose/goal");
+            assert_eq!(g.pose.header.frame_id, "map");
+            navigations.push(g.pose.to_planar());
+        }
+    }
+    // Out to the table, back to the user: at least a navigation each way.
+    assert!(navigations.len() >= 2, "{navigations:?}");
+    let arm = &goals["/r_arm_controller/follow_joint_trajectory/goal"];
+    assert!(!arm.is_empty());
+    for names in arm {
+        assert_eq!(names.len(), 7, "{names:?}");
+        assert!(names.iter().all(|n| n.starts_with("r_")), "{names:?}");
+    }
+    for names in goals.values().flatten() {
+        assert!(
+            !names.iter().any(|n| n.starts_with("base_")),
+            "the base goes by navigation only: {names:?}"
+        );
+    }
+    if let Some(torso) = goals.get("/torso_controller/follow_joint_trajectory/goal") {
+        assert!(
+            torso.iter().all(|n| n == &["torso_lift_joint"]),
+            "{torso:?}"
+        );
+    }
+}
+
+/// Fetches the apple in process and over ROS 2 on `domain`; asserts both leave the same world
+/// (and that the belief follows it): what went over the wire, and how long discovery took.
+fn parity(
+    robot: &Robot,
+    world: &World,
+    domain: u16,
+) -> (Vec<inteliplan::adapters::recording::WireMessage>, Duration) {
+    let planner = Rc::new(RefCell::new(MotionPlanner::new(robot, world, None)));
     let kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
 
     // In process.
-    let mut local = Skills::simulated(planner.clone(), &robot, world.clone(), 0);
+    let mut local = Skills::simulated(planner.clone(), robot, world.clone(), 0);
     let mut local_belief = world.map();
     local.look(&mut local_belief, &kinds);
     run_steps(&mut local, &planner, &mut local_belief, &fetch_apple()).unwrap();
     let local_truth = local.link().truth().unwrap().clone();
 
     // Over ROS 2.
-    let served = Served::start(&robot, &world, 151, 0.0);
+    let served = Served::start(robot, world, domain, 0.0);
     let started = Instant::now();
-    let link = Ros2Link::connect(&robot, &endpoint(151)).expect("the robot is found");
+    let mut link = Ros2Link::connect(robot, &endpoint(domain)).expect("the robot is found");
     let discovery = started.elapsed();
+    let tap = inteliplan::adapters::recording::WireTap::default();
+    link.set_wire_tap(tap.clone());
     let mut remote = Skills::new(planner.clone(), Box::new(link));
     let mut belief = world.map();
     let first = remote.look(&mut belief, &kinds);
@@ -172,8 +248,8 @@ fn skills_over_ros2_do_what_they_do_in_process() {
     let b = truth.robot.base;
     let lb = local_truth.robot.base;
     assert!((b.x_m - lb.x_m).abs() < 1e-9 && (b.y_m - lb.y_m).abs() < 1e-9);
-    // Discovery on loopback: the issue's target is 1 s; a generous bound against a hang only.
-    assert!(discovery < Duration::from_secs(3), "{discovery:?}");
+    let wire = std::mem::take(&mut *tap.lock().unwrap());
+    (wire, discovery)
 }
 
 #[test]
@@ -331,7 +407,11 @@ fn a_cyclone_dds_participant_speaking_ros2_conventions_talks_with_the_bridge() {
     use std::io::BufRead;
     use std::process::Stdio;
     let python = cyclone_python();
-    let (robot, _) = home();
+    // The peer plays a robot with one whole-body controller, the base its three joints.
+    let (mut robot, _) = home();
+    robot.config.ros2.controllers =
+        inteliplan::motion::robot::Ros2Interfaces::default().controllers;
+    robot.config.ros2.joint_names.clear();
     let names = wire_joint_names(&robot, &robot.config.ros2);
     let positions: Vec<f64> = (0..names.len()).map(|i| 0.1 * (i + 1) as f64).collect();
     let domain = 154;
@@ -491,14 +571,17 @@ fn a_script_is_refused_where_no_simulator_or_another_robot_serves() {
     };
     let e = run_scripted(&script, &nobody).unwrap_err().to_string();
     assert!(e.contains("no ROS 2 robot answered"), "{e}");
-    // A PR2 where the script needs an HSR: its joints are not the HSR's.
+    // A PR2 where the script needs an HSR: it serves other controllers.
     let _pr2 = sim_process_of("pr2", 181, 0.0);
     let wrong = Setup {
         ros2: Some(endpoint(181)),
         ..Setup::new(&root)
     };
     let e = run_scripted(&script, &wrong).unwrap_err().to_string();
-    assert!(e.contains("serves pr2, not hsr"), "{e}");
+    assert!(
+        e.contains("no action servers for arm_trajectory_controller"),
+        "{e}"
+    );
 }
 
 /// An independent reader of ROS 2 data in MCAP: Foxglove's `mcap-ros2-support` (it parses the
@@ -507,14 +590,90 @@ const ROS2_READER: [&str; 2] = ["mcap==1.6.0", "mcap-ros2-support==0.6.0"];
 
 #[test]
 fn a_session_over_ros2_records_what_went_over_the_wire_as_ros2_data() {
+    let (robot, _) = home();
+    let seen = record_and_decode(
+        "hsr",
+        157,
+        &[
+            (
+                "/arm_trajectory_controller/follow_joint_trajectory/goal",
+                "control_msgs/action/FollowJointTrajectory_Goal",
+            ),
+            (
+                "/arm_trajectory_controller/follow_joint_trajectory/feedback",
+                "control_msgs/action/FollowJointTrajectory_Feedback",
+            ),
+            (
+                "/arm_trajectory_controller/follow_joint_trajectory/result",
+                "control_msgs/action/FollowJointTrajectory_Result",
+            ),
+            (
+                "/omni_base_controller/follow_joint_trajectory/goal",
+                "control_msgs/action/FollowJointTrajectory_Goal",
+            ),
+            (
+                "/gripper_controller/gripper_cmd/goal",
+                "control_msgs/action/GripperCommand_Goal",
+            ),
+            (
+                "/gripper_controller/gripper_cmd/result",
+                "control_msgs/action/GripperCommand_Result",
+            ),
+        ],
+    );
+    let names = wire_names(&robot);
+    assert_eq!(
+        seen["/arm_trajectory_controller/follow_joint_trajectory/goal"]["joints"],
+        serde_json::json!(names[3..])
+    );
+    assert_eq!(
+        seen["/omni_base_controller/follow_joint_trajectory/goal"]["joints"],
+        serde_json::json!(["odom_x", "odom_y", "odom_t"])
+    );
+}
+
+/// The PR2's navigation goals and results are recorded and decoded as nav2 data too.
+#[test]
+fn a_navigated_base_s_goals_are_recorded_as_nav2_data() {
+    let seen = record_and_decode(
+        "pr2",
+        159,
+        &[
+            (
+                "/navigate_to_pose/goal",
+                "nav2_msgs/action/NavigateToPose_Goal",
+            ),
+            (
+                "/navigate_to_pose/result",
+                "nav2_msgs/action/NavigateToPose_Result",
+            ),
+            (
+                "/r_arm_controller/follow_joint_trajectory/goal",
+                "control_msgs/action/FollowJointTrajectory_Goal",
+            ),
+            (
+                "/r_gripper_controller/gripper_cmd/goal",
+                "control_msgs/action/GripperCommand_Goal",
+            ),
+        ],
+    );
+    assert_eq!(seen["/navigate_to_pose/goal"]["frame"], "map", "{seen}");
+    assert_eq!(seen["/navigate_to_pose/result"]["error_code"], 0, "{seen}");
+}
+
+/// A one-turn chat ("bring me the apple") with `robot` over ROS 2 on `domain`, recorded: asserts
+/// every ROS 2 channel has a `ros2msg` schema and `cdr` messages, the channels `expected` (topic,
+/// type) and the robot's topics are there, and Foxglove's decoder reads every message; what it
+/// read, by topic.
+fn record_and_decode(robot: &str, domain: u16, expected: &[(&str, &str)]) -> serde_json::Value {
     use inteliplan::adapters::llm::ScriptedModel;
     use inteliplan::adapters::recording::WireTap;
     use inteliplan::agent::{Agent, AgentConfig, Outcome};
     use inteliplan::domain::prompt::PromptBook;
 
-    let (robot, world) = home();
-    let served = Served::start(&robot, &world, 157, 0.0);
-    let mut link = Ros2Link::connect(&robot, &endpoint(157)).unwrap();
+    let (robot, world) = home_of(robot);
+    let served = Served::start(&robot, &world, domain, 0.0);
+    let mut link = Ros2Link::connect(&robot, &endpoint(domain)).unwrap();
     let tap = WireTap::default();
     link.set_wire_tap(tap.clone());
     let planner = MotionPlanner::new(&robot, &world, None);
@@ -555,32 +714,13 @@ fn a_session_over_ros2_records_what_went_over_the_wire_as_ros2_data() {
             .or_insert((schema.name.clone(), 0));
         e.1 += 1;
     }
-    for (topic, ty) in [
+    let always = [
         ("/joint_states", "sensor_msgs/msg/JointState"),
         ("/tf", "tf2_msgs/msg/TFMessage"),
         ("/detections", "vision_msgs/msg/Detection3DArray"),
-        (
-            "/whole_body_controller/follow_joint_trajectory/goal",
-            "control_msgs/action/FollowJointTrajectory_Goal",
-        ),
-        (
-            "/whole_body_controller/follow_joint_trajectory/feedback",
-            "control_msgs/action/FollowJointTrajectory_Feedback",
-        ),
-        (
-            "/whole_body_controller/follow_joint_trajectory/result",
-            "control_msgs/action/FollowJointTrajectory_Result",
-        ),
-        (
-            "/gripper_controller/gripper_cmd/goal",
-            "control_msgs/action/GripperCommand_Goal",
-        ),
-        (
-            "/gripper_controller/gripper_cmd/result",
-            "control_msgs/action/GripperCommand_Result",
-        ),
         ("/turn", "inteliplan.Turn"),
-    ] {
+    ];
+    for &(topic, ty) in always.iter().chain(expected) {
         let got = topics
             .get(topic)
             .unwrap_or_else(|| panic!("{topic}: {topics:?}"));
@@ -618,8 +758,12 @@ with open(sys.argv[1], "rb") as f:
         if channel.topic.endswith("follow_joint_trajectory/goal"):
             s["points"] = len(decoded.trajectory.points)
             s["joints"] = list(decoded.trajectory.joint_names)
+        if channel.topic.endswith("navigate_to_pose/goal"):
+            s["frame"] = decoded.pose.header.frame_id
+        if channel.topic.endswith("navigate_to_pose/result"):
+            s["error_code"] = decoded.error_code
         if channel.topic == "/detections":
-            s["classes"] = sorted({r.hypothesis.class_id for d in decoded.detections for r in d.results})
+            s["classes"] = sorted(set(s.get("classes", [])) | {r.hypothesis.class_id for d in decoded.detections for r in d.results})
 print(json.dumps(seen))
 "#;
     let ros_topics: Vec<&String> = topics
@@ -648,10 +792,6 @@ print(json.dumps(seen))
     }
     let names = wire_names(&robot);
     assert_eq!(seen["/joint_states"]["name"], serde_json::json!(names));
-    assert_eq!(
-        seen["/whole_body_controller/follow_joint_trajectory/goal"]["joints"],
-        serde_json::json!(names)
-    );
     assert!(
         seen["/detections"]["classes"]
             .as_array()
@@ -660,8 +800,37 @@ print(json.dumps(seen))
             .any(|c| c == "apple"),
         "{seen}"
     );
+    seen
 }
 
 fn wire_names(robot: &Robot) -> Vec<String> {
     inteliplan::adapters::ros2::wire_joint_names(robot, &robot.config.ros2)
+}
+
+/// Ctrl-C while the PR2's base is on its way cancels the navigation: the base stops part way.
+#[test]
+fn a_cancelled_navigation_stops_the_base_part_way() {
+    let (robot, world) = home_of("pr2");
+    // Real time: 1.5 m at 0.3 m/s takes 5 s.
+    let served = Served::start(&robot, &world, 162, 1.0);
+    let mut link = Ros2Link::connect(&robot, &endpoint(162)).unwrap();
+    let start = link.joint_states().positions;
+    let mut there = start.clone();
+    there[0] += 1.5;
+    let cancel = Arc::new(AtomicBool::new(false));
+    link.set_cancel_flag(cancel.clone());
+    let goal = link.send(Command::Follow(vec![there]));
+    std::thread::sleep(Duration::from_millis(1500));
+    cancel.store(true, Ordering::SeqCst);
+    let ended = link.wait(goal);
+    assert!(
+        matches!(ended, Ended::Cancelled { .. }),
+        "cancelled, not {ended:?}"
+    );
+    let moved = link.joint_states().positions[0] - start[0];
+    assert!(
+        moved > 0.05 && moved < 1.45,
+        "the base went part of the way: {moved}"
+    );
+    drop(served);
 }

@@ -31,7 +31,7 @@ use crate::adapters::recording::{WireMessage, WireTap};
 use crate::adapters::vision::{Detection, Detector, Faults, SimCamera, Unseen};
 use crate::domain::world::{Location, ObjectId, SiteId, World};
 use crate::motion::kin::Chain;
-use crate::motion::robot::{Robot, Ros2Interfaces};
+use crate::motion::robot::{BaseMotion, Robot, Ros2Interfaces};
 use control::{StageRequest, TruthReport};
 use msgs::*;
 
@@ -147,6 +147,8 @@ pub type FollowClient = ActionClient<
 >;
 pub type GripperClient =
     ActionClient<GripperCommandGoal, GripperCommandResult, GripperCommandResult>;
+pub type NavigateClient =
+    ActionClient<NavigateToPoseGoal, NavigateToPoseResult, NavigateToPoseFeedback>;
 
 pub fn follow_type() -> ActionTypeName {
     ActionTypeName::new("control_msgs", "FollowJointTrajectory")
@@ -154,6 +156,124 @@ pub fn follow_type() -> ActionTypeName {
 
 pub fn gripper_type() -> ActionTypeName {
     ActionTypeName::new("control_msgs", "GripperCommand")
+}
+
+pub fn navigate_type() -> ActionTypeName {
+    ActionTypeName::new("nav2_msgs", "NavigateToPose")
+}
+
+/// One trajectory controller of the robot: its action, the columns of a `Motion` waypoint it
+/// drives, and those joints' names on the wire.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerJoints {
+    pub action: String,
+    pub columns: Vec<usize>,
+    pub names: Vec<String>,
+}
+
+/// The robot's trajectory controllers (`[[ros2.controllers]]`); why not when they do not split
+/// its joints between them.
+pub fn controllers(
+    robot: &Robot,
+    ifaces: &Ros2Interfaces,
+) -> Result<Vec<ControllerJoints>, String> {
+    let chain = Chain::new(robot, &robot.config.end_effector)
+        .expect("a robot's end effector is checked when it loads");
+    let ours: Vec<String> = chain
+        .vars
+        .iter()
+        .map(|&v| robot.active_names[v].clone())
+        .collect();
+    let wire = wire_joint_names(robot, ifaces);
+    let columns = ifaces.controller_columns(&ours)?;
+    Ok(ifaces
+        .controllers
+        .iter()
+        .zip(columns)
+        .map(|(c, columns)| ControllerJoints {
+            action: c.action.clone(),
+            names: columns.iter().map(|&i| wire[i].clone()).collect(),
+            columns,
+        })
+        .collect())
+}
+
+/// Below this a joint (or the base, in metres and radians) has not moved.
+const MOVED: f64 = 1e-9;
+
+/// A part of a motion that goes out as goals of its own.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Phase {
+    /// Waypoints in the `Motion` layout, timed from the first; one goal to each controller whose
+    /// joints they move.
+    Joints(Vec<Vec<f64>>),
+    /// The base to x, y, yaw (`NavigateToPose`).
+    Navigate([f64; 3]),
+}
+
+/// How `motion`, starting at `from`, goes out: as it is with the base a trajectory controller's;
+/// with `navigate`, each run of waypoints that moves the base becomes a navigation goal to where
+/// the run ends, and the arm's part of the run moves while the base stands — before the base
+/// goes when the arm ends the run nearer `nominal` (it comes in), after it arrives otherwise.
+/// Each phase comes with how many of the motion's waypoints are done when it ends.
+pub fn phases(
+    from: &[f64],
+    motion: &[Vec<f64>],
+    navigate: bool,
+    nominal: &[f64],
+) -> Vec<(Phase, usize)> {
+    if !navigate {
+        return vec![(Phase::Joints(motion.to_vec()), motion.len())];
+    }
+    let moved = |a: &[f64], b: &[f64]| a.iter().zip(b).any(|(x, y)| (x - y).abs() > MOVED);
+    let base_moves = |a: &[f64], b: &[f64]| moved(&a[..3], &b[..3]);
+    let mut pts = vec![from.to_vec()];
+    pts.extend(motion.iter().cloned());
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i + 1 < pts.len() {
+        let base = base_moves(&pts[i], &pts[i + 1]);
+        let mut j = i + 1;
+        while j + 1 < pts.len() && base_moves(&pts[j], &pts[j + 1]) == base {
+            j += 1;
+        }
+        if !base {
+            out.push((Phase::Joints(pts[i..=j].to_vec()), j));
+        } else {
+            let to = [pts[j][0], pts[j][1], pts[j][2]];
+            let arm_moves = (i..j).any(|k| moved(&pts[k][3..], &pts[k + 1][3..]));
+            if !arm_moves {
+                out.push((Phase::Navigate(to), j));
+            } else {
+                let off = |q: &[f64]| -> f64 {
+                    q[3..]
+                        .iter()
+                        .zip(&nominal[3..])
+                        .map(|(a, b)| (a - b).powi(2))
+                        .sum()
+                };
+                let arm_at = |base: &[f64]| -> Vec<Vec<f64>> {
+                    pts[i..=j]
+                        .iter()
+                        .map(|q| {
+                            let mut q = q.clone();
+                            q[..3].copy_from_slice(&base[..3]);
+                            q
+                        })
+                        .collect()
+                };
+                if off(&pts[j]) < off(&pts[i]) {
+                    out.push((Phase::Joints(arm_at(&pts[i])), i));
+                    out.push((Phase::Navigate(to), j));
+                } else {
+                    out.push((Phase::Navigate(to), i));
+                    out.push((Phase::Joints(arm_at(&pts[j])), j));
+                }
+            }
+        }
+        i = j;
+    }
+    out
 }
 
 /// What a step's run reports while it goes: the waypoint reached of how many.
@@ -206,17 +326,16 @@ pub fn waypoint_times(
     times
 }
 
+/// How long the base takes from `from` to `to` (x, y, yaw) at the interface's speeds, seconds.
+pub fn travel_time(from: [f64; 3], to: [f64; 3], ifaces: &Ros2Interfaces) -> f64 {
+    let d = ((to[0] - from[0]).powi(2) + (to[1] - from[1]).powi(2)).sqrt();
+    let turn = crate::common::geometry::wrap_angle(to[2] - from[2]).abs();
+    (d / ifaces.max_speed_m_s).max(turn / ifaces.max_speed_rad_s)
+}
+
 /// A goal handed to the robot, until its result comes.
 enum Running {
-    Follow {
-        id: GoalId,
-        result: RmwRequestId,
-        last: Vec<f64>,
-        /// Each waypoint's time from the start.
-        times: Vec<f64>,
-        reached: usize,
-        deadline: Instant,
-    },
+    Motion(Moving),
     Gripper {
         id: GoalId,
         result: RmwRequestId,
@@ -225,6 +344,51 @@ enum Running {
     },
     /// Refused, or never answered: why.
     Failed(String),
+}
+
+/// A motion under way: the goals of its running phase, and the phases after it.
+struct Moving {
+    parts: Vec<Part>,
+    /// The phases to send when the running one has ended, each with the waypoints done at its end.
+    next: std::collections::VecDeque<(Phase, usize)>,
+    /// The motion's waypoints done before the running phase, and at its end.
+    done_before: usize,
+    done_after: usize,
+    /// The motion's last waypoint: where the joint states end.
+    last: Vec<f64>,
+    /// The whole motion's waypoints.
+    total: usize,
+    deadline: Instant,
+}
+
+/// One goal of a motion's phase.
+struct Part {
+    /// Which controller's (an index of `Ros2Link::follow`), or the navigation's.
+    on: Option<usize>,
+    id: GoalId,
+    result: RmwRequestId,
+    /// Each waypoint's time from the start, and how many the controller has passed.
+    times: Vec<f64>,
+    reached: usize,
+    ended: Option<Ended>,
+}
+
+impl Moving {
+    /// The motion's waypoints done: the phases ended, and the running one's share (its slowest
+    /// goal's).
+    fn reached(&self) -> usize {
+        let share = self
+            .parts
+            .iter()
+            .map(|p| {
+                if matches!(p.ended, Some(Ended::Done)) {
+                    return 1.0;
+                }
+                p.reached as f64 / p.times.len().max(1) as f64
+            })
+            .fold(1.0, f64::min);
+        self.done_before + ((self.done_after - self.done_before) as f64 * share).floor() as usize
+    }
 }
 
 /// The least time discovery is given (`Ros2Link::discovery`).
@@ -240,10 +404,31 @@ const POLL: Duration = Duration::from_micros(200);
 /// taken as ended where it was sent (a controller reports success within its goal tolerance).
 const SETTLED: f64 = 0.01;
 
+/// A message an action client sends or takes, as ros2-client wants it.
+trait Msg: ros2_client::Message + Clone + 'static {}
+impl<T: ros2_client::Message + Clone + 'static> Msg for T {}
+
+/// A goal sent, its answer not yet in.
+struct Offered<G> {
+    goal: G,
+    req: RmwRequestId,
+    id: GoalId,
+    sent: Instant,
+}
+
+/// A trajectory controller as the link drives it.
+struct Controller {
+    client: FollowClient,
+    joints: ControllerJoints,
+    wire: ActionWire,
+}
+
 /// A ROS 2 robot.
 pub struct Ros2Link {
     node: Node,
-    follow: FollowClient,
+    follow: Vec<Controller>,
+    /// The navigation, with `base = "navigate"`.
+    navigate: Option<(NavigateClient, ActionWire)>,
     gripper: GripperClient,
     joint_sub: Subscription<JointState>,
     tf_sub: Subscription<TfMessage>,
@@ -251,6 +436,8 @@ pub struct Ros2Link {
     ifaces: Ros2Interfaces,
     names: Vec<String>,
     prismatic: Vec<bool>,
+    /// The robot's nominal pose in the motion layout (which end of a motion tucks the arm).
+    nominal: Vec<f64>,
     /// The sensor's model (range, field of view, occlusion) for `could_see`.
     camera: SimCamera,
     state: RefCell<Vec<f64>>,
@@ -271,32 +458,39 @@ pub struct Ros2Link {
     wire: WireNames,
 }
 
-/// The full names of the robot's topics, and of its actions' goals, feedback and results, as a
-/// recording keeps them.
+/// The full names of the robot's topics, as a recording keeps them.
 struct WireNames {
     joint_states: String,
     tf: String,
     detections: String,
-    follow_goal: String,
-    follow_feedback: String,
-    follow_result: String,
-    gripper_goal: String,
-    gripper_result: String,
+    gripper: ActionWire,
+}
+
+/// The full names an action's goals, feedback and results are recorded under.
+struct ActionWire {
+    goal: String,
+    feedback: String,
+    result: String,
+}
+
+impl ActionWire {
+    fn new(ns: &str, action: &str) -> ActionWire {
+        let full = full_name(ns, action);
+        ActionWire {
+            goal: format!("{full}/goal"),
+            feedback: format!("{full}/feedback"),
+            result: format!("{full}/result"),
+        }
+    }
 }
 
 impl WireNames {
     fn new(ns: &str, ifaces: &Ros2Interfaces) -> WireNames {
-        let follow = full_name(ns, &ifaces.follow_joint_trajectory);
-        let gripper = full_name(ns, &ifaces.gripper_command);
         WireNames {
             joint_states: full_name(ns, &ifaces.joint_states),
             tf: full_name(ns, &ifaces.tf),
             detections: full_name(ns, &ifaces.detections),
-            follow_goal: format!("{follow}/goal"),
-            follow_feedback: format!("{follow}/feedback"),
-            follow_result: format!("{follow}/result"),
-            gripper_goal: format!("{gripper}/goal"),
-            gripper_result: format!("{gripper}/result"),
+            gripper: ActionWire::new(ns, &ifaces.gripper_command),
         }
     }
 }
@@ -419,14 +613,14 @@ impl Ros2Link {
         let _ = self.ask(StageRequest::default());
     }
 
-    /// After `id` ended: the simulator's report of the world it left.
-    fn refresh_after(&mut self, id: GoalId) {
+    /// After `ids` ended: the simulator's report of the world they left.
+    fn refresh_after(&mut self, ids: &[GoalId]) {
         let timeout = self.timeout();
         if let Some(m) = self.mirror.as_mut() {
             let until = Instant::now() + timeout;
             loop {
                 m.take_reports(u64::MAX);
-                if m.ended.contains(&id) || Instant::now() >= until {
+                if ids.iter().all(|id| m.ended.contains(id)) || Instant::now() >= until {
                     break;
                 }
                 std::thread::sleep(POLL);
@@ -437,6 +631,7 @@ impl Ros2Link {
     /// The link on `endpoint` without waiting for anyone to answer (`connect` waits).
     pub fn join(robot: &Robot, endpoint: &Endpoint) -> Result<Ros2Link, String> {
         let ifaces = robot.config.ros2.clone();
+        let joints = controllers(robot, &ifaces)?;
         let mut node = start_node(endpoint, "inteliplan")?;
         let ns = endpoint.namespace.as_str();
         let mapping = service_mapping(&ifaces.service_mapping);
@@ -448,14 +643,30 @@ impl Ros2Link {
             status_subscription: status_qos(),
         };
         let err = |what: &str, e: &dyn std::fmt::Debug| format!("cannot create {what}: {e:?}");
-        let follow = node
-            .create_action_client(
-                mapping,
-                &resolve(ns, &ifaces.follow_joint_trajectory)?,
-                &follow_type(),
-                qos(),
-            )
-            .map_err(|e| err("the trajectory action client", &e))?;
+        let mut follow = Vec::new();
+        for j in joints {
+            let client = node
+                .create_action_client(mapping, &resolve(ns, &j.action)?, &follow_type(), qos())
+                .map_err(|e| err(&format!("the action client of {}", j.action), &e))?;
+            follow.push(Controller {
+                client,
+                wire: ActionWire::new(ns, &j.action),
+                joints: j,
+            });
+        }
+        let navigate = match ifaces.base {
+            BaseMotion::Trajectory => None,
+            BaseMotion::Navigate => Some((
+                node.create_action_client(
+                    mapping,
+                    &resolve(ns, &ifaces.navigate_to_pose)?,
+                    &navigate_type(),
+                    qos(),
+                )
+                .map_err(|e| err("the navigation action client", &e))?,
+                ActionWire::new(ns, &ifaces.navigate_to_pose),
+            )),
+        };
         let gripper = node
             .create_action_client(
                 mapping,
@@ -490,6 +701,8 @@ impl Ros2Link {
         chain.vars_of(&robot.nominal(), &mut nominal);
         Ok(Ros2Link {
             names: wire_joint_names(robot, &ifaces),
+            nominal: nominal.clone(),
+            navigate,
             prismatic: chain.prismatic.clone(),
             camera: SimCamera::new(robot, 0),
             state: RefCell::new(nominal),
@@ -525,16 +738,7 @@ impl Ros2Link {
 
     /// Leaves `m` in the tap, if there is one.
     fn tapped<T: serde::Serialize>(&self, topic: &str, type_name: &'static str, m: &T) {
-        if let Some(t) = &self.tap {
-            t.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .push(WireMessage {
-                    topic: topic.to_string(),
-                    type_name,
-                    cdr: to_cdr(m),
-                    at_ns: crate::adapters::recording::now_ns(),
-                });
-        }
+        tap(&self.tap, topic, type_name, m);
     }
 
     /// Where the progress of a trajectory goes as its feedback comes.
@@ -554,26 +758,18 @@ impl Ros2Link {
 
     /// Until the robot's action servers are matched and a joint state has come.
     fn wait_for_robot(&mut self) -> Result<(), String> {
-        use smol::future::FutureExt;
         let timeout = self.discovery();
         let until = Instant::now() + timeout;
-        let (follow, gripper, node) = (&self.follow, &self.gripper, &self.node);
-        let servers = smol::block_on(
-            async {
-                follow.goal_client().wait_for_service(node).await;
-                follow.result_client().wait_for_service(node).await;
-                follow.cancel_client().wait_for_service(node).await;
-                gripper.goal_client().wait_for_service(node).await;
-                gripper.result_client().wait_for_service(node).await;
-                gripper.cancel_client().wait_for_service(node).await;
-                true
-            }
-            .or(async {
-                smol::Timer::after(timeout).await;
-                false
-            }),
-        );
-        let mut states = false;
+        let node = &self.node;
+        let servers = poll_until(until, || {
+            self.follow.iter().all(|c| matched(&c.client, node, true))
+                && matched(&self.gripper, node, true)
+                && self
+                    .navigate
+                    .as_ref()
+                    .is_none_or(|(n, _)| matched(n, node, true))
+        });
+        let mut states = self.drain_states();
         while !states && Instant::now() < until {
             states = self.drain_states();
             std::thread::sleep(Duration::from_millis(2));
@@ -586,15 +782,21 @@ impl Ros2Link {
             missing.push(format!("no joint states on {}", self.ifaces.joint_states));
         }
         if !servers {
-            missing.push(format!(
-                "no action servers for {} and {}",
-                self.ifaces.follow_joint_trajectory, self.ifaces.gripper_command
-            ));
+            let mut actions: Vec<&str> = self
+                .follow
+                .iter()
+                .map(|c| c.joints.action.as_str())
+                .collect();
+            actions.push(&self.ifaces.gripper_command);
+            if self.navigate.is_some() {
+                actions.push(&self.ifaces.navigate_to_pose);
+            }
+            missing.push(format!("no action servers for {}", actions.join(", ")));
         }
         Err(format!(
             "no ROS 2 robot answered within {:.0} s ({}): is it running, on this domain?",
             timeout.as_secs_f64(),
-            missing.join(", ")
+            missing.join("; ")
         ))
     }
 
@@ -642,41 +844,233 @@ impl Ros2Link {
             .is_some_and(|c| c.load(Ordering::SeqCst))
     }
 
-    fn send_follow(&mut self, motion: Vec<Vec<f64>>) -> Running {
-        let times = waypoint_times(&motion, &self.prismatic, &self.ifaces);
-        let total = times.last().copied().unwrap_or(0.0);
-        let goal = FollowJointTrajectoryGoal {
-            trajectory: JointTrajectory {
-                header: Header::now(&self.ifaces.map_frame),
-                joint_names: self.names.clone(),
-                points: motion
-                    .iter()
-                    .zip(&times)
-                    .map(|(q, t)| JointTrajectoryPoint {
-                        positions: q.clone(),
-                        time_from_start: msgs::Duration::from_secs_f64(*t),
-                        ..Default::default()
-                    })
-                    .collect(),
-            },
-            ..Default::default()
+    /// Sends `motion`'s first phase: the motion under way, or why it could not start.
+    fn send_motion(&mut self, motion: Vec<Vec<f64>>) -> Running {
+        let from = {
+            self.drain_states();
+            self.state.borrow().clone()
         };
-        let last = motion.last().cloned().unwrap_or_default();
-        self.tapped(
-            &self.wire.follow_goal,
-            "control_msgs/action/FollowJointTrajectory_Goal",
-            &goal,
-        );
-        match self.accepted(Which::Follow, goal, None) {
-            Ok((id, result)) => Running::Follow {
-                id,
-                result,
-                last,
-                times,
-                reached: 0,
-                deadline: Instant::now() + self.timeout() + Duration::from_secs_f64(total),
-            },
-            Err(why) => Running::Failed(why),
+        let navigate = self.navigate.is_some();
+        let mut next: std::collections::VecDeque<_> =
+            phases(&from, &motion, navigate, &self.nominal).into();
+        let mut moving = Moving {
+            parts: Vec::new(),
+            next: std::collections::VecDeque::new(),
+            done_before: 0,
+            done_after: 0,
+            last: motion.last().cloned().unwrap_or(from),
+            total: motion.len(),
+            deadline: Instant::now(),
+        };
+        match next.pop_front() {
+            Some((phase, done)) => {
+                if let Err(why) = self.start_phase(&mut moving, phase, done) {
+                    return Running::Failed(why);
+                }
+            }
+            None => moving.done_after = motion.len(),
+        }
+        moving.next = next;
+        Running::Motion(moving)
+    }
+
+    /// Sends `phase`'s goals (ending with `done` of the motion's waypoints): the running phase of
+    /// `moving` then. A goal refused cancels the phase's goals already sent.
+    fn start_phase(
+        &mut self,
+        moving: &mut Moving,
+        phase: Phase,
+        done: usize,
+    ) -> Result<(), String> {
+        moving.done_before = moving.done_after;
+        moving.done_after = done;
+        moving.parts.clear();
+        let state = self.state.borrow().clone();
+        match phase {
+            Phase::Joints(waypoints) => {
+                let times = waypoint_times(&waypoints, &self.prismatic, &self.ifaces);
+                let total = times.last().copied().unwrap_or(0.0);
+                // One header for every controller's goal: they start together.
+                let header = Header::now(&self.ifaces.map_frame);
+                let mut offered = Vec::new();
+                for k in 0..self.follow.len() {
+                    let columns = &self.follow[k].joints.columns;
+                    let moves = waypoints
+                        .iter()
+                        .any(|q| columns.iter().any(|&i| (q[i] - state[i]).abs() > MOVED));
+                    if !moves {
+                        continue;
+                    }
+                    let goal = FollowJointTrajectoryGoal {
+                        trajectory: JointTrajectory {
+                            header: header.clone(),
+                            joint_names: self.follow[k].joints.names.clone(),
+                            points: waypoints
+                                .iter()
+                                .zip(&times)
+                                .map(|(q, t)| JointTrajectoryPoint {
+                                    positions: columns.iter().map(|&i| q[i]).collect(),
+                                    time_from_start: msgs::Duration::from_secs_f64(*t),
+                                    ..Default::default()
+                                })
+                                .collect(),
+                        },
+                        ..Default::default()
+                    };
+                    let c = &self.follow[k];
+                    self.tapped(
+                        &c.wire.goal,
+                        "control_msgs/action/FollowJointTrajectory_Goal",
+                        &goal,
+                    );
+                    let what = format!("the trajectory controller ({})", c.joints.action);
+                    match self.offer(&c.client, goal, &what) {
+                        Ok(o) => offered.push((k, o)),
+                        Err(why) => {
+                            self.cancel_parts(moving);
+                            return Err(why);
+                        }
+                    }
+                }
+                // Every goal is out before the first answer is awaited.
+                for (k, o) in offered {
+                    let c = &self.follow[k];
+                    let what = format!("the trajectory controller ({})", c.joints.action);
+                    match self.confirm(&c.client, o, &what) {
+                        Ok((id, result)) => moving.parts.push(Part {
+                            on: Some(k),
+                            id,
+                            result,
+                            times: times.clone(),
+                            reached: 0,
+                            ended: None,
+                        }),
+                        Err(why) => {
+                            self.cancel_parts(moving);
+                            return Err(why);
+                        }
+                    }
+                }
+                moving.deadline = Instant::now() + self.timeout() + Duration::from_secs_f64(total);
+            }
+            Phase::Navigate(to) => {
+                let Some((client, wire)) = &self.navigate else {
+                    return Err("this robot's base is not driven by navigation".into());
+                };
+                let eta = travel_time([state[0], state[1], state[2]], to, &self.ifaces);
+                let goal = NavigateToPoseGoal {
+                    pose: PoseStamped::planar(&self.ifaces.map_frame, to),
+                    behavior_tree: String::new(),
+                };
+                self.tapped(&wire.goal, "nav2_msgs/action/NavigateToPose_Goal", &goal);
+                let what = format!("the navigation ({})", self.ifaces.navigate_to_pose);
+                let offered = self.offer(client, goal, &what)?;
+                let (id, result) = self.confirm(client, offered, &what)?;
+                moving.parts.push(Part {
+                    on: None,
+                    id,
+                    result,
+                    times: vec![eta],
+                    reached: 0,
+                    ended: None,
+                });
+                moving.deadline = Instant::now() + self.timeout() + Duration::from_secs_f64(eta);
+            }
+        }
+        Ok(())
+    }
+
+    /// Cancels the goals of `moving`'s running phase that have not ended.
+    fn cancel_parts(&self, moving: &Moving) {
+        for p in moving.parts.iter().filter(|p| p.ended.is_none()) {
+            match (p.on, &self.navigate) {
+                (Some(k), _) => {
+                    let _ = self.follow[k].client.cancel_goal(p.id);
+                }
+                (None, Some((n, _))) => {
+                    let _ = n.cancel_goal(p.id);
+                }
+                (None, None) => {}
+            }
+        }
+    }
+
+    /// Takes what came for `moving`'s running phase: its goals' feedback and results.
+    fn poll_parts(&mut self, moving: &mut Moving) {
+        for p in moving.parts.iter_mut().filter(|p| p.ended.is_none()) {
+            match p.on {
+                Some(k) => {
+                    let c = &self.follow[k];
+                    while let Ok(Some(fb)) = c.client.receive_feedback(p.id) {
+                        tap(
+                            &self.tap,
+                            &c.wire.feedback,
+                            "control_msgs/action/FollowJointTrajectory_Feedback",
+                            &fb,
+                        );
+                        // The waypoints whose times the controller has passed.
+                        let t = fb.desired.time_from_start.as_secs_f64();
+                        p.reached = p.times.partition_point(|x| *x <= t + 1e-6);
+                    }
+                    p.ended = match c.client.receive_result(p.result) {
+                        Ok(Some((status, r))) => {
+                            tap(
+                                &self.tap,
+                                &c.wire.result,
+                                "control_msgs/action/FollowJointTrajectory_Result",
+                                &r,
+                            );
+                            Some(ended_as(
+                                status,
+                                r.error_code == FollowJointTrajectoryResult::SUCCESSFUL,
+                                p.reached,
+                                &format!("the trajectory controller ({})", c.joints.action),
+                                &r.error_string,
+                                r.error_code,
+                            ))
+                        }
+                        Ok(None) => None,
+                        Err(e) => Some(Ended::Aborted(format!("an unreadable result: {e:?}"))),
+                    };
+                }
+                None => {
+                    let Some((n, wire)) = &self.navigate else {
+                        continue;
+                    };
+                    while let Ok(Some(fb)) = n.receive_feedback(p.id) {
+                        tap(
+                            &self.tap,
+                            &wire.feedback,
+                            "nav2_msgs/action/NavigateToPose_Feedback",
+                            &fb,
+                        );
+                    }
+                    p.ended = match n.receive_result(p.result) {
+                        Ok(Some((status, r))) => {
+                            tap(
+                                &self.tap,
+                                &wire.result,
+                                "nav2_msgs/action/NavigateToPose_Result",
+                                &r,
+                            );
+                            let ended = ended_as(
+                                status,
+                                r.error_code == NavigateToPoseResult::NONE,
+                                0,
+                                &format!("the navigation ({})", self.ifaces.navigate_to_pose),
+                                &r.error_msg,
+                                r.error_code,
+                            );
+                            if ended == Ended::Done {
+                                p.reached = 1;
+                            }
+                            Some(ended)
+                        }
+                        Ok(None) => None,
+                        Err(e) => Some(Ended::Aborted(format!("an unreadable result: {e:?}"))),
+                    };
+                }
+            }
         }
     }
 
@@ -692,15 +1086,13 @@ impl Ros2Link {
             },
         };
         self.tapped(
-            &self.wire.gripper_goal,
+            &self.wire.gripper.goal,
             "control_msgs/action/GripperCommand_Goal",
             &goal,
         );
-        match self.accepted(
-            Which::Gripper,
-            FollowJointTrajectoryGoal::default(),
-            Some(goal),
-        ) {
+        let what = format!("the gripper ({})", self.ifaces.gripper_command);
+        let offered = self.offer(&self.gripper, goal, &what);
+        match offered.and_then(|o| self.confirm(&self.gripper, o, &what)) {
             Ok((id, result)) => Running::Gripper {
                 id,
                 result,
@@ -711,39 +1103,61 @@ impl Ros2Link {
         }
     }
 
-    /// Sends a goal, waits for it to be accepted and asks for its result.
-    fn accepted(
-        &mut self,
-        which: Which,
-        follow: FollowJointTrajectoryGoal,
-        grip: Option<GripperCommandGoal>,
-    ) -> Result<(GoalId, RmwRequestId), String> {
-        let what = which.what(&self.ifaces);
-        // A robot that went away and came back is matched again before the goal goes out.
-        if !self.servers_ready(which) {
+    /// Sends a goal to `client` (`what`, for the person) once its server is there (a robot that
+    /// went away and came back is matched again first); `confirm` waits for its answer.
+    fn offer<G, R, F>(
+        &self,
+        client: &ActionClient<G, R, F>,
+        goal: G,
+        what: &str,
+    ) -> Result<Offered<G>, String>
+    where
+        G: Msg,
+        R: Msg,
+        F: Msg,
+    {
+        if !self.ready(client) {
             return Err(format!(
                 "{what} is not there: no action server answered within {:.0} s",
                 self.discovery().as_secs_f64()
             ));
         }
-        // A request can be lost when the server is new and not matched yet (a robot that went
-        // away still looks matched until its lease runs out): the goal is sent again each
-        // `RESEND` until one is answered or the timeout passes.
-        let send = |link: &mut Self| match (which, grip) {
-            (Which::Gripper, Some(g)) => link.gripper.send_goal(g),
-            _ => link.follow.send_goal(follow.clone()),
-        };
-        let (mut req, mut id) =
-            send(self).map_err(|e| format!("could not send the goal to {what}: {e:?}"))?;
-        let started = Instant::now();
-        let until = started + self.timeout();
-        let mut resent = started;
+        let (req, id) = client
+            .send_goal(goal.clone())
+            .map_err(|e| format!("could not send the goal to {what}: {e:?}"))?;
+        Ok(Offered {
+            goal,
+            req,
+            id,
+            sent: Instant::now(),
+        })
+    }
+
+    /// Waits for the answer to an offered goal and asks for its result. A request can be lost
+    /// when the server is new and not matched yet (a robot that went away still looks matched
+    /// until its lease runs out): the goal is sent again each `RESEND` until one is answered or
+    /// the timeout passes.
+    fn confirm<G, R, F>(
+        &self,
+        client: &ActionClient<G, R, F>,
+        offered: Offered<G>,
+        what: &str,
+    ) -> Result<(GoalId, RmwRequestId), String>
+    where
+        G: Msg,
+        R: Msg,
+        F: Msg,
+    {
+        let Offered {
+            goal,
+            mut req,
+            mut id,
+            sent,
+        } = offered;
+        let until = sent + self.timeout();
+        let mut resent = sent;
         let response = loop {
-            let r = match which {
-                Which::Follow => self.follow.receive_goal_response(req),
-                Which::Gripper => self.gripper.receive_goal_response(req),
-            };
-            match r {
+            match client.receive_goal_response(req) {
                 Ok(Some(r)) => break r,
                 Ok(None) if Instant::now() >= until => {
                     return Err(format!(
@@ -752,7 +1166,8 @@ impl Ros2Link {
                     ));
                 }
                 Ok(None) if resent.elapsed() >= RESEND => {
-                    (req, id) = send(self)
+                    (req, id) = client
+                        .send_goal(goal.clone())
                         .map_err(|e| format!("could not send the goal to {what}: {e:?}"))?;
                     resent = Instant::now();
                 }
@@ -763,39 +1178,22 @@ impl Ros2Link {
         if !response.accepted {
             return Err(format!("{what} rejected the goal"));
         }
-        let result = match which {
-            Which::Follow => self.follow.request_result(id),
-            Which::Gripper => self.gripper.request_result(id),
-        }
-        .map_err(|e| format!("could not ask {what} for the result: {e:?}"))?;
+        let result = client
+            .request_result(id)
+            .map_err(|e| format!("could not ask {what} for the result: {e:?}"))?;
         Ok((id, result))
     }
 
-    /// Whether the action's goal and result services are matched (waiting up to the timeout).
-    fn servers_ready(&self, which: Which) -> bool {
-        use smol::future::FutureExt;
-        let timeout = self.discovery();
-        let node = &self.node;
-        let (follow, gripper) = (&self.follow, &self.gripper);
-        smol::block_on(
-            async {
-                match which {
-                    Which::Follow => {
-                        follow.goal_client().wait_for_service(node).await;
-                        follow.result_client().wait_for_service(node).await;
-                    }
-                    Which::Gripper => {
-                        gripper.goal_client().wait_for_service(node).await;
-                        gripper.result_client().wait_for_service(node).await;
-                    }
-                }
-                true
-            }
-            .or(async {
-                smol::Timer::after(timeout).await;
-                false
-            }),
-        )
+    /// Whether `client`'s goal and result services are matched (waiting up to the discovery
+    /// time).
+    fn ready<G, R, F>(&self, client: &ActionClient<G, R, F>) -> bool
+    where
+        G: Msg,
+        R: Msg,
+        F: Msg,
+    {
+        let until = Instant::now() + self.discovery();
+        poll_until(until, || matched(client, &self.node, false))
     }
 
     /// Waits until the joint states reach `last` (or a moment passes).
@@ -812,6 +1210,68 @@ impl Ros2Link {
             }
             std::thread::sleep(POLL);
         }
+    }
+}
+
+/// How a goal of `what` ended, from its status and whether its result's code says success (its
+/// message, or else its code, say why not); a cancelled one after `reached` waypoints.
+fn ended_as(
+    status: GoalStatusEnum,
+    ok: bool,
+    reached: usize,
+    what: &str,
+    message: &str,
+    code: impl std::fmt::Display,
+) -> Ended {
+    match status {
+        GoalStatusEnum::Succeeded if ok => Ended::Done,
+        GoalStatusEnum::Canceled => Ended::Cancelled { at: reached },
+        _ if message.is_empty() => Ended::Aborted(format!("{what} gave up: error code {code}")),
+        _ => Ended::Aborted(format!("{what} gave up: {message}")),
+    }
+}
+
+/// Leaves `m` in the recording's tap, if there is one.
+fn tap<T: serde::Serialize>(tap: &Option<WireTap>, topic: &str, type_name: &'static str, m: &T) {
+    if let Some(t) = tap {
+        t.lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(WireMessage {
+                topic: topic.to_string(),
+                type_name,
+                cdr: to_cdr(m),
+                at_ns: crate::adapters::recording::now_ns(),
+            });
+    }
+}
+
+/// Whether `client`'s goal and result services (and its cancel service, with `cancel`) are
+/// matched now. Asked afresh each time: a wait on ros2-client's match events can miss the one
+/// it waits for when more come at once than its channel holds (8), and then never end.
+fn matched<G, R, F>(client: &ActionClient<G, R, F>, node: &Node, cancel: bool) -> bool
+where
+    G: Msg,
+    R: Msg,
+    F: Msg,
+{
+    fn now(f: impl std::future::Future<Output = ()>) -> bool {
+        smol::block_on(smol::future::poll_once(f)).is_some()
+    }
+    now(client.goal_client().wait_for_service(node))
+        && now(client.result_client().wait_for_service(node))
+        && (!cancel || now(client.cancel_client().wait_for_service(node)))
+}
+
+/// Until `check` holds (looked at every few milliseconds) or `until`: whether it held.
+fn poll_until(until: Instant, mut check: impl FnMut() -> bool) -> bool {
+    loop {
+        if check() {
+            return true;
+        }
+        if Instant::now() >= until {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 
@@ -876,30 +1336,12 @@ impl Mirror {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-enum Which {
-    Follow,
-    Gripper,
-}
-
-impl Which {
-    fn what(&self, ifaces: &Ros2Interfaces) -> String {
-        match self {
-            Which::Follow => format!(
-                "the trajectory controller ({})",
-                ifaces.follow_joint_trajectory
-            ),
-            Which::Gripper => format!("the gripper ({})", ifaces.gripper_command),
-        }
-    }
-}
-
 impl RobotLink for Ros2Link {
     fn send(&mut self, command: Command) -> Goal {
         self.sync();
         self.next_goal += 1;
         let running = match command {
-            Command::Follow(m) => self.send_follow(m),
+            Command::Follow(m) => self.send_motion(m),
             Command::Grip => self.send_gripper(true),
             Command::Release => self.send_gripper(false),
         };
@@ -912,73 +1354,60 @@ impl RobotLink for Ros2Link {
             return Ended::Aborted(format!("no goal {} is running", goal.0));
         };
         let mut cancel_sent = false;
+        // The goals whose end the simulator's report is awaited for.
+        let mut last_sent: Vec<GoalId> = Vec::new();
         let ended = loop {
             self.drain_states();
-            if self.cancelled_by_person() && !cancel_sent {
-                cancel_sent = true;
-                let _ = match &running {
-                    Running::Follow { id, .. } => self.follow.cancel_goal(*id).map(|_| ()),
-                    Running::Gripper { id, .. } => self.gripper.cancel_goal(*id).map(|_| ()),
-                    Running::Failed(_) => Ok(()),
-                };
-            }
+            let cancel_now = self.cancelled_by_person() && !cancel_sent;
+            cancel_sent |= cancel_now;
             match &mut running {
                 Running::Failed(why) => break Ended::Aborted(why.clone()),
-                Running::Follow {
-                    id,
-                    result,
-                    last,
-                    times,
-                    reached,
-                    deadline,
-                } => {
-                    while let Ok(Some(fb)) = self.follow.receive_feedback(*id) {
-                        self.tapped(
-                            &self.wire.follow_feedback,
-                            "control_msgs/action/FollowJointTrajectory_Feedback",
-                            &fb,
-                        );
-                        // The waypoints whose times the controller has passed.
-                        let t = fb.desired.time_from_start.as_secs_f64();
-                        *reached = times.partition_point(|x| *x <= t + 1e-6);
-                        if let Some(p) = self.progress.as_mut() {
-                            p(*reached, times.len());
-                        }
+                Running::Motion(m) => {
+                    if cancel_now {
+                        self.cancel_parts(m);
                     }
-                    match self.follow.receive_result(*result) {
-                        Ok(Some((status, r))) => {
-                            self.tapped(
-                                &self.wire.follow_result,
-                                "control_msgs/action/FollowJointTrajectory_Result",
-                                &r,
-                            );
-                            break match status {
-                                GoalStatusEnum::Succeeded
-                                    if r.error_code == FollowJointTrajectoryResult::SUCCESSFUL =>
-                                {
-                                    let last = last.clone();
-                                    self.settle_at(&last);
-                                    Ended::Done
+                    if !m.parts.is_empty() {
+                        last_sent = m.parts.iter().map(|p| p.id).collect();
+                    }
+                    let before = m.reached();
+                    self.poll_parts(m);
+                    let reached = m.reached();
+                    if reached != before
+                        && let Some(p) = self.progress.as_mut()
+                    {
+                        p(reached, m.total);
+                    }
+                    let aborted = m.parts.iter().find_map(|p| match &p.ended {
+                        Some(Ended::Aborted(why)) => Some(why.clone()),
+                        _ => None,
+                    });
+                    if let Some(why) = aborted {
+                        self.cancel_parts(m);
+                        break Ended::Aborted(why);
+                    }
+                    if m.parts.iter().all(|p| p.ended.is_some()) {
+                        if m.parts.iter().any(|p| p.ended != Some(Ended::Done)) || cancel_sent {
+                            break Ended::Cancelled { at: reached };
+                        }
+                        match m.next.pop_front() {
+                            Some((phase, done)) => {
+                                if let Err(why) = self.start_phase(m, phase, done) {
+                                    break Ended::Aborted(why);
                                 }
-                                GoalStatusEnum::Canceled => Ended::Cancelled { at: *reached },
-                                _ => Ended::Aborted(if r.error_string.is_empty() {
-                                    format!(
-                                        "the trajectory controller gave up (error code {})",
-                                        r.error_code
-                                    )
-                                } else {
-                                    format!("the trajectory controller gave up: {}", r.error_string)
-                                }),
-                            };
+                                continue;
+                            }
+                            None => {
+                                let last = m.last.clone();
+                                self.settle_at(&last);
+                                break Ended::Done;
+                            }
                         }
-                        Ok(None) => {}
-                        Err(e) => break Ended::Aborted(format!("an unreadable result: {e:?}")),
                     }
-                    if Instant::now() > *deadline {
-                        let _ = self.follow.cancel_goal(*id);
+                    if Instant::now() > m.deadline {
+                        self.cancel_parts(m);
                         break Ended::Aborted(format!(
-                            "the trajectory controller sent no result in time ({:.0} s past the \
-                             trajectory's end); the goal was cancelled",
+                            "the robot sent no result in time ({:.0} s past the motion's end); \
+                             the goal was cancelled",
                             self.ifaces.timeout_s
                         ));
                     }
@@ -988,39 +1417,44 @@ impl RobotLink for Ros2Link {
                     result,
                     closing,
                     deadline,
-                } => match self.gripper.receive_result(*result) {
-                    Ok(Some((status, r))) => {
-                        self.tapped(
-                            &self.wire.gripper_result,
-                            "control_msgs/action/GripperCommand_Result",
-                            &r,
-                        );
-                        break match status {
-                            GoalStatusEnum::Succeeded => {
-                                // Closed on something: the fingers stopped before they met.
-                                self.gripping = *closing && r.stalled;
-                                Ended::Done
-                            }
-                            GoalStatusEnum::Canceled => Ended::Cancelled { at: 0 },
-                            _ => Ended::Aborted("the gripper gave up".into()),
-                        };
-                    }
-                    Ok(None) if Instant::now() > *deadline => {
+                } => {
+                    if cancel_now {
                         let _ = self.gripper.cancel_goal(*id);
-                        break Ended::Aborted(format!(
-                            "the gripper sent no result within {:.0} s",
-                            self.ifaces.timeout_s
-                        ));
                     }
-                    Ok(None) => {}
-                    Err(e) => break Ended::Aborted(format!("an unreadable result: {e:?}")),
-                },
+                    last_sent = vec![*id];
+                    match self.gripper.receive_result(*result) {
+                        Ok(Some((status, r))) => {
+                            self.tapped(
+                                &self.wire.gripper.result,
+                                "control_msgs/action/GripperCommand_Result",
+                                &r,
+                            );
+                            break match status {
+                                GoalStatusEnum::Succeeded => {
+                                    // Closed on something: the fingers stopped before they met.
+                                    self.gripping = *closing && r.stalled;
+                                    Ended::Done
+                                }
+                                GoalStatusEnum::Canceled => Ended::Cancelled { at: 0 },
+                                _ => Ended::Aborted("the gripper gave up".into()),
+                            };
+                        }
+                        Ok(None) if Instant::now() > *deadline => {
+                            let _ = self.gripper.cancel_goal(*id);
+                            break Ended::Aborted(format!(
+                                "the gripper sent no result within {:.0} s",
+                                self.ifaces.timeout_s
+                            ));
+                        }
+                        Ok(None) => {}
+                        Err(e) => break Ended::Aborted(format!("an unreadable result: {e:?}")),
+                    }
+                }
             }
             std::thread::sleep(POLL);
         };
-        match &running {
-            Running::Follow { id, .. } | Running::Gripper { id, .. } => self.refresh_after(*id),
-            Running::Failed(_) => {}
+        if !last_sent.is_empty() {
+            self.refresh_after(&last_sent);
         }
         self.settled = Instant::now();
         ended
@@ -1028,9 +1462,7 @@ impl RobotLink for Ros2Link {
 
     fn cancel(&mut self, goal: Goal) {
         match self.running.get(&goal.0) {
-            Some(Running::Follow { id, .. }) => {
-                let _ = self.follow.cancel_goal(*id);
-            }
+            Some(Running::Motion(m)) => self.cancel_parts(m),
             Some(Running::Gripper { id, .. }) => {
                 let _ = self.gripper.cancel_goal(*id);
             }
@@ -1184,5 +1616,66 @@ impl RobotLink for Ros2Link {
 impl Drop for Ros2Link {
     fn drop(&mut self) {
         self.node.stop_spinner();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn q(base: [f64; 3], arm: f64) -> Vec<f64> {
+        vec![base[0], base[1], base[2], arm]
+    }
+
+    #[test]
+    fn a_navigated_base_moves_with_the_arm_at_its_tucked_end() {
+        let nominal = q([0.0; 3], 0.0);
+        let here = q([0.0; 3], 0.0);
+        // Drive, then reach while the base creeps closer, then come back the same way.
+        let out = vec![
+            q([1.0, 0.0, 0.0], 0.0),
+            q([2.0, 0.0, 0.5], 0.0),
+            q([2.1, 0.0, 0.5], 0.5),
+            q([2.2, 0.0, 0.5], 1.0),
+            q([2.2, 0.0, 0.5], 1.2),
+        ];
+        let b = [2.2, 0.0, 0.5];
+        let ph = phases(&here, &out, true, &nominal);
+        assert_eq!(
+            ph,
+            vec![
+                // The base moves all the way while the arm reaches out: the arm ends farther
+                // from its tucked pose, so the base goes first and the arm follows there.
+                (Phase::Navigate(b), 0),
+                (
+                    Phase::Joints(vec![q(b, 0.0), q(b, 0.0), q(b, 0.0), q(b, 0.5), q(b, 1.0)]),
+                    4
+                ),
+                (Phase::Joints(vec![q(b, 1.0), q(b, 1.2)]), 5),
+            ]
+        );
+        // Back the same way: the arm comes in before the base backs away.
+        let mut back: Vec<Vec<f64>> = out.iter().rev().cloned().collect();
+        back.push(here.clone());
+        let ph = phases(&out[4], &back, true, &nominal);
+        assert_eq!(
+            ph,
+            vec![
+                (
+                    Phase::Joints(vec![out[4].clone(), out[4].clone(), out[3].clone()]),
+                    2
+                ),
+                (
+                    Phase::Joints(vec![q(b, 1.0), q(b, 0.5), q(b, 0.0), q(b, 0.0), q(b, 0.0)]),
+                    2
+                ),
+                (Phase::Navigate([0.0; 3]), 6),
+            ]
+        );
+        // A base that is a trajectory controller's: the motion as it is.
+        assert_eq!(
+            phases(&here, &out, false, &nominal),
+            vec![(Phase::Joints(out.clone()), out.len())]
+        );
     }
 }

@@ -2,8 +2,8 @@
 //! definitions (ROS 2 Jazzy) lay them out, so that the CDR encoding (serde through RustDDS) is
 //! the one every ROS 2 node reads: `sensor_msgs/JointState`, `tf2_msgs/TFMessage`,
 //! `vision_msgs/Detection3DArray`, `trajectory_msgs/JointTrajectory`, and the goals, results and
-//! feedback of `control_msgs/action/FollowJointTrajectory` and `control_msgs/action/GripperCommand`,
-//! and `std_msgs/String` (the simulator's control channel, `control`).
+//! feedback of `control_msgs/action/FollowJointTrajectory`, `control_msgs/action/GripperCommand`
+//! and `nav2_msgs/action/NavigateToPose`, and `std_msgs/String` (the simulator's control channel, `control`).
 //! Field order is the wire format: never reorder.
 
 use ros2_client::Message;
@@ -367,6 +367,72 @@ pub struct GripperCommandResult {
 }
 impl Message for GripperCommandResult {}
 
+/// `geometry_msgs/PoseStamped`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseStamped {
+    pub header: Header,
+    pub pose: Pose,
+}
+
+impl PoseStamped {
+    /// A planar pose (x, y, yaw) in `frame_id`, stamped now.
+    pub fn planar(frame_id: &str, p: [f64; 3]) -> PoseStamped {
+        PoseStamped {
+            header: Header::now(frame_id),
+            pose: Pose {
+                position: Point {
+                    x: p[0],
+                    y: p[1],
+                    z: 0.0,
+                },
+                orientation: Quaternion::yaw(p[2]),
+            },
+        }
+    }
+
+    /// Its x, y and yaw.
+    pub fn to_planar(&self) -> [f64; 3] {
+        let p = self.pose.position;
+        [p.x, p.y, self.pose.orientation.to_yaw()]
+    }
+}
+
+/// The goal of `nav2_msgs/action/NavigateToPose`: where to go, and the behaviour tree to go
+/// there with (empty: the navigator's default).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct NavigateToPoseGoal {
+    pub pose: PoseStamped,
+    pub behavior_tree: String,
+}
+impl Message for NavigateToPoseGoal {}
+
+/// The result of `nav2_msgs/action/NavigateToPose` (Jazzy: an error code and message).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct NavigateToPoseResult {
+    pub error_code: u16,
+    pub error_msg: String,
+}
+impl Message for NavigateToPoseResult {}
+
+impl NavigateToPoseResult {
+    pub const NONE: u16 = 0;
+    pub const UNKNOWN: u16 = 9000;
+    pub const FAILED_TO_LOAD_BEHAVIOR_TREE: u16 = 9001;
+    pub const TF_ERROR: u16 = 9002;
+    pub const TIMEOUT: u16 = 9003;
+}
+
+/// The feedback of `nav2_msgs/action/NavigateToPose`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct NavigateToPoseFeedback {
+    pub current_pose: PoseStamped,
+    pub navigation_time: Duration,
+    pub estimated_time_remaining: Duration,
+    pub number_of_recoveries: i16,
+    pub distance_remaining: f32,
+}
+impl Message for NavigateToPoseFeedback {}
+
 /// A message as it goes on the wire: the CDR encapsulation header (little-endian CDR), then the
 /// CDR bytes as RustDDS writes them (what an MCAP channel with `cdr` encoding holds).
 pub fn to_cdr<T: Serialize>(m: &T) -> Vec<u8> {
@@ -446,5 +512,39 @@ mod tests {
             .0;
         assert_eq!(back, goal);
         assert!((Quaternion::yaw(0.7).to_yaw() - 0.7).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_navigation_result_and_feedback_are_laid_out_as_cdr_says() {
+        let r = NavigateToPoseResult {
+            error_code: NavigateToPoseResult::TIMEOUT,
+            error_msg: "late".into(),
+        };
+        let mut want = Vec::new();
+        want.extend(9003u16.to_le_bytes());
+        want.extend([0, 0]); // the string's length at a 4-byte boundary
+        want.extend(5u32.to_le_bytes());
+        want.extend(b"late\0");
+        assert_eq!(cdr(&r), want);
+        let f = NavigateToPoseFeedback {
+            current_pose: PoseStamped::planar("map", [1.0, 2.0, 0.5]),
+            distance_remaining: 1.5,
+            number_of_recoveries: 2,
+            ..Default::default()
+        };
+        let bytes = cdr(&f);
+        // After the pose and the two durations: the int16, 2 bytes of padding, the float32.
+        let n = bytes.len();
+        assert_eq!(bytes[n - 8..n - 6], 2i16.to_le_bytes());
+        assert_eq!(bytes[n - 4..], 1.5f32.to_le_bytes());
+        let back: NavigateToPoseFeedback = ros2_client::dds::rustdds::serialization::from_bytes::<
+            _,
+            byteorder::LittleEndian,
+        >(&bytes)
+        .expect("deserialises")
+        .0;
+        assert_eq!(back, f);
+        let p = back.current_pose.to_planar();
+        assert!((p[0] - 1.0).abs() < 1e-12 && (p[2] - 0.5).abs() < 1e-12);
     }
 }

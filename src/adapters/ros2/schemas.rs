@@ -31,6 +31,10 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n",
     ),
     (
+        "geometry_msgs/msg/PoseStamped",
+        "std_msgs/Header header\ngeometry_msgs/Pose pose\n",
+    ),
+    (
         "geometry_msgs/msg/PoseWithCovariance",
         "geometry_msgs/Pose pose\nfloat64[36] covariance\n",
     ),
@@ -121,6 +125,18 @@ const DEFINITIONS: &[(&str, &str)] = &[
     (
         "control_msgs/action/GripperCommand_Result",
         "float64 position\nfloat64 effort\nbool stalled\nbool reached_goal\n",
+    ),
+    (
+        "nav2_msgs/action/NavigateToPose_Goal",
+        "geometry_msgs/PoseStamped pose\nstring behavior_tree\n",
+    ),
+    (
+        "nav2_msgs/action/NavigateToPose_Result",
+        "uint16 error_code\nstring error_msg\n",
+    ),
+    (
+        "nav2_msgs/action/NavigateToPose_Feedback",
+        "geometry_msgs/PoseStamped current_pose\nbuiltin_interfaces/Duration navigation_time\nbuiltin_interfaces/Duration estimated_time_remaining\nint16 number_of_recoveries\nfloat32 distance_remaining\n",
     ),
 ];
 

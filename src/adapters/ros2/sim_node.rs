@@ -1,18 +1,20 @@
 //! The simulated home as a ROS 2 robot (`inteliplan sim --ros2`): `adapters::sim::SimRobot` on
 //! the true world behind the interfaces `Ros2Link` drives — a `FollowJointTrajectory` action
-//! server that moves the whole body waypoint by waypoint (feedback at each, cancellable between
-//! them), a `GripperCommand` action server, joint states and the base's TF at 50 Hz, and the
-//! simulated camera's detections at 10 Hz and after every goal, and the simulator's control
-//! channel (`control`: staging, faults, the true world). Must not print: what it serves goes to
-//! the `Log` callback.
+//! server for each of the robot's trajectory controllers (each moves its own joints waypoint by
+//! waypoint, feedback at each, cancellable between them; the controllers run side by side), a
+//! `NavigateToPose` action server when the base is driven by navigation (straight to the goal,
+//! in steps of `NAV_STEP`), a `GripperCommand` action server, joint states and the base's TF at
+//! 50 Hz, and the simulated camera's detections at 10 Hz and after every goal, and the
+//! simulator's control channel (`control`: staging, faults, the true world). Must not print:
+//! what it serves goes to the `Log` callback.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ros2_client::action::{
-    ActionServer, ActionServerQosPolicies, CancelGoalResponse, GoalId, GoalInfo, GoalStatusEnum,
-    SendGoalResponse,
+    ActionServer, ActionServerQosPolicies, CancelGoalResponse, GetResultResponse, GoalId, GoalInfo,
+    GoalStatusEnum, SendGoalResponse,
 };
 use ros2_client::action_msgs::{CancelGoalResponseEnum, GoalStatus, GoalStatusArray};
 use ros2_client::{MessageTypeName, Publisher, RmwRequestId, Subscription};
@@ -20,15 +22,16 @@ use ros2_client::{MessageTypeName, Publisher, RmwRequestId, Subscription};
 use super::control::{STAGE_TOPIC, StageRequest, TRUTH_TOPIC, TruthReport};
 use super::msgs::*;
 use super::{
-    Endpoint, default_qos, follow_type, gripper_type, resolve, service_mapping, start_node,
-    status_qos, waypoint_times, wire_joint_names,
+    ControllerJoints, Endpoint, controllers, default_qos, follow_type, gripper_type, navigate_type,
+    resolve, service_mapping, start_node, status_qos, travel_time, waypoint_times,
+    wire_joint_names,
 };
 use crate::adapters::link::{Command, Ended, RobotLink};
 use crate::adapters::sim::SimRobot;
 use crate::adapters::vision::Detection;
 use crate::domain::world::{ObjectId, World};
 use crate::motion::kin::Chain;
-use crate::motion::robot::Robot;
+use crate::motion::robot::{BaseMotion, Robot};
 
 /// How the simulated robot runs.
 #[derive(Debug, Clone)]
@@ -49,16 +52,21 @@ type FollowServer = ActionServer<
     FollowJointTrajectoryFeedback,
 >;
 type GripperServer = ActionServer<GripperCommandGoal, GripperCommandResult, GripperCommandResult>;
+type NavigateServer =
+    ActionServer<NavigateToPoseGoal, NavigateToPoseResult, NavigateToPoseFeedback>;
 
 const STATE_PERIOD: Duration = Duration::from_millis(20);
 const FRAME_PERIOD: Duration = Duration::from_millis(100);
 const POLL: Duration = Duration::from_micros(200);
 
-/// A trajectory being followed.
+/// How often a navigation moves the base on its way, seconds of its timing.
+const NAV_STEP: f64 = 0.1;
+
+/// A trajectory being followed by one controller.
 struct Following {
     id: GoalId,
     accepted: ros2_client::builtin_interfaces::Time,
-    /// The waypoints in our layout, their times, and how many are done.
+    /// The waypoints in the controller's joints, their times, and how many are done.
     motion: Vec<Vec<f64>>,
     times: Vec<f64>,
     done: usize,
@@ -66,17 +74,38 @@ struct Following {
     cancel: bool,
 }
 
-/// The node's goals: which ended how, and who waits for their results.
-#[derive(Default)]
-struct Goals {
-    follow_status: BTreeMap<GoalId, (GoalInfo, GoalStatusEnum)>,
-    gripper_status: BTreeMap<GoalId, (GoalInfo, GoalStatusEnum)>,
-    follow_results: BTreeMap<GoalId, FollowJointTrajectoryResult>,
-    gripper_results: BTreeMap<GoalId, GripperCommandResult>,
-    follow_waiting: Vec<(RmwRequestId, GoalId)>,
-    gripper_waiting: Vec<(RmwRequestId, GoalId)>,
+/// A navigation under way: the base from `from` to `to` in `steps` steps.
+struct Navigating {
+    id: GoalId,
+    accepted: ros2_client::builtin_interfaces::Time,
+    from: [f64; 3],
+    to: [f64; 3],
+    /// Its time at the interface's speeds, seconds.
+    eta: f64,
+    steps: usize,
+    done: usize,
+    started: Instant,
+    cancel: bool,
+}
+
+/// One action server's goals: which ended how, and who waits for their results.
+struct Goals<R> {
+    status: BTreeMap<GoalId, (GoalInfo, GoalStatusEnum)>,
+    results: BTreeMap<GoalId, R>,
+    waiting: Vec<(RmwRequestId, GoalId)>,
     /// Ended goals, oldest first: only the last `KEPT_GOALS` are remembered.
-    ended: std::collections::VecDeque<GoalId>,
+    ended: VecDeque<GoalId>,
+}
+
+impl<R> Default for Goals<R> {
+    fn default() -> Self {
+        Goals {
+            status: BTreeMap::new(),
+            results: BTreeMap::new(),
+            waiting: Vec::new(),
+            ended: VecDeque::new(),
+        }
+    }
 }
 
 /// How many ended goals keep their status and result (for a late result request).
@@ -100,6 +129,7 @@ pub fn serve(
     ready: impl FnOnce(),
 ) -> Result<World, String> {
     let ifaces = robot.config.ros2.clone();
+    let joints = controllers(robot, &ifaces)?;
     let ns = options.endpoint.namespace.as_str();
     let mut node = start_node(&options.endpoint, "inteliplan_sim")?;
     let mapping = service_mapping(&ifaces.service_mapping);
@@ -111,14 +141,25 @@ pub fn serve(
         status_publisher: status_qos(),
     };
     let err = |what: &str, e: &dyn std::fmt::Debug| format!("cannot create {what}: {e:?}");
-    let follow: FollowServer = node
-        .create_action_server(
-            mapping,
-            &resolve(ns, &ifaces.follow_joint_trajectory)?,
-            &follow_type(),
-            qos(),
-        )
-        .map_err(|e| err("the trajectory action server", &e))?;
+    let mut follow: Vec<(FollowServer, ControllerJoints)> = Vec::new();
+    for j in joints {
+        let server = node
+            .create_action_server(mapping, &resolve(ns, &j.action)?, &follow_type(), qos())
+            .map_err(|e| err(&format!("the action server of {}", j.action), &e))?;
+        follow.push((server, j));
+    }
+    let navigate: Option<NavigateServer> = match ifaces.base {
+        BaseMotion::Trajectory => None,
+        BaseMotion::Navigate => Some(
+            node.create_action_server(
+                mapping,
+                &resolve(ns, &ifaces.navigate_to_pose)?,
+                &navigate_type(),
+                qos(),
+            )
+            .map_err(|e| err("the navigation action server", &e))?,
+        ),
+    };
     let gripper: GripperServer = node
         .create_action_server(
             mapping,
@@ -164,8 +205,12 @@ pub fn serve(
         .prismatic;
     let mut kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
     let mut sim = SimRobot::new(robot, world, options.seed);
-    let mut goals = Goals::default();
-    let mut active: Option<Following> = None;
+    let mut follow_goals: Vec<Goals<FollowJointTrajectoryResult>> =
+        follow.iter().map(|_| Goals::default()).collect();
+    let mut gripper_goals: Goals<GripperCommandResult> = Goals::default();
+    let mut nav_goals: Goals<NavigateToPoseResult> = Goals::default();
+    let mut active: Vec<Option<Following>> = follow.iter().map(|_| None).collect();
+    let mut driving: Option<Navigating> = None;
     let mut last_state = Instant::now() - STATE_PERIOD;
     let mut last_frame = Instant::now() - FRAME_PERIOD;
     // Whether anyone has used the control channel (reports go out only then) and the last
@@ -174,68 +219,117 @@ pub fn serve(
     let mut last_seq = 0;
     ready();
     log(&format!(
-        "serving {} on domain {} ({} joints)",
+        "serving {} on domain {} ({} joints, {} trajectory controllers{})",
         robot.config.name,
         options.endpoint.domain,
-        names.len()
+        names.len(),
+        follow.len(),
+        if navigate.is_some() {
+            ", the base by navigation"
+        } else {
+            ""
+        }
     ));
     while !stop.load(Ordering::SeqCst) {
         let mut ended = false;
-        // New trajectories: the joints by name into our layout; a new goal replaces a running one.
-        while let Ok(Some((req, goal))) = follow.receive_goal() {
-            let now = ros2_client::builtin_interfaces::Time::now();
-            let layout = to_layout(&goal.goal.trajectory, &names);
-            let accepted = layout.is_ok();
-            let _ = follow.send_goal_response(
-                req,
-                SendGoalResponse {
-                    accepted,
-                    stamp: now,
-                },
-            );
-            match layout {
-                Err(why) => log(&format!("rejected a trajectory: {why}")),
-                Ok(motion) => {
-                    if let Some(old) = active.take() {
-                        goals.end_follow(
-                            old.id,
-                            GoalStatusEnum::Aborted,
-                            "preempted by a new goal",
-                        );
+        // New trajectories, each controller's: its joints by name; a new goal replaces the
+        // controller's running one.
+        for (k, (server, c)) in follow.iter().enumerate() {
+            while let Ok(Some((req, goal))) = server.receive_goal() {
+                let now = ros2_client::builtin_interfaces::Time::now();
+                let layout = to_layout(&goal.goal.trajectory, &c.names);
+                let _ = server.send_goal_response(
+                    req,
+                    SendGoalResponse {
+                        accepted: layout.is_ok(),
+                        stamp: now,
+                    },
+                );
+                let motion = match layout {
+                    Err(why) => {
+                        log(&format!("{} rejected a trajectory: {why}", c.action));
+                        continue;
                     }
-                    let times = goal
-                        .goal
-                        .trajectory
-                        .points
-                        .iter()
-                        .map(|p| p.time_from_start.as_secs_f64())
-                        .collect::<Vec<_>>();
-                    let times = if times.iter().all(|t| *t == 0.0) {
-                        waypoint_times(&motion, &prismatic, &ifaces)
-                    } else {
-                        times
-                    };
-                    goals.follow_status.insert(
-                        goal.goal_id,
-                        (
-                            GoalInfo {
-                                goal_id: goal.goal_id,
-                                stamp: now,
-                            },
-                            GoalStatusEnum::Executing,
-                        ),
+                    Ok(motion) => motion,
+                };
+                let goals = &mut follow_goals[k];
+                if let Some(old) = active[k].take() {
+                    goals.end(
+                        old.id,
+                        GoalStatusEnum::Aborted,
+                        follow_result(false, "preempted by a new goal"),
                     );
-                    active = Some(Following {
-                        id: goal.goal_id,
-                        accepted: now,
-                        motion,
-                        times,
-                        done: 0,
-                        started: Instant::now(),
-                        cancel: false,
-                    });
-                    publish_status(&follow, &goals.follow_status);
                 }
+                let times: Vec<f64> = goal
+                    .goal
+                    .trajectory
+                    .points
+                    .iter()
+                    .map(|p| p.time_from_start.as_secs_f64())
+                    .collect();
+                let times = if times.iter().all(|t| *t == 0.0) {
+                    let cols: Vec<bool> = c.columns.iter().map(|&i| prismatic[i]).collect();
+                    waypoint_times(&motion, &cols, &ifaces)
+                } else {
+                    times
+                };
+                goals.start(goal.goal_id, now);
+                active[k] = Some(Following {
+                    id: goal.goal_id,
+                    accepted: now,
+                    motion,
+                    times,
+                    done: 0,
+                    started: Instant::now(),
+                    cancel: false,
+                });
+                goals.publish_status(server);
+            }
+        }
+        // New navigations: to a pose on the map (other frames are refused: no TF tree here).
+        if let Some(server) = &navigate {
+            while let Ok(Some((req, goal))) = server.receive_goal() {
+                let now = ros2_client::builtin_interfaces::Time::now();
+                let frame = &goal.goal.pose.header.frame_id;
+                let accepted = frame == &ifaces.map_frame || frame.is_empty();
+                let _ = server.send_goal_response(
+                    req,
+                    SendGoalResponse {
+                        accepted,
+                        stamp: now,
+                    },
+                );
+                if !accepted {
+                    log(&format!(
+                        "rejected a navigation goal in frame \"{frame}\" (only {} is known)",
+                        ifaces.map_frame
+                    ));
+                    continue;
+                }
+                if let Some(old) = driving.take() {
+                    nav_goals.end(
+                        old.id,
+                        GoalStatusEnum::Aborted,
+                        nav_result(NavigateToPoseResult::UNKNOWN, "preempted by a new goal"),
+                    );
+                }
+                let q = sim.joint_states().positions;
+                let from = [q[0], q[1], q[2]];
+                let to = goal.goal.pose.to_planar();
+                let eta = travel_time(from, to, &ifaces);
+                nav_goals.start(goal.goal_id, now);
+                driving = Some(Navigating {
+                    id: goal.goal_id,
+                    accepted: now,
+                    from,
+                    to,
+                    eta,
+                    steps: ((eta / NAV_STEP).ceil() as usize).max(1),
+                    done: 0,
+                    started: Instant::now(),
+                    cancel: false,
+                });
+                nav_goals.publish_status(server);
             }
         }
         // The gripper runs at once.
@@ -259,18 +353,10 @@ pub fn serve(
                 _ => GoalStatusEnum::Aborted,
             };
             let holding = sim.joint_states().gripping;
-            goals.gripper_status.insert(
+            gripper_goals.start(goal.goal_id, now);
+            gripper_goals.end(
                 goal.goal_id,
-                (
-                    GoalInfo {
-                        goal_id: goal.goal_id,
-                        stamp: now,
-                    },
-                    status,
-                ),
-            );
-            goals.gripper_results.insert(
-                goal.goal_id,
+                status,
                 GripperCommandResult {
                     position: if holding {
                         0.03
@@ -286,52 +372,59 @@ pub fn serve(
                     reached_goal: !(closing && holding),
                 },
             );
-            goals.ended(goal.goal_id);
-            publish_status(&gripper, &goals.gripper_status);
+            gripper_goals.publish_status(&gripper);
             ended = true;
         }
-        while let Ok(Some((req, r))) = follow.receive_result_request() {
-            goals.follow_waiting.push((req, r.goal_id));
+        for ((server, _), goals) in follow.iter().zip(&mut follow_goals) {
+            goals.take_result_requests(server);
         }
-        while let Ok(Some((req, r))) = gripper.receive_result_request() {
-            goals.gripper_waiting.push((req, r.goal_id));
+        gripper_goals.take_result_requests(&gripper);
+        if let Some(server) = &navigate {
+            nav_goals.take_result_requests(server);
         }
-        if let Some((req, id)) = take_cancel(&follow) {
-            let canceling = match (&mut active, id) {
-                (Some(a), Some(id)) if a.id == id || id == GoalId::ZERO => {
-                    a.cancel = true;
-                    vec![GoalInfo {
-                        goal_id: a.id,
-                        stamp: a.accepted,
-                    }]
-                }
-                _ => Vec::new(),
-            };
-            let _ = follow.send_cancel_response(req, cancel_response(canceling));
+        for ((server, _), a) in follow.iter().zip(&mut active) {
+            if let Some((req, id)) = take_cancel(server) {
+                let running = a.as_mut().map(|a| (a.id, a.accepted, &mut a.cancel));
+                let _ = server.send_cancel_response(req, cancel_running(running, id));
+            }
+        }
+        if let Some(server) = &navigate
+            && let Some((req, id)) = take_cancel(server)
+        {
+            let running = driving.as_mut().map(|a| (a.id, a.accepted, &mut a.cancel));
+            let _ = server.send_cancel_response(req, cancel_running(running, id));
         }
         // A gripper goal has ended by the time anyone can cancel it.
         if let Some((req, _)) = take_cancel(&gripper) {
             let _ = gripper.send_cancel_response(req, cancel_response(Vec::new()));
         }
-        // The running trajectory: the waypoints whose time has come.
-        if let Some(a) = active.as_mut() {
+        // The running trajectories: the waypoints whose time has come, each controller moving
+        // its own joints.
+        for (k, (server, c)) in follow.iter().enumerate() {
+            let Some(a) = active[k].as_mut() else {
+                continue;
+            };
             let elapsed = a.started.elapsed().as_secs_f64() * options.speed;
             while !a.cancel
                 && a.done < a.motion.len()
                 && (options.speed == 0.0 || a.times[a.done] <= elapsed)
             {
-                let g = sim.send(Command::Follow(vec![a.motion[a.done].clone()]));
+                let mut q = sim.joint_states().positions;
+                for (&i, v) in c.columns.iter().zip(&a.motion[a.done]) {
+                    q[i] = *v;
+                }
+                let g = sim.send(Command::Follow(vec![q]));
                 let _ = sim.wait(g);
                 let point = JointTrajectoryPoint {
                     positions: a.motion[a.done].clone(),
                     time_from_start: super::msgs::Duration::from_secs_f64(a.times[a.done]),
                     ..Default::default()
                 };
-                let _ = follow.send_feedback(
+                let _ = server.send_feedback(
                     a.id,
                     FollowJointTrajectoryFeedback {
                         header: Header::now(&ifaces.map_frame),
-                        joint_names: names.clone(),
+                        joint_names: c.names.clone(),
                         desired: point.clone(),
                         actual: point,
                         ..Default::default()
@@ -340,17 +433,79 @@ pub fn serve(
                 a.done += 1;
             }
             if a.cancel || a.done == a.motion.len() {
-                let a = active.take().expect("a goal runs");
+                let a = active[k].take().expect("a goal runs");
+                let goals = &mut follow_goals[k];
                 if a.cancel {
-                    goals.end_follow(a.id, GoalStatusEnum::Canceled, "cancelled");
+                    goals.end(
+                        a.id,
+                        GoalStatusEnum::Canceled,
+                        follow_result(false, "cancelled"),
+                    );
                 } else {
-                    goals.end_follow(a.id, GoalStatusEnum::Succeeded, "");
+                    goals.end(a.id, GoalStatusEnum::Succeeded, follow_result(true, ""));
                 }
-                publish_status(&follow, &goals.follow_status);
+                goals.publish_status(server);
                 ended = true;
             }
         }
-        // Requests on the control channel: staged at once (a trajectory running is aborted).
+        // The navigation under way: straight to its goal, a step each `NAV_STEP` of its timing.
+        if let (Some(server), Some(a)) = (&navigate, driving.as_mut()) {
+            let elapsed = a.started.elapsed().as_secs_f64() * options.speed;
+            let due = |done: usize| done as f64 * a.eta / a.steps as f64;
+            while !a.cancel
+                && a.done < a.steps
+                && (options.speed == 0.0 || due(a.done + 1) <= elapsed)
+            {
+                a.done += 1;
+                let s = a.done as f64 / a.steps as f64;
+                let turn = crate::common::geometry::wrap_angle(a.to[2] - a.from[2]);
+                let at = if a.done == a.steps {
+                    a.to
+                } else {
+                    [
+                        a.from[0] + s * (a.to[0] - a.from[0]),
+                        a.from[1] + s * (a.to[1] - a.from[1]),
+                        a.from[2] + s * turn,
+                    ]
+                };
+                let mut q = sim.joint_states().positions;
+                q[..3].copy_from_slice(&at);
+                let g = sim.send(Command::Follow(vec![q]));
+                let _ = sim.wait(g);
+                let left = ((a.to[0] - at[0]).powi(2) + (a.to[1] - at[1]).powi(2)).sqrt();
+                let _ = server.send_feedback(
+                    a.id,
+                    NavigateToPoseFeedback {
+                        current_pose: PoseStamped::planar(&ifaces.map_frame, at),
+                        navigation_time: super::msgs::Duration::from_secs_f64(due(a.done)),
+                        estimated_time_remaining: super::msgs::Duration::from_secs_f64(
+                            a.eta - due(a.done),
+                        ),
+                        number_of_recoveries: 0,
+                        distance_remaining: left as f32,
+                    },
+                );
+            }
+            if a.cancel || a.done == a.steps {
+                let a = driving.take().expect("a navigation runs");
+                if a.cancel {
+                    nav_goals.end(
+                        a.id,
+                        GoalStatusEnum::Canceled,
+                        nav_result(NavigateToPoseResult::NONE, "cancelled"),
+                    );
+                } else {
+                    nav_goals.end(
+                        a.id,
+                        GoalStatusEnum::Succeeded,
+                        nav_result(NavigateToPoseResult::NONE, ""),
+                    );
+                }
+                nav_goals.publish_status(server);
+                ended = true;
+            }
+        }
+        // Requests on the control channel: staged at once (what runs is aborted).
         let mut staged = false;
         let mut closely = None;
         // A frame asked for: what it saw, or `None` when it was lost.
@@ -364,9 +519,25 @@ pub fn serve(
                 }
             };
             if let Some(w) = r.world {
-                if let Some(a) = active.take() {
-                    goals.end_follow(a.id, GoalStatusEnum::Aborted, "the simulation was restaged");
-                    publish_status(&follow, &goals.follow_status);
+                const WHY: &str = "the simulation was restaged";
+                for (k, (server, _)) in follow.iter().enumerate() {
+                    if let Some(a) = active[k].take() {
+                        follow_goals[k].end(
+                            a.id,
+                            GoalStatusEnum::Aborted,
+                            follow_result(false, WHY),
+                        );
+                        follow_goals[k].publish_status(server);
+                        ended = true;
+                    }
+                }
+                if let (Some(server), Some(a)) = (&navigate, driving.take()) {
+                    nav_goals.end(
+                        a.id,
+                        GoalStatusEnum::Aborted,
+                        nav_result(NavigateToPoseResult::UNKNOWN, WHY),
+                    );
+                    nav_goals.publish_status(server);
                     ended = true;
                 }
                 kinds = w.objects.iter().map(|o| o.id.clone()).collect();
@@ -401,7 +572,13 @@ pub fn serve(
         // The results, then the truth and the state they leave: the report, joint states and a
         // camera frame (a frame that comes after a goal's result shows the world as the goal
         // left it). Once the control channel is used, the camera takes frames only when asked.
-        let answered = goals.answer(&follow, &gripper);
+        let mut answered = gripper_goals.answer(&gripper);
+        for ((server, _), goals) in follow.iter().zip(&mut follow_goals) {
+            answered |= goals.answer(server);
+        }
+        if let Some(server) = &navigate {
+            answered |= nav_goals.answer(server);
+        }
         if mirrored && (ended || staged) {
             let report = Report {
                 robot: &robot.config.name,
@@ -409,7 +586,12 @@ pub fn serve(
                 closely,
                 frame_lost: matches!(look, Some(None)),
             };
-            publish_truth(&mut sim, report, &goals, &truth);
+            let mut ended_ids: Vec<GoalId> = gripper_goals.ended.iter().copied().collect();
+            for g in &follow_goals {
+                ended_ids.extend(g.ended.iter().copied());
+            }
+            ended_ids.extend(nav_goals.ended.iter().copied());
+            publish_truth(&mut sim, report, ended_ids, &truth);
             if let Some(Some(frame)) = &look {
                 publish_frame(&sim, frame, &ifaces.map_frame, &detections);
             }
@@ -431,93 +613,106 @@ pub fn serve(
     Ok(sim.truth().cloned().expect("a simulation has a true world"))
 }
 
-impl Goals {
-    /// Remembers that `id` ended, forgetting the oldest ended goals past `KEPT_GOALS`.
-    fn ended(&mut self, id: GoalId) {
+/// A trajectory's result: success, or the invalid goal `why` says.
+fn follow_result(succeeded: bool, why: &str) -> FollowJointTrajectoryResult {
+    FollowJointTrajectoryResult {
+        error_code: if succeeded {
+            FollowJointTrajectoryResult::SUCCESSFUL
+        } else {
+            FollowJointTrajectoryResult::INVALID_GOAL
+        },
+        error_string: why.to_string(),
+    }
+}
+
+fn nav_result(error_code: u16, why: &str) -> NavigateToPoseResult {
+    NavigateToPoseResult {
+        error_code,
+        error_msg: why.to_string(),
+    }
+}
+
+impl<R: ros2_client::Message + Clone + 'static> Goals<R> {
+    /// `id` accepted `at`: executing.
+    fn start(&mut self, id: GoalId, at: ros2_client::builtin_interfaces::Time) {
+        self.status.insert(
+            id,
+            (
+                GoalInfo {
+                    goal_id: id,
+                    stamp: at,
+                },
+                GoalStatusEnum::Executing,
+            ),
+        );
+    }
+
+    /// `id` ended with `status` and `result`, forgetting the oldest ended goals past
+    /// `KEPT_GOALS`.
+    fn end(&mut self, id: GoalId, status: GoalStatusEnum, result: R) {
+        if let Some(s) = self.status.get_mut(&id) {
+            s.1 = status;
+        }
+        self.results.insert(id, result);
         self.ended.push_back(id);
         while self.ended.len() > KEPT_GOALS {
             if let Some(old) = self.ended.pop_front() {
-                self.follow_status.remove(&old);
-                self.gripper_status.remove(&old);
-                self.follow_results.remove(&old);
-                self.gripper_results.remove(&old);
+                self.status.remove(&old);
+                self.results.remove(&old);
             }
         }
     }
 
-    fn end_follow(&mut self, id: GoalId, status: GoalStatusEnum, why: &str) {
-        if let Some(s) = self.follow_status.get_mut(&id) {
-            s.1 = status;
+    fn take_result_requests<G, F>(&mut self, server: &ActionServer<G, R, F>)
+    where
+        G: ros2_client::Message + Clone,
+        F: ros2_client::Message,
+    {
+        while let Ok(Some((req, r))) = server.receive_result_request() {
+            self.waiting.push((req, r.goal_id));
         }
-        self.follow_results.insert(
-            id,
-            FollowJointTrajectoryResult {
-                error_code: if status == GoalStatusEnum::Succeeded {
-                    FollowJointTrajectoryResult::SUCCESSFUL
-                } else {
-                    FollowJointTrajectoryResult::INVALID_GOAL
-                },
-                error_string: why.to_string(),
-            },
-        );
-        self.ended(id);
     }
 
     /// The results asked for whose goals have ended: whether any went out.
-    fn answer(&mut self, follow: &FollowServer, gripper: &GripperServer) -> bool {
-        let waiting = self.follow_waiting.len() + self.gripper_waiting.len();
-        let status = |map: &BTreeMap<GoalId, (GoalInfo, GoalStatusEnum)>, id: &GoalId| {
-            map.get(id).map_or(GoalStatusEnum::Unknown, |s| s.1)
-        };
-        self.follow_waiting
-            .retain(|(req, id)| match self.follow_results.get(id) {
-                Some(r) => {
-                    let _ = follow.send_result(
-                        *req,
-                        ros2_client::action::GetResultResponse {
-                            status: status(&self.follow_status, id),
-                            result: r.clone(),
-                        },
-                    );
-                    false
-                }
-                None => true,
-            });
-        self.gripper_waiting
-            .retain(|(req, id)| match self.gripper_results.get(id) {
-                Some(r) => {
-                    let _ = gripper.send_result(
-                        *req,
-                        ros2_client::action::GetResultResponse {
-                            status: status(&self.gripper_status, id),
-                            result: *r,
-                        },
-                    );
-                    false
-                }
-                None => true,
-            });
-        self.follow_waiting.len() + self.gripper_waiting.len() < waiting
+    fn answer<G, F>(&mut self, server: &ActionServer<G, R, F>) -> bool
+    where
+        G: ros2_client::Message + Clone,
+        F: ros2_client::Message,
+    {
+        let waiting = self.waiting.len();
+        let (status, results) = (&self.status, &self.results);
+        self.waiting.retain(|(req, id)| match results.get(id) {
+            Some(r) => {
+                let _ = server.send_result(
+                    *req,
+                    GetResultResponse {
+                        status: status.get(id).map_or(GoalStatusEnum::Unknown, |s| s.1),
+                        result: r.clone(),
+                    },
+                );
+                false
+            }
+            None => true,
+        });
+        self.waiting.len() < waiting
     }
-}
 
-/// The statuses of one server's goals.
-fn publish_status<G, R, F>(
-    server: &ActionServer<G, R, F>,
-    goals: &BTreeMap<GoalId, (GoalInfo, GoalStatusEnum)>,
-) where
-    G: ros2_client::Message + Clone,
-    R: ros2_client::Message + Clone,
-    F: ros2_client::Message,
-{
-    let status_list = goals
-        .values()
-        .map(|(info, s)| GoalStatus {
-            goal_info: info.clone(),
-            status: *s,
-        })
-        .collect();
-    let _ = server.send_goal_statuses(GoalStatusArray { status_list });
+    /// The statuses of the server's goals.
+    fn publish_status<G, F>(&self, server: &ActionServer<G, R, F>)
+    where
+        G: ros2_client::Message + Clone,
+        F: ros2_client::Message,
+    {
+        let status_list = self
+            .status
+            .values()
+            .map(|(info, s)| GoalStatus {
+                goal_info: info.clone(),
+                status: *s,
+            })
+            .collect();
+        let _ = server.send_goal_statuses(GoalStatusArray { status_list });
+    }
 }
 
 /// A cancel request, if one came: its id and the goal it names (`GoalId::ZERO`: all).
@@ -533,6 +728,22 @@ where
         .and_then(|v| serde_json::from_value::<CancelRequest>(v).ok())
         .map(|c| c.goal_info.goal_id);
     Some((req, id))
+}
+
+/// A cancel request for `id` (`GoalId::ZERO`: every goal) where `running` is the goal under way
+/// (its id, when it was accepted, its cancel flag, set here): the answer.
+fn cancel_running(
+    running: Option<(GoalId, ros2_client::builtin_interfaces::Time, &mut bool)>,
+    id: Option<GoalId>,
+) -> CancelGoalResponse {
+    let canceling = match (running, id) {
+        (Some((goal_id, stamp, cancel)), Some(id)) if goal_id == id || id == GoalId::ZERO => {
+            *cancel = true;
+            vec![GoalInfo { goal_id, stamp }]
+        }
+        _ => Vec::new(),
+    };
+    cancel_response(canceling)
 }
 
 /// The answer to a cancel request: the goals now cancelling.
@@ -622,11 +833,16 @@ struct Report<'a> {
 }
 
 /// The control channel's report: the true world and faults now, the goals that have ended.
-fn publish_truth(sim: &mut SimRobot, r: Report<'_>, goals: &Goals, truth: &Publisher<StdString>) {
+fn publish_truth(
+    sim: &mut SimRobot,
+    r: Report<'_>,
+    ended: Vec<GoalId>,
+    truth: &Publisher<StdString>,
+) {
     let report = TruthReport {
         robot: r.robot.to_string(),
         seq: r.seq,
-        ended: goals.ended.iter().copied().collect(),
+        ended,
         world: sim.truth().cloned().expect("a simulation has a true world"),
         camera: sim.camera_faults_mut().cloned().unwrap_or_default(),
         gripper: sim.faults.clone(),
