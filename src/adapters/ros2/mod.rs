@@ -359,6 +359,9 @@ struct Moving {
     /// The whole motion's waypoints.
     total: usize,
     deadline: Instant,
+    /// The goals of the last phase that sent any: the simulator's report after their end is the
+    /// world the motion left.
+    awaited: Vec<GoalId>,
 }
 
 /// One goal of a motion's phase.
@@ -861,6 +864,7 @@ impl Ros2Link {
             last: motion.last().cloned().unwrap_or(from),
             total: motion.len(),
             deadline: Instant::now(),
+            awaited: Vec::new(),
         };
         match next.pop_front() {
             Some((phase, done)) => {
@@ -976,6 +980,9 @@ impl Ros2Link {
                 });
                 moving.deadline = Instant::now() + self.timeout() + Duration::from_secs_f64(eta);
             }
+        }
+        if !moving.parts.is_empty() {
+            moving.awaited = moving.parts.iter().map(|p| p.id).collect();
         }
         Ok(())
     }
@@ -1354,8 +1361,6 @@ impl RobotLink for Ros2Link {
             return Ended::Aborted(format!("no goal {} is running", goal.0));
         };
         let mut cancel_sent = false;
-        // The goals whose end the simulator's report is awaited for.
-        let mut last_sent: Vec<GoalId> = Vec::new();
         let ended = loop {
             self.drain_states();
             let cancel_now = self.cancelled_by_person() && !cancel_sent;
@@ -1365,9 +1370,6 @@ impl RobotLink for Ros2Link {
                 Running::Motion(m) => {
                     if cancel_now {
                         self.cancel_parts(m);
-                    }
-                    if !m.parts.is_empty() {
-                        last_sent = m.parts.iter().map(|p| p.id).collect();
                     }
                     let before = m.reached();
                     self.poll_parts(m);
@@ -1421,7 +1423,6 @@ impl RobotLink for Ros2Link {
                     if cancel_now {
                         let _ = self.gripper.cancel_goal(*id);
                     }
-                    last_sent = vec![*id];
                     match self.gripper.receive_result(*result) {
                         Ok(Some((status, r))) => {
                             self.tapped(
@@ -1453,8 +1454,13 @@ impl RobotLink for Ros2Link {
             }
             std::thread::sleep(POLL);
         };
-        if !last_sent.is_empty() {
-            self.refresh_after(&last_sent);
+        let awaited = match &running {
+            Running::Motion(m) => m.awaited.clone(),
+            Running::Gripper { id, .. } => vec![*id],
+            Running::Failed(_) => Vec::new(),
+        };
+        if !awaited.is_empty() {
+            self.refresh_after(&awaited);
         }
         self.settled = Instant::now();
         ended

@@ -74,6 +74,15 @@ struct Following {
     cancel: bool,
 }
 
+/// One trajectory controller served: its action server, its joints, its goals and the one it
+/// follows now.
+struct Controller {
+    server: FollowServer,
+    joints: ControllerJoints,
+    goals: Goals<FollowJointTrajectoryResult>,
+    active: Option<Following>,
+}
+
 /// A navigation under way: the base from `from` to `to` in `steps` steps.
 struct Navigating {
     id: GoalId,
@@ -141,12 +150,17 @@ pub fn serve(
         status_publisher: status_qos(),
     };
     let err = |what: &str, e: &dyn std::fmt::Debug| format!("cannot create {what}: {e:?}");
-    let mut follow: Vec<(FollowServer, ControllerJoints)> = Vec::new();
+    let mut follow: Vec<Controller> = Vec::new();
     for j in joints {
         let server = node
             .create_action_server(mapping, &resolve(ns, &j.action)?, &follow_type(), qos())
             .map_err(|e| err(&format!("the action server of {}", j.action), &e))?;
-        follow.push((server, j));
+        follow.push(Controller {
+            server,
+            joints: j,
+            goals: Goals::default(),
+            active: None,
+        });
     }
     let navigate: Option<NavigateServer> = match ifaces.base {
         BaseMotion::Trajectory => None,
@@ -205,11 +219,8 @@ pub fn serve(
         .prismatic;
     let mut kinds: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
     let mut sim = SimRobot::new(robot, world, options.seed);
-    let mut follow_goals: Vec<Goals<FollowJointTrajectoryResult>> =
-        follow.iter().map(|_| Goals::default()).collect();
     let mut gripper_goals: Goals<GripperCommandResult> = Goals::default();
     let mut nav_goals: Goals<NavigateToPoseResult> = Goals::default();
-    let mut active: Vec<Option<Following>> = follow.iter().map(|_| None).collect();
     let mut driving: Option<Navigating> = None;
     let mut last_state = Instant::now() - STATE_PERIOD;
     let mut last_frame = Instant::now() - FRAME_PERIOD;
@@ -234,7 +245,8 @@ pub fn serve(
         let mut ended = false;
         // New trajectories, each controller's: its joints by name; a new goal replaces the
         // controller's running one.
-        for (k, (server, c)) in follow.iter().enumerate() {
+        for ctl in &mut follow {
+            let (server, c) = (&ctl.server, &ctl.joints);
             while let Ok(Some((req, goal))) = server.receive_goal() {
                 let now = ros2_client::builtin_interfaces::Time::now();
                 let layout = to_layout(&goal.goal.trajectory, &c.names);
@@ -252,8 +264,8 @@ pub fn serve(
                     }
                     Ok(motion) => motion,
                 };
-                let goals = &mut follow_goals[k];
-                if let Some(old) = active[k].take() {
+                let goals = &mut ctl.goals;
+                if let Some(old) = ctl.active.take() {
                     goals.end(
                         old.id,
                         GoalStatusEnum::Aborted,
@@ -274,7 +286,7 @@ pub fn serve(
                     times
                 };
                 goals.start(goal.goal_id, now);
-                active[k] = Some(Following {
+                ctl.active = Some(Following {
                     id: goal.goal_id,
                     accepted: now,
                     motion,
@@ -375,17 +387,22 @@ pub fn serve(
             gripper_goals.publish_status(&gripper);
             ended = true;
         }
-        for ((server, _), goals) in follow.iter().zip(&mut follow_goals) {
-            goals.take_result_requests(server);
+        for ctl in &mut follow {
+            ctl.goals.take_result_requests(&ctl.server);
         }
         gripper_goals.take_result_requests(&gripper);
         if let Some(server) = &navigate {
             nav_goals.take_result_requests(server);
         }
-        for ((server, _), a) in follow.iter().zip(&mut active) {
-            if let Some((req, id)) = take_cancel(server) {
-                let running = a.as_mut().map(|a| (a.id, a.accepted, &mut a.cancel));
-                let _ = server.send_cancel_response(req, cancel_running(running, id));
+        for ctl in &mut follow {
+            if let Some((req, id)) = take_cancel(&ctl.server) {
+                let running = ctl
+                    .active
+                    .as_mut()
+                    .map(|a| (a.id, a.accepted, &mut a.cancel));
+                let _ = ctl
+                    .server
+                    .send_cancel_response(req, cancel_running(running, id));
             }
         }
         if let Some(server) = &navigate
@@ -400,8 +417,9 @@ pub fn serve(
         }
         // The running trajectories: the waypoints whose time has come, each controller moving
         // its own joints.
-        for (k, (server, c)) in follow.iter().enumerate() {
-            let Some(a) = active[k].as_mut() else {
+        for ctl in &mut follow {
+            let (server, c) = (&ctl.server, &ctl.joints);
+            let Some(a) = ctl.active.as_mut() else {
                 continue;
             };
             let elapsed = a.started.elapsed().as_secs_f64() * options.speed;
@@ -433,8 +451,8 @@ pub fn serve(
                 a.done += 1;
             }
             if a.cancel || a.done == a.motion.len() {
-                let a = active[k].take().expect("a goal runs");
-                let goals = &mut follow_goals[k];
+                let a = ctl.active.take().expect("a goal runs");
+                let goals = &mut ctl.goals;
                 if a.cancel {
                     goals.end(
                         a.id,
@@ -520,14 +538,11 @@ pub fn serve(
             };
             if let Some(w) = r.world {
                 const WHY: &str = "the simulation was restaged";
-                for (k, (server, _)) in follow.iter().enumerate() {
-                    if let Some(a) = active[k].take() {
-                        follow_goals[k].end(
-                            a.id,
-                            GoalStatusEnum::Aborted,
-                            follow_result(false, WHY),
-                        );
-                        follow_goals[k].publish_status(server);
+                for ctl in &mut follow {
+                    if let Some(a) = ctl.active.take() {
+                        ctl.goals
+                            .end(a.id, GoalStatusEnum::Aborted, follow_result(false, WHY));
+                        ctl.goals.publish_status(&ctl.server);
                         ended = true;
                     }
                 }
@@ -573,8 +588,8 @@ pub fn serve(
         // camera frame (a frame that comes after a goal's result shows the world as the goal
         // left it). Once the control channel is used, the camera takes frames only when asked.
         let mut answered = gripper_goals.answer(&gripper);
-        for ((server, _), goals) in follow.iter().zip(&mut follow_goals) {
-            answered |= goals.answer(server);
+        for ctl in &mut follow {
+            answered |= ctl.goals.answer(&ctl.server);
         }
         if let Some(server) = &navigate {
             answered |= nav_goals.answer(server);
@@ -587,8 +602,8 @@ pub fn serve(
                 frame_lost: matches!(look, Some(None)),
             };
             let mut ended_ids: Vec<GoalId> = gripper_goals.ended.iter().copied().collect();
-            for g in &follow_goals {
-                ended_ids.extend(g.ended.iter().copied());
+            for ctl in &follow {
+                ended_ids.extend(ctl.goals.ended.iter().copied());
             }
             ended_ids.extend(nav_goals.ended.iter().copied());
             publish_truth(&mut sim, report, ended_ids, &truth);
