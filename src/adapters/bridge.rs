@@ -893,8 +893,10 @@ const ASIDE_CLEARANCE_M: f64 = 0.25;
 /// Candidate put-down spots a surface offers at most (each is checked against the planner).
 const MAX_PUT_DOWN_SPOTS: usize = 8;
 
-/// Free spots on a surface, in front of the robot, searching sideways along the front: those
-/// with room around them first, nearest the robot first; at most `MAX_PUT_DOWN_SPOTS`.
+/// Free spots on a surface, in front of the robot, searching sideways along the front row: those
+/// with room around them first, nearest the robot first; when the front row is full (a small
+/// side table with something in its middle), the rows behind it, a row deeper at a time; at most
+/// `MAX_PUT_DOWN_SPOTS`. The planner then says which of them the hand gets to.
 fn free_spots_on(world: &World, o: &ObjectId, site: &SiteId) -> Vec<[f64; 3]> {
     let Some(f) = world.furniture_by_name(site.as_str()) else {
         return Vec::new();
@@ -906,23 +908,41 @@ fn free_spots_on(world: &World, o: &ObjectId, site: &SiteId) -> Vec<[f64; 3]> {
     let along0 = (b.x_m - front[0]) * t[0] + (b.y_m - front[1]) * t[1];
     let aabb = f.aabb();
     let mut out: Vec<[f64; 3]> = Vec::new();
-    for clearance in [ASIDE_CLEARANCE_M, OBJECT_CLEARANCE_M] {
-        for p in spots_along(f, world, o, along0, clearance, aabb) {
-            if out.len() < MAX_PUT_DOWN_SPOTS && !out.contains(&p) {
-                out.push(p);
+    let mut depth = PLACE_DEPTH_M;
+    // Row by row from the front, until a row lies past the back of the top.
+    while out.len() < MAX_PUT_DOWN_SPOTS {
+        let mid = [
+            front[0] - n[0] * depth + t[0] * along0,
+            front[1] - n[1] * depth + t[1] * along0,
+        ];
+        let past_back =
+            (0..2).all(|i| n[i] == 0.0 || !(aabb.min[i]..=aabb.max[i]).contains(&mid[i]));
+        if past_back {
+            break;
+        }
+        for clearance in [ASIDE_CLEARANCE_M, OBJECT_CLEARANCE_M] {
+            for p in spots_along(f, world, o, along0, depth, clearance, aabb) {
+                if out.len() < MAX_PUT_DOWN_SPOTS && !out.contains(&p) {
+                    out.push(p);
+                }
             }
         }
+        depth += ROW_STEP_M;
     }
     out
 }
 
-/// The spots on `f`'s front row with `clearance_m` to every other object, nearest `along0`
-/// first.
+/// How much deeper each row of put-down spots behind the front row lies.
+const ROW_STEP_M: f64 = 0.1;
+
+/// The spots on the row `depth_m` behind `f`'s front with `clearance_m` to every other object,
+/// nearest `along0` first.
 fn spots_along(
     f: &crate::domain::world::Furniture,
     world: &World,
     o: &ObjectId,
     along0: f64,
+    depth_m: f64,
     clearance_m: f64,
     aabb: crate::common::geometry::Aabb,
 ) -> Vec<[f64; 3]> {
@@ -938,8 +958,8 @@ fn spots_along(
         } * SPOT_STEP_M;
         let along = along0 + shift;
         let p = [
-            front[0] - n[0] * PLACE_DEPTH_M + t[0] * along,
-            front[1] - n[1] * PLACE_DEPTH_M + t[1] * along,
+            front[0] - n[0] * depth_m + t[0] * along,
+            front[1] - n[1] * depth_m + t[1] * along,
             f.top_m(),
         ];
         if aabb.contains_xy([p[0], p[1]], -0.03)
@@ -1287,6 +1307,41 @@ mod tests {
             "{pick:?}"
         );
         assert_eq!(world.symbolic(), before);
+    }
+
+    #[test]
+    fn a_small_table_with_something_in_front_takes_a_spot_behind_it() {
+        // The loft's side table (50 cm square) holds the glasses case near its front edge: no
+        // spot of the front row is clear of it for the blanket, one further back is.
+        let robot = crate::testing::hsr();
+        let scene =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/scenes/loft.toml");
+        let mut world = World::load(&scene, robot.config.base_radius_m).unwrap();
+        let mut planner = MotionPlanner::new(&robot, &world, None);
+        let reach = planner.table(&world);
+        let mut bridge =
+            Skills::simulated(Rc::new(RefCell::new(planner)), &robot, world.clone(), 0);
+        let (blanket, table) = (ObjectId::new("blanket"), SiteId::new("side table"));
+        let origin = world.robot.at.clone();
+        for s in [
+            Step::GoTo(SiteId::new("couch")),
+            Step::Pick(blanket.clone()),
+            Step::GoTo(table.clone()),
+        ] {
+            bridge.execute(&mut world, &s, &origin, &reach).unwrap();
+        }
+        let front = free_spots_on(&world, &blanket, &table);
+        assert!(!front.is_empty(), "no spot at all on the side table");
+        bridge
+            .execute(&mut world, &Step::Place(blanket.clone()), &origin, &reach)
+            .unwrap();
+        let b = world.object(&blanket).unwrap();
+        assert_eq!(world.location_of(b), Location::On(table));
+        let case = world.object(&ObjectId::new("glasses case")).unwrap();
+        assert_eq!(
+            world.location_of(case),
+            Location::On(SiteId::new("side table"))
+        );
     }
 
     #[test]
