@@ -908,18 +908,9 @@ fn free_spots_on(world: &World, o: &ObjectId, site: &SiteId) -> Vec<[f64; 3]> {
     let along0 = (b.x_m - front[0]) * t[0] + (b.y_m - front[1]) * t[1];
     let aabb = f.aabb();
     let mut out: Vec<[f64; 3]> = Vec::new();
-    let mut depth = PLACE_DEPTH_M;
     // Row by row from the front, until a row lies past the back of the top.
-    while out.len() < MAX_PUT_DOWN_SPOTS {
-        let mid = [
-            front[0] - n[0] * depth + t[0] * along0,
-            front[1] - n[1] * depth + t[1] * along0,
-        ];
-        let past_back =
-            (0..2).all(|i| n[i] == 0.0 || !(aabb.min[i]..=aabb.max[i]).contains(&mid[i]));
-        if past_back {
-            break;
-        }
+    let mut depth = PLACE_DEPTH_M;
+    while out.len() < MAX_PUT_DOWN_SPOTS && depth < 2.0 * f.half_depth() {
         for clearance in [ASIDE_CLEARANCE_M, OBJECT_CLEARANCE_M] {
             for p in spots_along(f, world, o, along0, depth, clearance, aabb) {
                 if out.len() < MAX_PUT_DOWN_SPOTS && !out.contains(&p) {
@@ -1330,8 +1321,8 @@ mod tests {
         ] {
             bridge.execute(&mut world, &s, &origin, &reach).unwrap();
         }
-        let front = free_spots_on(&world, &blanket, &table);
-        assert!(!front.is_empty(), "no spot at all on the side table");
+        let spots = free_spots_on(&world, &blanket, &table);
+        assert!(!spots.is_empty(), "no spot at all on the side table");
         bridge
             .execute(&mut world, &Step::Place(blanket.clone()), &origin, &reach)
             .unwrap();

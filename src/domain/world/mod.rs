@@ -326,7 +326,7 @@ impl Furniture {
     }
 
     /// Half the furniture's extent along its facing normal.
-    fn half_depth(&self) -> f64 {
+    pub fn half_depth(&self) -> f64 {
         match self.facing {
             Facing::PlusX | Facing::MinusX => self.size_m[0] / 2.0,
             Facing::PlusY | Facing::MinusY => self.size_m[1] / 2.0,
