@@ -186,6 +186,11 @@ pub struct FinetuneArgs {
     /// Continue from a checkpoint (ADAPTER.checkpoint.gguf) with the same settings.
     #[arg(long, value_name = "CHECKPOINT")]
     pub resume: Option<PathBuf>,
+    /// Start from the LoRA weights of this adapter or checkpoint (same rank, alpha and
+    /// targets) instead of fresh ones, with a new optimiser and schedule: more epochs at another
+    /// learning rate, or more data.
+    #[arg(long, value_name = "ADAPTER", conflicts_with = "resume")]
+    pub init: Option<PathBuf>,
     /// Gradients through candle's autograd instead of the hand-written backward pass (the same
     /// numbers, about half the speed): for comparison.
     #[arg(long)]
@@ -838,6 +843,7 @@ fn finetune(args: &FinetuneArgs) -> anyhow::Result<ExitCode> {
         prompts_dir: &root.join("prompts"),
         settings,
         resume: args.resume.as_deref(),
+        init: args.init.as_deref(),
         stop,
     };
     let mut progress = TrainingProgress::new();
@@ -930,6 +936,7 @@ fn register_adapter(
         } else {
             commit
         },
+        init: log.init.clone(),
         command: std::iter::once("inteliplan".to_string())
             .chain(std::env::args().skip(1))
             .collect::<Vec<_>>()

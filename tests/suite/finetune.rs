@@ -63,6 +63,17 @@ fn train(
     resume: Option<&Path>,
     stop_after: Option<usize>,
 ) -> (finetune::TrainLog, Vec<f64>) {
+    try_train(data, out, s, resume, None, stop_after).unwrap()
+}
+
+fn try_train(
+    data: &Path,
+    out: &Path,
+    s: Settings,
+    resume: Option<&Path>,
+    init: Option<&Path>,
+    stop_after: Option<usize>,
+) -> anyhow::Result<(finetune::TrainLog, Vec<f64>)> {
     let root = common::root();
     let (model, _) = common::embedded_model();
     let stop = Arc::new(AtomicBool::new(false));
@@ -79,12 +90,12 @@ fn train(
             prompts_dir: &root.join("prompts"),
             settings: s,
             resume,
+            init,
             stop,
         },
         &mut p,
-    )
-    .unwrap();
-    (log, p.losses)
+    )?;
+    Ok((log, p.losses))
 }
 
 /// A small dataset from `dataset generate`, in `dir/data`.
@@ -256,6 +267,54 @@ fn a_checkpoint_resumes_where_training_stopped() {
         std::fs::read(&full).unwrap(),
         std::fs::read(&half).unwrap(),
         "the resumed adapter differs"
+    );
+}
+
+#[test]
+fn a_run_starts_from_an_earlier_adapter_of_the_same_shape() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = generated(dir.path(), 1, 24);
+    let mut s = settings();
+    s.max_examples = 4;
+    s.epochs = 1;
+    let first = dir.path().join("first.gguf");
+    let (log, _) = train(&data, &first, s.clone(), None, None);
+    let trained = log.epochs.last().unwrap().val_loss.unwrap();
+
+    // A second run at another learning rate from the first's checkpoint (f32 weights) starts
+    // where the first ended: the same validation loss on the same examples, not the fresh one.
+    let mut again = s.clone();
+    again.lr = 5e-4;
+    let ckpt = finetune::checkpoint_path(&first);
+    let next = dir.path().join("next.gguf");
+    let (log, _) = try_train(&data, &next, again, None, Some(&ckpt), None).unwrap();
+    let start = log.initial_val_loss.unwrap();
+    assert!(
+        (start - trained).abs() < 1e-9,
+        "started at {start}, the first run ended at {trained}"
+    );
+    assert!(
+        log.init.as_deref().unwrap().contains("sha256"),
+        "{:?}",
+        log.init
+    );
+
+    // An adapter of another shape is refused, naming it.
+    let mut other = s;
+    other.rank = 2;
+    let e = try_train(
+        &data,
+        &dir.path().join("x.gguf"),
+        other,
+        None,
+        Some(&ckpt),
+        None,
+    )
+    .expect_err("a rank-4 adapter cannot start a rank-2 run");
+    let text = format!("{e:#}");
+    assert!(
+        text.contains("first.checkpoint.gguf") && text.contains("rank 4"),
+        "{text}"
     );
 }
 

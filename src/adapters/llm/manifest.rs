@@ -43,6 +43,9 @@ pub struct AdapterEntry {
     pub data_seed: u64,
     pub data_size: usize,
     pub generator_commit: String,
+    /// The adapter training started from (`finetune --init`): its path and sha256.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init: Option<String>,
     /// The exact training command and what it reported.
     pub command: String,
     #[serde(default)]

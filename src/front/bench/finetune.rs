@@ -227,6 +227,7 @@ fn run_ours(
         prompts_dir: &args.root.join("prompts"),
         settings: settings.clone(),
         resume: None,
+        init: None,
         stop: Arc::new(AtomicBool::new(false)),
     };
     reset_peak_rss();

@@ -225,6 +225,9 @@ pub struct TrainLog {
     pub tokens_per_sec: f64,
     pub examples_per_sec: f64,
     pub interrupted: bool,
+    /// The adapter the run started from (`--init`): its path and sha256.
+    #[serde(default)]
+    pub init: Option<String>,
 }
 
 /// Where training stands: enough to continue exactly (`--resume`).
@@ -255,6 +258,9 @@ pub struct FinetuneArgs<'a> {
     pub prompts_dir: &'a Path,
     pub settings: Settings,
     pub resume: Option<&'a Path>,
+    /// Start from this adapter's (or checkpoint's) LoRA weights instead of fresh ones; the
+    /// optimiser and the schedule start anew.
+    pub init: Option<&'a Path>,
     /// Set by Ctrl-C: the run saves a checkpoint after the current example and stops.
     pub stop: Arc<AtomicBool>,
 }
@@ -446,6 +452,33 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
     let base = Base::load(args.model)?;
     let targets = s.target_list()?;
     let mut lora = Lora::new(&base, &targets, s.rank, s.alpha, s.seed)?;
+    let mut init = None;
+    if let (Some(path), None) = (args.init, args.resume) {
+        let start = load_adapter(path, &base)?;
+        let same_pairs = start.pairs.keys().eq(lora.pairs.keys());
+        if start.rank != s.rank || start.alpha != s.alpha || !same_pairs {
+            anyhow::bail!(
+                "{} has rank {}, alpha {} on {} projections; this run trains rank {}, alpha {} on \
+                 {} ({}): start from an adapter of the same shape",
+                path.display(),
+                start.rank,
+                start.alpha,
+                start.pairs.len(),
+                s.rank,
+                s.alpha,
+                lora.pairs.len(),
+                s.targets.join(",")
+            );
+        }
+        progress.message(&format!("starting from the weights of {}", path.display()));
+        lora = start;
+        init = Some(format!(
+            "{} (sha256 {})",
+            path.display(),
+            crate::adapters::llm::sha256_file(path)
+                .ok_or_else(|| anyhow::anyhow!("cannot read {}", path.display()))?
+        ));
+    }
     let vocab = if s.vocab == "answers" {
         let mut ids: Vec<u32> = train.iter().flat_map(|e| e.completion().to_vec()).collect();
         ids.sort_unstable();
@@ -470,6 +503,7 @@ pub fn finetune(args: &FinetuneArgs<'_>, progress: &mut dyn Progress) -> anyhow:
         train_examples: train.len(),
         val_examples: val.len(),
         trainable_parameters: lora.parameters(),
+        init,
         ..TrainLog::default()
     };
     let mut cursor = Cursor {
