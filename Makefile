@@ -20,13 +20,19 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 42 minutes
-# on 2 cores), registering it in models/ (planner-lora.gguf, .toml, .log.json, .loss.svg).
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 3 h 20 min
+# on 2 cores: 10 min of data, then two passes of about 95 min), registering it in models/
+# (planner-lora.gguf, .toml, .log.json, .loss.svg). The second pass starts from the first's
+# checkpoint at half the learning rate, in another order.
 FINETUNE_DATA ?= target/finetune-data
+FINETUNE_FIRST ?= target/finetune-first/planner-lora.gguf
 finetune: deps model build
-	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 2400
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 5800
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_FIRST) \
+		--epochs 1 --batch 8 --lr 1e-3 --rank 8 --alpha 16 --targets all --seed 0
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out models/planner-lora.gguf \
-		--epochs 1 --batch 8 --lr 1e-3 --rank 8 --alpha 16 --targets all --seed 0 --register
+		--init $(basename $(FINETUNE_FIRST)).checkpoint.gguf \
+		--epochs 1 --batch 8 --lr 5e-4 --rank 8 --alpha 16 --targets all --seed 1 --register
 
 # System packages llama.cpp's build needs (Debian/Ubuntu).
 deps:
