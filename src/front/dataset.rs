@@ -235,6 +235,17 @@ impl Bank {
 #[serde(deny_unknown_fields)]
 pub struct Catalogue {
     pub object: Vec<Kind>,
+    /// Other names people use for the scene files' own objects, by the name vision gives them
+    /// (a request may use one when no other object in the scene goes by it).
+    #[serde(default)]
+    pub scene_object: Vec<OtherNames>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OtherNames {
+    pub name: String,
+    pub aliases: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -272,6 +283,21 @@ impl Catalogue {
                     "{}: object \"{}\" needs lowercase categories",
                     path.display(),
                     k.name
+                );
+            }
+        }
+        let mut scene_names = BTreeSet::new();
+        for n in &cat.scene_object {
+            if !plain(&n.name)
+                || !scene_names.insert(n.name.as_str())
+                || n.aliases.is_empty()
+                || !n.aliases.iter().all(|a| plain(a) && *a != n.name)
+            {
+                anyhow::bail!(
+                    "{}: scene_object \"{}\": a unique lowercase name with lowercase aliases \
+                     other than itself",
+                    path.display(),
+                    n.name
                 );
             }
         }
@@ -321,6 +347,32 @@ fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliase
     }
     w.kinds = w.objects.iter().map(|o| o.kind()).collect();
     (w, aliases)
+}
+
+/// `aliases` with the other names of `world`'s objects that kept their scene file's name
+/// (`scene_object` entries, or a catalogue entry of the same name).
+fn with_scene_aliases(world: &World, cat: &Catalogue, mut aliases: Aliases) -> Aliases {
+    for o in &world.objects {
+        if aliases.contains_key(&o.id) {
+            continue;
+        }
+        let names: Vec<String> = cat
+            .scene_object
+            .iter()
+            .filter(|n| n.name == o.id.as_str())
+            .flat_map(|n| n.aliases.iter().cloned())
+            .chain(
+                cat.object
+                    .iter()
+                    .filter(|k| k.name == o.id.as_str())
+                    .flat_map(|k| k.aliases.iter().cloned()),
+            )
+            .collect();
+        if !names.is_empty() {
+            aliases.insert(o.id.clone(), names);
+        }
+    }
+    aliases
 }
 
 const ALL_SLOTS: [&str; 11] = [
@@ -698,8 +750,8 @@ impl<'w> SceneFacts<'w> {
 
 /// How the person names `o`: its name, mostly; sometimes another name people use for it when
 /// nothing else in the scene goes by that word ("pop" for "soda can"); sometimes only its last
-/// word when no other object shares it ("remote" for "remote control"); sometimes misspelt (a
-/// letter dropped or doubled, never the first).
+/// word, or what a holder holds, when no other object shares it ("remote" for "remote control",
+/// "water" for "water bottle"); sometimes misspelt (a letter dropped or doubled, never the first).
 fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
     let world = facts.world;
     let name = o.to_string();
@@ -714,7 +766,7 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
         })
     };
     if let Some(names) = facts.aliases.get(o)
-        && rng.random_bool(0.3)
+        && rng.random_bool(0.35)
     {
         let free: Vec<&String> = names.iter().filter(|a| !others_use(a)).collect();
         if let Some(a) = free.choose(rng) {
@@ -724,10 +776,18 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
     let r: f64 = rng.random();
     if r < 0.15 {
         let last = name.rsplit(' ').next().unwrap_or(&name).to_string();
-        if last != name && !others_use(&last) && last.len() >= 4 {
+        if last != name && !others_use(&last) && last.len() >= 3 {
             return last;
         }
-    } else if r < 0.25 && name.len() >= 5 {
+    } else if r < 0.22 {
+        // "the water" for "water bottle": the content, when the last word is what holds it.
+        if let Some((first, holder)) = name.split_once(' ')
+            && HOLDERS.contains(&holder)
+            && !others_use(first)
+        {
+            return first.to_string();
+        }
+    } else if r < 0.32 && name.len() >= 5 {
         let chars: Vec<char> = name.chars().collect();
         let i = rng.random_range(1..chars.len() - 1);
         if chars[i].is_ascii_alphabetic() && chars[i - 1] != ' ' && chars[i + 1] != ' ' {
@@ -743,10 +803,15 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
     name
 }
 
+/// Last words of names that say what holds the thing ("cola can", "jam jar").
+const HOLDERS: [&str; 9] = [
+    "can", "bottle", "jar", "box", "carton", "bag", "packet", "tin", "tub",
+];
+
 /// The families and how often each is composed (out of the sum).
 const MIX: &[(&str, u32)] = &[
     ("fetch", 14),
-    ("pick", 8),
+    ("pick", 10),
     ("put", 10),
     ("drawer", 5),
     ("in a drawer", 3),
@@ -764,10 +829,10 @@ const MIX: &[(&str, u32)] = &[
     ("close", 1),
     ("category", 7),
     ("adjective", 3),
-    ("needs", 6),
-    ("several", 5),
+    ("needs", 8),
+    ("several", 6),
     ("several put", 3),
-    ("negation", 4),
+    ("negation", 6),
     ("sequence", 5),
     ("where", 3),
     ("what do you see", 2),
@@ -1380,12 +1445,13 @@ impl Composer<'_> {
             }
             "absent" => {
                 let x = self.bank.absent.choose(self.rng)?.name.clone();
-                if self
-                    .facts
-                    .world
-                    .object(&ObjectId::new(x.as_str()))
-                    .is_some()
-                {
+                // Nothing here goes by that name, kind or other name.
+                let facts = self.facts;
+                if facts.world.objects.iter().any(|o| {
+                    o.id.as_str() == x
+                        || o.categories.contains(&x)
+                        || facts.aliases.get(&o.id).is_some_and(|a| a.contains(&x))
+                }) {
                     return None;
                 }
                 let (t, i) = self.template("absent")?;
@@ -1601,6 +1667,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         let (world, aliases) = relabel(world, &catalogue, &mut rng);
         // `relabel` names the other names of every object it renamed.
         let relabelled = !aliases.is_empty();
+        let aliases = with_scene_aliases(&world, &catalogue, aliases);
         agent.relabel_scene(world.clone());
         let facts = SceneFacts::new(&world, &aliases);
         let conv = Composer {
@@ -1800,6 +1867,7 @@ pub fn judge(
         }
         let (name, world, (unseen_objects, unseen_templates)) = &worlds[scene];
         let (world, aliases) = relabel(world, &catalogue, &mut rng);
+        let aliases = with_scene_aliases(&world, &catalogue, aliases);
         let facts = SceneFacts::new(&world, &aliases);
         let Some(conv) = (Composer {
             bank: &bank,
@@ -2287,6 +2355,57 @@ mod tests {
             });
             assert!(made, "{family}");
         }
+    }
+
+    /// Objects that keep their scene file's name get its other names, and a request sometimes
+    /// says one ("coke" for "cola"), never one another object here goes by; the catalogue refuses
+    /// an entry without aliases, naming it.
+    #[test]
+    fn scene_objects_are_sometimes_called_by_their_other_names() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cat = Catalogue::load(root).unwrap();
+        let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let aliases = with_scene_aliases(&world, &cat, Aliases::new());
+        let cola = ObjectId::new("cola");
+        assert!(aliases[&cola].iter().any(|a| a == "coke"));
+        let facts = SceneFacts::new(&world, &aliases);
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        let said: BTreeSet<String> = (0..200).map(|_| surface(&cola, &facts, &mut rng)).collect();
+        assert!(said.contains("coke"), "{said:?}");
+        // "water" for "water bottle": the content word of a holder's name.
+        let bottle = ObjectId::new("water bottle");
+        let said: BTreeSet<String> = (0..200)
+            .map(|_| surface(&bottle, &facts, &mut rng))
+            .collect();
+        assert!(said.contains("water"), "{said:?}");
+        for o in aliases.keys() {
+            for _ in 0..20 {
+                let w = surface(o, &facts, &mut rng);
+                if w == o.as_str() || !aliases[o].contains(&w) {
+                    continue;
+                }
+                assert!(
+                    world.objects.iter().filter(|x| x.id != *o).all(|x| {
+                        !x.id.as_str().split(' ').any(|p| p == w) && !x.categories.contains(&w)
+                    }),
+                    "{o} said as {w}"
+                );
+            }
+        }
+        let dir = std::env::temp_dir().join(format!("scene-aliases-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("datasets/language")).unwrap();
+        std::fs::write(
+            dir.join("datasets/language/objects.toml"),
+            "[[object]]\nname = \"cup\"\ncategories = [\"dish\"]\n\n\
+             [[scene_object]]\nname = \"mug\"\naliases = []\n",
+        )
+        .unwrap();
+        let err = Catalogue::load(&dir).unwrap_err().to_string();
+        assert!(
+            err.contains("objects.toml") && err.contains("\"mug\""),
+            "{err}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// A relabelled home keeps every object's place and size, takes names and kinds from the

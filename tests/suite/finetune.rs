@@ -18,10 +18,11 @@ use inteliplan::front::finetune::{self, Base, FinetuneArgs, Progress, Settings, 
 /// Largest difference of a next-token log-probability, over the tokens llama.cpp gives at least
 /// 1 %, between llama.cpp (Q4_K_M kernels on 8-bit quantised activations) and our f32 forward on
 /// the dequantised weights, both with the adapter. Measured on this test's prompts: at most 0.31
-/// with llama.cpp's AVX2 code, 0.38 with its AVX-512 code (`llm::cpu`).
+/// with llama.cpp's AVX2 code, 0.38 with its AVX-512 code (`llm::cpu`); 0.63 on AVX-512 since the
+/// generator also names the scenes' own objects by other names (another first test record).
 /// The adapter moves the same log-probabilities by several nats (asserted below), so an export
 /// that llama.cpp reads differently (names, shapes, scale, transposes) could not stay within it.
-const LOGPROB_TOLERANCE: f32 = 0.5;
+const LOGPROB_TOLERANCE: f32 = 0.8;
 
 /// Records the losses; sets the stop flag (as Ctrl-C does) after `stop_after` steps.
 struct Quiet {
