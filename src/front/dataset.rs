@@ -321,31 +321,32 @@ type Aliases = BTreeMap<ObjectId, Vec<String>>;
 
 /// A copy of `world` in which some objects have a catalogue entry's name and kinds instead of
 /// their own (same place, same geometry, so every skill runs as before): three conversations in
-/// four, about half the objects each.
+/// four, about half the objects each. The aliases cover every object that has other names,
+/// renamed or not.
 fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliases) {
     let mut w = world.clone();
     let mut aliases = Aliases::new();
-    if cat.object.is_empty() || !rng.random_bool(0.75) {
-        return (w, aliases);
-    }
-    let mut taken: BTreeSet<String> = w.objects.iter().map(|o| o.id.to_string()).collect();
-    for i in 0..w.objects.len() {
-        if !rng.random_bool(0.5) {
-            continue;
+    if !cat.object.is_empty() && rng.random_bool(0.75) {
+        let mut taken: BTreeSet<String> = w.objects.iter().map(|o| o.id.to_string()).collect();
+        for i in 0..w.objects.len() {
+            if !rng.random_bool(0.5) {
+                continue;
+            }
+            let Some(k) = cat.object.choose(rng) else {
+                continue;
+            };
+            if taken.contains(&k.name) {
+                continue;
+            }
+            taken.insert(k.name.clone());
+            let o = &mut w.objects[i];
+            o.id = ObjectId::new(k.name.as_str());
+            o.categories = k.categories.clone();
+            aliases.insert(o.id.clone(), k.aliases.clone());
         }
-        let Some(k) = cat.object.choose(rng) else {
-            continue;
-        };
-        if taken.contains(&k.name) {
-            continue;
-        }
-        taken.insert(k.name.clone());
-        let o = &mut w.objects[i];
-        o.id = ObjectId::new(k.name.as_str());
-        o.categories = k.categories.clone();
-        aliases.insert(o.id.clone(), k.aliases.clone());
+        w.kinds = w.objects.iter().map(|o| o.kind()).collect();
     }
-    w.kinds = w.objects.iter().map(|o| o.kind()).collect();
+    let aliases = with_scene_aliases(&w, cat, aliases);
     (w, aliases)
 }
 
@@ -683,6 +684,24 @@ impl<'w> SceneFacts<'w> {
         }
     }
 
+    /// Whether an object here (other than `except`) goes by `word`: its name or a word of it,
+    /// one of its kinds, one of its other names.
+    fn goes_by(&self, word: &str, except: Option<&ObjectId>) -> bool {
+        self.world
+            .objects
+            .iter()
+            .filter(|x| Some(&x.id) != except)
+            .any(|x| {
+                x.id.as_str() == word
+                    || x.id.as_str().split(' ').any(|w| w == word)
+                    || x.categories.iter().any(|c| c == word)
+                    || self
+                        .aliases
+                        .get(&x.id)
+                        .is_some_and(|a| a.iter().any(|a| a == word))
+            })
+    }
+
     fn members(&self, c: &str) -> Vec<ObjectId> {
         self.world
             .objects
@@ -753,18 +772,8 @@ impl<'w> SceneFacts<'w> {
 /// word, or what a holder holds, when no other object shares it ("remote" for "remote control",
 /// "water" for "water bottle"); sometimes misspelt (a letter dropped or doubled, never the first).
 fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
-    let world = facts.world;
     let name = o.to_string();
-    let others_use = |word: &str| {
-        world.objects.iter().filter(|x| x.id != *o).any(|x| {
-            x.id.as_str().split(' ').any(|w| w == word)
-                || x.categories.iter().any(|c| c == word)
-                || facts
-                    .aliases
-                    .get(&x.id)
-                    .is_some_and(|a| a.iter().any(|a| a == word))
-        })
-    };
+    let others_use = |word: &str| facts.goes_by(word, Some(o));
     if let Some(names) = facts.aliases.get(o)
         && rng.random_bool(0.35)
     {
@@ -1445,13 +1454,7 @@ impl Composer<'_> {
             }
             "absent" => {
                 let x = self.bank.absent.choose(self.rng)?.name.clone();
-                // Nothing here goes by that name, kind or other name.
-                let facts = self.facts;
-                if facts.world.objects.iter().any(|o| {
-                    o.id.as_str() == x
-                        || o.categories.contains(&x)
-                        || facts.aliases.get(&o.id).is_some_and(|a| a.contains(&x))
-                }) {
+                if self.facts.goes_by(&x, None) {
                     return None;
                 }
                 let (t, i) = self.template("absent")?;
@@ -1664,10 +1667,13 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             break;
         }
         let (name, world, agent, (unseen_objects, unseen_templates)) = &mut scenes[scene];
-        let (world, aliases) = relabel(world, &catalogue, &mut rng);
-        // `relabel` names the other names of every object it renamed.
-        let relabelled = !aliases.is_empty();
-        let aliases = with_scene_aliases(&world, &catalogue, aliases);
+        let (relabelled_world, aliases) = relabel(world, &catalogue, &mut rng);
+        let relabelled = world
+            .objects
+            .iter()
+            .zip(&relabelled_world.objects)
+            .any(|(a, b)| a.id != b.id);
+        let world = relabelled_world;
         agent.relabel_scene(world.clone());
         let facts = SceneFacts::new(&world, &aliases);
         let conv = Composer {
@@ -1867,7 +1873,6 @@ pub fn judge(
         }
         let (name, world, (unseen_objects, unseen_templates)) = &worlds[scene];
         let (world, aliases) = relabel(world, &catalogue, &mut rng);
-        let aliases = with_scene_aliases(&world, &catalogue, aliases);
         let facts = SceneFacts::new(&world, &aliases);
         let Some(conv) = (Composer {
             bank: &bank,
