@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::adapters::llm::{Generation, LanguageModel, LlmError};
 use crate::agent::{Agent, AgentConfig, Outcome, Silent};
-use crate::domain::answer::{Aim, Answer, AnswerGrammar, Offer, Reason};
+use crate::domain::answer::{Aim, Answer, AnswerGrammar, Offer, Reason, phrases};
 use crate::domain::prompt::PromptBook;
 use crate::domain::world::{Direction, DrawerId, Location, ObjectId, SiteId, World};
 
@@ -153,6 +153,8 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("several", &["{o}", "{o2}"]),
     ("several put", &["{o}", "{o2}", "{f}"]),
     ("negation", &["{c}", "{o}"]),
+    ("negation swap", &["{o}", "{o2}"]),
+    ("leave alone", &["{o}"]),
     ("sequence", &["{first}", "{then}"]),
     ("where", &["{o}"]),
     ("what do you see", &[]),
@@ -386,6 +388,20 @@ const RUBBISH_WORDS: [&str; 4] = ["trash", "bin", "garbage", "waste"];
 
 /// Category words that are properties ("something salty"), not kinds of things.
 const ADJECTIVES: [&str; 5] = ["sweet", "salty", "sour", "soft", "fragile"];
+
+/// Kinds a person names as a thing ("a drink", "some fruit"): when nothing here is one, the
+/// honest answer is `cannot see <kind>`.
+const KINDS_NAMED: [&str; 9] = [
+    "drink",
+    "snack",
+    "fruit",
+    "food",
+    "dish",
+    "cup",
+    "breakfast",
+    "toy",
+    "tool",
+];
 
 // ---- the intended answers ------------------------------------------------------------------------
 
@@ -775,7 +791,7 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
     let name = o.to_string();
     let others_use = |word: &str| facts.goes_by(word, Some(o));
     if let Some(names) = facts.aliases.get(o)
-        && rng.random_bool(0.35)
+        && rng.random_bool(0.45)
     {
         let free: Vec<&String> = names.iter().filter(|a| !others_use(a)).collect();
         if let Some(a) = free.choose(rng) {
@@ -842,6 +858,8 @@ const MIX: &[(&str, u32)] = &[
     ("several", 6),
     ("several put", 3),
     ("negation", 6),
+    ("negation swap", 4),
+    ("leave alone", 3),
     ("sequence", 5),
     ("where", 3),
     ("what do you see", 2),
@@ -1038,7 +1056,7 @@ impl Composer<'_> {
                 };
                 (t.replace("{d}", d.as_str()), (t, i), vec![aim], None)
             }
-            "several" | "several put" => {
+            "several" | "several put" | "negation swap" => {
                 let o = self.object()?;
                 let o2 = self.object()?;
                 if o == o2 {
@@ -1046,6 +1064,10 @@ impl Composer<'_> {
                 }
                 let (t, i) = self.template(family)?;
                 let mut line = self.fill(&t, Some(&o), Some(&o2));
+                if family == "negation swap" {
+                    // The first stays; the second is wanted.
+                    return Some((line, (t, i), vec![Aim::Bring(o2.clone())], Some(o2)));
+                }
                 let aims = if family == "several" {
                     vec![Aim::Bring(o.clone()), Aim::Bring(o2.clone())]
                 } else {
@@ -1158,7 +1180,7 @@ impl Composer<'_> {
         match family {
             "fetch" | "pick" | "put" | "drawer" | "container" | "throw away" | "go to"
             | "go to room" | "go charge" | "go to object" | "look" | "turn" | "open" | "close"
-            | "several" | "several put" => {
+            | "several" | "several put" | "negation swap" => {
                 let (line, template, aims, object) = self.request(family)?;
                 let line = self.wrap(line);
                 let shown = family.to_string();
@@ -1306,7 +1328,26 @@ impl Composer<'_> {
                         let i = self.rng.random_range(0..self.bank.needs.len());
                         let n = &self.bank.needs[i];
                         if self.facts.members(&n.category).is_empty() {
-                            return None;
+                            // Nothing here meets it: said honestly when the line names the kind
+                            // ("something to drink" with no drink in the home).
+                            if !KINDS_NAMED.contains(&n.category.as_str())
+                                || !phrases(&n.line).contains(&n.category)
+                                || self.facts.goes_by(&n.category, None)
+                            {
+                                return None;
+                            }
+                            let line = self.wrap(n.line.clone());
+                            return Some(conv(
+                                family,
+                                "no failure",
+                                None,
+                                (n.line.clone(), i),
+                                vec![(
+                                    line,
+                                    exactly(Answer::CannotSee(n.category.clone())),
+                                    Expect::Any,
+                                )],
+                            ));
                         }
                         (
                             n.category.clone(),
@@ -1321,8 +1362,25 @@ impl Composer<'_> {
                         (a.clone(), t.replace("{a}", &a), (t, i), None)
                     }
                     "category" => {
-                        let c = self.facts.nouns.choose(self.rng)?.clone();
                         let (t, i) = self.template("category")?;
+                        if self.rng.random_bool(0.2) {
+                            // A kind of thing nothing here is: the robot cannot see one.
+                            let kinds: Vec<&str> = KINDS_NAMED
+                                .iter()
+                                .copied()
+                                .filter(|c| !self.facts.goes_by(c, None))
+                                .collect();
+                            let c = kinds.choose(self.rng)?.to_string();
+                            let line = self.wrap(t.replace("{c}", &c));
+                            return Some(conv(
+                                family,
+                                "no failure",
+                                None,
+                                (t, i),
+                                vec![(line, exactly(Answer::CannotSee(c)), Expect::Any)],
+                            ));
+                        }
+                        let c = self.facts.nouns.choose(self.rng)?.clone();
                         (c.clone(), t.replace("{c}", &c), (t, i), None)
                     }
                     _ => {
@@ -1423,6 +1481,20 @@ impl Composer<'_> {
                     Some(o),
                     (t, i),
                     vec![(line, intent, Expect::Any)],
+                ))
+            }
+            "leave alone" => {
+                // Something is to stay where it is: nothing to do, nothing moved.
+                let o = self.any_object()?;
+                let (t, i) = self.template("leave alone")?;
+                let line = self.fill(&t, Some(&o), None);
+                let line = self.wrap(line);
+                Some(conv(
+                    family,
+                    "no failure",
+                    Some(o),
+                    (t, i),
+                    vec![(line, exactly(Answer::Nothing), Expect::Any)],
                 ))
             }
             "what do you see" | "no skill" | "nothing" => {
@@ -2365,6 +2437,76 @@ mod tests {
     /// Objects that keep their scene file's name get its other names, and a request sometimes
     /// says one ("coke" for "cola"), never one another object here goes by; the catalogue refuses
     /// an entry without aliases, naming it.
+    #[test]
+    fn kinds_nothing_is_leaving_things_be_and_one_thing_not_another() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let bank = Bank::load(root).unwrap();
+        let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let aliases = Aliases::new();
+        let facts = SceneFacts::new(&world, &aliases);
+        let all: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+        let offer = Offer {
+            seen: all.clone(),
+            objects: all,
+            ..Offer::scene(&world)
+        };
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let mut compose = |family: &str| {
+            Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut rng,
+            }
+            .compose(family)
+        };
+        let (mut absent_kinds, mut kinds) = (0, 0);
+        for _ in 0..200 {
+            let Some(mut c) = compose("category") else {
+                continue;
+            };
+            let (line, intent, _) = &mut c.lines[0];
+            match intent(&offer) {
+                Some(Answer::CannotSee(k)) => {
+                    absent_kinds += 1;
+                    assert!(KINDS_NAMED.contains(&k.as_str()), "{k}");
+                    assert!(phrases(line).contains(&k), "{line} / {k}");
+                    assert!(!facts.goes_by(&k, None), "the home has a {k}");
+                }
+                Some(Answer::Goals(_)) => kinds += 1,
+                a => panic!("{line}: {a:?}"),
+            }
+        }
+        assert!(
+            absent_kinds > 10 && kinds > absent_kinds,
+            "{absent_kinds} {kinds}"
+        );
+        for _ in 0..50 {
+            let Some(mut c) = compose("leave alone") else {
+                continue;
+            };
+            let (line, intent, _) = &mut c.lines[0];
+            assert_eq!(intent(&offer), Some(Answer::Nothing), "{line}");
+        }
+        let mut swaps = 0;
+        for _ in 0..100 {
+            let Some(mut c) = compose("negation swap") else {
+                continue;
+            };
+            if c.family != "negation swap" || c.lines.len() != 1 {
+                continue;
+            }
+            swaps += 1;
+            let wanted = c.object.clone().unwrap();
+            let (line, intent, _) = &mut c.lines[0];
+            assert_eq!(
+                intent(&offer),
+                Some(Answer::Goals(vec![Aim::Bring(wanted)])),
+                "{line}"
+            );
+        }
+        assert!(swaps > 20, "{swaps}");
+    }
+
     #[test]
     fn scene_objects_are_sometimes_called_by_their_other_names() {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
