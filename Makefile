@@ -20,19 +20,28 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 3 h 20 min
-# on 2 cores: 10 min of data, then two passes of about 95 min), registering it in models/
-# (planner-lora.gguf, .toml, .log.json, .loss.svg). The second pass starts from the first's
-# checkpoint at half the learning rate, in another order.
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 6 h 30 min
+# on 2 cores: three data sets of about 10 min, then four passes of 80-95 min), registering it in
+# models/ (planner-lora.gguf, .toml, .log.json, .loss.svg). Each pass after the first starts from
+# the checkpoint the one before wrote (`--init`) at half the first's learning rate: the second on
+# the same records in another order, the third and fourth on fresh data sets.
 FINETUNE_DATA ?= target/finetune-data
-FINETUNE_FIRST ?= target/finetune-first/planner-lora.gguf
+FINETUNE_DATA3 ?= target/finetune-data3
+FINETUNE_DATA4 ?= target/finetune-data4
+FINETUNE_RUNS ?= target/finetune-runs
+LORA_ARGS = --epochs 1 --batch 8 --rank 8 --alpha 16 --targets all
 finetune: deps model build
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA) --seed 0 --size 5800
-	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_FIRST) \
-		--epochs 1 --batch 8 --lr 1e-3 --rank 8 --alpha 16 --targets all --seed 0
-	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out models/planner-lora.gguf \
-		--init $(basename $(FINETUNE_FIRST)).checkpoint.gguf \
-		--epochs 1 --batch 8 --lr 5e-4 --rank 8 --alpha 16 --targets all --seed 1 --register
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA3) --seed 1 --size 5200
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA4) --seed 4 --size 5200
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/1/planner-lora.gguf \
+		$(LORA_ARGS) --lr 1e-3 --seed 0
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/2/planner-lora.gguf \
+		--init $(FINETUNE_RUNS)/1/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 1
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA3) --out $(FINETUNE_RUNS)/3/planner-lora.gguf \
+		--init $(FINETUNE_RUNS)/2/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 2
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA4) --out models/planner-lora.gguf \
+		--init $(FINETUNE_RUNS)/3/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 3 --register
 
 # System packages llama.cpp's build needs (Debian/Ubuntu).
 deps:
