@@ -786,7 +786,8 @@ impl<'w> SceneFacts<'w> {
 /// How the person names `o`: its name, mostly; sometimes another name people use for it when
 /// nothing else in the scene goes by that word ("pop" for "soda can"); sometimes only its last
 /// word, or what a holder holds, when no other object shares it ("remote" for "remote control",
-/// "water" for "water bottle"); sometimes misspelt (a letter dropped or doubled, never the first).
+/// "water" for "water bottle"); sometimes misspelt (a letter dropped or doubled, never the first);
+/// sometimes with a word of the person's own before it ("the old book").
 fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
     let name = o.to_string();
     let others_use = |word: &str| facts.goes_by(word, Some(o));
@@ -823,6 +824,11 @@ fn surface(o: &ObjectId, facts: &SceneFacts<'_>, rng: &mut Pcg64Mcg) -> String {
             }
             out.extend(&chars[i + 1..]);
             return out;
+        }
+    } else if r < 0.37 {
+        // A word of the person's own before the name ("the old book", "my usual mug").
+        if let Some(m) = ["usual", "little", "old", "big"].choose(rng) {
+            return format!("{m} {name}");
         }
     }
     name
