@@ -323,8 +323,8 @@ type Aliases = BTreeMap<ObjectId, Vec<String>>;
 
 /// A copy of `world` in which some objects have a catalogue entry's name and kinds instead of
 /// their own (same place, same geometry, so every skill runs as before): three conversations in
-/// four, about half the objects each. The aliases cover every object that has other names,
-/// renamed or not.
+/// four, about half the objects each; then sometimes a colour or a material before a name
+/// (`with_variants`). The aliases cover every object that has other names, renamed or not.
 fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliases) {
     let mut w = world.clone();
     let mut aliases = Aliases::new();
@@ -348,8 +348,69 @@ fn relabel(world: &World, cat: &Catalogue, rng: &mut Pcg64Mcg) -> (World, Aliase
         }
         w.kinds = w.objects.iter().map(|o| o.kind()).collect();
     }
-    let aliases = with_scene_aliases(&w, cat, aliases);
+    let mut aliases = with_scene_aliases(&w, cat, aliases);
+    with_variants(&mut w, &mut aliases, rng);
     (w, aliases)
+}
+
+/// Words people tell things apart by when their names are otherwise the same ("the blue mug"):
+/// colours and materials. Never "orange" (a fruit) nor sizes (the person's own words).
+const VARIANT_WORDS: [&str; 14] = [
+    "red", "blue", "green", "yellow", "white", "black", "grey", "pink", "purple", "brown", "glass",
+    "plastic", "metal", "wooden",
+];
+
+/// The word of `VARIANT_WORDS` that a name starts with, and the rest of it.
+fn variant_of(name: &str) -> Option<(&str, &str)> {
+    name.split_once(' ')
+        .filter(|(w, _)| VARIANT_WORDS.contains(w))
+}
+
+/// Whether `o` is held out of training: its name, or the name it is a variant of ("blue mug":
+/// "mug").
+fn held_out(unseen: &BTreeSet<ObjectId>, o: &ObjectId) -> bool {
+    unseen.contains(o)
+        || variant_of(o.as_str()).is_some_and(|(_, b)| unseen.contains(&ObjectId::new(b)))
+}
+
+/// Sometimes (three conversations in ten) one object takes a colour or a material before its
+/// name ("blue mug"), and half of those times a second object becomes another of its kind
+/// ("red mug"), so that only that word tells them apart. Its other names take the word too.
+fn with_variants(w: &mut World, aliases: &mut Aliases, rng: &mut Pcg64Mcg) {
+    if w.objects.is_empty() || !rng.random_bool(0.3) {
+        return;
+    }
+    let i = rng.random_range(0..w.objects.len());
+    let base = w.objects[i].id.to_string();
+    if variant_of(&base).is_some() || base.split(' ').count() > 2 {
+        return;
+    }
+    let mut words = VARIANT_WORDS.to_vec();
+    words.shuffle(rng);
+    let j = rng.random_range(0..w.objects.len());
+    let mut targets = vec![(i, words[0])];
+    if rng.random_bool(0.5) && j != i {
+        targets.push((j, words[1]));
+    }
+    let id = |word: &str| ObjectId::new(format!("{word} {base}").as_str());
+    if targets
+        .iter()
+        .any(|(_, word)| w.objects.iter().any(|o| o.id == id(word)))
+    {
+        return;
+    }
+    let names = aliases.remove(&w.objects[i].id).unwrap_or_default();
+    let categories = w.objects[i].categories.clone();
+    for (k, word) in targets {
+        let old = std::mem::replace(&mut w.objects[k].id, id(word));
+        aliases.remove(&old);
+        w.objects[k].categories = categories.clone();
+        if !names.is_empty() {
+            let said = names.iter().map(|a| format!("{word} {a}")).collect();
+            aliases.insert(id(word), said);
+        }
+    }
+    w.kinds = w.objects.iter().map(|o| o.kind()).collect();
 }
 
 /// `aliases` with the other names of `world`'s objects that kept their scene file's name
@@ -890,15 +951,32 @@ impl Composer<'_> {
     }
 
     fn object(&mut self) -> Option<ObjectId> {
-        self.facts.on_furniture.choose(self.rng).cloned()
+        let ids = self.facts.on_furniture.clone();
+        self.among(&ids)
     }
 
     fn any_object(&mut self) -> Option<ObjectId> {
-        self.facts
+        let ids: Vec<ObjectId> = self
+            .facts
             .world
             .objects
-            .choose(self.rng)
+            .iter()
             .map(|o| o.id.clone())
+            .collect();
+        self.among(&ids)
+    }
+
+    /// One of `ids`; two times in five one told apart by a colour or a material ("the blue
+    /// mug") when there is such a one, so that the word is heard often enough to be learnt.
+    fn among(&mut self, ids: &[ObjectId]) -> Option<ObjectId> {
+        let told: Vec<&ObjectId> = ids
+            .iter()
+            .filter(|o| variant_of(o.as_str()).is_some())
+            .collect();
+        if !told.is_empty() && self.rng.random_bool(0.4) {
+            return told.choose(self.rng).map(|o| (*o).clone());
+        }
+        ids.choose(self.rng).cloned()
     }
 
     fn drawer(&mut self) -> Option<DrawerId> {
@@ -1112,6 +1190,21 @@ impl Composer<'_> {
             templates: vec![template],
             setup: Vec::new(),
             lines,
+        };
+        // A one-line conversation whose answer is exactly `a`, done or not (a refusal, a
+        // question about what the robot sees, nothing to do).
+        let answer = |family: &str,
+                      object: Option<ObjectId>,
+                      template: (String, usize),
+                      line: String,
+                      a: Answer| {
+            conv(
+                family,
+                "no failure",
+                object,
+                template,
+                vec![(line, exactly(a), Expect::Any)],
+            )
         };
         if family == "come here" {
             // The robot is somewhere else in the home; the person calls it over.
@@ -1343,16 +1436,12 @@ impl Composer<'_> {
                                 return None;
                             }
                             let line = self.wrap(n.line.clone());
-                            return Some(conv(
+                            return Some(answer(
                                 family,
-                                "no failure",
                                 None,
                                 (n.line.clone(), i),
-                                vec![(
-                                    line,
-                                    exactly(Answer::CannotSee(n.category.clone())),
-                                    Expect::Any,
-                                )],
+                                line,
+                                Answer::CannotSee(n.category.clone()),
                             ));
                         }
                         (
@@ -1378,13 +1467,7 @@ impl Composer<'_> {
                                 .collect();
                             let c = kinds.choose(self.rng)?.to_string();
                             let line = self.wrap(t.replace("{c}", &c));
-                            return Some(conv(
-                                family,
-                                "no failure",
-                                None,
-                                (t, i),
-                                vec![(line, exactly(Answer::CannotSee(c)), Expect::Any)],
-                            ));
+                            return Some(answer(family, None, (t, i), line, Answer::CannotSee(c)));
                         }
                         let c = self.facts.nouns.choose(self.rng)?.clone();
                         (c.clone(), t.replace("{c}", &c), (t, i), None)
@@ -1495,13 +1578,7 @@ impl Composer<'_> {
                 let (t, i) = self.template("leave alone")?;
                 let line = self.fill(&t, Some(&o), None);
                 let line = self.wrap(line);
-                Some(conv(
-                    family,
-                    "no failure",
-                    Some(o),
-                    (t, i),
-                    vec![(line, exactly(Answer::Nothing), Expect::Any)],
-                ))
+                Some(answer(family, Some(o), (t, i), line, Answer::Nothing))
             }
             "what do you see" | "no skill" | "nothing" => {
                 let (t, i) = self.template(family)?;
@@ -1510,25 +1587,13 @@ impl Composer<'_> {
                     "no skill" => Answer::CannotDo(Reason::NoSkill),
                     _ => Answer::Nothing,
                 };
-                Some(conv(
-                    family,
-                    "no failure",
-                    None,
-                    (t.clone(), i),
-                    vec![(t, exactly(a), Expect::Any)],
-                ))
+                Some(answer(family, None, (t.clone(), i), t, a))
             }
             "move furniture" => {
                 let f = self.facts.world.furniture.choose(self.rng)?.id.clone();
                 let (t, i) = self.template("move furniture")?;
                 let line = self.wrap(t.replace("{f}", f.as_str()));
-                Some(conv(
-                    family,
-                    "no failure",
-                    None,
-                    (t, i),
-                    vec![(line, exactly(Answer::CannotMove(f)), Expect::Any)],
-                ))
+                Some(answer(family, None, (t, i), line, Answer::CannotMove(f)))
             }
             "absent" => {
                 let x = self.bank.absent.choose(self.rng)?.name.clone();
@@ -1537,13 +1602,7 @@ impl Composer<'_> {
                 }
                 let (t, i) = self.template("absent")?;
                 let line = self.wrap(t.replace("{x}", &x));
-                Some(conv(
-                    family,
-                    "no failure",
-                    None,
-                    (t, i),
-                    vec![(line, exactly(Answer::CannotSee(x)), Expect::Any)],
-                ))
+                Some(answer(family, None, (t, i), line, Answer::CannotSee(x)))
             }
             _ => None,
         }
@@ -1786,7 +1845,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 .map(|(f, _)| !unseen_templates.get(f).is_some_and(|u| u.contains(i)))
                 .unwrap_or(true)
         });
-        let seen_object = meta.2.as_ref().is_none_or(|o| !unseen_objects.contains(o));
+        let seen_object = meta.2.as_ref().is_none_or(|o| !held_out(unseen_objects, o));
         let seen_scene = !is_held_out(name);
         let Some(turns) = run(agent, conv, &mut |a, i| a.model_mut().push(i)) else {
             agent.model_mut().intents.clear();
@@ -1974,7 +2033,7 @@ pub fn judge(
         let seen_object = conv
             .object
             .as_ref()
-            .is_none_or(|o| !unseen_objects.contains(o));
+            .is_none_or(|o| !held_out(unseen_objects, o));
         let seen_scene = !is_held_out(name);
         if seen_scene && seen_command && seen_object {
             continue;
@@ -2126,10 +2185,12 @@ fn full_offer(
     world: &World,
     catalogue: &Catalogue,
     lines: &[&str],
+    texts: &[&str],
     seen: &dyn Fn(&ObjectId) -> bool,
 ) -> Offer {
-    // The scene's own objects and every name a relabelled copy of it may give them.
-    let objects: Vec<ObjectId> = world
+    // The scene's own objects and every name a relabelled copy of it may give them, with a
+    // colour or a material before it where `texts` say so (`with_variants`).
+    let mut objects: Vec<ObjectId> = world
         .objects
         .iter()
         .map(|o| o.id.clone())
@@ -2140,6 +2201,11 @@ fn full_offer(
                 .map(|k| ObjectId::new(k.name.as_str())),
         )
         .collect();
+    let variants: Vec<ObjectId> = texts
+        .iter()
+        .flat_map(|t| named_variants(t, &objects))
+        .collect();
+    objects.extend(variants);
     let mut ambiguous = world.categories();
     ambiguous.extend(
         catalogue
@@ -2160,6 +2226,27 @@ fn full_offer(
             .collect(),
         ..Offer::scene(world)
     }
+}
+
+/// The names in `text` that are a word of `VARIANT_WORDS` before one of `known` ("blue mug").
+fn named_variants(text: &str, known: &[ObjectId]) -> Vec<ObjectId> {
+    let mut out = Vec::new();
+    for w in VARIANT_WORDS {
+        let before = format!("{w} ");
+        for (i, _) in text.match_indices(&before) {
+            if text[..i].ends_with(|c: char| c.is_alphanumeric()) {
+                continue;
+            }
+            let rest = &text[i + before.len()..];
+            for o in known {
+                let tail = rest.strip_prefix(o.as_str());
+                if tail.is_some_and(|t| !t.starts_with(|c: char| c.is_alphanumeric())) {
+                    out.push(ObjectId::new(format!("{before}{o}").as_str()));
+                }
+            }
+        }
+    }
+    out
 }
 
 /// Checks a raw dataset file (`raw/*.jsonl`): every record parses, its prompt has the runtime's
@@ -2234,6 +2321,7 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
             world,
             &catalogue,
             &[fields.user, fields.history],
+            &[fields.vision, &r.completion],
             &seen,
         ));
         let answer = match grammar.parse(&r.completion) {
@@ -2581,7 +2669,7 @@ mod tests {
                 assert_eq!(a.position, b.position);
                 assert_eq!(a.size_m, b.size_m);
                 assert!(names.insert(b.id.clone()), "two objects named {}", b.id);
-                if a.id != b.id {
+                if a.id != b.id && variant_of(b.id.as_str()).is_none() {
                     renamed += 1;
                     let k = cat.object.iter().find(|k| k.name == b.id.as_str()).unwrap();
                     assert_eq!(k.categories, b.categories);
@@ -2613,5 +2701,54 @@ mod tests {
         assert!(composed >= 20, "{composed} of 40 composed");
         assert!(renamed > 40 * 18 / 4, "{renamed}");
         assert!(alias_used);
+    }
+
+    /// Some relabelled homes have a "blue mug", some a blue and a red one of the same kind and
+    /// nothing else to tell them apart; such a variant is held out when its kind is.
+    #[test]
+    fn variants_differ_by_one_word_and_follow_their_kind_out_of_training() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cat = Catalogue::load(root).unwrap();
+        let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let mut rng = Pcg64Mcg::seed_from_u64(5);
+        let (mut single, mut pairs) = (0, 0);
+        for _ in 0..200 {
+            let (w, aliases) = relabel(&world, &cat, &mut rng);
+            let variants: Vec<(&str, &str, &crate::domain::world::Object)> = w
+                .objects
+                .iter()
+                .filter(|o| {
+                    !cat.object.iter().any(|k| k.name == o.id.as_str())
+                        && !world.objects.iter().any(|x| x.id == o.id)
+                })
+                .filter_map(|o| variant_of(o.id.as_str()).map(|(v, b)| (v, b, o)))
+                .collect();
+            match variants.as_slice() {
+                [] => {}
+                [(v, b, o)] => {
+                    single += 1;
+                    assert!(!w.objects.iter().any(|x| x.id.as_str() == *b), "{v} {b}");
+                    for a in aliases.get(&o.id).into_iter().flatten() {
+                        assert!(a.starts_with(&format!("{v} ")), "{} as {a}", o.id);
+                    }
+                }
+                [(v1, b1, o1), (v2, b2, o2)] => {
+                    pairs += 1;
+                    assert_eq!(b1, b2);
+                    assert_ne!(v1, v2);
+                    assert_eq!(o1.categories, o2.categories);
+                }
+                more => panic!("{} variants", more.len()),
+            }
+        }
+        assert!(
+            single >= 15 && pairs >= 15,
+            "{single} single, {pairs} pairs"
+        );
+        let unseen: BTreeSet<ObjectId> = [ObjectId::new("mug")].into();
+        assert!(held_out(&unseen, &ObjectId::new("blue mug")));
+        assert!(held_out(&unseen, &ObjectId::new("mug")));
+        assert!(!held_out(&unseen, &ObjectId::new("blue bowl")));
+        assert!(!held_out(&unseen, &ObjectId::new("old mug")));
     }
 }
