@@ -966,12 +966,19 @@ impl Composer<'_> {
         self.among(&ids)
     }
 
-    /// One of `ids`; two times in five one told apart by a colour or a material ("the blue
-    /// mug") when there is such a one, so that the word is heard often enough to be learnt.
+    /// One of `ids`; two times in five, when there is such a one, one whose full name tells it
+    /// apart from others its words also fit: a colour or a material ("the blue mug"), or a kind
+    /// several things here are ("the paper towels" among paper things), so that a name heard in
+    /// full is learnt to be that thing and not a question which.
     fn among(&mut self, ids: &[ObjectId]) -> Option<ObjectId> {
+        let nouns = &self.facts.nouns;
         let told: Vec<&ObjectId> = ids
             .iter()
-            .filter(|o| variant_of(o.as_str()).is_some())
+            .filter(|o| {
+                variant_of(o.as_str()).is_some()
+                    || o.as_str().split(' ').count() > 1
+                        && o.as_str().split(' ').any(|w| nouns.iter().any(|n| n == w))
+            })
             .collect();
         if !told.is_empty() && self.rng.random_bool(0.4) {
             return told.choose(self.rng).map(|o| (*o).clone());
