@@ -951,8 +951,8 @@ impl Composer<'_> {
     }
 
     fn object(&mut self) -> Option<ObjectId> {
-        let ids = self.facts.on_furniture.clone();
-        self.among(&ids)
+        let facts = self.facts;
+        self.among(&facts.on_furniture)
     }
 
     fn any_object(&mut self) -> Option<ObjectId> {
@@ -975,9 +975,9 @@ impl Composer<'_> {
         let told: Vec<&ObjectId> = ids
             .iter()
             .filter(|o| {
+                let words: Vec<&str> = o.as_str().split(' ').collect();
                 variant_of(o.as_str()).is_some()
-                    || o.as_str().split(' ').count() > 1
-                        && o.as_str().split(' ').any(|w| nouns.iter().any(|n| n == w))
+                    || words.len() > 1 && words.iter().any(|w| nouns.iter().any(|n| n == w))
             })
             .collect();
         if !told.is_empty() && self.rng.random_bool(0.4) {
