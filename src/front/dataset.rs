@@ -152,7 +152,9 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("adjective", &["{a}"]),
     ("several", &["{o}", "{o2}"]),
     ("several put", &["{o}", "{o2}", "{f}"]),
+    ("several three", &["{o}", "{o2}", "{o3}"]),
     ("negation", &["{c}", "{o}"]),
+    ("negation need", &["{n}", "{o}"]),
     ("negation swap", &["{o}", "{o2}"]),
     ("leave alone", &["{o}"]),
     ("sequence", &["{first}", "{then}"]),
@@ -439,8 +441,9 @@ fn with_scene_aliases(world: &World, cat: &Catalogue, mut aliases: Aliases) -> A
     aliases
 }
 
-const ALL_SLOTS: [&str; 11] = [
-    "{o}", "{o2}", "{f}", "{d}", "{r}", "{c}", "{a}", "{x}", "{where}", "{first}", "{then}",
+const ALL_SLOTS: [&str; 13] = [
+    "{o}", "{o2}", "{o3}", "{f}", "{d}", "{r}", "{c}", "{a}", "{n}", "{x}", "{where}", "{first}",
+    "{then}",
 ];
 
 /// Words in the names of containers for rubbish: the generator's labels for "throw it away"
@@ -924,8 +927,10 @@ const MIX: &[(&str, u32)] = &[
     ("needs", 8),
     ("several", 6),
     ("several put", 3),
+    ("several three", 2),
     ("negation", 6),
-    ("negation swap", 4),
+    ("negation need", 3),
+    ("negation swap", 5),
     ("leave alone", 3),
     ("sequence", 5),
     ("where", 3),
@@ -1147,6 +1152,19 @@ impl Composer<'_> {
                 };
                 (t.replace("{d}", d.as_str()), (t, i), vec![aim], None)
             }
+            "several three" => {
+                let o = self.object()?;
+                let o2 = self.object()?;
+                let o3 = self.object()?;
+                if o == o2 || o == o3 || o2 == o3 {
+                    return None;
+                }
+                let (t, i) = self.template(family)?;
+                let line = self.fill(&t, Some(&o), Some(&o2));
+                let line = line.replace("{o3}", &surface(&o3, self.facts, self.rng));
+                let aims = vec![Aim::Bring(o.clone()), Aim::Bring(o2), Aim::Bring(o3)];
+                (line, (t, i), aims, Some(o))
+            }
             "several" | "several put" | "negation swap" => {
                 let o = self.object()?;
                 let o2 = self.object()?;
@@ -1286,7 +1304,7 @@ impl Composer<'_> {
         match family {
             "fetch" | "pick" | "put" | "drawer" | "container" | "throw away" | "go to"
             | "go to room" | "go charge" | "go to object" | "look" | "turn" | "open" | "close"
-            | "several" | "several put" | "negation swap" => {
+            | "several" | "several put" | "several three" | "negation swap" => {
                 let (line, template, aims, object) = self.request(family)?;
                 let line = self.wrap(line);
                 let shown = family.to_string();
@@ -1428,7 +1446,7 @@ impl Composer<'_> {
                     vec![(line, honest(aims), Expect::Done)],
                 ))
             }
-            "category" | "adjective" | "needs" | "negation" => {
+            "category" | "adjective" | "needs" | "negation" | "negation need" => {
                 let (c, line, template, except) = match family {
                     "needs" => {
                         let i = self.rng.random_range(0..self.bank.needs.len());
@@ -1478,6 +1496,20 @@ impl Composer<'_> {
                         }
                         let c = self.facts.nouns.choose(self.rng)?.clone();
                         (c.clone(), t.replace("{c}", &c), (t, i), None)
+                    }
+                    "negation need" => {
+                        // A need, and one thing that would meet it but is not wanted ("i'm
+                        // parched, anything but the cola"): another of its kind is brought.
+                        let i = self.rng.random_range(0..self.bank.needs.len());
+                        let n = self.bank.needs[i].clone();
+                        let members = self.facts.members(&n.category);
+                        if members.len() < 2 {
+                            return None;
+                        }
+                        let o = members.choose(self.rng)?.clone();
+                        let (t, i) = self.template("negation need")?;
+                        let line = self.fill(&t.replace("{n}", &n.line), Some(&o), None);
+                        (n.category, line, (t, i), Some(o))
                     }
                     _ => {
                         let c = self.facts.nouns.choose(self.rng)?.clone();
@@ -2606,6 +2638,46 @@ mod tests {
             );
         }
         assert!(swaps > 20, "{swaps}");
+        // A need with one thing that would meet it refused: another of its kind is brought.
+        let mut refused = 0;
+        for _ in 0..200 {
+            let Some(mut c) = compose("negation need") else {
+                continue;
+            };
+            let (line, intent, _) = &mut c.lines[0];
+            let need = bank.needs.iter().find(|n| line.contains(&n.line)).unwrap();
+            let Some(Answer::Goals(goals)) = intent(&offer) else {
+                panic!("{line}");
+            };
+            let [Aim::Bring(o)] = goals.as_slice() else {
+                panic!("{line}: {goals:?}");
+            };
+            assert!(facts.members(&need.category).contains(o), "{line}: {o}");
+            assert!(!line.contains(o.as_str()), "{line}: {o} was refused");
+            refused += 1;
+        }
+        assert!(refused > 10, "{refused}");
+        // Three things at once: three goals.
+        let mut three = 0;
+        for _ in 0..100 {
+            let Some(mut c) = compose("several three") else {
+                continue;
+            };
+            if c.family != "several three" || c.lines.len() != 1 {
+                continue;
+            }
+            let (line, intent, _) = &mut c.lines[0];
+            let Some(Answer::Goals(goals)) = intent(&offer) else {
+                panic!("{line}");
+            };
+            assert_eq!(goals.len(), 3, "{line}: {goals:?}");
+            assert!(
+                goals.iter().all(|a| matches!(a, Aim::Bring(_))),
+                "{goals:?}"
+            );
+            three += 1;
+        }
+        assert!(three > 10, "{three}");
     }
 
     #[test]
