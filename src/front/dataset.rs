@@ -134,6 +134,7 @@ const FAMILY_SLOTS: &[(&str, &[&str])] = &[
     ("pick", &["{o}"]),
     ("put", &["{o}", "{f}"]),
     ("drawer", &["{o}", "{d}"]),
+    ("from a drawer", &["{o}", "{d}"]),
     ("go to", &["{f}"]),
     ("go to room", &["{r}"]),
     ("come here", &[]),
@@ -910,6 +911,7 @@ const MIX: &[(&str, u32)] = &[
     ("put", 10),
     ("drawer", 5),
     ("in a drawer", 3),
+    ("from a drawer", 2),
     ("container", 3),
     ("throw away", 3),
     ("go to", 4),
@@ -924,7 +926,7 @@ const MIX: &[(&str, u32)] = &[
     ("close", 1),
     ("category", 7),
     ("adjective", 3),
-    ("needs", 8),
+    ("needs", 10),
     ("several", 6),
     ("several put", 3),
     ("several three", 2),
@@ -1268,6 +1270,26 @@ impl Composer<'_> {
                     (line, honest(aims.clone()), Expect::Guidance),
                     (h, told(o, at, aims), Expect::Done),
                 ],
+            ));
+        }
+        if family == "from a drawer" {
+            // The request itself says which closed drawer the thing lies in ("open the desk
+            // drawer and get me the stapler"): the robot believes it and goes to look.
+            let o = self.facts.in_drawers.choose(self.rng)?.clone();
+            let at = self.facts.where_of(&o)?;
+            let Location::In(d) = &at else {
+                return None;
+            };
+            let (t, i) = self.template(family)?;
+            let line = self.fill(&t.replace("{d}", d.as_str()), Some(&o), None);
+            let line = self.wrap(line);
+            let aims = vec![Aim::Bring(o.clone())];
+            return Some(conv(
+                family,
+                "no failure",
+                Some(o.clone()),
+                (t, i),
+                vec![(line, told(o, at, aims), Expect::Done)],
             ));
         }
         if family == "held" {
@@ -2400,7 +2422,16 @@ pub fn lint(path: &Path, root: &Path) -> anyhow::Result<(usize, Vec<LintProblem>
                             "the goal moves the {o}, which feasibility says is out of reach"
                         ));
                     }
-                    if r.turn == 0 && !seen(o) {
+                    // The request itself may say where it lies ("get me the stapler from the
+                    // desk drawer"): the told form names that place.
+                    let said_where = aims.iter().any(|t| match t {
+                        Aim::Told(x, Location::In(d)) => x == o && fields.user.contains(d.as_str()),
+                        Aim::Told(x, Location::Inside(f) | Location::On(f)) => {
+                            x == o && fields.user.contains(f.as_str())
+                        }
+                        _ => false,
+                    });
+                    if r.turn == 0 && !seen(o) && !said_where {
                         bad(format!(
                             "the goal moves the {o}, which vision did not see, before anyone said where it is"
                         ));
@@ -2509,6 +2540,22 @@ mod tests {
             record(0, "none", seen, "every object 1", fetch).replace("<vision>", "<vision!>"),
             record(0, "none", seen, "every object 1", " cannot reach apple."),
             record(0, "none", seen, "every object 1", " cannot see apple."),
+            // The request itself may say where an unseen thing lies; the told form names it.
+            record(
+                0,
+                "none",
+                "no objects",
+                "every object 1",
+                " apple is in drawer; apple to user.",
+            )
+            .replace("bring me the apple", "bring me the apple from the drawer"),
+            record(
+                0,
+                "none",
+                "no objects",
+                "every object 1",
+                " apple is in drawer; apple to user.",
+            ),
         ];
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("lint.jsonl");
@@ -2537,6 +2584,7 @@ mod tests {
             ),
             // What vision lists is never "not seen".
             (12, "the completion is not in the answer language"),
+            (14, "the goal moves the apple, which vision did not see"),
         ];
         assert_eq!(by_line.len(), expect.len(), "{by_line:#?}");
         for ((line, text), (el, et)) in by_line.iter().zip(expect) {
@@ -2678,6 +2726,30 @@ mod tests {
             three += 1;
         }
         assert!(three > 10, "{three}");
+        // A thing the request says lies in a closed drawer: believed there, then brought.
+        let hidden = Offer::scene(&world);
+        let mut drawn = 0;
+        for _ in 0..50 {
+            let Some(mut c) = compose("from a drawer") else {
+                continue;
+            };
+            let o = c.object.clone().unwrap();
+            let Location::In(d) = world.location_of(world.object(&o).unwrap()) else {
+                panic!("{o} is not in a drawer");
+            };
+            let (line, intent, _) = &mut c.lines[0];
+            assert!(line.contains(d.as_str()), "{line}: {d}");
+            assert_eq!(
+                intent(&hidden),
+                Some(Answer::Goals(vec![
+                    Aim::Told(o.clone(), Location::In(d.clone())),
+                    Aim::Bring(o)
+                ])),
+                "{line}"
+            );
+            drawn += 1;
+        }
+        assert!(drawn > 10, "{drawn}");
     }
 
     #[test]
