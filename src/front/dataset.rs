@@ -1684,33 +1684,56 @@ impl Composer<'_> {
         {
             conv.setup.push(Setup::RobotAt(f.id.clone()));
         }
+        let conv = self.moving_on(conv);
         self.with_earlier_request(conv)
     }
 
     /// Sometimes an unrelated request the robot already did comes first, so the model learns
     /// to read the line in front of it, not the history's.
     fn with_earlier_request(&mut self, mut conv: Conversation) -> Conversation {
-        // Not before a request about what the robot holds (the earlier one would change it).
-        let held = conv.setup.iter().any(|s| matches!(s, Setup::Held(_)));
-        if held || !self.rng.random_bool(0.15) {
+        if !self.rng.random_bool(0.15) {
             return conv;
+        }
+        let Some((line, aims)) = self.unrelated_request(&conv) else {
+            return conv;
+        };
+        conv.lines.insert(0, (line, honest(aims), Expect::Done));
+        conv
+    }
+
+    /// Sometimes the person does not answer the robot's question but asks for something else:
+    /// the new request is done and the question left, so the model learns that a line after a
+    /// question may be a new request, not the answer to it.
+    fn moving_on(&mut self, mut conv: Conversation) -> Conversation {
+        let asks = conv.lines.len() >= 2 && matches!(conv.lines[0].2, Expect::Guidance);
+        if !asks || !self.rng.random_bool(0.12) {
+            return conv;
+        }
+        let Some((line, aims)) = self.unrelated_request(&conv) else {
+            return conv;
+        };
+        let line = self.wrap(line);
+        conv.lines.truncate(1);
+        conv.lines.push((line, honest(aims), Expect::Done));
+        conv.situation = "moved on";
+        conv
+    }
+
+    /// A plain request about another thing than the conversation's own (whose staging it would
+    /// change); none in a conversation about what the robot holds.
+    fn unrelated_request(&mut self, conv: &Conversation) -> Option<(String, Vec<Aim>)> {
+        if conv.setup.iter().any(|s| matches!(s, Setup::Held(_))) {
+            return None;
         }
         let family = *["fetch", "put", "go to", "turn"]
             .choose(self.rng)
             .unwrap_or(&"fetch");
-        let Some((line, _, aims, _)) = self.request(family) else {
-            return conv;
-        };
-        // Not about the conversation's own object (its staging would change).
+        let (line, _, aims, _) = self.request(family)?;
         let touches = |a: &Aim| match a {
             Aim::Bring(o) | Aim::PutOn(o, _) => Some(o) == conv.object.as_ref(),
             _ => false,
         };
-        if aims.iter().any(touches) {
-            return conv;
-        }
-        conv.lines.insert(0, (line, honest(aims), Expect::Done));
-        conv
+        (!aims.iter().any(touches)).then_some((line, aims))
     }
 }
 
@@ -2750,6 +2773,34 @@ mod tests {
             drawn += 1;
         }
         assert!(drawn > 10, "{drawn}");
+        // After the robot's question the person sometimes asks for something else instead: that
+        // request is done, about another thing than the question's.
+        let mut moved = 0;
+        for _ in 0..400 {
+            let mut k = Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut rng,
+            };
+            let Some(c) = k.compose("fetch") else {
+                continue;
+            };
+            let mut c = k.staged(c);
+            if c.situation != "moved on" {
+                continue;
+            }
+            moved += 1;
+            let asked = c.object.clone().unwrap();
+            let n = c.lines.len();
+            assert!(matches!(c.lines[n - 2].2, Expect::Guidance));
+            let (line, intent, expect) = &mut c.lines[n - 1];
+            assert!(matches!(expect, Expect::Done), "{line}");
+            let Some(Answer::Goals(goals)) = intent(&offer) else {
+                panic!("{line}");
+            };
+            assert!(goals.iter().all(|a| a.moved() != Some(&asked)), "{line}");
+        }
+        assert!(moved > 3, "{moved}");
     }
 
     #[test]
