@@ -8,10 +8,12 @@
 //! answer language and checked against the turn's grammar. The thesis's D = {H, U, O, F, A}: H, U,
 //! O and F are what the runtime rendered, A the intended answer.
 //!
-//! Splits: a third of the objects of each scene and of each family's templates are unseen, and
-//! whole scenes are only in the test split: one scene file (`HELD_OUT_SCENE`) and generated homes
-//! (`HELD_OUT_HOMES`, laid out as no scene file is). The loft
-//! (`datasets/scenes/loft.toml`) is never used: the natural-language suite runs there.
+//! Scenes: the scene files and, for each data seed, eight more generated homes
+//! (`training_homes`), so that training meets many layouts and object counts, not two homes.
+//! Splits: a third of the objects' names (the same in every scene) and of each family's templates
+//! are unseen, and whole scenes are only in the test split: one scene file (`HELD_OUT_SCENE`) and
+//! two generated homes (`HELD_OUT_HOMES`). The loft (`datasets/scenes/loft.toml`) is never used:
+//! the natural-language suite runs there.
 //!
 //! Also `lint`: checks a generated file for contradictions and format drift.
 
@@ -37,20 +39,39 @@ pub const HELD_OUT_SCENE: &str = "cottage";
 /// Generated homes (`scene generate --seed N`, named `generated-N`) whose conversations also all
 /// go to the test split: homes laid out as no scene file is.
 pub const HELD_OUT_HOMES: [u64; 2] = [1000, 1001];
+/// How many generated homes conversations are also trained in: a different set for each data
+/// seed (`training_homes`), so that each pass brings layouts, furniture and object counts the
+/// model has not met, never the held-out ones.
+pub const TRAINING_HOMES: usize = 8;
 
-/// Every scene conversations are generated in, in the order they take turns: the scene files,
-/// then the held-out generated homes.
-pub fn scene_names() -> Vec<String> {
+/// The generated homes a data set of `seed` trains in: `seed × 16`, `seed × 16 + 1`, … less the
+/// held-out ones.
+pub fn training_homes(seed: u64) -> Vec<u64> {
+    (0..)
+        .map(|k| seed.wrapping_mul(16).wrapping_add(k))
+        .filter(|n| !HELD_OUT_HOMES.contains(n))
+        .take(TRAINING_HOMES)
+        .collect()
+}
+
+/// Every scene conversations of a data set of `seed` are generated in, in the order they take
+/// turns: the scene files, the generated homes trained in, then the held-out generated homes.
+pub fn scene_names(seed: u64) -> Vec<String> {
     SCENES
         .iter()
         .map(|s| s.to_string())
-        .chain(HELD_OUT_HOMES.iter().map(|n| format!("generated-{n}")))
+        .chain(
+            training_homes(seed)
+                .into_iter()
+                .chain(HELD_OUT_HOMES)
+                .map(|n| format!("generated-{n}")),
+        )
         .collect()
 }
 
 /// Whether a scene's conversations go to the test split only.
 pub fn is_held_out(scene: &str) -> bool {
-    scene == HELD_OUT_SCENE || generated_seed(scene).is_some()
+    scene == HELD_OUT_SCENE || generated_seed(scene).is_some_and(|n| HELD_OUT_HOMES.contains(&n))
 }
 
 /// `generated-N` → N.
@@ -639,17 +660,24 @@ pub struct GenerateArgs<'a> {
     pub robot: &'a str,
 }
 
-/// Seen / unseen splits: a third of the scene's objects and of each family's templates are
-/// unseen, chosen by the seed. Disjoint by construction.
+/// Seen / unseen splits: a third of the objects' names (over every scene given, so that a name
+/// is unseen in all of them or in none) and of each family's templates (the same in every
+/// scene) are unseen, chosen by the seed. Disjoint by construction.
 pub fn splits(
-    world: &World,
+    worlds: &[&World],
     bank: &Bank,
     seed: u64,
 ) -> (BTreeSet<ObjectId>, BTreeMap<String, BTreeSet<usize>>) {
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x5eed);
-    let mut objects: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+    let mut objects: Vec<ObjectId> = worlds
+        .iter()
+        .flat_map(|w| w.objects.iter().map(|o| o.id.clone()))
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
     objects.shuffle(&mut rng);
     let unseen_objects = objects[..objects.len() / 3].iter().cloned().collect();
+    let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0x7e3a);
     let unseen_templates = bank
         .family
         .iter()
@@ -911,7 +939,7 @@ const MIX: &[(&str, u32)] = &[
     ("put", 10),
     ("drawer", 5),
     ("in a drawer", 3),
-    ("from a drawer", 2),
+    ("from a drawer", 4),
     ("container", 3),
     ("throw away", 3),
     ("go to", 4),
@@ -1831,10 +1859,16 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let catalogue = Catalogue::load(args.root)?;
     let unseen_kinds = catalogue.unseen(args.seed);
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
+    let names = scene_names(args.seed);
+    let worlds = names
+        .iter()
+        .map(|name| load_scene(args.root, name, robot.config.base_radius_m))
+        .collect::<anyhow::Result<Vec<World>>>()?;
+    let (mut unseen, unseen_templates) =
+        splits(&worlds.iter().collect::<Vec<_>>(), &bank, args.seed);
+    unseen.extend(unseen_kinds.iter().cloned());
     let mut scenes = Vec::new();
-    let names = scene_names();
-    for name in &names {
-        let world = load_scene(args.root, name, robot.config.base_radius_m)?;
+    for (name, world) in names.iter().zip(worlds) {
         let agent = Agent::new(
             world.clone(),
             &robot,
@@ -1847,9 +1881,12 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 autonomous_retries: false,
             },
         );
-        let mut split = splits(&world, &bank, args.seed);
-        split.0.extend(unseen_kinds.iter().cloned());
-        scenes.push((name, world, agent, split));
+        scenes.push((
+            name,
+            world,
+            agent,
+            (unseen.clone(), unseen_templates.clone()),
+        ));
     }
     let mut summary = Summary {
         seed: args.seed,
@@ -2071,14 +2108,18 @@ pub fn judge(
     let catalogue = Catalogue::load(root)?;
     let unseen_kinds = catalogue.unseen(seed);
     let prompts = PromptBook::load(&root.join("prompts"))?;
-    let mut worlds = Vec::new();
-    let names = scene_names();
-    for name in &names {
-        let world = load_scene(root, name, robot.config.base_radius_m)?;
-        let mut split = splits(&world, &bank, seed);
-        split.0.extend(unseen_kinds.iter().cloned());
-        worlds.push((name, world, split));
-    }
+    let names = scene_names(seed);
+    let loaded = names
+        .iter()
+        .map(|name| load_scene(root, name, robot.config.base_radius_m))
+        .collect::<anyhow::Result<Vec<World>>>()?;
+    let (mut unseen, unseen_templates) = splits(&loaded.iter().collect::<Vec<_>>(), &bank, seed);
+    unseen.extend(unseen_kinds.iter().cloned());
+    let worlds: Vec<_> = names
+        .iter()
+        .zip(loaded)
+        .map(|(name, world)| (name, world, (unseen.clone(), unseen_templates.clone())))
+        .collect();
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut out = Vec::new();
     let mut done = 0;

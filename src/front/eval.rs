@@ -202,7 +202,7 @@ fn stage_all(root: &Path, robot: &Robot, tasks: &[Task]) -> anyhow::Result<Stage
                 Some(b) => b,
                 None => bank.insert(crate::front::dataset::Bank::load(root)?),
             };
-            let (unseen, unseen_templates) = crate::front::dataset::splits(&w, bank, 0);
+            let (unseen, unseen_templates) = crate::front::dataset::splits(&[&w], bank, 0);
             // Template text → whether it is in the generator's seen split.
             let mut templates = BTreeMap::new();
             for f in &bank.family {

@@ -47,7 +47,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
     // Every scene file and every held-out generated home has conversations.
     assert_eq!(
         summary.per_scene.len(),
-        scene_names().len(),
+        scene_names(7).len(),
         "{:?}",
         summary.per_scene
     );
@@ -76,9 +76,25 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
     }
     assert!(test.iter().any(|r| r.scene == HELD_OUT_SCENE));
     assert!(
-        test.iter().any(|r| r.scene.starts_with("generated-")),
+        test.iter()
+            .any(|r| is_held_out(&r.scene) && r.scene.starts_with("generated-")),
         "generated homes are held out too"
     );
+    assert!(
+        train.iter().any(|r| r.scene.starts_with("generated-")),
+        "and others are trained in"
+    );
+    // An object's name is seen or unseen in every scene alike.
+    let mut seen_as: std::collections::BTreeMap<&str, bool> = Default::default();
+    for r in train.iter().chain(&test).filter(|r| !r.object.is_empty()) {
+        assert_eq!(
+            *seen_as.entry(r.object.as_str()).or_insert(r.seen_object),
+            r.seen_object,
+            "{}: {}",
+            r.id,
+            r.object
+        );
+    }
     assert!(train.iter().chain(&test).all(|r| r.scene != "loft"));
     // Lint clean.
     for f in ["raw/train.jsonl", "raw/test.jsonl"] {
