@@ -1919,8 +1919,20 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
     let mut seen_pairs: BTreeSet<(String, String)> = BTreeSet::new();
     let mut raw: Vec<RawRecord> = Vec::new();
-    // Plan more than asked: some conversations cannot be staged.
-    for (scene, family) in plan_families(args.seed, args.size * 3, names.len()) {
+    // Plan more than asked: some conversations cannot be staged. One a scene cannot stage (a
+    // small home has no three things to fetch, no tall shelf) is tried in the next scene, so that
+    // the families keep their share of the mix instead of the homes that stage everything.
+    let mut plan: VecDeque<(usize, &str, usize)> =
+        plan_families(args.seed, args.size * 3, names.len())
+            .into_iter()
+            .map(|(scene, family)| (scene, family, 1))
+            .collect();
+    let retry = |plan: &mut VecDeque<_>, scene: usize, family, tried: usize| {
+        if tried < names.len() {
+            plan.push_front(((scene + 1) % names.len(), family, tried + 1));
+        }
+    };
+    while let Some((scene, family, tried)) = plan.pop_front() {
         if summary.conversations >= args.size {
             break;
         }
@@ -1942,6 +1954,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         .compose(family);
         let Some(conv) = conv else {
             summary.skipped += 1;
+            retry(&mut plan, scene, family, tried);
             continue;
         };
         let conv = Composer {
@@ -1971,6 +1984,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         let Some(turns) = run(agent, conv, &mut |a, i| a.model_mut().push(i)) else {
             agent.model_mut().intents.clear();
             summary.skipped += 1;
+            retry(&mut plan, scene, family, tried);
             continue;
         };
         let conversation = summary.conversations;
