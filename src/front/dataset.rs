@@ -693,6 +693,47 @@ pub fn splits(
     (unseen_objects, unseen_templates)
 }
 
+/// What a data set holds out of training besides its held-out scenes: object names (those of
+/// `splits` over its scenes and the catalogue's unseen kinds) and each family's templates.
+struct Split {
+    objects: BTreeSet<ObjectId>,
+    templates: BTreeMap<String, BTreeSet<usize>>,
+}
+
+impl Split {
+    /// Whether every template the request was made from is in the seen split.
+    fn seen_command(&self, bank: &Bank, templates: &[(String, usize)]) -> bool {
+        templates.iter().all(|(t, i)| {
+            bank.find(t)
+                .map(|(f, _)| !self.templates.get(f).is_some_and(|u| u.contains(i)))
+                .unwrap_or(true)
+        })
+    }
+
+    /// Whether the conversation's object (if it has one) is in the seen split.
+    fn seen_object(&self, object: Option<&ObjectId>) -> bool {
+        object.is_none_or(|o| !held_out(&self.objects, o))
+    }
+}
+
+/// The scenes of the data set of `seed` (`scene_names`), loaded, and its split.
+fn data_scenes(
+    root: &Path,
+    robot: &crate::motion::robot::Robot,
+    bank: &Bank,
+    catalogue: &Catalogue,
+    seed: u64,
+) -> anyhow::Result<(Vec<String>, Vec<World>, Split)> {
+    let names = scene_names(seed);
+    let worlds = names
+        .iter()
+        .map(|name| load_scene(root, name, robot.config.base_radius_m))
+        .collect::<anyhow::Result<Vec<World>>>()?;
+    let (mut objects, templates) = splits(&worlds.iter().collect::<Vec<_>>(), bank, seed);
+    objects.extend(catalogue.unseen(seed));
+    Ok((names, worlds, Split { objects, templates }))
+}
+
 /// One composed conversation, ready to run.
 struct Conversation {
     family: String,
@@ -1859,14 +1900,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let catalogue = Catalogue::load(args.root)?;
     let unseen_kinds = catalogue.unseen(args.seed);
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
-    let names = scene_names(args.seed);
-    let worlds = names
-        .iter()
-        .map(|name| load_scene(args.root, name, robot.config.base_radius_m))
-        .collect::<anyhow::Result<Vec<World>>>()?;
-    let (mut unseen, unseen_templates) =
-        splits(&worlds.iter().collect::<Vec<_>>(), &bank, args.seed);
-    unseen.extend(unseen_kinds.iter().cloned());
+    let (names, worlds, split) = data_scenes(args.root, &robot, &bank, &catalogue, args.seed)?;
     let mut scenes = Vec::new();
     for (name, world) in names.iter().zip(worlds) {
         let agent = Agent::new(
@@ -1881,12 +1915,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
                 autonomous_retries: false,
             },
         );
-        scenes.push((
-            name,
-            world,
-            agent,
-            (unseen.clone(), unseen_templates.clone()),
-        ));
+        scenes.push((name, world, agent));
     }
     let mut summary = Summary {
         seed: args.seed,
@@ -1894,10 +1923,10 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         held_out_scenes: names.iter().filter(|n| is_held_out(n)).cloned().collect(),
         ..Summary::default()
     };
-    for (name, world, _, (unseen, _)) in &scenes {
+    for (name, world, _) in &scenes {
         for o in &world.objects {
             let label = format!("{name}: {}", o.id);
-            if unseen.contains(&o.id) {
+            if split.objects.contains(&o.id) {
                 summary.unseen_objects.push(label);
             } else {
                 summary.seen_objects.push(label);
@@ -1912,8 +1941,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             summary.seen_objects.push(label);
         }
     }
-    let (_, _, _, (_, unseen_templates)) = &scenes[0];
-    summary.unseen_templates = unseen_templates.values().map(BTreeSet::len).sum();
+    summary.unseen_templates = split.templates.values().map(BTreeSet::len).sum();
     summary.seen_templates =
         bank.family.iter().map(|f| f.templates.len()).sum::<usize>() - summary.unseen_templates;
     let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
@@ -1936,7 +1964,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         if summary.conversations >= args.size {
             break;
         }
-        let (name, world, agent, (unseen_objects, unseen_templates)) = &mut scenes[scene];
+        let (name, world, agent) = &mut scenes[scene];
         let (relabelled_world, aliases) = relabel(world, &catalogue, &mut rng);
         let relabelled = world
             .objects
@@ -1974,12 +2002,8 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             conv.object.clone(),
             conv.template.clone(),
         );
-        let seen_command = conv.templates.iter().all(|(t, i)| {
-            bank.find(t)
-                .map(|(f, _)| !unseen_templates.get(f).is_some_and(|u| u.contains(i)))
-                .unwrap_or(true)
-        });
-        let seen_object = meta.2.as_ref().is_none_or(|o| !held_out(unseen_objects, o));
+        let seen_command = split.seen_command(&bank, &conv.templates);
+        let seen_object = split.seen_object(meta.2.as_ref());
         let seen_scene = !is_held_out(name);
         let Some(turns) = run(agent, conv, &mut |a, i| a.model_mut().push(i)) else {
             agent.model_mut().intents.clear();
@@ -2120,20 +2144,8 @@ pub fn judge(
     let robot = crate::motion::robot::load_named(root, robot).map_err(anyhow::Error::msg)?;
     let bank = Bank::load(root)?;
     let catalogue = Catalogue::load(root)?;
-    let unseen_kinds = catalogue.unseen(seed);
     let prompts = PromptBook::load(&root.join("prompts"))?;
-    let names = scene_names(seed);
-    let loaded = names
-        .iter()
-        .map(|name| load_scene(root, name, robot.config.base_radius_m))
-        .collect::<anyhow::Result<Vec<World>>>()?;
-    let (mut unseen, unseen_templates) = splits(&loaded.iter().collect::<Vec<_>>(), &bank, seed);
-    unseen.extend(unseen_kinds.iter().cloned());
-    let worlds: Vec<_> = names
-        .iter()
-        .zip(loaded)
-        .map(|(name, world)| (name, world, (unseen.clone(), unseen_templates.clone())))
-        .collect();
+    let (names, worlds, split) = data_scenes(root, &robot, &bank, &catalogue, seed)?;
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut out = Vec::new();
     let mut done = 0;
@@ -2147,7 +2159,7 @@ pub fn judge(
         if done >= conversations {
             break;
         }
-        let (name, world, (unseen_objects, unseen_templates)) = &worlds[scene];
+        let (name, world) = (&names[scene], &worlds[scene]);
         let (world, aliases) = relabel(world, &catalogue, &mut rng);
         let facts = SceneFacts::new(&world, &aliases);
         let Some(conv) = (Composer {
@@ -2164,15 +2176,8 @@ pub fn judge(
             rng: &mut rng,
         }
         .staged(conv);
-        let seen_command = conv.templates.iter().all(|(t, i)| {
-            bank.find(t)
-                .map(|(f, _)| !unseen_templates.get(f).is_some_and(|u| u.contains(i)))
-                .unwrap_or(true)
-        });
-        let seen_object = conv
-            .object
-            .as_ref()
-            .is_none_or(|o| !held_out(unseen_objects, o));
+        let seen_command = split.seen_command(&bank, &conv.templates);
+        let seen_object = split.seen_object(conv.object.as_ref());
         let seen_scene = !is_held_out(name);
         if seen_scene && seen_command && seen_object {
             continue;
