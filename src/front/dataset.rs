@@ -1814,9 +1814,30 @@ fn w_holds(world: &World, o: &ObjectId, f: &SiteId) -> bool {
         .is_some_and(|x| &x.id == f)
 }
 
-/// The scene of each planned conversation and its family, cycling through the scenes and
+/// How many turns each scene file takes in the rotation of `plan_families`, against one for a
+/// generated home: the hand-built homes carry the other names people use for their objects and
+/// the tall shelves, so they keep half of train while eight generated homes bring the layouts.
+pub const SCENE_FILE_TURNS: usize = 4;
+
+/// The rotation of scenes (indices into `names`) conversations are planned in.
+fn rotation(names: &[String]) -> Vec<usize> {
+    names
+        .iter()
+        .enumerate()
+        .flat_map(|(i, n)| {
+            let turns = if generated_seed(n).is_some() {
+                1
+            } else {
+                SCENE_FILE_TURNS
+            };
+            std::iter::repeat_n(i, turns)
+        })
+        .collect()
+}
+
+/// The scene of each planned conversation and its family, cycling through `rotation` and
 /// drawing families by `MIX`.
-fn plan_families(seed: u64, n: usize, scenes: usize) -> Vec<(usize, &'static str)> {
+fn plan_families(seed: u64, n: usize, rotation: &[usize]) -> Vec<(usize, &'static str)> {
     let mut rng = Pcg64Mcg::seed_from_u64(seed ^ 0xfa11);
     let total: u32 = MIX.iter().map(|(_, w)| w).sum();
     (0..n)
@@ -1834,7 +1855,7 @@ fn plan_families(seed: u64, n: usize, scenes: usize) -> Vec<(usize, &'static str
                 })
                 .map(|(f, _)| *f)
                 .unwrap_or("fetch");
-            (k % scenes, fam)
+            (rotation[k % rotation.len()], fam)
         })
         .collect()
 }
@@ -1951,7 +1972,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     // small home has no three things to fetch, no tall shelf) is tried in the next scene, so that
     // the families keep their share of the mix instead of the homes that stage everything.
     let mut plan: VecDeque<(usize, &str, usize)> =
-        plan_families(args.seed, args.size * 3, names.len())
+        plan_families(args.seed, args.size * 3, &rotation(&names))
             .into_iter()
             .map(|(scene, family)| (scene, family, 1))
             .collect();
@@ -2155,7 +2176,7 @@ pub fn judge(
         book,
         calls: Vec::new(),
     };
-    for (scene, family) in plan_families(seed, conversations * 40, names.len()) {
+    for (scene, family) in plan_families(seed, conversations * 40, &rotation(&names)) {
         if done >= conversations {
             break;
         }
@@ -2557,6 +2578,27 @@ fn turn_fields(prompt: &str) -> Option<TurnFields<'_>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_hand_built_homes_keep_half_of_the_training_rotation() {
+        for seed in [0, 8, 62] {
+            let names = scene_names(seed);
+            let turns = rotation(&names);
+            let count =
+                |pred: &dyn Fn(&str) -> bool| turns.iter().filter(|&&i| pred(&names[i])).count();
+            for (i, n) in names.iter().enumerate() {
+                let want = if n.starts_with("generated-") {
+                    1
+                } else {
+                    SCENE_FILE_TURNS
+                };
+                assert_eq!(turns.iter().filter(|&&k| k == i).count(), want, "{n}");
+            }
+            let built = count(&|n| !is_held_out(n) && !n.starts_with("generated-"));
+            let generated = count(&|n| !is_held_out(n) && n.starts_with("generated-"));
+            assert_eq!(built, generated, "seed {seed}: {names:?}");
+        }
+    }
 
     fn record(
         turn: usize,
