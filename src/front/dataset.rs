@@ -1816,8 +1816,9 @@ fn w_holds(world: &World, o: &ObjectId, f: &SiteId) -> bool {
 
 /// How many turns each scene file takes in the rotation of `plan_families`, against one for a
 /// generated home: the hand-built homes carry the other names people use for their objects and
-/// the tall shelves, so they keep half of train while eight generated homes bring the layouts.
-pub const SCENE_FILE_TURNS: usize = 4;
+/// the tall shelves, so the scene files trained in (all but the held-out one) keep half of train
+/// while the generated homes bring the layouts.
+pub const SCENE_FILE_TURNS: usize = TRAINING_HOMES / (SCENES.len() - 1);
 
 /// The rotation of scenes (indices into `names`) conversations are planned in.
 fn rotation(names: &[String]) -> Vec<usize> {
