@@ -1861,6 +1861,64 @@ fn plan_families(seed: u64, n: usize, rotation: &[usize]) -> Vec<(usize, &'stati
         .collect()
 }
 
+/// The conversations still to compose, in order: each planned one's scene, family and how many
+/// scenes it has been tried in. One a scene cannot stage (a small home has no three things to
+/// fetch, no tall shelf) is tried next in the following scene, so that the families keep their
+/// share of the mix instead of the homes that stage everything. `generate` and `judge` walk the
+/// same queue, so judge sees the conversations generate makes.
+struct Planned {
+    queue: VecDeque<(usize, &'static str, usize)>,
+    scenes: usize,
+}
+
+impl Planned {
+    fn new(seed: u64, n: usize, names: &[String]) -> Self {
+        Self {
+            queue: plan_families(seed, n, &rotation(names))
+                .into_iter()
+                .map(|(scene, family)| (scene, family, 1))
+                .collect(),
+            scenes: names.len(),
+        }
+    }
+
+    /// The next conversation to compose: its scene, family and the scenes tried so far.
+    fn pop(&mut self) -> Option<(usize, &'static str, usize)> {
+        self.queue.pop_front()
+    }
+
+    /// `family` could not be staged in `scene`: try it in the next scene, unless every scene
+    /// has been tried.
+    fn retry(&mut self, scene: usize, family: &'static str, tried: usize) {
+        if tried < self.scenes {
+            self.queue
+                .push_front(((scene + 1) % self.scenes, family, tried + 1));
+        }
+    }
+}
+
+/// An agent for running a data set's conversations on `world` with `model`.
+fn data_agent<M: LanguageModel>(
+    world: &World,
+    robot: &crate::motion::robot::Robot,
+    model: M,
+    prompts: &PromptBook,
+    seed: u64,
+) -> Agent<M> {
+    Agent::new(
+        world.clone(),
+        robot,
+        model,
+        prompts.clone(),
+        AgentConfig {
+            max_guidance_rounds: 2,
+            seed,
+            // The thesis's protocol: ask at once (the search would only move the robot).
+            autonomous_retries: false,
+        },
+    )
+}
+
 /// Runs one conversation on a fresh copy of its scene: the (prompt, completion) of each model
 /// call, or `None` when the runtime did not go as the situation needs (then it would teach the
 /// wrong thing).
@@ -1925,18 +1983,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let (names, worlds, split) = data_scenes(args.root, &robot, &bank, &catalogue, args.seed)?;
     let mut scenes = Vec::new();
     for (name, world) in names.iter().zip(worlds) {
-        let agent = Agent::new(
-            world.clone(),
-            &robot,
-            Intended::default(),
-            prompts.clone(),
-            AgentConfig {
-                max_guidance_rounds: 2,
-                seed: args.seed,
-                // The thesis's protocol: ask at once (the search would only move the robot).
-                autonomous_retries: false,
-            },
-        );
+        let agent = data_agent(&world, &robot, Intended::default(), &prompts, args.seed);
         scenes.push((name, world, agent));
     }
     let mut summary = Summary {
@@ -1969,20 +2016,9 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut rng = Pcg64Mcg::seed_from_u64(args.seed);
     let mut seen_pairs: BTreeSet<(String, String)> = BTreeSet::new();
     let mut raw: Vec<RawRecord> = Vec::new();
-    // Plan more than asked: some conversations cannot be staged. One a scene cannot stage (a
-    // small home has no three things to fetch, no tall shelf) is tried in the next scene, so that
-    // the families keep their share of the mix instead of the homes that stage everything.
-    let mut plan: VecDeque<(usize, &str, usize)> =
-        plan_families(args.seed, args.size * 3, &rotation(&names))
-            .into_iter()
-            .map(|(scene, family)| (scene, family, 1))
-            .collect();
-    let retry = |plan: &mut VecDeque<_>, scene: usize, family, tried: usize| {
-        if tried < names.len() {
-            plan.push_front(((scene + 1) % names.len(), family, tried + 1));
-        }
-    };
-    while let Some((scene, family, tried)) = plan.pop_front() {
+    // Plan more than asked: some conversations cannot be staged.
+    let mut plan = Planned::new(args.seed, args.size * 3, &names);
+    while let Some((scene, family, tried)) = plan.pop() {
         if summary.conversations >= args.size {
             break;
         }
@@ -2004,7 +2040,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         .compose(family);
         let Some(conv) = conv else {
             summary.skipped += 1;
-            retry(&mut plan, scene, family, tried);
+            plan.retry(scene, family, tried);
             continue;
         };
         let conv = Composer {
@@ -2030,7 +2066,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
         let Some(turns) = run(agent, conv, &mut |a, i| a.model_mut().push(i)) else {
             agent.model_mut().intents.clear();
             summary.skipped += 1;
-            retry(&mut plan, scene, family, tried);
+            plan.retry(scene, family, tried);
             continue;
         };
         let conversation = summary.conversations;
@@ -2152,8 +2188,9 @@ impl LanguageModel for Judged<'_> {
 }
 
 /// Runs `model` on the first `conversations` conversations of `dataset generate --seed SEED`
-/// that fall in the test split, turn by turn under each turn's grammar, rendered with `book`; a
-/// call is correct when the answer is the dataset's target.
+/// that fall in the test split (the same queue of planned conversations, with the same retries),
+/// turn by turn under each turn's grammar, rendered with `book`; a call is correct when the
+/// answer is the dataset's target.
 pub fn judge(
     root: &Path,
     robot: &str,
@@ -2177,46 +2214,63 @@ pub fn judge(
         book,
         calls: Vec::new(),
     };
-    for (scene, family) in plan_families(seed, conversations * 40, &rotation(&names)) {
+    // The same agents as `generate` decide which conversations are made (one that cannot be run
+    // is tried in the next scene there too); the judged model runs on a fresh agent beside them.
+    let mut dry: Vec<_> = worlds
+        .iter()
+        .map(|w| data_agent(w, &robot, Intended::default(), &prompts, seed))
+        .collect();
+    let mut plan = Planned::new(seed, conversations * 40, &names);
+    while let Some((scene, family, tried)) = plan.pop() {
         if done >= conversations {
             break;
         }
         let (name, world) = (&names[scene], &worlds[scene]);
         let (world, aliases) = relabel(world, &catalogue, &mut rng);
         let facts = SceneFacts::new(&world, &aliases);
-        let Some(conv) = (Composer {
-            bank: &bank,
-            facts: &facts,
-            rng: &mut rng,
-        })
-        .compose(family) else {
+        // A conversation's intents are closures: composing again from the same draw is how the
+        // judged run gets its own copy.
+        let draw = rng.clone();
+        let compose = |rng: &mut Pcg64Mcg| {
+            let conv = Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut *rng,
+            }
+            .compose(family)?;
+            Some(
+                Composer {
+                    bank: &bank,
+                    facts: &facts,
+                    rng,
+                }
+                .staged(conv),
+            )
+        };
+        let Some(conv) = compose(&mut rng) else {
+            plan.retry(scene, family, tried);
             continue;
         };
-        let conv = Composer {
-            bank: &bank,
-            facts: &facts,
-            rng: &mut rng,
-        }
-        .staged(conv);
         let seen_command = split.seen_command(&bank, &conv.templates);
         let seen_object = split.seen_object(conv.object.as_ref());
         let seen_scene = !is_held_out(name);
+        let (fam, situation) = (conv.family.clone(), conv.situation);
+        let agent = &mut dry[scene];
+        agent.relabel_scene(world.clone());
+        let made = run(agent, conv, &mut |a, i| a.model_mut().push(i));
+        agent.model_mut().intents.clear();
+        if made.is_none() {
+            plan.retry(scene, family, tried);
+            continue;
+        }
         if seen_scene && seen_command && seen_object {
             continue;
         }
-        let (fam, situation) = (conv.family.clone(), conv.situation);
+        let Some(conv) = compose(&mut draw.clone()) else {
+            continue;
+        };
         // A fresh agent per conversation on the judged model (it is borrowed for the run).
-        let mut agent = Agent::new(
-            world.clone(),
-            &robot,
-            judged,
-            prompts.clone(),
-            AgentConfig {
-                max_guidance_rounds: 2,
-                seed,
-                autonomous_retries: false,
-            },
-        );
+        let mut agent = data_agent(&world, &robot, judged, &prompts, seed);
         let ran = run(&mut agent, conv, &mut |a, i| a.model_mut().intended.push(i));
         judged = agent.into_model();
         judged.intended.intents.clear();

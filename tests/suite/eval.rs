@@ -307,6 +307,36 @@ fn dataset_turns_are_judged_against_their_targets() {
     let mut right = calls.clone();
     right[0].answer = right[0].target.clone();
     assert!(DatasetReport::new("x", "p", &right).correct >= nothing.min(calls.len() - 1));
+    // The judged conversations are the first held-out ones `dataset generate` makes with the same
+    // seed (one that a scene cannot stage is tried in the next scene in both).
+    let tmp = tempfile::tempdir().unwrap();
+    inteliplan::front::dataset::generate(&inteliplan::front::dataset::GenerateArgs {
+        root: &root,
+        out: tmp.path(),
+        seed: 0,
+        size: 60,
+        robot: "hsr",
+    })
+    .unwrap();
+    let test: Vec<inteliplan::front::dataset::RawRecord> =
+        std::fs::read_to_string(tmp.path().join("raw/test.jsonl"))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+    let mut conversations: Vec<usize> = test.iter().map(|r| r.conversation).collect();
+    conversations.dedup();
+    assert!(conversations.len() >= 12, "{}", conversations.len());
+    let made: Vec<_> = test
+        .iter()
+        .filter(|r| conversations[..12].contains(&r.conversation))
+        .map(|r| (r.family.as_str(), r.turn, r.completion.trim()))
+        .collect();
+    let judged: Vec<_> = calls
+        .iter()
+        .map(|c| (c.family.as_str(), c.turn, c.target.trim()))
+        .collect();
+    assert_eq!(judged, made);
 }
 
 fn task(text: &str) -> Task {
