@@ -1740,6 +1740,13 @@ impl Composer<'_> {
 }
 
 impl Composer<'_> {
+    /// A conversation of `family` as it is run (`compose`, then `staged`), or `None` when this
+    /// scene cannot make one.
+    fn compose_staged(&mut self, family: &str) -> Option<Conversation> {
+        let conv = self.compose(family)?;
+        Some(self.staged(conv))
+    }
+
     /// The conversation as it is run: sometimes the robot starts away from the person (at a
     /// piece of furniture), and sometimes an earlier request comes first.
     fn staged(&mut self, mut conv: Conversation) -> Conversation {
@@ -2037,18 +2044,12 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
             facts: &facts,
             rng: &mut rng,
         }
-        .compose(family);
+        .compose_staged(family);
         let Some(conv) = conv else {
             summary.skipped += 1;
             plan.retry(scene, family, tried);
             continue;
         };
-        let conv = Composer {
-            bank: &bank,
-            facts: &facts,
-            rng: &mut rng,
-        }
-        .staged(conv);
         let staged = relabelled
             || conv
                 .setup
@@ -2232,20 +2233,12 @@ pub fn judge(
         // judged run gets its own copy.
         let draw = rng.clone();
         let compose = |rng: &mut Pcg64Mcg| {
-            let conv = Composer {
+            Composer {
                 bank: &bank,
                 facts: &facts,
-                rng: &mut *rng,
+                rng,
             }
-            .compose(family)?;
-            Some(
-                Composer {
-                    bank: &bank,
-                    facts: &facts,
-                    rng,
-                }
-                .staged(conv),
-            )
+            .compose_staged(family)
         };
         let Some(conv) = compose(&mut rng) else {
             plan.retry(scene, family, tried);

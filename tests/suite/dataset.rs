@@ -2,25 +2,14 @@
 //! prompts (byte for byte), deterministic per seed, split seen/unseen disjointly (objects,
 //! templates and a whole scene), lint clean, and every target is an answer of its turn's grammar.
 
-use std::path::Path;
-
-use crate::common::{Recorder, root};
+use crate::common::{Recorder, read_raw, root};
 use inteliplan::adapters::llm::ScriptedModel;
 use inteliplan::agent::{Agent, AgentConfig};
 use inteliplan::domain::prompt::PromptBook;
 use inteliplan::front::dataset::{
-    ChatRecord, GenerateArgs, HELD_OUT_SCENE, RawRecord, generate, is_held_out, lint, load_scene,
-    scene_names,
+    ChatRecord, GenerateArgs, HELD_OUT_SCENE, generate, is_held_out, lint, load_scene, scene_names,
 };
 use inteliplan::motion::robot::Robot;
-
-fn read_raw(dir: &Path, split: &str) -> Vec<RawRecord> {
-    std::fs::read_to_string(dir.join("raw").join(format!("{split}.jsonl")))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
-}
 
 #[test]
 fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() {

@@ -318,12 +318,7 @@ fn dataset_turns_are_judged_against_their_targets() {
         robot: "hsr",
     })
     .unwrap();
-    let test: Vec<inteliplan::front::dataset::RawRecord> =
-        std::fs::read_to_string(tmp.path().join("raw/test.jsonl"))
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
+    let test = crate::common::read_raw(tmp.path(), "test");
     let mut conversations: Vec<usize> = test.iter().map(|r| r.conversation).collect();
     conversations.dedup();
     assert!(conversations.len() >= 12, "{}", conversations.len());

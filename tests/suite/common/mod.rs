@@ -192,3 +192,12 @@ pub fn session_info(seed: u64) -> inteliplan::adapters::recording::SessionInfo {
         autonomous_retries: false,
     }
 }
+
+/// The raw records of a `dataset generate` folder's split ("train" or "test").
+pub fn read_raw(dir: &Path, split: &str) -> Vec<inteliplan::front::dataset::RawRecord> {
+    std::fs::read_to_string(dir.join("raw").join(format!("{split}.jsonl")))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
