@@ -20,18 +20,21 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 9 h 30 min
-# on 2 cores: six data sets of 5-10 min, then seven passes of 50-95 min), registering it in
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 10 h 30 min
+# on 2 cores: seven data sets of 5-10 min, then eight passes of 50-95 min), registering it in
 # models/ (planner-lora.gguf, .toml, .log.json, .loss.svg). Each pass after the first starts from
-# the checkpoint the one before wrote (`--init`) at half the first's learning rate: the second on
-# the same records in another order, the third to the seventh on fresh data sets. The data sets come
-# from the generator as it is now, not as it was for each pass (models/planner-lora.toml says which).
+# the checkpoint or adapter the one before wrote (`--init`) at half the first's learning rate: the
+# second on the same records in another order, the third to the eighth on fresh data sets (the
+# eighth in the scene files alone, `--training-homes 0`). The shipped adapter is the exact average
+# of passes 7 and 8 (`adapter combine`, rank 16). The data sets come from the generator as it is
+# now, not as it was for each pass (models/planner-lora.toml says which).
 FINETUNE_DATA ?= target/finetune-data
 FINETUNE_DATA3 ?= target/finetune-data3
 FINETUNE_DATA4 ?= target/finetune-data4
 FINETUNE_DATA5 ?= target/finetune-data5
 FINETUNE_DATA6 ?= target/finetune-data6
 FINETUNE_DATA7 ?= target/finetune-data7
+FINETUNE_DATA8 ?= target/finetune-data8
 FINETUNE_RUNS ?= target/finetune-runs
 LORA_ARGS = --epochs 1 --batch 8 --rank 8 --alpha 16 --targets all
 finetune: deps model build
@@ -41,6 +44,7 @@ finetune: deps model build
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA5) --seed 5 --size 3800
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA6) --seed 6 --size 3800
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA7) --seed 7 --size 3800
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA8) --seed 8 --size 3800 --training-homes 0
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/1/planner-lora.gguf \
 		$(LORA_ARGS) --lr 1e-3 --seed 0
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/2/planner-lora.gguf \
@@ -53,8 +57,13 @@ finetune: deps model build
 		--init $(FINETUNE_RUNS)/4/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 4
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA6) --out $(FINETUNE_RUNS)/6/planner-lora.gguf \
 		--init $(FINETUNE_RUNS)/5/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 5
-	./target/release/inteliplan finetune --data $(FINETUNE_DATA7) --out models/planner-lora.gguf \
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA7) --out $(FINETUNE_RUNS)/7/planner-lora.gguf \
 		--init $(FINETUNE_RUNS)/6/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 6 --register
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA8) --out $(FINETUNE_RUNS)/8/planner-lora.gguf \
+		--init $(FINETUNE_RUNS)/7/planner-lora.gguf $(LORA_ARGS) --lr 5e-4 --seed 7 --register
+	./target/release/inteliplan adapter combine --lora $(FINETUNE_RUNS)/7/planner-lora.gguf:0.5 \
+		--lora $(FINETUNE_RUNS)/8/planner-lora.gguf:0.5 --out models/planner-lora.gguf --register
+	cp $(FINETUNE_RUNS)/8/planner-lora.log.json $(FINETUNE_RUNS)/8/planner-lora.loss.svg models/
 
 # System packages llama.cpp's build needs (Debian/Ubuntu).
 deps:

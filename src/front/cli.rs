@@ -59,9 +59,33 @@ pub enum Command {
     /// LoRA fine-tuning of the embedded model on `dataset generate`'s records (CPU), exported as
     /// a llama.cpp adapter that `--lora` loads; a checkpoint, log and loss curve beside it.
     Finetune(FinetuneArgs),
+    /// LoRA adapters: combine several runs into one file.
+    #[command(subcommand)]
+    Adapter(AdapterCommand),
     /// The simulated home as a separate robot: `--ros2` serves it over ROS 2 (the interfaces
     /// `chat --bridge ros2` drives) until Ctrl-C.
     Sim(SimArgs),
+}
+
+#[derive(Debug, Clone, Subcommand)]
+pub enum AdapterCommand {
+    /// One adapter equal to the scaled sum of several: `--lora A:0.5 --lora B:0.5` is the exact
+    /// average of two runs' weight updates (rank the sum of theirs, F16, applied at factor 1).
+    Combine(AdapterCombineArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct AdapterCombineArgs {
+    /// An adapter and the scale it enters at (default 1); two or more.
+    #[arg(long, value_name = "PATH[:SCALE]", value_parser = LoraSpec::parse, required = true)]
+    pub lora: Vec<LoraSpec>,
+    /// The adapter to write (GGUF).
+    #[arg(long, value_name = "ADAPTER.gguf")]
+    pub out: PathBuf,
+    /// Also write ADAPTER.toml, its manifest entry, from each part's own entry (PART.toml, as
+    /// `finetune --register` writes it): they must share the base model and the prompt set.
+    #[arg(long)]
+    pub register: bool,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -222,6 +246,9 @@ pub struct EvalArgs {
     /// With --dataset: the generator seed (its splits decide what is held out).
     #[arg(long, default_value_t = 0)]
     pub data_seed: u64,
+    /// With --dataset: the data set's `--training-homes` (it decides the planned conversations).
+    #[arg(long, default_value_t = crate::front::dataset::TRAINING_HOMES)]
+    pub training_homes: usize,
     /// Robot: a name under robots/ or a folder holding robot.toml.
     #[arg(long, default_value = "hsr")]
     pub robot: String,
@@ -254,6 +281,10 @@ pub struct DatasetGenerateArgs {
     /// Robot: a name under robots/ or a folder holding robot.toml.
     #[arg(long, default_value = "hsr")]
     pub robot: String,
+    /// Generated homes (`scene generate`, a different set for each seed) conversations are also
+    /// trained in, besides the home and the apartment; 0 for the scene files alone.
+    #[arg(long, default_value_t = crate::front::dataset::TRAINING_HOMES)]
+    pub training_homes: usize,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -717,6 +748,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Some(Command::Dataset(DatasetCommand::Lint(a))) => dataset_lint(&a),
         Some(Command::Eval(a)) => eval(&a),
         Some(Command::Finetune(a)) => finetune(&a),
+        Some(Command::Adapter(AdapterCommand::Combine(a))) => adapter_combine(&a),
         Some(Command::Sim(a)) => sim(&a),
         Some(Command::Bench(BenchCommand::Traj(a))) => {
             crate::front::bench::motion::traj(&crate::front::bench::motion::TrajBenchArgs {
@@ -914,15 +946,12 @@ fn register_adapter(
         .unwrap_or_default();
     let settings = log.settings.clone().unwrap_or_default();
     let last = log.epochs.last();
+    let (file, size_bytes, sha256) = adapter_file(&args.out)?;
     let entry = crate::adapters::llm::AdapterEntry {
         name: String::new(),
-        file: args
-            .out
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_default(),
-        size_bytes: std::fs::metadata(&args.out)?.len(),
-        sha256: sha256_file(&args.out).context("hashing the adapter")?,
+        file,
+        size_bytes,
+        sha256,
         base: manifest
             .entry_for(model)
             .map(|e| e.name.clone())
@@ -937,10 +966,8 @@ fn register_adapter(
             commit
         },
         init: log.init.clone(),
-        command: std::iter::once("inteliplan".to_string())
-            .chain(std::env::args().skip(1))
-            .collect::<Vec<_>>()
-            .join(" "),
+        combined: Vec::new(),
+        command: this_command(),
         trained: format!(
             "{} examples, {} epochs, {} steps in {:.0} s on {} threads ({:.0} tokens/s); \
              train loss {:.4}, validation loss {} (before training {})",
@@ -957,14 +984,126 @@ fn register_adapter(
                 .map_or("-".into(), |v| format!("{v:.4}")),
         ),
     };
-    let path = args.out.with_extension("toml");
+    write_entry(&args.out, &entry, "finetune --register")
+}
+
+/// An adapter file's name, size and sha256, for its entry.
+fn adapter_file(path: &Path) -> anyhow::Result<(String, u64, String)> {
+    Ok((
+        path.file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default(),
+        std::fs::metadata(path)
+            .with_context(|| format!("reading {}", path.display()))?
+            .len(),
+        sha256_file(path).context("hashing the adapter")?,
+    ))
+}
+
+/// This process's command line, as an entry records it.
+fn this_command() -> String {
+    std::iter::once("inteliplan".to_string())
+        .chain(std::env::args().skip(1))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Writes `ADAPTER.toml` beside the adapter `out`: its entry, under a line saying which command
+/// wrote it.
+fn write_entry(
+    out: &Path,
+    entry: &crate::adapters::llm::AdapterEntry,
+    by: &str,
+) -> anyhow::Result<PathBuf> {
+    let path = out.with_extension("toml");
     let text = format!(
-        "# Written by `inteliplan finetune --register`: the adapter {} and where it came from.\n\n{}",
+        "# Written by `inteliplan {by}`: the adapter {} and where it came from.\n\n{}",
         entry.file,
-        toml::to_string(&entry)?
+        toml::to_string(entry)?
     );
     std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+fn adapter_combine(args: &AdapterCombineArgs) -> anyhow::Result<ExitCode> {
+    use crate::adapters::llm::AdapterEntry;
+    // Each part's entry first, so that a part without provenance fails before anything is written.
+    let parts: Vec<AdapterEntry> = if args.register {
+        args.lora
+            .iter()
+            .map(|l| {
+                let path = l.path.with_extension("toml");
+                let text = std::fs::read_to_string(&path).with_context(|| {
+                    format!(
+                        "--register needs {}, the part's entry (`finetune --register` writes it)",
+                        path.display()
+                    )
+                })?;
+                toml::from_str::<AdapterEntry>(&text)
+                    .with_context(|| format!("reading {}", path.display()))
+            })
+            .collect::<anyhow::Result<_>>()?
+    } else {
+        Vec::new()
+    };
+    if let Some(other) = parts
+        .iter()
+        .find(|p| (&p.base_sha256, &p.prompts) != (&parts[0].base_sha256, &parts[0].prompts))
+    {
+        bail!(
+            "the parts were trained on different base models or prompt sets ({} {} vs {} {})",
+            parts[0].base,
+            parts[0].prompts,
+            other.base,
+            other.prompts
+        );
+    }
+    let merged = crate::adapters::llm::lora::combine_files(&args.lora)?;
+    if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    std::fs::write(&args.out, merged.to_bytes())
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let names: Vec<String> = args.lora.iter().map(|l| l.to_string()).collect();
+    println!(
+        "wrote {} ({} bytes): {}",
+        args.out.display(),
+        std::fs::metadata(&args.out)?.len(),
+        names.join(" + ")
+    );
+    let Some(last) = parts.last() else {
+        return Ok(ExitCode::SUCCESS);
+    };
+    let combined = args
+        .lora
+        .iter()
+        .zip(&parts)
+        .map(|(l, p)| {
+            Ok(format!(
+                "{} × {} (sha256 {}): {}; {}",
+                l.path.display(),
+                l.scale,
+                sha256_file(&l.path).context("hashing a part")?,
+                p.command,
+                p.trained
+            ))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let (file, size_bytes, sha256) = adapter_file(&args.out)?;
+    let entry = AdapterEntry {
+        name: String::new(),
+        file,
+        size_bytes,
+        sha256,
+        init: None,
+        combined,
+        command: this_command(),
+        trained: format!("not trained here: the sum of {} adapters", args.lora.len()),
+        ..last.clone()
+    };
+    let path = write_entry(&args.out, &entry, "adapter combine --register")?;
+    println!("registered {}", path.display());
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Training progress on stderr: a bar (steps, loss, tokens/s, ETA) on a terminal, one plain line
@@ -1557,7 +1696,10 @@ fn eval_dataset(args: &EvalArgs) -> anyhow::Result<ExitCode> {
     let calls = crate::front::dataset::judge(
         &root,
         &args.robot,
-        args.data_seed,
+        crate::front::dataset::DataSeed {
+            seed: args.data_seed,
+            training_homes: args.training_homes,
+        },
         args.conversations,
         &mut runtime,
         &book,
@@ -1595,6 +1737,7 @@ fn dataset_generate(args: &DatasetGenerateArgs) -> anyhow::Result<ExitCode> {
         seed: args.seed,
         size: args.size,
         robot: &args.robot,
+        training_homes: args.training_homes,
     })?;
     print!("{}", crate::front::dataset::render_summary(&summary));
     println!(

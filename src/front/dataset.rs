@@ -8,8 +8,9 @@
 //! answer language and checked against the turn's grammar. The thesis's D = {H, U, O, F, A}: H, U,
 //! O and F are what the runtime rendered, A the intended answer.
 //!
-//! Scenes: the scene files and, for each data seed, eight more generated homes
-//! (`training_homes`), so that training meets many layouts and object counts, not two homes.
+//! Scenes: the scene files and, for each data seed, eight more generated homes by default
+//! (`training_homes`; `--training-homes N` chooses how many), so that training meets many layouts
+//! and object counts, not two homes.
 //! Splits: a third of the objects' names (the same in every scene) and of each family's templates
 //! are unseen, and whole scenes are only in the test split: one scene file (`HELD_OUT_SCENE`) and
 //! two generated homes (`HELD_OUT_HOMES`). The loft (`datasets/scenes/loft.toml`) is never used:
@@ -39,29 +40,47 @@ pub const HELD_OUT_SCENE: &str = "cottage";
 /// Generated homes (`scene generate --seed N`, named `generated-N`) whose conversations also all
 /// go to the test split: homes laid out as no scene file is.
 pub const HELD_OUT_HOMES: [u64; 2] = [1000, 1001];
-/// How many generated homes conversations are also trained in: a different set for each data
-/// seed (`training_homes`), so that each pass brings layouts, furniture and object counts the
-/// model has not met, never the held-out ones.
+/// How many generated homes conversations are also trained in by default: a different set for
+/// each data seed (`training_homes`), so that each pass brings layouts, furniture and object
+/// counts the model has not met, never the held-out ones.
 pub const TRAINING_HOMES: usize = 8;
 
-/// The generated homes a data set of `seed` trains in: `seed × 16`, `seed × 16 + 1`, … less the
-/// held-out ones.
-pub fn training_homes(seed: u64) -> Vec<u64> {
+/// What decides a data set's scenes, splits and planned conversations: its seed and how many
+/// generated homes it trains in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DataSeed {
+    pub seed: u64,
+    pub training_homes: usize,
+}
+
+impl DataSeed {
+    /// `seed` with the default number of generated homes.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            seed,
+            training_homes: TRAINING_HOMES,
+        }
+    }
+}
+
+/// The generated homes a data set trains in: `seed × 16`, `seed × 16 + 1`, … less the held-out
+/// ones, `training_homes` of them.
+pub fn training_homes(data: DataSeed) -> Vec<u64> {
     (0..)
-        .map(|k| seed.wrapping_mul(16).wrapping_add(k))
+        .map(|k| data.seed.wrapping_mul(16).wrapping_add(k))
         .filter(|n| !HELD_OUT_HOMES.contains(n))
-        .take(TRAINING_HOMES)
+        .take(data.training_homes)
         .collect()
 }
 
-/// Every scene conversations of a data set of `seed` are generated in, in the order they take
-/// turns: the scene files, the generated homes trained in, then the held-out generated homes.
-pub fn scene_names(seed: u64) -> Vec<String> {
+/// Every scene conversations of a data set are generated in, in the order they take turns: the
+/// scene files, the generated homes trained in, then the held-out generated homes.
+pub fn scene_names(data: DataSeed) -> Vec<String> {
     SCENES
         .iter()
         .map(|s| s.to_string())
         .chain(
-            training_homes(seed)
+            training_homes(data)
                 .into_iter()
                 .chain(HELD_OUT_HOMES)
                 .map(|n| format!("generated-{n}")),
@@ -630,6 +649,8 @@ pub struct Summary {
     pub seed: u64,
     /// The `--size` asked for (conversations at most).
     pub size: usize,
+    /// Generated homes trained in besides the scene files (`--training-homes`).
+    pub training_homes: usize,
     pub conversations: usize,
     pub examples: usize,
     pub duplicates_dropped: usize,
@@ -658,6 +679,8 @@ pub struct GenerateArgs<'a> {
     pub size: usize,
     /// A name under robots/ or a folder holding robot.toml.
     pub robot: &'a str,
+    /// Generated homes trained in besides the scene files (`TRAINING_HOMES` by default).
+    pub training_homes: usize,
 }
 
 /// Seen / unseen splits: a third of the objects' names (over every scene given, so that a name
@@ -716,15 +739,16 @@ impl Split {
     }
 }
 
-/// The scenes of the data set of `seed` (`scene_names`), loaded, and its split.
+/// The scenes of the data set (`scene_names`), loaded, and its split.
 fn data_scenes(
     root: &Path,
     robot: &crate::motion::robot::Robot,
     bank: &Bank,
     catalogue: &Catalogue,
-    seed: u64,
+    data: DataSeed,
 ) -> anyhow::Result<(Vec<String>, Vec<World>, Split)> {
-    let names = scene_names(seed);
+    let seed = data.seed;
+    let names = scene_names(data);
     let worlds = names
         .iter()
         .map(|name| load_scene(root, name, robot.config.base_radius_m))
@@ -1824,11 +1848,13 @@ fn w_holds(world: &World, o: &ObjectId, f: &SiteId) -> bool {
 /// How many turns each scene file takes in the rotation of `plan_families`, against one for a
 /// generated home: the hand-built homes carry the other names people use for their objects and
 /// the tall shelves, so the scene files trained in (all but the held-out one) keep half of train
-/// while the generated homes bring the layouts.
-pub const SCENE_FILE_TURNS: usize = TRAINING_HOMES / (SCENES.len() - 1);
+/// while the generated homes bring the layouts (one turn each when none is trained in).
+pub fn scene_file_turns(training_homes: usize) -> usize {
+    (training_homes / (SCENES.len() - 1)).max(1)
+}
 
 /// The rotation of scenes (indices into `names`) conversations are planned in.
-fn rotation(names: &[String]) -> Vec<usize> {
+fn rotation(names: &[String], training_homes: usize) -> Vec<usize> {
     names
         .iter()
         .enumerate()
@@ -1836,7 +1862,7 @@ fn rotation(names: &[String]) -> Vec<usize> {
             let turns = if generated_seed(n).is_some() {
                 1
             } else {
-                SCENE_FILE_TURNS
+                scene_file_turns(training_homes)
             };
             std::iter::repeat_n(i, turns)
         })
@@ -1879,9 +1905,9 @@ struct Planned {
 }
 
 impl Planned {
-    fn new(seed: u64, n: usize, names: &[String]) -> Self {
+    fn new(data: DataSeed, n: usize, names: &[String]) -> Self {
         Self {
-            queue: plan_families(seed, n, &rotation(names))
+            queue: plan_families(data.seed, n, &rotation(names, data.training_homes))
                 .into_iter()
                 .map(|(scene, family)| (scene, family, 1))
                 .collect(),
@@ -1987,7 +2013,11 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let catalogue = Catalogue::load(args.root)?;
     let unseen_kinds = catalogue.unseen(args.seed);
     let prompts = PromptBook::load(&args.root.join("prompts"))?;
-    let (names, worlds, split) = data_scenes(args.root, &robot, &bank, &catalogue, args.seed)?;
+    let data = DataSeed {
+        seed: args.seed,
+        training_homes: args.training_homes,
+    };
+    let (names, worlds, split) = data_scenes(args.root, &robot, &bank, &catalogue, data)?;
     let mut scenes = Vec::new();
     for (name, world) in names.iter().zip(worlds) {
         let agent = data_agent(&world, &robot, Intended::default(), &prompts, args.seed);
@@ -1996,6 +2026,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut summary = Summary {
         seed: args.seed,
         size: args.size,
+        training_homes: args.training_homes,
         held_out_scenes: names.iter().filter(|n| is_held_out(n)).cloned().collect(),
         ..Summary::default()
     };
@@ -2024,7 +2055,7 @@ pub fn generate(args: &GenerateArgs<'_>) -> anyhow::Result<Summary> {
     let mut seen_pairs: BTreeSet<(String, String)> = BTreeSet::new();
     let mut raw: Vec<RawRecord> = Vec::new();
     // Plan more than asked: some conversations cannot be staged.
-    let mut plan = Planned::new(args.seed, args.size * 3, &names);
+    let mut plan = Planned::new(data, args.size * 3, &names);
     while let Some((scene, family, tried)) = plan.pop() {
         if summary.conversations >= args.size {
             break;
@@ -2195,7 +2226,7 @@ impl LanguageModel for Judged<'_> {
 pub fn judge(
     root: &Path,
     robot: &str,
-    seed: u64,
+    data: DataSeed,
     conversations: usize,
     model: &mut dyn LanguageModel,
     book: &PromptBook,
@@ -2205,7 +2236,8 @@ pub fn judge(
     let bank = Bank::load(root)?;
     let catalogue = Catalogue::load(root)?;
     let prompts = PromptBook::load(&root.join("prompts"))?;
-    let (names, worlds, split) = data_scenes(root, &robot, &bank, &catalogue, seed)?;
+    let seed = data.seed;
+    let (names, worlds, split) = data_scenes(root, &robot, &bank, &catalogue, data)?;
     let mut rng = Pcg64Mcg::seed_from_u64(seed);
     let mut out = Vec::new();
     let mut done = 0;
@@ -2221,7 +2253,7 @@ pub fn judge(
         .iter()
         .map(|w| data_agent(w, &robot, Intended::default(), &prompts, seed))
         .collect();
-    let mut plan = Planned::new(seed, conversations * 40, &names);
+    let mut plan = Planned::new(data, conversations * 40, &names);
     while let Some((scene, family, tried)) = plan.pop() {
         if done >= conversations {
             break;
@@ -2348,8 +2380,8 @@ pub fn render_summary(s: &Summary) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "{} conversations, {} examples (seed {}; {} duplicates dropped, {} planned conversations the scenes could not stage)",
-        s.conversations, s.examples, s.seed, s.duplicates_dropped, s.skipped
+        "{} conversations, {} examples (seed {}, {} generated homes trained in; {} duplicates dropped, {} planned conversations the scenes could not stage)",
+        s.conversations, s.examples, s.seed, s.training_homes, s.duplicates_dropped, s.skipped
     );
     for (k, v) in &s.per_family {
         let _ = writeln!(out, "  family {k}: {v}");
@@ -2630,15 +2662,15 @@ mod tests {
     #[test]
     fn the_hand_built_homes_keep_half_of_the_training_rotation() {
         for seed in [0, 8, 62] {
-            let names = scene_names(seed);
-            let turns = rotation(&names);
+            let names = scene_names(DataSeed::new(seed));
+            let turns = rotation(&names, TRAINING_HOMES);
             let count =
                 |pred: &dyn Fn(&str) -> bool| turns.iter().filter(|&&i| pred(&names[i])).count();
             for (i, n) in names.iter().enumerate() {
                 let want = if n.starts_with("generated-") {
                     1
                 } else {
-                    SCENE_FILE_TURNS
+                    scene_file_turns(TRAINING_HOMES)
                 };
                 assert_eq!(turns.iter().filter(|&&k| k == i).count(), want, "{n}");
             }
@@ -2646,6 +2678,20 @@ mod tests {
             let generated = count(&|n| !is_held_out(n) && n.starts_with("generated-"));
             assert_eq!(built, generated, "seed {seed}: {names:?}");
         }
+        // With no generated home trained in, each scene file takes one turn and the only
+        // generated homes are the held-out ones.
+        let none = DataSeed {
+            seed: 8,
+            training_homes: 0,
+        };
+        let names = scene_names(none);
+        assert!(
+            names
+                .iter()
+                .all(|n| !n.starts_with("generated-") || is_held_out(n)),
+            "{names:?}"
+        );
+        assert_eq!(rotation(&names, 0), (0..names.len()).collect::<Vec<_>>());
     }
 
     fn record(

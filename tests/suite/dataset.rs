@@ -7,7 +7,8 @@ use inteliplan::adapters::llm::ScriptedModel;
 use inteliplan::agent::{Agent, AgentConfig};
 use inteliplan::domain::prompt::PromptBook;
 use inteliplan::front::dataset::{
-    ChatRecord, GenerateArgs, HELD_OUT_SCENE, generate, is_held_out, lint, load_scene, scene_names,
+    ChatRecord, DataSeed, GenerateArgs, HELD_OUT_SCENE, generate, is_held_out, lint, load_scene,
+    scene_names,
 };
 use inteliplan::motion::robot::Robot;
 
@@ -22,6 +23,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
         seed: 7,
         size: 150,
         robot: "hsr",
+        training_homes: inteliplan::front::dataset::TRAINING_HOMES,
     };
     let summary = generate(&args(&a)).unwrap();
     assert_eq!(summary.conversations, 150);
@@ -36,7 +38,7 @@ fn a_generated_dataset_is_the_runtime_s_own_text_deterministic_and_lint_clean() 
     // Every scene file and every held-out generated home has conversations.
     assert_eq!(
         summary.per_scene.len(),
-        scene_names(7).len(),
+        scene_names(DataSeed::new(7)).len(),
         "{:?}",
         summary.per_scene
     );

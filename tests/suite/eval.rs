@@ -287,11 +287,20 @@ fn a_reply_without_a_plan_is_judged_as_the_empty_plan() {
 #[test]
 fn dataset_turns_are_judged_against_their_targets() {
     use inteliplan::domain::prompt::PromptBook;
-    use inteliplan::front::dataset::judge;
+    use inteliplan::front::dataset::{DataSeed, judge};
     use inteliplan::front::eval::DatasetReport;
     let root = root();
     let book = PromptBook::load_set(&root.join("prompts"), "finetuned.toml").unwrap();
-    let calls = judge(&root, "hsr", 0, 12, &mut Shrug, &book, &mut |_, _| {}).unwrap();
+    let calls = judge(
+        &root,
+        "hsr",
+        DataSeed::new(0),
+        12,
+        &mut Shrug,
+        &book,
+        &mut |_, _| {},
+    )
+    .unwrap();
     assert!(calls.len() >= 12, "{}", calls.len());
     assert!(
         calls
@@ -316,6 +325,7 @@ fn dataset_turns_are_judged_against_their_targets() {
         seed: 0,
         size: 60,
         robot: "hsr",
+        training_homes: inteliplan::front::dataset::TRAINING_HOMES,
     })
     .unwrap();
     let test = crate::common::read_raw(tmp.path(), "test");

@@ -108,6 +108,7 @@ fn generated(dir: &Path, seed: u64, size: usize) -> std::path::PathBuf {
         seed,
         size,
         robot: "hsr",
+        training_homes: inteliplan::front::dataset::TRAINING_HOMES,
     })
     .unwrap();
     data

@@ -291,6 +291,67 @@ pub fn combine(adapters: &[(&LoraSpec, Gguf)], arch: &str) -> Result<Gguf, LlmEr
     })
 }
 
+/// The adapters in `specs` combined into one file's worth (`combine`), for shipping: every
+/// adapter must be a LoRA for the same architecture, the tensors are stored in F16 (as our
+/// trainer writes them), and `adapter.lora.alpha` is the combined rank, so llama.cpp applies it
+/// at factor 1 and `finetune --init` can start from it at `--rank R --alpha R`.
+pub fn combine_files(specs: &[LoraSpec]) -> Result<Gguf, LlmError> {
+    if specs.len() < 2 {
+        return Err(LlmError::ModelFile(
+            "combining needs at least two adapters (--lora A[:SCALE] --lora B[:SCALE])".into(),
+        ));
+    }
+    let first = Gguf::read(&specs[0].path)
+        .map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))?;
+    let arch = first
+        .get_str("general.architecture")
+        .ok_or_else(|| bad(&specs[0].path, "has no general.architecture"))?
+        .to_string();
+    let adapters = specs
+        .iter()
+        .map(|s| read_adapter(&s.path, &arch).map(|g| (s, g)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut merged = combine(&adapters, &arch)?;
+    // Our own keys (the prompt set an adapter was trained with) carry over when every part
+    // agrees: a combined adapter is served the way its parts were.
+    let ours: std::collections::BTreeSet<&str> = adapters
+        .iter()
+        .flat_map(|(_, g)| g.metadata.iter().map(|(k, _)| k.as_str()))
+        .filter(|k| k.starts_with("inteliplan."))
+        .collect();
+    for key in ours {
+        let (spec0, g0) = &adapters[0];
+        let value = g0.get(key);
+        if let Some((spec, g)) = adapters.iter().find(|(_, g)| g.get(key) != value) {
+            return Err(bad(
+                &spec.path,
+                &format!(
+                    "has {key} = {:?}, but {} has {value:?}: adapters trained with different prompt sets cannot be combined",
+                    g.get(key),
+                    spec0.path.display()
+                ),
+            ));
+        }
+        if let Some(v) = value {
+            merged.metadata.push((key.to_string(), v.clone()));
+        }
+    }
+    let rank = merged
+        .tensors
+        .iter()
+        .find(|t| t.name.ends_with(".lora_b") && !t.name.starts_with("token_embd"))
+        .map(|t| t.dims[0])
+        .ok_or_else(|| bad(&specs[0].path, "holds no LoRA tensors"))?;
+    for t in &mut merged.tensors {
+        let v = t.to_f32().expect("combine writes F32 tensors");
+        *t = Tensor::from_f32_as_f16(&t.name, t.dims.clone(), &v);
+    }
+    merged
+        .metadata
+        .push(("adapter.lora.alpha".into(), Value::F32(rank as f32)));
+    Ok(merged)
+}
+
 /// Matrices with rows of width `rankᵢ` (and the same number of rows), joined side by side.
 fn join_rows(parts: &[(Vec<f32>, usize)]) -> Vec<f32> {
     let rows = parts.first().map_or(0, |(v, r)| v.len() / (*r).max(1));
@@ -383,6 +444,73 @@ mod tests {
         }
         // Through the file format and back, unchanged.
         assert_eq!(Gguf::parse(&merged.to_bytes(), "m").unwrap(), merged);
+    }
+
+    #[test]
+    fn combined_files_average_two_runs_in_f16_at_factor_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, a: &[f32], b: &[f32]| {
+            let mut g = adapter(
+                2.0,
+                vec![
+                    Tensor::from_f32_as_f16("blk.0.attn_q.weight.lora_a", vec![3, 1], a),
+                    Tensor::from_f32_as_f16("blk.0.attn_q.weight.lora_b", vec![1, 2], b),
+                ],
+            );
+            let set = if name == "other.gguf" {
+                "other.toml"
+            } else {
+                "finetuned.toml"
+            };
+            g.metadata
+                .push(("inteliplan.prompt_set".into(), Value::Str(set.into())));
+            let path = dir.path().join(name);
+            std::fs::write(&path, g.to_bytes()).unwrap();
+            (path, g)
+        };
+        let (p1, g1) = write("one.gguf", &[1.0, 2.0, 3.0], &[0.5, -1.0]);
+        let (p2, g2) = write("two.gguf", &[0.25, 0.0, -1.0], &[2.0, 1.0]);
+        let spec = |p: &Path| LoraSpec::parse(&format!("{}:0.5", p.display())).unwrap();
+        let merged = combine_files(&[spec(&p1), spec(&p2)]).unwrap();
+        assert_eq!(merged.get("adapter.lora.alpha"), Some(&Value::F32(2.0)));
+        assert_eq!(
+            merged.get_str("inteliplan.prompt_set"),
+            Some("finetuned.toml")
+        );
+        assert!(
+            merged
+                .tensors
+                .iter()
+                .all(|t| t.ty == super::super::gguf::TYPE_F16)
+        );
+        let got = product(&merged.tensors[0], &merged.tensors[1]);
+        let (w1, w2) = (
+            product(&g1.tensors[0], &g1.tensors[1]),
+            product(&g2.tensors[0], &g2.tensors[1]),
+        );
+        for o in 0..2 {
+            for i in 0..3 {
+                // Each part at alpha 2, rank 1 and scale 0.5: factor 1; the merged file's alpha
+                // equals its rank, so its own factor is 1 too.
+                let want = w1[o][i] + w2[o][i];
+                assert!(
+                    (got[o][i] - want).abs() < 2e-3,
+                    "{o},{i}: {} vs {want}",
+                    got[o][i]
+                );
+            }
+        }
+        let (p3, _) = write("other.gguf", &[1.0, 1.0, 1.0], &[1.0, 1.0]);
+        let sets = combine_files(&[spec(&p1), spec(&p3)])
+            .unwrap_err()
+            .to_string();
+        assert!(sets.contains("different prompt sets"), "{sets}");
+        let one = combine_files(&[spec(&p1)]).unwrap_err().to_string();
+        assert!(one.contains("at least two"), "{one}");
+        let missing = combine_files(&[spec(&p1), spec(&dir.path().join("none.gguf"))])
+            .unwrap_err()
+            .to_string();
+        assert!(missing.contains("none.gguf"), "{missing}");
     }
 
     #[test]

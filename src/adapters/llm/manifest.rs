@@ -46,6 +46,10 @@ pub struct AdapterEntry {
     /// The adapter training started from (`finetune --init`): its path and sha256.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub init: Option<String>,
+    /// For an adapter `adapter combine` made from several: each part (path, scale, sha256)
+    /// with the command that trained it; the data fields above are the last part's.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub combined: Vec<String>,
     /// The exact training command and what it reported.
     pub command: String,
     #[serde(default)]

@@ -104,6 +104,7 @@ pub fn run(args: &FinetuneBenchArgs<'_>) -> anyhow::Result<Report> {
                 seed: args.seed,
                 size: 200,
                 robot: "hsr",
+                training_homes: crate::front::dataset::TRAINING_HOMES,
             })?;
             generated.path().to_path_buf()
         }
