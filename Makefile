@@ -20,13 +20,13 @@ test: deps model
 build: deps
 	$(CARGO) build --release
 
-# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 10 h 30 min
-# on 2 cores: seven data sets of 5-10 min, then eight passes of 50-95 min), registering it in
+# Regenerates the fine-tuning data and retrains the shipped adapter from scratch (about 11 h 30 min
+# on 2 cores: eight data sets of 5-10 min, then nine passes of 45-95 min), registering it in
 # models/ (planner-lora.gguf, .toml, .log.json, .loss.svg). Each pass after the first starts from
 # the checkpoint or adapter the one before wrote (`--init`) at half the first's learning rate: the
-# second on the same records in another order, the third to the eighth on fresh data sets (the
-# eighth in the scene files alone, `--training-homes 0`). The shipped adapter is the exact average
-# of passes 7 and 8 (`adapter combine`, rank 16). The data sets come from the generator as it is
+# second on the same records in another order, the third to the ninth on fresh data sets (the
+# eighth and ninth in the scene files alone, `--training-homes 0`). The shipped adapter is the
+# average of passes 7, 8 and 9 cut back to rank 8 (`adapter combine --rank 8`). The data sets come from the generator as it is
 # now, not as it was for each pass (models/planner-lora.toml says which).
 FINETUNE_DATA ?= target/finetune-data
 FINETUNE_DATA3 ?= target/finetune-data3
@@ -35,6 +35,7 @@ FINETUNE_DATA5 ?= target/finetune-data5
 FINETUNE_DATA6 ?= target/finetune-data6
 FINETUNE_DATA7 ?= target/finetune-data7
 FINETUNE_DATA8 ?= target/finetune-data8
+FINETUNE_DATA9 ?= target/finetune-data9
 FINETUNE_RUNS ?= target/finetune-runs
 LORA_ARGS = --epochs 1 --batch 8 --rank 8 --alpha 16 --targets all
 finetune: deps model build
@@ -45,6 +46,7 @@ finetune: deps model build
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA6) --seed 6 --size 3800
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA7) --seed 7 --size 3800
 	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA8) --seed 8 --size 3800 --training-homes 0
+	./target/release/inteliplan dataset generate --out $(FINETUNE_DATA9) --seed 9 --size 3800 --training-homes 0
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/1/planner-lora.gguf \
 		$(LORA_ARGS) --lr 1e-3 --seed 0
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA) --out $(FINETUNE_RUNS)/2/planner-lora.gguf \
@@ -61,9 +63,12 @@ finetune: deps model build
 		--init $(FINETUNE_RUNS)/6/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 6 --register
 	./target/release/inteliplan finetune --data $(FINETUNE_DATA8) --out $(FINETUNE_RUNS)/8/planner-lora.gguf \
 		--init $(FINETUNE_RUNS)/7/planner-lora.gguf $(LORA_ARGS) --lr 5e-4 --seed 7 --register
-	./target/release/inteliplan adapter combine --lora $(FINETUNE_RUNS)/7/planner-lora.gguf:0.5 \
-		--lora $(FINETUNE_RUNS)/8/planner-lora.gguf:0.5 --out models/planner-lora.gguf --register
-	cp $(FINETUNE_RUNS)/8/planner-lora.log.json $(FINETUNE_RUNS)/8/planner-lora.loss.svg models/
+	./target/release/inteliplan finetune --data $(FINETUNE_DATA9) --out $(FINETUNE_RUNS)/9/planner-lora.gguf \
+		--init $(FINETUNE_RUNS)/8/planner-lora.checkpoint.gguf $(LORA_ARGS) --lr 5e-4 --seed 8 --register
+	./target/release/inteliplan adapter combine --lora $(FINETUNE_RUNS)/7/planner-lora.gguf:0.3333333 \
+		--lora $(FINETUNE_RUNS)/8/planner-lora.gguf:0.3333333 --lora $(FINETUNE_RUNS)/9/planner-lora.gguf:0.3333334 \
+		--rank 8 --out models/planner-lora.gguf --register
+	cp $(FINETUNE_RUNS)/9/planner-lora.log.json $(FINETUNE_RUNS)/9/planner-lora.loss.svg models/
 
 # System packages llama.cpp's build needs (Debian/Ubuntu).
 deps:

@@ -86,6 +86,11 @@ pub struct AdapterCombineArgs {
     /// `finetune --register` writes it): they must share the base model and the prompt set.
     #[arg(long)]
     pub register: bool,
+    /// Cut each weight's combined update to this rank by SVD (its best approximation of that
+    /// rank), so that the file is the size of one part's instead of the sum; prints the largest
+    /// share of an update's norm that was cut. Without it the sum is exact.
+    #[arg(long, value_name = "R", value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub rank: Option<u32>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -1058,15 +1063,23 @@ fn adapter_combine(args: &AdapterCombineArgs) -> anyhow::Result<ExitCode> {
             other.prompts
         );
     }
-    let merged = crate::adapters::llm::lora::combine_files(&args.lora)?;
+    let rank = args.rank.map(|r| r as usize);
+    let (merged, cut) = crate::adapters::llm::lora::combine_files(&args.lora, rank)?;
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     std::fs::write(&args.out, merged.to_bytes())
         .with_context(|| format!("writing {}", args.out.display()))?;
     let names: Vec<String> = args.lora.iter().map(|l| l.to_string()).collect();
+    let how = match rank {
+        Some(r) => format!(
+            ", cut to rank {r} (at most {:.2} % of a weight update's norm cut)",
+            100.0 * cut
+        ),
+        None => String::new(),
+    };
     println!(
-        "wrote {} ({} bytes): {}",
+        "wrote {} ({} bytes): {}{how}",
         args.out.display(),
         std::fs::metadata(&args.out)?.len(),
         names.join(" + ")
@@ -1098,7 +1111,10 @@ fn adapter_combine(args: &AdapterCombineArgs) -> anyhow::Result<ExitCode> {
         init: None,
         combined,
         command: this_command(),
-        trained: format!("not trained here: the sum of {} adapters", args.lora.len()),
+        trained: format!(
+            "not trained here: the sum of {} adapters{how}",
+            args.lora.len()
+        ),
         ..last.clone()
     };
     let path = write_entry(&args.out, &entry, "adapter combine --register")?;

@@ -1067,17 +1067,25 @@ impl Composer<'_> {
     }
 
     /// One of `ids`; two times in five, when there is such a one, one whose full name tells it
-    /// apart from others its words also fit: a colour or a material ("the blue mug"), or a kind
-    /// several things here are ("the paper towels" among paper things), so that a name heard in
-    /// full is learnt to be that thing and not a question which.
+    /// apart from others its words also fit: a word of its name is a word of another's ("the
+    /// blue mug" beside a red one) or a kind several things here are ("the paper towels" among
+    /// paper things), so that a name heard in full is learnt to be that thing and not a question
+    /// which. A name that merely starts with a colour ("the red wine" with no other wine, or a
+    /// lone "blue mug") is not favoured: no word of a name marks it as the one meant.
     fn among(&mut self, ids: &[ObjectId]) -> Option<ObjectId> {
         let nouns = &self.facts.nouns;
+        let objects = &self.facts.world.objects;
         let told: Vec<&ObjectId> = ids
             .iter()
             .filter(|o| {
                 let words: Vec<&str> = o.as_str().split(' ').collect();
-                variant_of(o.as_str()).is_some()
-                    || words.len() > 1 && words.iter().any(|w| nouns.iter().any(|n| n == w))
+                words.len() > 1
+                    && words.iter().any(|w| {
+                        nouns.iter().any(|n| n == w)
+                            || objects
+                                .iter()
+                                .any(|x| x.id != **o && x.id.as_str().split(' ').any(|v| v == *w))
+                    })
             })
             .collect();
         if !told.is_empty() && self.rng.random_bool(0.4) {
@@ -3067,10 +3075,18 @@ mod tests {
                 assert_eq!(a.position, b.position);
                 assert_eq!(a.size_m, b.size_m);
                 assert!(names.insert(b.id.clone()), "two objects named {}", b.id);
-                if a.id != b.id && variant_of(b.id.as_str()).is_none() {
+                if a.id != b.id
+                    && let Some(k) = cat.object.iter().find(|k| k.name == b.id.as_str())
+                {
                     renamed += 1;
-                    let k = cat.object.iter().find(|k| k.name == b.id.as_str()).unwrap();
                     assert_eq!(k.categories, b.categories);
+                } else if a.id != b.id {
+                    assert!(
+                        variant_of(b.id.as_str()).is_some(),
+                        "{} became {}",
+                        a.id,
+                        b.id
+                    );
                 }
             }
             let facts = SceneFacts::new(&w, &aliases);
@@ -3148,5 +3164,69 @@ mod tests {
         assert!(held_out(&unseen, &ObjectId::new("mug")));
         assert!(!held_out(&unseen, &ObjectId::new("blue bowl")));
         assert!(!held_out(&unseen, &ObjectId::new("old mug")));
+    }
+
+    /// A name that starts with a colour word is not the one meant more often than any other
+    /// ("red wine" among other drinks); a colour tells two of a kind apart ("blue mug" beside a
+    /// "red mug") and is then heard in full more often. The catalogue holds such names, so the
+    /// data shows colour words that are not variants.
+    #[test]
+    fn a_colour_word_in_a_name_does_not_mark_the_thing_meant() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let bank = Bank::load(root).unwrap();
+        let cat = Catalogue::load(root).unwrap();
+        let coloured = cat
+            .object
+            .iter()
+            .filter(|k| variant_of(&k.name).is_some())
+            .count();
+        assert!(
+            coloured >= 10,
+            "{coloured} catalogue names start with a colour"
+        );
+        let mut world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let names = [
+            ("red wine", &["drink", "bottle"][..]),
+            ("blue mug", &["cup"][..]),
+            ("green mug", &["cup"][..]),
+            ("banana", &["fruit"][..]),
+        ];
+        world.objects.truncate(names.len());
+        for (o, (name, kinds)) in world.objects.iter_mut().zip(names) {
+            o.id = ObjectId::new(name);
+            o.categories = kinds.iter().map(|k| k.to_string()).collect();
+        }
+        world.kinds = world.objects.iter().map(|o| o.kind()).collect();
+        let aliases = Aliases::new();
+        let facts = SceneFacts::new(&world, &aliases);
+        let ids: Vec<ObjectId> = world.objects.iter().map(|o| o.id.clone()).collect();
+        let mut rng = Pcg64Mcg::seed_from_u64(11);
+        let mut picked = BTreeMap::<ObjectId, usize>::new();
+        let draws = 4000;
+        for _ in 0..draws {
+            let o = Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut rng,
+            }
+            .among(&ids)
+            .unwrap();
+            *picked.entry(o).or_default() += 1;
+        }
+        let share =
+            |n: &str| picked.get(&ObjectId::new(n)).copied().unwrap_or(0) as f64 / draws as f64;
+        // Two in five draws go to the two mugs, the rest are even over all four.
+        for (name, want) in [
+            ("red wine", 0.15),
+            ("banana", 0.15),
+            ("blue mug", 0.35),
+            ("green mug", 0.35),
+        ] {
+            assert!(
+                (share(name) - want).abs() < 0.03,
+                "{name}: {} (want {want})",
+                share(name)
+            );
+        }
     }
 }

@@ -76,6 +76,12 @@ fn bad(path: &Path, message: &str) -> LlmError {
 /// Reads an adapter and checks it is a LoRA for a model of architecture `arch`.
 fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
     let g = Gguf::read(path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))?;
+    check_adapter(&g, path, arch)?;
+    Ok(g)
+}
+
+/// Checks that `g`, read from `path`, is a LoRA for a model of architecture `arch`.
+fn check_adapter(g: &Gguf, path: &Path, arch: &str) -> Result<(), LlmError> {
     match g.get_str("general.type") {
         Some("adapter") => {}
         Some(other) => {
@@ -133,7 +139,7 @@ fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
             ));
         }
     }
-    Ok(g)
+    Ok(())
 }
 
 /// Checks the adapters against the model's architecture and gives llama.cpp one file.
@@ -294,24 +300,35 @@ pub fn combine(adapters: &[(&LoraSpec, Gguf)], arch: &str) -> Result<Gguf, LlmEr
 /// The adapters in `specs` combined into one file's worth (`combine`), for shipping: every
 /// adapter must be a LoRA for the same architecture, the tensors are stored in F16 (as our
 /// trainer writes them), and `adapter.lora.alpha` is the combined rank, so llama.cpp applies it
-/// at factor 1 and `finetune --init` can start from it at `--rank R --alpha R`.
-pub fn combine_files(specs: &[LoraSpec]) -> Result<Gguf, LlmError> {
+/// at factor 1 and `finetune --init` can start from it at `--rank R --alpha R`. With `rank`,
+/// each weight's combined update is cut to that rank (`truncate`); the second value is then the
+/// largest share of an update's norm that was cut (0 without).
+pub fn combine_files(specs: &[LoraSpec], rank: Option<usize>) -> Result<(Gguf, f64), LlmError> {
     if specs.len() < 2 {
         return Err(LlmError::ModelFile(
             "combining needs at least two adapters (--lora A[:SCALE] --lora B[:SCALE])".into(),
         ));
     }
-    let first = Gguf::read(&specs[0].path)
-        .map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))?;
+    let read = |s: &LoraSpec| {
+        Gguf::read(&s.path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))
+    };
+    let first = read(&specs[0])?;
     let arch = first
         .get_str("general.architecture")
         .ok_or_else(|| bad(&specs[0].path, "has no general.architecture"))?
         .to_string();
-    let adapters = specs
-        .iter()
-        .map(|s| read_adapter(&s.path, &arch).map(|g| (s, g)))
-        .collect::<Result<Vec<_>, _>>()?;
+    let mut adapters = vec![(&specs[0], first)];
+    for s in &specs[1..] {
+        adapters.push((s, read(s)?));
+    }
+    for (s, g) in &adapters {
+        check_adapter(g, &s.path, &arch)?;
+    }
     let mut merged = combine(&adapters, &arch)?;
+    let cut = match rank {
+        Some(k) => truncate(&mut merged, k)?,
+        None => 0.0,
+    };
     // Our own keys (the prompt set an adapter was trained with) carry over when every part
     // agrees: a combined adapter is served the way its parts were.
     let ours: std::collections::BTreeSet<&str> = adapters
@@ -349,7 +366,107 @@ pub fn combine_files(specs: &[LoraSpec]) -> Result<Gguf, LlmError> {
     merged
         .metadata
         .push(("adapter.lora.alpha".into(), Value::F32(rank as f32)));
-    Ok(merged)
+    Ok((merged, cut))
+}
+
+/// Cuts every weight's update in `merged` (an adapter with its factors folded into B, as
+/// `combine` writes it) to rank `k`: the update's best rank-`k` approximation in Frobenius norm
+/// (Eckart–Young), from the SVD of the small core of `B·A`'s two QR factors, never the dense
+/// matrix. The kept singular values are split evenly between the two factors. An update of
+/// rank below `k` is padded with zeros, so that every pair has rank `k`. Returns the largest
+/// share of an update's norm that was cut, over all weights.
+pub fn truncate(merged: &mut Gguf, k: usize) -> Result<f64, LlmError> {
+    use nalgebra::DMatrix;
+    if k == 0 {
+        return Err(LlmError::ModelFile("a LoRA rank must be at least 1".into()));
+    }
+    let bases: Vec<String> = merged
+        .tensors
+        .iter()
+        .filter_map(|t| t.name.strip_suffix(".lora_a").map(str::to_string))
+        .collect();
+    let mut worst = 0.0f64;
+    for base in bases {
+        let find = |name: &str| merged.tensors.iter().position(|t| t.name == name);
+        let (Some(ia), Some(ib)) = (
+            find(&format!("{base}.lora_a")),
+            find(&format!("{base}.lora_b")),
+        ) else {
+            return Err(LlmError::ModelFile(format!(
+                "{base}: a LoRA pair lacks its lora_b"
+            )));
+        };
+        let (a, b) = (&merged.tensors[ia], &merged.tensors[ib]);
+        let values = |t: &Tensor| {
+            t.to_f32().ok_or_else(|| {
+                LlmError::ModelFile(format!("{}: ggml type {} cannot be cut", t.name, t.ty))
+            })
+        };
+        let (av, bv) = (values(a)?, values(b)?);
+        let r = b.dims[0] as usize;
+        // The update is `L·Rᵀ` with L [m×r] and R [n×r]: for token_embd (stored flipped) L is A
+        // [vocab×r] and R is B [embd×r]; otherwise L is B [out×r] and Rᵀ is A [r×in].
+        let flipped = base == "token_embd.weight";
+        let (m, n) = (a.dims[1] as usize, b.dims[1] as usize);
+        let (l, rt) = if flipped {
+            (
+                DMatrix::from_row_slice(m, r, &to_f64(&av)),
+                DMatrix::from_row_slice(n, r, &to_f64(&bv)),
+            )
+        } else {
+            let n_in = a.dims[0] as usize;
+            (
+                DMatrix::from_row_slice(n, r, &to_f64(&bv)),
+                DMatrix::from_row_slice(r, n_in, &to_f64(&av)).transpose(),
+            )
+        };
+        let (m_rows, n_rows) = (l.nrows(), rt.nrows());
+        let (ql, rl) = l.qr().unpack();
+        let (qr, rr) = rt.qr().unpack();
+        let svd = (rl * rr.transpose()).svd(true, true);
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return Err(LlmError::ModelFile(format!(
+                "{base}: the SVD did not converge"
+            )));
+        };
+        let sv = svd.singular_values;
+        let mut order: Vec<usize> = (0..sv.len()).collect();
+        order.sort_by(|&i, &j| sv[j].total_cmp(&sv[i]));
+        let total: f64 = sv.iter().map(|s| s * s).sum();
+        let cut: f64 = order.iter().skip(k).map(|&i| sv[i] * sv[i]).sum();
+        if total > 0.0 {
+            worst = worst.max((cut / total).sqrt());
+        }
+        let mut lk = DMatrix::<f64>::zeros(m_rows, k);
+        let mut rk = DMatrix::<f64>::zeros(n_rows, k);
+        for (c, &i) in order.iter().take(k).enumerate() {
+            let w = sv[i].sqrt();
+            lk.set_column(c, &(&ql * u.column(i) * w));
+            rk.set_column(c, &(&qr * v_t.row(i).transpose() * w));
+        }
+        // Row-major data of a column-major matrix is that of its transpose.
+        let rows = |x: &DMatrix<f64>| -> Vec<f32> {
+            x.transpose().as_slice().iter().map(|&v| v as f32).collect()
+        };
+        let (a_new, b_new) = if flipped {
+            (
+                Tensor::from_f32(&a.name, vec![k as u64, m as u64], &rows(&lk)),
+                Tensor::from_f32(&b.name, vec![k as u64, n as u64], &rows(&rk)),
+            )
+        } else {
+            (
+                Tensor::from_f32(&a.name, vec![a.dims[0], k as u64], &rows(&rk.transpose())),
+                Tensor::from_f32(&b.name, vec![k as u64, n as u64], &rows(&lk)),
+            )
+        };
+        merged.tensors[ia] = a_new;
+        merged.tensors[ib] = b_new;
+    }
+    Ok(worst)
+}
+
+fn to_f64(v: &[f32]) -> Vec<f64> {
+    v.iter().map(|&x| f64::from(x)).collect()
 }
 
 /// Matrices with rows of width `rankᵢ` (and the same number of rows), joined side by side.
@@ -382,13 +499,37 @@ mod tests {
 
     /// Dense `B·A` of a normal (non-embedding) LoRA pair: [out][in].
     fn product(a: &Tensor, b: &Tensor) -> Vec<Vec<f32>> {
-        let (n_in, r) = (a.dims[0] as usize, a.dims[1] as usize);
-        let n_out = b.dims[1] as usize;
+        dense(a, b, false)
+    }
+
+    /// Dense update of a LoRA pair: [out][in], or for a flipped (token_embd) pair, whose A is
+    /// [vocab×r] and B [embd×r], [vocab][embd].
+    fn dense(a: &Tensor, b: &Tensor, flipped: bool) -> Vec<Vec<f32>> {
+        let r = b.dims[0] as usize;
+        let (rows, cols) = if flipped {
+            (a.dims[1] as usize, b.dims[1] as usize)
+        } else {
+            (b.dims[1] as usize, a.dims[0] as usize)
+        };
         let (av, bv) = (a.to_f32().unwrap(), b.to_f32().unwrap());
-        (0..n_out)
-            .map(|o| {
-                (0..n_in)
-                    .map(|i| (0..r).map(|k| bv[o * r + k] * av[k * n_in + i]).sum())
+        let left = |x: usize, k: usize| {
+            if flipped {
+                av[x * r + k]
+            } else {
+                bv[x * r + k]
+            }
+        };
+        let right = |y: usize, k: usize| {
+            if flipped {
+                bv[y * r + k]
+            } else {
+                av[k * cols + y]
+            }
+        };
+        (0..rows)
+            .map(|x| {
+                (0..cols)
+                    .map(|y| (0..r).map(|k| left(x, k) * right(y, k)).sum())
                     .collect()
             })
             .collect()
@@ -471,7 +612,8 @@ mod tests {
         let (p1, g1) = write("one.gguf", &[1.0, 2.0, 3.0], &[0.5, -1.0]);
         let (p2, g2) = write("two.gguf", &[0.25, 0.0, -1.0], &[2.0, 1.0]);
         let spec = |p: &Path| LoraSpec::parse(&format!("{}:0.5", p.display())).unwrap();
-        let merged = combine_files(&[spec(&p1), spec(&p2)]).unwrap();
+        let (merged, cut) = combine_files(&[spec(&p1), spec(&p2)], None).unwrap();
+        assert_eq!(cut, 0.0);
         assert_eq!(merged.get("adapter.lora.alpha"), Some(&Value::F32(2.0)));
         assert_eq!(
             merged.get_str("inteliplan.prompt_set"),
@@ -501,16 +643,106 @@ mod tests {
             }
         }
         let (p3, _) = write("other.gguf", &[1.0, 1.0, 1.0], &[1.0, 1.0]);
-        let sets = combine_files(&[spec(&p1), spec(&p3)])
+        let sets = combine_files(&[spec(&p1), spec(&p3)], None)
             .unwrap_err()
             .to_string();
         assert!(sets.contains("different prompt sets"), "{sets}");
-        let one = combine_files(&[spec(&p1)]).unwrap_err().to_string();
+        let one = combine_files(&[spec(&p1)], None).unwrap_err().to_string();
         assert!(one.contains("at least two"), "{one}");
-        let missing = combine_files(&[spec(&p1), spec(&dir.path().join("none.gguf"))])
+        let missing = combine_files(&[spec(&p1), spec(&dir.path().join("none.gguf"))], None)
             .unwrap_err()
             .to_string();
         assert!(missing.contains("none.gguf"), "{missing}");
+    }
+
+    /// Cut to rank k, the combined update is the best rank-k approximation of the exact sum:
+    /// its error is the norm of the singular values cut, as a dense SVD of the sum says, and the
+    /// reported share is that error; at the sum's own rank or above nothing is lost.
+    #[test]
+    fn truncated_combination_is_the_best_approximation_of_that_rank() {
+        use rand::{Rng, SeedableRng};
+        let dir = tempfile::tempdir().unwrap();
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+        let mut part = |name: &str| {
+            let mut v =
+                |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-1.0f32..1.0)).collect() };
+            // Rank 2: attn_q with 5 inputs and 4 outputs, token_embd with 6 tokens and 3 dims.
+            let g = adapter(
+                2.0,
+                vec![
+                    Tensor::from_f32_as_f16("blk.0.attn_q.weight.lora_a", vec![5, 2], &v(10)),
+                    Tensor::from_f32_as_f16("blk.0.attn_q.weight.lora_b", vec![2, 4], &v(8)),
+                    Tensor::from_f32_as_f16("token_embd.weight.lora_a", vec![2, 6], &v(12)),
+                    Tensor::from_f32_as_f16("token_embd.weight.lora_b", vec![2, 3], &v(6)),
+                ],
+            );
+            let path = dir.path().join(name);
+            std::fs::write(&path, g.to_bytes()).unwrap();
+            (path, g)
+        };
+        let (p1, g1) = part("one.gguf");
+        let (p2, g2) = part("two.gguf");
+        let spec = |p: &Path| LoraSpec::parse(&format!("{}:0.5", p.display())).unwrap();
+        let specs = [spec(&p1), spec(&p2)];
+        // Each part enters at factor 0.5·alpha/rank = 0.5.
+        let exact = |flipped: bool, i: usize| {
+            let (w1, w2) = (
+                dense(&g1.tensors[i], &g1.tensors[i + 1], flipped),
+                dense(&g2.tensors[i], &g2.tensors[i + 1], flipped),
+            );
+            let (rows, cols) = (w1.len(), w1[0].len());
+            nalgebra::DMatrix::from_fn(rows, cols, |o, c| {
+                0.5 * f64::from(w1[o][c]) + 0.5 * f64::from(w2[o][c])
+            })
+        };
+        let want = [exact(false, 0), exact(true, 2)];
+        for k in [1usize, 2, 4, 6] {
+            let (merged, cut) = combine_files(&specs, Some(k)).unwrap();
+            assert_eq!(
+                merged.get("adapter.lora.alpha"),
+                Some(&Value::F32(k as f32))
+            );
+            let mut worst = 0.0f64;
+            for (i, w) in want.iter().enumerate() {
+                let (a, b) = (&merged.tensors[2 * i], &merged.tensors[2 * i + 1]);
+                assert_eq!(b.dims[0], k as u64, "{}", b.name);
+                let got = dense(a, b, i == 1);
+                let err = nalgebra::DMatrix::from_fn(w.nrows(), w.ncols(), |o, c| {
+                    f64::from(got[o][c]) - w[(o, c)]
+                })
+                .norm();
+                let mut sv: Vec<f64> = w
+                    .clone()
+                    .svd(false, false)
+                    .singular_values
+                    .iter()
+                    .copied()
+                    .collect();
+                sv.sort_by(|x, y| y.total_cmp(x));
+                let best: f64 = sv.iter().skip(k).map(|s| s * s).sum::<f64>().sqrt();
+                // F16 storage costs about 1e-3 of each value.
+                assert!(
+                    (err - best).abs() < 5e-3 * w.norm(),
+                    "rank {k}, {}: {err} vs {best}",
+                    b.name
+                );
+                worst = worst.max(best / w.norm());
+            }
+            assert!(
+                (cut - worst).abs() < 1e-5,
+                "rank {k}: reported {cut}, {worst}"
+            );
+            if k >= 3 {
+                assert!(
+                    cut < 1e-6,
+                    "rank {k} keeps the sum of two rank-2 updates: {cut}"
+                );
+            } else {
+                assert!(cut > 1e-3, "rank {k} must cut something: {cut}");
+            }
+        }
+        let zero = combine_files(&specs, Some(0)).unwrap_err().to_string();
+        assert!(zero.contains("at least 1"), "{zero}");
     }
 
     #[test]
