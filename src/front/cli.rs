@@ -70,7 +70,8 @@ pub enum Command {
 #[derive(Debug, Clone, Subcommand)]
 pub enum AdapterCommand {
     /// One adapter equal to the scaled sum of several: `--lora A:0.5 --lora B:0.5` is the exact
-    /// average of two runs' weight updates (rank the sum of theirs, F16, applied at factor 1).
+    /// average of two runs' weight updates (F16, applied at factor 1; of rank the sum of theirs,
+    /// or cut to `--rank R`).
     Combine(AdapterCombineArgs),
 }
 
@@ -1068,9 +1069,13 @@ fn adapter_combine(args: &AdapterCombineArgs) -> anyhow::Result<ExitCode> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    std::fs::write(&args.out, merged.to_bytes())
-        .with_context(|| format!("writing {}", args.out.display()))?;
-    let names: Vec<String> = args.lora.iter().map(|l| l.to_string()).collect();
+    let bytes = merged.to_bytes();
+    std::fs::write(&args.out, &bytes).with_context(|| format!("writing {}", args.out.display()))?;
+    let names: Vec<String> = args
+        .lora
+        .iter()
+        .map(|l| format!("{}×{}", l.path.display(), l.scale))
+        .collect();
     let how = match rank {
         Some(r) => format!(
             ", cut to rank {r} (at most {:.2} % of a weight update's norm cut)",
@@ -1081,7 +1086,7 @@ fn adapter_combine(args: &AdapterCombineArgs) -> anyhow::Result<ExitCode> {
     println!(
         "wrote {} ({} bytes): {}{how}",
         args.out.display(),
-        std::fs::metadata(&args.out)?.len(),
+        bytes.len(),
         names.join(" + ")
     );
     let Some(last) = parts.last() else {

@@ -123,6 +123,7 @@ pub struct Bank {
     pub family: Vec<BankFamily>,
     pub needs: Vec<Need>,
     pub absent: Vec<Absent>,
+    pub absent_places: AbsentPlaces,
     pub context: Context,
     pub guidance: Guidance,
 }
@@ -145,6 +146,14 @@ pub struct Need {
 #[serde(deny_unknown_fields)]
 pub struct Absent {
     pub name: String,
+}
+
+/// Furniture and rooms a home may lack: named where it lacks them, the answer is `cannot see`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AbsentPlaces {
+    pub furniture: Vec<String>,
+    pub rooms: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -876,6 +885,21 @@ impl<'w> SceneFacts<'w> {
             })
     }
 
+    /// Whether a room, place, piece of furniture or drawer here shares a word with `name`
+    /// ("dining table" and the coffee table): such a place may be what the person means.
+    fn near_place(&self, name: &str) -> bool {
+        let w = self.world;
+        let here = w
+            .furniture
+            .iter()
+            .map(|f| f.id.as_str())
+            .chain(w.drawers.iter().map(|d| d.id.as_str()))
+            .chain(w.places.iter().map(|p| p.id.as_str()))
+            .chain(w.rooms.iter().map(|r| r.name.as_str()));
+        let words: Vec<&str> = name.split(' ').collect();
+        here.flat_map(|h| h.split(' ')).any(|h| words.contains(&h))
+    }
+
     fn members(&self, c: &str) -> Vec<ObjectId> {
         self.world
             .objects
@@ -1032,6 +1056,7 @@ const MIX: &[(&str, u32)] = &[
     ("what do you see", 2),
     ("move furniture", 2),
     ("absent", 3),
+    ("absent place", 2),
     ("no skill", 3),
     ("nothing", 3),
     ("ambiguous", 4),
@@ -1765,6 +1790,34 @@ impl Composer<'_> {
                 let (t, i) = self.template("absent")?;
                 let line = self.wrap(t.replace("{x}", &x));
                 Some(answer(family, None, (t, i), line, Answer::CannotSee(x)))
+            }
+            "absent place" => {
+                // A put or a go-to naming furniture or a room this home does not have.
+                let places = &self.bank.absent_places;
+                let room = self.rng.random_bool(0.35);
+                let pool = if room {
+                    &places.rooms
+                } else {
+                    &places.furniture
+                };
+                let x = pool.choose(self.rng)?.clone();
+                if self.facts.near_place(&x) || self.facts.goes_by(&x, None) {
+                    return None;
+                }
+                let (line, (t, i), o) = if room {
+                    let (t, i) = self.template("go to room")?;
+                    (t.replace("{r}", &x), (t, i), None)
+                } else if self.rng.random_bool(0.6) {
+                    let o = self.object()?;
+                    let (t, i) = self.template("put")?;
+                    let line = self.fill(&t, Some(&o), None).replace("{f}", &x);
+                    (line, (t, i), Some(o))
+                } else {
+                    let (t, i) = self.template("go to")?;
+                    (t.replace("{f}", &x), (t, i), None)
+                };
+                let line = self.wrap(line);
+                Some(answer(family, o, (t, i), line, Answer::CannotSee(x)))
             }
             _ => None,
         }
@@ -3228,5 +3281,52 @@ mod tests {
                 share(name)
             );
         }
+    }
+
+    #[test]
+    fn a_place_the_home_lacks_is_not_seen() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let bank = Bank::load(root).unwrap();
+        let world = World::load(&root.join("datasets/scenes/home.toml"), 0.215).unwrap();
+        let aliases = Aliases::new();
+        let facts = SceneFacts::new(&world, &aliases);
+        let here: Vec<String> = world
+            .furniture
+            .iter()
+            .map(|f| f.id.to_string())
+            .chain(world.rooms.iter().map(|r| r.name.clone()))
+            .collect();
+        let offer = Offer::scene(&world);
+        let mut rng = Pcg64Mcg::seed_from_u64(3);
+        let mut named = BTreeSet::new();
+        for _ in 0..400 {
+            let Some(mut c) = (Composer {
+                bank: &bank,
+                facts: &facts,
+                rng: &mut rng,
+            })
+            .compose("absent place") else {
+                continue;
+            };
+            let (line, intent, _) = &mut c.lines[0];
+            let Some(Answer::CannotSee(x)) = intent(&offer) else {
+                panic!("{line}: not a cannot-see answer");
+            };
+            assert!(line.contains(&x), "{line} does not name {x}");
+            // Never a place here, nor one sharing a word with a place here.
+            for h in &here {
+                assert!(
+                    h.split(' ').all(|w| !x.split(' ').any(|v| v == w)),
+                    "{line}: {x} is like {h}, which the home has"
+                );
+            }
+            named.insert(x);
+        }
+        // Both furniture and rooms are asked for; the home's kitchen and living room never.
+        assert!(
+            named.contains("bedroom") && named.contains("desk"),
+            "{named:?}"
+        );
+        assert!(!named.contains("dining table"), "{named:?}");
     }
 }
