@@ -73,9 +73,14 @@ fn bad(path: &Path, message: &str) -> LlmError {
     LlmError::ModelFile(format!("LoRA adapter {}: {message}", path.display()))
 }
 
+/// Reads an adapter file, unchecked.
+fn read_gguf(path: &Path) -> Result<Gguf, LlmError> {
+    Gguf::read(path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))
+}
+
 /// Reads an adapter and checks it is a LoRA for a model of architecture `arch`.
 fn read_adapter(path: &Path, arch: &str) -> Result<Gguf, LlmError> {
-    let g = Gguf::read(path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))?;
+    let g = read_gguf(path)?;
     check_adapter(&g, path, arch)?;
     Ok(g)
 }
@@ -309,17 +314,14 @@ pub fn combine_files(specs: &[LoraSpec], rank: Option<usize>) -> Result<(Gguf, f
             "combining needs at least two adapters (--lora A[:SCALE] --lora B[:SCALE])".into(),
         ));
     }
-    let read = |s: &LoraSpec| {
-        Gguf::read(&s.path).map_err(|e| LlmError::ModelFile(format!("LoRA adapter: {e}")))
-    };
-    let first = read(&specs[0])?;
+    let first = read_gguf(&specs[0].path)?;
     let arch = first
         .get_str("general.architecture")
         .ok_or_else(|| bad(&specs[0].path, "has no general.architecture"))?
         .to_string();
     let mut adapters = vec![(&specs[0], first)];
     for s in &specs[1..] {
-        adapters.push((s, read(s)?));
+        adapters.push((s, read_gguf(&s.path)?));
     }
     for (s, g) in &adapters {
         check_adapter(g, &s.path, &arch)?;
