@@ -941,16 +941,17 @@ impl<M: LanguageModel> Agent<M> {
                 self.history
                     .push(HistoryEntry::robot(&format!("{text} (no plan)")));
                 self.record.reply = Some(text);
-                // An object the goals move that the arm cannot get to says why; else
-                // the plan is too long.
-                let unreachable =
-                    aims.iter()
-                        .filter_map(Aim::moved)
-                        .find_map(|o| match self.reach.get(o) {
-                            Err(Violation::Blocked { .. }) | Ok(_) => None,
-                            Err(v) if self.world.robot.holding.as_ref() != Some(o) => Some(v),
-                            Err(_) => None,
-                        });
+                // An object the goals move that the arm cannot get to says why, and so does
+                // a top the hand cannot get above; else the plan is too long.
+                let unreachable = aims
+                    .iter()
+                    .filter_map(Aim::moved)
+                    .find_map(|o| match self.reach.get(o) {
+                        Err(Violation::Blocked { .. }) | Ok(_) => None,
+                        Err(v) if self.world.robot.holding.as_ref() != Some(o) => Some(v),
+                        Err(_) => None,
+                    })
+                    .or_else(|| aims.iter().find_map(|a| self.high_top(a)));
                 let problem = match unreachable {
                     Some(v) => format!("{v}."),
                     None => format!(
@@ -977,6 +978,19 @@ impl<M: LanguageModel> Agent<M> {
                 })
             }
         }
+    }
+
+    /// Why `aim` puts something where the hand cannot get above (`ReachTable::surfaces`).
+    fn high_top(&self, aim: &Aim) -> Option<Violation> {
+        let (Aim::PutOn(o, site) | Aim::PutInto(o, site)) = aim else {
+            return None;
+        };
+        let limit = self.reach.surfaces.get(site)?;
+        Some(Violation::SurfaceOutOfReach {
+            object: o.clone(),
+            site: site.clone(),
+            limit: limit.clone(),
+        })
     }
 
     /// Report: an answer without goals — a refusal, a question back, what the robot sees.

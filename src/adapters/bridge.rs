@@ -440,6 +440,7 @@ impl Bridge for Skills {
                 let r = self.planner.borrow_mut().reach(world, o);
                 fresh = ReachTable {
                     entries: [(o.clone(), r.as_ref().map(|r| r.cost).map_err(Clone::clone))].into(),
+                    ..ReachTable::default()
                 };
                 planned = r.ok();
                 &fresh

@@ -102,6 +102,9 @@ const MAX_BLOCKER_TRIES: usize = 3;
 /// must not grow it without bound).
 const MAX_QUERY_NODES: usize = 600;
 
+/// How far above a top the hand must get at least to let something go there.
+const PLACE_ABOVE_TOP_M: f64 = 0.02;
+
 /// Rounds of base placements `grasp_motion_exists` tries (a query tries four).
 const GRASP_MOTION_TRIES: usize = 16;
 
@@ -602,13 +605,61 @@ impl MotionPlanner {
                 entries.insert(o.clone(), r);
             }
         }
-        ReachTable { entries }
+        ReachTable {
+            entries,
+            surfaces: surfaces_out_of_reach(&self.envelope, world),
+        }
     }
+}
+
+/// The furniture whose top (a container's rim) the hand cannot get above, by the reach envelope:
+/// a place there is refused before the robot moves, not found out at the shelf.
+pub fn surfaces_out_of_reach(
+    envelope: &ReachEnvelope,
+    world: &World,
+) -> BTreeMap<SiteId, ReachLimit> {
+    world
+        .furniture
+        .iter()
+        .filter_map(
+            |f| match envelope.check(f.top_m() + PLACE_ABOVE_TOP_M, 0.0) {
+                Err(limit @ ReachLimit::TooHigh { .. }) => Some((f.id.clone(), limit)),
+                _ => None,
+            },
+        )
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_the_tall_shelves_are_too_high_to_put_things_on() {
+        // Every scene has one tall shelf (1.75 to 1.9 m) among tables and counters of at most
+        // 0.9 m: for either robot, that shelf and nothing else.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        for robot in ["hsr", "pr2"] {
+            let robot = Robot::load(&root.join("robots").join(robot)).unwrap();
+            let envelope = ReachEnvelope::from_robot(&robot);
+            for (scene, tall) in [
+                ("home", "kitchen shelf"),
+                ("loft", "wall shelf"),
+                ("apartment", "bookshelf"),
+                ("cottage", "pantry shelf"),
+            ] {
+                let path = root.join(format!("datasets/scenes/{scene}.toml"));
+                let world = World::load(&path, robot.config.base_radius_m).unwrap();
+                let high = surfaces_out_of_reach(&envelope, &world);
+                let names: Vec<&str> = high.keys().map(SiteId::as_str).collect();
+                assert_eq!(names, [tall], "{scene}");
+                assert!(
+                    matches!(high[&SiteId::new(tall)], ReachLimit::TooHigh { .. }),
+                    "{scene}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn a_scene_without_rooms_still_has_a_workspace() {

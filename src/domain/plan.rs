@@ -1380,6 +1380,39 @@ mod tests {
     }
 
     #[test]
+    fn nothing_is_put_where_the_hand_cannot_get_above() {
+        use crate::domain::answer::Aim;
+        let (world, reach) = setup();
+        let origin = world.robot.at.clone();
+        let (apple, shelf) = (ObjectId::new("apple"), SiteId::new("kitchen shelf"));
+        assert!(reach.surfaces.contains_key(&shelf), "{:?}", reach.surfaces);
+        let steps = vec![
+            Step::GoTo(SiteId::new("kitchen table")),
+            Step::Pick(apple.clone()),
+            Step::GoTo(shelf.clone()),
+            Step::Place(apple.clone()),
+        ];
+        let rejected = validate(Plan { steps }, &world, &reach, &origin).unwrap_err();
+        assert_eq!(rejected.index, 4);
+        assert!(
+            matches!(&rejected.violation, Violation::SurfaceOutOfReach { object, site, .. }
+                if *object == apple && *site == shelf),
+            "{rejected}"
+        );
+        // The goal has no plan at all (not a longer one that fails at the shelf); a surface in
+        // reach still has one.
+        assert!(matches!(
+            plan_goals(&[Aim::PutOn(apple.clone(), shelf)], &world, &reach, &origin),
+            Planned::NoPlan
+        ));
+        let counter = SiteId::new("kitchen counter");
+        assert!(matches!(
+            plan_goals(&[Aim::PutOn(apple, counter)], &world, &reach, &origin),
+            Planned::Plan { .. }
+        ));
+    }
+
+    #[test]
     fn a_drawer_opened_to_take_something_out_is_closed_again_unless_asked_open() {
         use crate::domain::answer::Aim;
         let (world, env) = setup();
@@ -1816,6 +1849,7 @@ mod scale_tests {
                 .iter()
                 .map(|o| (o.id.clone(), Ok(1.0)))
                 .collect(),
+            ..ReachTable::default()
         };
         (world, reach)
     }

@@ -248,6 +248,12 @@ pub enum Violation {
     CannotLook { object: ObjectId, why: String },
     #[error("I cannot reach the {object}: {limit}")]
     OutOfReach { object: ObjectId, limit: ReachLimit },
+    #[error("I cannot put the {object} on the {site}: {limit}")]
+    SurfaceOutOfReach {
+        object: ObjectId,
+        site: SiteId,
+        limit: ReachLimit,
+    },
     /// The motion planner's answer when it is not a plain reach limit.
     #[error("I cannot reach the {object}: {why}")]
     Unreachable { object: ObjectId, why: String },
@@ -365,7 +371,7 @@ pub fn check(
                     object: o.clone(),
                     at: at.clone(),
                 }),
-                Some(_) => Ok(()),
+                Some(_) => surface_in_reach(reach, o, at),
             }
         }
         Step::PlaceInto(o, c) => {
@@ -384,7 +390,7 @@ pub fn check(
                     at: at.clone(),
                 });
             }
-            Ok(())
+            surface_in_reach(reach, o, c)
         }
         Step::HandOver(o) => {
             if s.holding.as_ref() != Some(o) {
@@ -440,6 +446,18 @@ pub fn check(
                 _ => Ok(()),
             }
         }
+    }
+}
+
+/// Whether the hand can get above `site`'s top to let `o` go there.
+fn surface_in_reach(reach: &ReachTable, o: &ObjectId, site: &SiteId) -> Result<(), Violation> {
+    match reach.surfaces.get(site) {
+        Some(limit) => Err(Violation::SurfaceOutOfReach {
+            object: o.clone(),
+            site: site.clone(),
+            limit: limit.clone(),
+        }),
+        None => Ok(()),
     }
 }
 
@@ -522,6 +540,9 @@ pub fn pregrasp_point(world: &World, o: &ObjectId) -> Option<[f64; 3]> {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ReachTable {
     pub entries: BTreeMap<ObjectId, Result<f64, Violation>>,
+    /// Furniture whose top (a container's rim) is above the arm's highest reach: nothing can be
+    /// put on it or in it, whatever the plan.
+    pub surfaces: BTreeMap<SiteId, ReachLimit>,
 }
 
 impl ReachTable {
