@@ -951,7 +951,14 @@ impl<M: LanguageModel> Agent<M> {
                         Err(v) if self.world.robot.holding.as_ref() != Some(o) => Some(v),
                         Err(_) => None,
                     })
-                    .or_else(|| aims.iter().find_map(|a| self.high_top(a)));
+                    .or_else(|| {
+                        aims.iter().find_map(|a| match a {
+                            Aim::PutOn(o, site) | Aim::PutInto(o, site) => {
+                                self.reach.can_put(o, site).err()
+                            }
+                            _ => None,
+                        })
+                    });
                 let problem = match unreachable {
                     Some(v) => format!("{v}."),
                     None => format!(
@@ -978,19 +985,6 @@ impl<M: LanguageModel> Agent<M> {
                 })
             }
         }
-    }
-
-    /// Why `aim` puts something where the hand cannot get above (`ReachTable::surfaces`).
-    fn high_top(&self, aim: &Aim) -> Option<Violation> {
-        let (Aim::PutOn(o, site) | Aim::PutInto(o, site)) = aim else {
-            return None;
-        };
-        let limit = self.reach.surfaces.get(site)?;
-        Some(Violation::SurfaceOutOfReach {
-            object: o.clone(),
-            site: site.clone(),
-            limit: limit.clone(),
-        })
     }
 
     /// Report: an answer without goals — a refusal, a question back, what the robot sees.

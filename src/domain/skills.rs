@@ -371,7 +371,7 @@ pub fn check(
                     object: o.clone(),
                     at: at.clone(),
                 }),
-                Some(_) => surface_in_reach(reach, o, at),
+                Some(_) => reach.can_put(o, at),
             }
         }
         Step::PlaceInto(o, c) => {
@@ -390,7 +390,7 @@ pub fn check(
                     at: at.clone(),
                 });
             }
-            surface_in_reach(reach, o, c)
+            reach.can_put(o, c)
         }
         Step::HandOver(o) => {
             if s.holding.as_ref() != Some(o) {
@@ -446,18 +446,6 @@ pub fn check(
                 _ => Ok(()),
             }
         }
-    }
-}
-
-/// Whether the hand can get above `site`'s top to let `o` go there.
-fn surface_in_reach(reach: &ReachTable, o: &ObjectId, site: &SiteId) -> Result<(), Violation> {
-    match reach.surfaces.get(site) {
-        Some(limit) => Err(Violation::SurfaceOutOfReach {
-            object: o.clone(),
-            site: site.clone(),
-            limit: limit.clone(),
-        }),
-        None => Ok(()),
     }
 }
 
@@ -546,6 +534,18 @@ pub struct ReachTable {
 }
 
 impl ReachTable {
+    /// Whether the hand can get above `site`'s top to let `o` go there.
+    pub fn can_put(&self, o: &ObjectId, site: &SiteId) -> Result<(), Violation> {
+        match self.surfaces.get(site) {
+            Some(limit) => Err(Violation::SurfaceOutOfReach {
+                object: o.clone(),
+                site: site.clone(),
+                limit: limit.clone(),
+            }),
+            None => Ok(()),
+        }
+    }
+
     /// Whether `o` stands in the way of another object of the table.
     pub fn blocks(&self, o: &ObjectId) -> bool {
         self.entries
